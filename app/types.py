@@ -1,0 +1,173 @@
+"""Shared plain types of the product.
+
+Conventions (see docs/ARCHITECTURE.md):
+
+* World frame = robot base frame, z up, metres, radians.
+* Rigid transforms are ``(4, 4)`` float64 homogeneous matrices named ``T_<to>_<from>``:
+  ``T_world_obj @ p_obj = p_world``.
+* Quaternions are ``wxyz`` everywhere. scipy's ``as_quat()`` is ``xyzw``: convert only through
+  :func:`quat_wxyz_from_matrix` / :func:`matrix_from_quat_wxyz`.
+* Camera frames follow the OpenCV/RealSense optical convention: x right, y down, z forward.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+__all__ = [
+    "CameraIntrinsics",
+    "Capture",
+    "PickSelector",
+    "PlaceRegion",
+    "SceneTask",
+    "SE2",
+    "matrix_from_pose",
+    "matrix_from_quat_wxyz",
+    "pose_from_matrix",
+    "quat_wxyz_from_matrix",
+    "se2_to_matrix",
+]
+
+
+# --------------------------------------------------------------------------------------------
+# Poses
+# --------------------------------------------------------------------------------------------
+
+
+def quat_wxyz_from_matrix(R: np.ndarray) -> np.ndarray:
+    """Rotation matrix ``(..., 3, 3)`` to unit quaternion ``(..., 4)`` in wxyz order, w >= 0."""
+    xyzw = Rotation.from_matrix(np.asarray(R, dtype=np.float64)).as_quat()
+    wxyz = np.concatenate([xyzw[..., 3:4], xyzw[..., 0:3]], axis=-1)
+    sign = np.where(wxyz[..., 0:1] < 0.0, -1.0, 1.0)
+    return wxyz * sign
+
+
+def matrix_from_quat_wxyz(q: np.ndarray) -> np.ndarray:
+    """Quaternion ``(..., 4)`` wxyz to rotation matrix ``(..., 3, 3)``."""
+    q = np.asarray(q, dtype=np.float64)
+    xyzw = np.concatenate([q[..., 1:4], q[..., 0:1]], axis=-1)
+    return Rotation.from_quat(xyzw).as_matrix()
+
+
+def matrix_from_pose(position: np.ndarray, quat_wxyz: np.ndarray) -> np.ndarray:
+    """Position ``(3,)`` and quaternion wxyz ``(4,)`` to a ``(4, 4)`` transform."""
+    T = np.eye(4)
+    T[:3, :3] = matrix_from_quat_wxyz(quat_wxyz)
+    T[:3, 3] = np.asarray(position, dtype=np.float64)
+    return T
+
+
+def pose_from_matrix(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(4, 4)`` transform to ``(position (3,), quaternion wxyz (4,))``."""
+    T = np.asarray(T, dtype=np.float64)
+    return T[:3, 3].copy(), quat_wxyz_from_matrix(T[:3, :3])
+
+
+@dataclass(frozen=True)
+class SE2:
+    """A planar pose on the table: ``x``, ``y`` in metres, ``yaw`` in radians about world z."""
+
+    x: float
+    y: float
+    yaw: float
+
+    def as_array(self) -> np.ndarray:
+        return np.array([self.x, self.y, self.yaw], dtype=np.float64)
+
+
+def se2_to_matrix(x: float, y: float, yaw: float, z: float = 0.0) -> np.ndarray:
+    """SE(2) pose (plus a height ``z``) to a ``(4, 4)`` transform rotating about world z."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    T = np.eye(4)
+    T[:2, :2] = [[c, -s], [s, c]]
+    T[:3, 3] = [x, y, z]
+    return T
+
+
+# --------------------------------------------------------------------------------------------
+# Sensor data
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class CameraIntrinsics:
+    """Pinhole intrinsics of a depth image (OpenCV convention, no distortion).
+
+    ``depth_scale`` is metres per depth unit (0.001 for uint16 millimetres).
+    """
+
+    width: int
+    height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    depth_scale: float = 0.001
+
+    def matrix(self) -> np.ndarray:
+        """The ``(3, 3)`` camera matrix K."""
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+
+@dataclass(frozen=True)
+class PlaceRegion:
+    """Axis-aligned rectangle on the table, world x/y in metres."""
+
+    min: tuple[float, float]
+    max: tuple[float, float]
+
+    def contains(self, x: float, y: float) -> bool:
+        return self.min[0] <= x <= self.max[0] and self.min[1] <= y <= self.max[1]
+
+
+@dataclass(frozen=True)
+class PickSelector:
+    """Which observed object is the one to move. Exactly one of the fields is set.
+
+    * ``mask``: ``(H, W)`` bool pixel mask in the depth image.
+    * ``point``: world ``(3,)`` point; the cluster nearest to it is picked.
+    * ``region``: world ``((xmin, ymin), (xmax, ymax))``; the cluster whose centroid lies inside.
+    """
+
+    mask: np.ndarray | None = None
+    point: tuple[float, float, float] | None = None
+    region: tuple[tuple[float, float], tuple[float, float]] | None = None
+
+
+@dataclass(frozen=True)
+class SceneTask:
+    """What the operator wants done in a scene: which object, where it may go, the target."""
+
+    pick: PickSelector
+    place_region: PlaceRegion
+    target: SE2
+
+
+@dataclass
+class Capture:
+    """One RealSense-like capture, everything the planner is allowed to see.
+
+    Attributes:
+        depth: ``(H, W)`` uint16 depth in units of ``intrinsics.depth_scale``; 0 = invalid.
+        color: ``(H, W, 3)`` uint8 RGB registered to the depth image, or None.
+        intrinsics: pinhole intrinsics of ``depth``.
+        T_world_camera: ``(4, 4)`` camera pose in the world (optical frame).
+        name: a human-readable name.
+        task: the operator's task for this scene, when known.
+        labels: ``(H, W)`` uint16 per-pixel object ids, 0 = none: ground truth of simulated
+            captures only, used by tests and the benchmark, never by the planner.
+        truth: ground-truth metadata of simulated captures (object ids, poses), never read by the
+            planner.
+    """
+
+    depth: np.ndarray
+    intrinsics: CameraIntrinsics
+    T_world_camera: np.ndarray
+    color: np.ndarray | None = None
+    name: str = "capture"
+    task: SceneTask | None = None
+    labels: np.ndarray | None = None
+    truth: dict | None = field(default=None, repr=False)
