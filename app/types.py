@@ -18,12 +18,12 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 __all__ = [
+    "SE2",
     "CameraIntrinsics",
     "Capture",
     "PickSelector",
     "PlaceRegion",
     "SceneTask",
-    "SE2",
     "matrix_from_pose",
     "matrix_from_quat_wxyz",
     "pose_from_matrix",
