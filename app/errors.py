@@ -15,7 +15,7 @@ class PnpError(Exception):
 
 
 class InputError(PnpError, ValueError):
-    """A user-supplied value is invalid; ``field`` names it as a dotted path (``objects[2].pose``)."""
+    """A user-supplied value is invalid; ``field`` names it (dotted path: ``objects[2].pose``)."""
 
     def __init__(self, field: str, message: str) -> None:
         self.field = field
