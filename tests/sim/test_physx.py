@@ -1,0 +1,79 @@
+"""Tests of the SAPIEN adapter app/sim/physx.py (CPU PhysX, no renderer)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+
+from app.errors import InputError
+from app.sim.physx import PhysxConfig, PhysxWorld
+
+
+def _T(x: float, y: float, z: float, yaw: float = 0.0) -> np.ndarray:
+    c, s = np.cos(yaw), np.sin(yaw)
+    T = np.eye(4)
+    T[:2, :2] = [[c, -s], [s, c]]
+    T[:3, 3] = [x, y, z]
+    return T
+
+
+def test_box_dropped_on_table_settles_at_the_right_height() -> None:
+    world = PhysxWorld()
+    world.add_ground()
+    table_top = 0.40
+    world.add_static_box("table", [0.4, 0.5, table_top / 2], _T(0.6, 0.0, table_top / 2))
+    size = np.array([0.06, 0.09, 0.15])
+    box_mesh = trimesh.creation.box(size)  # centred at its origin
+    box = world.add_rigid("box", [box_mesh], _T(0.6, 0.1, table_top + 0.2, yaw=0.3))
+    assert box.mass == pytest.approx(500.0 * np.prod(size), rel=1e-3)
+    world.step(360)  # 1.5 s
+    T = world.body_pose(box)
+    assert T[2, 3] == pytest.approx(table_top + size[2] / 2, abs=2e-3)
+    assert abs(T[0, 3] - 0.6) < 5e-3 and abs(T[1, 3] - 0.1) < 5e-3
+    assert T[2, 2] == pytest.approx(1.0, abs=1e-3)  # still upright
+    assert world.time == pytest.approx(360 / 240)
+    pairs = world.contact_pairs()
+    assert any({a, b} == {"box", "table"} and imp > 0.0 for a, b, imp in pairs)
+    assert not any("ground" in (a, b) for a, b, _ in pairs)
+
+
+def test_multi_piece_body_and_ground_height() -> None:
+    world = PhysxWorld(PhysxConfig(gravity=(0.0, 0.0, -9.81)))
+    world.add_ground(height=0.1)
+    a = trimesh.creation.box((0.1, 0.1, 0.02))
+    a.apply_translation([0, 0, 0.01])  # bottom face at the object origin
+    b = trimesh.creation.box((0.02, 0.02, 0.1))
+    b.apply_translation([0, 0, 0.07])
+    body = world.add_rigid("tee", [a, b], _T(0.0, 0.0, 0.3), density=800.0)
+    world.step(360)
+    assert world.body_pose(body)[2, 3] == pytest.approx(0.1, abs=2e-3)
+
+
+def test_set_body_pose_and_kinematic() -> None:
+    world = PhysxWorld(PhysxConfig(gravity=(0.0, 0.0, 0.0)))
+    box = world.add_rigid("box", [trimesh.creation.box((0.1, 0.1, 0.1))], _T(0, 0, 1))
+    pusher = world.add_rigid(
+        "pusher", [trimesh.creation.box((0.05, 0.05, 0.05))], _T(1, 0, 1), kinematic=True
+    )
+    T_new = _T(0.2, -0.1, 0.5, yaw=1.0)
+    world.set_body_pose(box, T_new)
+    np.testing.assert_allclose(world.body_pose(box), T_new, atol=1e-6)
+    world.step(10)
+    np.testing.assert_allclose(world.body_pose(box), T_new, atol=1e-5)  # zero gravity
+    world.move_kinematic(pusher, _T(0.9, 0, 1))
+    world.step(1)
+    assert world.body_pose(pusher)[0, 3] == pytest.approx(0.9, abs=1e-5)
+
+
+def test_user_errors() -> None:
+    world = PhysxWorld()
+    world.add_static_box("table", [0.1, 0.1, 0.1], np.eye(4))
+    with pytest.raises(InputError, match="already exists"):
+        world.add_static_box("table", [0.1, 0.1, 0.1], np.eye(4))
+    with pytest.raises(InputError, match="at least one"):
+        world.add_rigid("x", [], np.eye(4))
+    with pytest.raises(InputError, match="rotation"):
+        world.add_rigid("y", [trimesh.creation.box((0.1, 0.1, 0.1))], np.diag([1, 1, -1, 1.0]))
+    with pytest.raises(InputError, match="static"):
+        world.set_body_pose(world.body("table"), np.eye(4))
