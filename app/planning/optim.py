@@ -300,8 +300,9 @@ def solve_augmented_lagrangian(
                 value = value + al_penalty(problem.inequalities(z), lg, mu_k, inequality=True)
             return value
 
+        x_start = x
         for inner, (x, m_val) in enumerate(
-            projected_lbfgs(merit, x, problem.lo, problem.hi, config.inner)
+            projected_lbfgs(merit, x_start, problem.lo, problem.hi, config.inner)
         ):
             with torch.no_grad():
                 obj = problem.objective(x)
