@@ -1,0 +1,231 @@
+"""The procedural object library: YCB-like objects as a visual mesh plus convex collision pieces.
+
+Shapes (dimensions in metres, see :mod:`app.objects.spec` for which fields each takes):
+
+* ``box`` – a cuboid ``size`` (x, y, z).
+* ``cylinder`` – an upright cylinder ``radius``, ``height`` (a 32-gon prism by default).
+* ``bottle`` – a body with a rounded bottom edge and a shoulder, a neck and a cap; round
+  (``radius``) or elliptical (``size`` x, y) footprint; ``height`` overall.
+* ``mug`` – a solid body ``radius``, ``height`` with a C handle on +x (auto-sized; the mug is
+  modelled without its cavity).
+* ``pitcher`` – a solid bulged body ``radius``, ``height`` with a waist and flared lip, a spout on
+  -x and a tall C handle on +x.
+* ``brick`` – a duplo-like brick: ``studs`` (nx, ny) on a 16 mm pitch, body 19.2 mm tall, studs
+  r 4.8 mm, h 4.5 mm; or a body ``size`` with studs on top. Solid (no hollow underside).
+* ``mesh`` – an OBJ/STL/PLY file ``path`` (relative to the build's base dir), optional ``scale``.
+
+Object frame (docs/ARCHITECTURE.md): origin at the centre of the bottom face, z up, the object
+rests on z = 0. For primitives, x/y are the shape's own axes (box size x along x; handles on +x);
+a mesh's bounding-box centre is moved onto the z axis and its lowest point onto z = 0.
+
+:func:`build_object` gives an :class:`ObjectModel`: one watertight ``visual`` mesh (the parts
+united with manifold3d) and a list of convex ``collision`` pieces that cover it (boxes, prism
+hulls, one hull per handle segment, ...) for SAPIEN. Built models are cached by spec; each call
+returns fresh copies of the meshes.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+from app.errors import InputError
+from app.objects import shapes
+from app.objects.spec import PRESETS, SHAPES, ObjectSpec, preset, spec_from_dict
+
+__all__ = [
+    "PRESETS",
+    "SHAPES",
+    "LibraryConfig",
+    "ObjectModel",
+    "ObjectSpec",
+    "build_object",
+    "preset",
+    "spec_from_dict",
+]
+
+
+@dataclass(frozen=True)
+class LibraryConfig:
+    """Tessellation and physical defaults of the library.
+
+    Attributes:
+        sections: segments around revolved shapes and cylinders.
+        handle_segments: convex pieces per handle arc.
+        default_density: kg/m^3 used when a spec gives no mass (a light household object).
+        max_mesh_pieces: a mesh file with more connected bodies than this gets a single hull.
+    """
+
+    sections: int = 32
+    handle_segments: int = 8
+    default_density: float = 400.0
+    max_mesh_pieces: int = 16
+
+
+@dataclass(frozen=True)
+class ObjectModel:
+    """A built library object, everything in the object frame (bottom centre, z up).
+
+    Attributes:
+        name: the spec's name, or its shape when unnamed.
+        shape: the spec's shape.
+        spec: the spec it was built from.
+        visual: single watertight mesh, positive volume.
+        collision: convex pieces whose union covers ``visual``.
+        extent: ``(3,)`` axis-aligned size of ``visual`` (x, y, z), metres.
+        mass: kg (the spec's, or ``default_density`` x volume).
+        density: kg/m^3, ``mass / visual.volume``.
+        center_of_mass: ``(3,)`` of the solid visual at uniform density.
+        inertia: ``(3, 3)`` inertia tensor about ``center_of_mass`` (object axes), kg m^2.
+    """
+
+    name: str
+    shape: str
+    spec: ObjectSpec
+    visual: trimesh.Trimesh = field(repr=False)
+    collision: list[trimesh.Trimesh] = field(repr=False)
+    extent: np.ndarray
+    mass: float
+    density: float
+    center_of_mass: np.ndarray
+    inertia: np.ndarray = field(repr=False)
+
+
+def build_object(
+    spec: ObjectSpec, base_dir: Path | None = None, config: LibraryConfig | None = None
+) -> ObjectModel:
+    """Build ``spec`` into an :class:`ObjectModel` (cached; returns fresh mesh copies).
+
+    ``base_dir`` resolves a relative mesh ``path`` (default: the current directory).
+
+    Raises:
+        InputError: ``path`` when a mesh file is missing, unreadable, empty or not a closed
+            surface; ``scale`` when the scaled mesh is degenerate.
+    """
+    if not isinstance(spec, ObjectSpec):
+        raise InputError("spec", f"expected an ObjectSpec, got {type(spec).__name__}")
+    config = config or LibraryConfig()
+    key_path, mtime = None, None
+    if spec.shape == "mesh":
+        p = Path(spec.path).expanduser()
+        if not p.is_absolute():
+            p = Path(base_dir if base_dir is not None else Path.cwd()) / p
+        if not p.is_file():
+            raise InputError("path", f"mesh file {str(p)!r} does not exist")
+        key_path, mtime = str(p.resolve()), p.stat().st_mtime_ns
+    model = _build_cached(spec, key_path, mtime, config)
+    return ObjectModel(
+        name=model.name,
+        shape=model.shape,
+        spec=model.spec,
+        visual=model.visual.copy(),
+        collision=[m.copy() for m in model.collision],
+        extent=model.extent.copy(),
+        mass=model.mass,
+        density=model.density,
+        center_of_mass=model.center_of_mass.copy(),
+        inertia=model.inertia.copy(),
+    )
+
+
+@functools.lru_cache(maxsize=256)
+def _build_cached(
+    spec: ObjectSpec, mesh_path: str | None, mtime: int | None, config: LibraryConfig
+) -> ObjectModel:
+    del mtime  # part of the cache key only
+    if spec.shape == "mesh":
+        parts, collision = _mesh_parts(Path(mesh_path), spec.scale, config)
+    else:
+        parts, collision = _primitive_parts(spec, config)
+    visual = _union(parts)
+    if not visual.is_watertight or visual.volume <= 0:
+        raise InputError("shape", f"could not build a closed surface for {spec.shape!r}")
+    volume = float(visual.volume)
+    mass = spec.mass if spec.mass is not None else config.default_density * volume
+    solid = visual.copy()
+    solid.density = mass / volume
+    return ObjectModel(
+        name=spec.name or spec.shape,
+        shape=spec.shape,
+        spec=spec,
+        visual=visual,
+        collision=collision,
+        extent=np.asarray(visual.extents, dtype=np.float64),
+        mass=float(mass),
+        density=float(mass / volume),
+        center_of_mass=np.asarray(solid.center_mass, dtype=np.float64),
+        inertia=np.asarray(solid.moment_inertia, dtype=np.float64),
+    )
+
+
+def _union(parts: list[trimesh.Trimesh]) -> trimesh.Trimesh:
+    if len(parts) == 1:
+        return parts[0].copy()
+    return trimesh.boolean.union(parts, engine="manifold")
+
+
+def _primitive_parts(spec: ObjectSpec, config: LibraryConfig) -> shapes.Parts:
+    n, k = config.sections, config.handle_segments
+    if spec.shape == "box":
+        return shapes.box_parts(spec.size)
+    if spec.shape == "cylinder":
+        return shapes.cylinder_parts(spec.radius, spec.height, n)
+    if spec.shape == "bottle":
+        rx, ry = (spec.radius, spec.radius) if spec.size is None else (s / 2 for s in spec.size)
+        return shapes.bottle_parts(rx, ry, spec.height, n)
+    if spec.shape == "mug":
+        return shapes.mug_parts(spec.radius, spec.height, n, k)
+    if spec.shape == "pitcher":
+        return shapes.pitcher_parts(spec.radius, spec.height, n, k)
+    if spec.shape == "brick":
+        if spec.size is not None:
+            body = spec.size
+            studs = spec.studs or tuple(
+                max(1, round(s / shapes.DUPLO_PITCH)) for s in spec.size[:2]
+            )
+        else:
+            studs = spec.studs
+            body = (
+                studs[0] * shapes.DUPLO_PITCH,
+                studs[1] * shapes.DUPLO_PITCH,
+                shapes.DUPLO_HEIGHT,
+            )
+        return shapes.brick_parts(body, studs, n)
+    raise InputError("shape", f"unknown shape {spec.shape!r}")  # pragma: no cover
+
+
+def _mesh_parts(
+    path: Path, scale: tuple[float, float, float] | None, config: LibraryConfig
+) -> shapes.Parts:
+    """Load a mesh file, scale it, put its bottom centre at the origin; hull its bodies."""
+    try:
+        mesh = trimesh.load(str(path), force="mesh")
+    except Exception as e:  # trimesh raises many kinds on bad files
+        raise InputError("path", f"cannot read mesh file {str(path)!r}: {e}") from None
+    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
+        raise InputError("path", f"mesh file {str(path)!r} holds no triangles")
+    mesh = trimesh.Trimesh(vertices=mesh.vertices, faces=mesh.faces, process=True)
+    if scale is not None:
+        mesh.apply_scale(np.asarray(scale, dtype=np.float64))
+    if not mesh.is_watertight:
+        mesh.fill_holes()
+    if not mesh.is_watertight:
+        raise InputError(
+            "path", f"mesh {str(path)!r} is not a closed surface (watertight); repair it first"
+        )
+    if mesh.volume < 0:
+        mesh.invert()
+    if mesh.volume <= 1e-12 or np.min(mesh.extents) <= 1e-6:
+        raise InputError("scale", f"mesh {str(path)!r} is degenerate (zero volume) at this scale")
+    lo, hi = mesh.bounds
+    mesh.apply_translation([-(lo[0] + hi[0]) / 2, -(lo[1] + hi[1]) / 2, -lo[2]])
+    bodies = mesh.split(only_watertight=False)
+    if 1 < len(bodies) <= config.max_mesh_pieces:
+        collision = [b.convex_hull for b in bodies]
+    else:
+        collision = [mesh.convex_hull]
+    return [mesh], collision
