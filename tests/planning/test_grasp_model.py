@@ -1,0 +1,308 @@
+"""Grasp model: object frame, voxels, grasp parameterisation, classifier, MDN prior."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from app.errors import InputError
+from app.planning.grasp_model import (
+    PRESHAPE_MAX,
+    GraspModel,
+    GraspModelConfig,
+    grasp_to_matrix,
+    matrix_to_grasp,
+    normalize_grasp,
+    object_frame,
+    prepare_object_view,
+    voxelize,
+)
+
+
+def box_cloud(
+    dims: tuple[float, float, float],
+    yaw: float,
+    center_xy=(0.6, 0.1),
+    n: int = 3000,
+    seed: int = 0,
+    faces: tuple[str, ...] = ("top", "-x", "-y"),
+) -> np.ndarray:
+    """Points on some faces of a box resting on z = 0, world frame ``(n, 3)``."""
+    rng = np.random.default_rng(seed)
+    dims_a = np.array(dims)
+    u = rng.uniform(-0.5, 0.5, size=(n, 3)) * dims_a
+    face = rng.integers(0, len(faces), size=n)
+    for i, f in enumerate(faces):
+        axis = {"x": 0, "y": 1, "top": 2}[f.lstrip("+-")]
+        sign = -1.0 if f.startswith("-") else 1.0
+        u[face == i, axis] = sign * dims_a[axis] / 2
+    u[:, 2] += dims[2] / 2
+    c, s = math.cos(yaw), math.sin(yaw)
+    R = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+    return u @ R.T + np.array([center_xy[0], center_xy[1], 0.0])
+
+
+ALL_SIDES = ("top", "-x", "+x", "-y", "+y")
+
+
+def random_theta(n: int, seed: int = 0, dtype=torch.float64) -> torch.Tensor:
+    g = torch.Generator().manual_seed(seed)
+    t = (torch.rand(n, 3, generator=g, dtype=dtype) - 0.5) * 0.3
+    a = torch.randn(n, 3, generator=g, dtype=dtype)
+    b = torch.randn(n, 3, generator=g, dtype=dtype)
+    s = torch.rand(n, 1, generator=g, dtype=dtype) * PRESHAPE_MAX
+    return normalize_grasp(torch.cat([t, a, b, s], dim=1))
+
+
+SMALL = GraspModelConfig(
+    conv_channels=(4, 8, 8),
+    trunk_hidden=32,
+    grasp_hidden=(16,),
+    head_hidden=(32, 16),
+    mdn_hidden=32,
+    mdn_components=3,
+)
+
+
+# ---------------------------------------------------------------------------------------------
+# Object frame and voxels
+# ---------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("yaw", [0.3, 2.0, -1.2])
+def test_object_frame_recovers_box_pose(yaw: float) -> None:
+    dims = (0.16, 0.06, 0.21)
+    pts = box_cloud(dims, yaw, faces=ALL_SIDES)
+    T, d = object_frame(pts)
+    R = T[:3, :3]
+    np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-12)
+    np.testing.assert_allclose(R[:, 2], [0, 0, 1], atol=1e-12)
+    x_true = np.array([math.cos(yaw), math.sin(yaw), 0.0])
+    assert abs(R[:, 0] @ x_true) > 0.999  # principal axis = long side
+    assert R[0, 0] >= 0.0  # sign rule
+    np.testing.assert_allclose(d, dims, atol=2e-3)
+    np.testing.assert_allclose(T[:3, 3], [0.6, 0.1, dims[2] / 2], atol=2e-3)
+    # A partial view (top and two sides) biases the PCA a little, not much.
+    T_partial, _ = object_frame(box_cloud(dims, yaw))
+    assert abs(T_partial[:3, 0] @ x_true) > 0.99
+
+
+def test_object_frame_sign_rule_and_tie() -> None:
+    # Long axis exactly along world y: x has zero world-x component, so it must point to +y.
+    grid = np.stack(np.meshgrid(np.linspace(-0.025, 0.025, 6), np.linspace(-0.1, 0.1, 21)), -1)
+    pts = np.concatenate([grid.reshape(-1, 2), np.full((126, 1), 0.1)], axis=1)
+    T, _ = object_frame(pts)
+    np.testing.assert_allclose(T[:3, 0], [0.0, 1.0, 0.0], atol=1e-12)
+    # Any yaw of the same box gives an x axis with a non-negative world-x component.
+    for yaw in np.linspace(-3.0, 3.0, 13):
+        Ty, _ = object_frame(box_cloud((0.05, 0.2, 0.1), yaw, faces=ALL_SIDES))
+        assert Ty[0, 0] >= 0.0
+        assert abs(Ty[:3, 0] @ [-math.sin(yaw), math.cos(yaw), 0.0]) > 0.999
+
+
+def test_object_frame_rejects_bad_clouds() -> None:
+    with pytest.raises(InputError, match="points_world"):
+        object_frame(np.zeros((2, 3)))
+    with pytest.raises(InputError, match="points_world"):
+        object_frame(np.zeros((10, 2)))
+    bad = np.ones((10, 3))
+    bad[3, 1] = np.nan
+    with pytest.raises(InputError):
+        object_frame(bad)
+    with pytest.raises(InputError, match="extent"):
+        voxelize(np.ones((10, 3)))
+
+
+def test_voxelize_is_centred_with_margin() -> None:
+    view = prepare_object_view(box_cloud((0.16, 0.06, 0.21), 0.7))
+    vox = view.voxels
+    assert vox.shape == (1, 32, 32, 32) and vox.dtype == np.float32
+    assert set(np.unique(vox)) <= {0.0, 1.0}
+    occ = np.argwhere(vox[0] > 0)
+    lo, hi = occ.min(axis=0), occ.max(axis=0)
+    # Largest extent (z, 0.21 m) spans 26 cells: indices 3..29 (29 only for the exact max point).
+    assert lo[2] == 3 and hi[2] in (28, 29)
+    assert np.all(lo >= 3) and np.all(hi <= 29)
+    # The x extent 0.16 -> ~19.8 cells, centred.
+    assert abs((lo[0] + hi[0]) / 2 - 15.5) <= 1.0
+    # Points in the object frame are centred on the bbox.
+    bb = view.points_obj.max(axis=0) + view.points_obj.min(axis=0)
+    np.testing.assert_allclose(bb, 0.0, atol=1e-9)
+
+
+# ---------------------------------------------------------------------------------------------
+# Grasp parameterisation
+# ---------------------------------------------------------------------------------------------
+
+
+def test_grasp_matrix_round_trip() -> None:
+    theta = random_theta(50)
+    T = grasp_to_matrix(theta)
+    assert T.shape == (50, 4, 4)
+    R = T[:, :3, :3]
+    eye = torch.eye(3, dtype=theta.dtype).expand(50, 3, 3)
+    torch.testing.assert_close(R.transpose(1, 2) @ R, eye)
+    torch.testing.assert_close(torch.linalg.det(R), torch.ones(50, dtype=theta.dtype))
+    torch.testing.assert_close(
+        T[:, 3], torch.tensor([0, 0, 0, 1.0], dtype=theta.dtype).expand(50, 4)
+    )
+    back = matrix_to_grasp(T, theta[:, 9])
+    torch.testing.assert_close(back, theta)
+    # normalize_grasp makes unnormalised axes orthonormal and is idempotent.
+    raw = theta.clone()
+    raw[:, 3:6] *= 3.0
+    raw[:, 6:9] += 0.5 * raw[:, 3:6]
+    n1 = normalize_grasp(raw)
+    torch.testing.assert_close(normalize_grasp(n1), n1)
+    torch.testing.assert_close(n1, theta)
+
+
+# ---------------------------------------------------------------------------------------------
+# Classifier, prior, scorer
+# ---------------------------------------------------------------------------------------------
+
+
+def _scorer(dtype=torch.float32, config: GraspModelConfig = SMALL):
+    torch.manual_seed(0)
+    model = GraspModel(config).to(dtype)
+    # Non-trivial normalisation buffers, as training sets them.
+    model.classifier.theta_std.fill_(0.5)
+    model.classifier.dims_mean.fill_(0.1)
+    model.classifier.temperature.fill_(1.5)
+    model.prior.theta_std.fill_(0.7)
+    return model, model.for_object(box_cloud((0.09, 0.04, 0.175), 0.4))
+
+
+def test_acceptance_gradients_match_finite_differences() -> None:
+    """Acceptance: d log F / d theta and d log prior / d theta match finite differences."""
+    _, sc = _scorer(torch.float64)
+    theta = random_theta(6, seed=3).requires_grad_(True)
+    assert torch.autograd.gradcheck(sc.log_success, (theta,), eps=1e-6, atol=1e-6, rtol=1e-4)
+    assert torch.autograd.gradcheck(sc.log_prior, (theta,), eps=1e-6, atol=1e-6, rtol=1e-4)
+    # Through the world-frame conversion too (what a planner differentiates).
+    T_world_palm = sc._T_world_obj @ grasp_to_matrix(theta.detach())
+    T_world_palm.requires_grad_(True)
+    s = theta.detach()[:, 9]
+
+    def logf_world(T: torch.Tensor) -> torch.Tensor:
+        return sc.log_success(sc.theta_from_world(T, s))
+
+    assert torch.autograd.gradcheck(logf_world, (T_world_palm,), eps=1e-6, atol=1e-6, rtol=1e-4)
+    # Manual central difference on one coordinate, in plain numbers.
+    th = theta.detach()
+    (g,) = torch.autograd.grad(sc.log_success(th.requires_grad_(True)).sum(), th)
+    h = 1e-6
+    e = torch.zeros_like(th)
+    e[:, 1] = h
+    fd = (sc.log_success(th + e) - sc.log_success(th - e)) / (2 * h)
+    torch.testing.assert_close(g[:, 1], fd, atol=1e-6, rtol=1e-4)
+
+
+def test_theta_world_round_trip_and_dtypes() -> None:
+    _, sc = _scorer()
+    theta = random_theta(20, seed=1)
+    T_world_palm, s = sc.world_from_theta(theta)
+    back = sc.theta_from_world(T_world_palm, s)
+    torch.testing.assert_close(back, theta)
+    # The palm position in the world is the object frame applied to t.
+    p = sc.T_world_obj[:3, :3] @ theta[0, :3].numpy() + sc.T_world_obj[:3, 3]
+    np.testing.assert_allclose(T_world_palm[0, :3, 3].numpy(), p, atol=1e-12)
+    out = sc.log_success(theta)
+    assert out.dtype == torch.float64 and out.shape == (20,)
+    assert torch.all(out <= 0)
+    torch.testing.assert_close(sc.success(theta), out.exp())
+    assert sc.log_prior(theta.float()).dtype == torch.float32
+
+
+def test_trunk_once_equals_full_forward() -> None:
+    model, sc = _scorer()
+    model.eval()
+    theta = random_theta(16, seed=2).float()
+    vox = torch.as_tensor(sc.view.voxels).expand(16, 1, 32, 32, 32)
+    dims = torch.as_tensor(sc.view.dims, dtype=torch.float32).expand(16, 3)
+    with torch.no_grad():
+        full = model.classifier(vox, dims, theta)
+        feats = model.classifier.encode(vox[:1], dims[:1])
+        per_grasp = model.classifier.head(feats.expand(16, -1), theta)
+    assert full.shape == (16,)
+    torch.testing.assert_close(sc.logit(theta), full, atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(per_grasp, full, atol=1e-5, rtol=1e-5)
+    # The scorer is independent of later changes to the model (it holds a frozen copy).
+    with torch.no_grad():
+        model.classifier.head_rest[-1].bias.add_(1.0)
+    torch.testing.assert_close(sc.logit(theta), full, atol=1e-5, rtol=1e-5)
+
+
+def test_save_load_round_trip(tmp_path) -> None:
+    model, sc = _scorer()
+    model.meta = {"note": "test", "auc": 0.9}
+    path = tmp_path / "m" / "grasp.pt"
+    model.save(path)
+    loaded = GraspModel.load(path)
+    assert loaded.config == SMALL and loaded.meta == model.meta
+    sc2 = loaded.for_object(box_cloud((0.09, 0.04, 0.175), 0.4))
+    theta = random_theta(32, seed=5).float()
+    assert torch.equal(sc2.logit(theta), sc.logit(theta))
+    assert torch.equal(sc2.log_prior(theta), sc.log_prior(theta))
+    assert torch.equal(sc2.sample(8, seed=3), sc.sample(8, seed=3))
+    # The default architecture's file stays small.
+    big = tmp_path / "default.pt"
+    GraspModel().save(big)
+    assert big.stat().st_size < 20e6
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not a model")
+    with pytest.raises(InputError, match="path"):
+        GraspModel.load(bad)
+    with pytest.raises(InputError, match="path"):
+        GraspModel.load(tmp_path / "missing.pt")
+
+
+def test_mdn_density_matches_torch_distributions() -> None:
+    model, sc = _scorer(torch.float64)
+    prior = sc.model.prior
+    log_w, mu, L = prior.mixture(sc.features)
+    K = model.config.mdn_components
+    assert log_w.shape == (K,) and mu.shape == (K, 10) and L.shape == (K, 10, 10)
+    assert torch.all(torch.diagonal(L, dim1=-2, dim2=-1) > 0)
+    assert torch.all(torch.triu(L, diagonal=1) == 0)
+    std, mean = prior.theta_std, prior.theta_mean
+    ref = torch.distributions.MixtureSameFamily(
+        torch.distributions.Categorical(logits=log_w),
+        torch.distributions.MultivariateNormal(mu * std + mean, scale_tril=L * std[:, None]),
+    )
+    theta = random_theta(40, seed=7)
+    torch.testing.assert_close(sc.log_prior(theta), ref.log_prob(theta))
+    # Per-grasp features (B, D) take the batched path and agree.
+    feats = sc.features.expand(40, -1)
+    torch.testing.assert_close(prior.log_prob(feats, theta), ref.log_prob(theta))
+
+
+def test_mdn_samples_are_valid_and_seeded() -> None:
+    _, sc = _scorer()
+    th = sc.sample(500, seed=11)
+    assert th.shape == (500, 10)
+    assert torch.all(torch.isfinite(th))
+    a, b, s = th[:, 3:6], th[:, 6:9], th[:, 9]
+    torch.testing.assert_close(a.norm(dim=1), torch.ones(500))
+    torch.testing.assert_close(b.norm(dim=1), torch.ones(500))
+    assert (a * b).sum(dim=1).abs().max() < 1e-5
+    assert torch.all((s >= 0) & (s <= PRESHAPE_MAX))
+    assert torch.equal(sc.sample(500, seed=11), th)
+    assert not torch.equal(sc.sample(500, seed=12), th)
+    assert torch.all(torch.isfinite(sc.log_prior(th)))
+    with pytest.raises(InputError):
+        sc.sample(0)
+    with pytest.raises(InputError, match="theta"):
+        sc.log_success(torch.zeros(3, 9))
+
+
+def test_config_validation() -> None:
+    with pytest.raises(InputError, match="mdn_components"):
+        GraspModelConfig(mdn_components=1)
+    with pytest.raises(InputError, match="grid"):
+        GraspModelConfig(grid=30)
+    cfg = GraspModelConfig(conv_channels=(4, 8))
+    assert GraspModelConfig.from_dict(cfg.to_dict()) == cfg
