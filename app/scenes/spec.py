@@ -17,9 +17,9 @@ An optional top-level ``description`` (a string) is kept as metadata. Every prob
 :class:`app.errors.InputError` whose ``field`` is the dotted path of the offending value
 (``objects[2].radius``, ``place_region.min``, ``camera.model``).
 
-Footprint checks (object on the table, objects not overlapping) use each shape's nominal
-footprint from its dimensions: boxes and bricks as rotated rectangles, round shapes as discs,
-mugs and pitchers as a disc enlarged for the handle; a ``mesh`` object is checked by its pose only.
+Footprint checks (object on the table, objects not overlapping) use the convex hull of the
+object's library mesh projected on the table (handles included); a ``mesh`` object's file is
+resolved relative to the scene file's folder.
 """
 
 from __future__ import annotations
@@ -33,8 +33,10 @@ from typing import Any
 
 import numpy as np
 import yaml
+from scipy.spatial import ConvexHull
 
 from app.errors import InputError
+from app.objects.library import ObjectModel, build_object
 from app.objects.spec import ObjectSpec, spec_from_dict
 from app.types import SE2, PickSelector, PlaceRegion, SceneTask
 
@@ -59,10 +61,6 @@ _REGION_KEYS = ("min", "max")
 _CAMERA_REQUIRED = ("model", "position", "look_at")
 _CAMERA_OPTIONAL = ("width", "height")
 
-#: Duplo stud pitch (m): a brick given by studs only has a footprint of ``studs * pitch``.
-_DUPLO_PITCH = 0.016
-#: Footprint radius factor of shapes with a handle (mug, pitcher), relative to the body radius.
-_HANDLE_FACTOR = 1.6
 #: Slack (m) allowed when checking that an object's footprint lies on the table.
 _TABLE_SLACK = 1e-6
 
@@ -152,7 +150,8 @@ class SceneSpec:
         A rendered capture carries a pixel mask instead (:func:`app.sim.render.render_scene`).
         """
         obj = self.object(self.pick)
-        z = self.table.height + 0.5 * nominal_height(obj.spec)
+        base_dir = None if self.source is None else self.source.parent
+        z = self.table.height + 0.5 * nominal_height(obj.spec, base_dir)
         return SceneTask(
             pick=PickSelector(point=(obj.pose.x, obj.pose.y, z)),
             place_region=self.place_region,
@@ -205,44 +204,26 @@ class SceneSpec:
 # --------------------------------------------------------------------------------------------
 
 
-def nominal_height(spec: ObjectSpec) -> float:
-    """The object's nominal height (m) from its dimensions (0 for a mesh)."""
-    if spec.shape in ("box", "brick") and spec.size is not None:
-        return float(spec.size[2])
-    if spec.shape == "brick":
-        return 0.0192  # a duplo brick body without studs
-    return float(spec.height or 0.0)
+def _model(spec: ObjectSpec, base_dir: Path | None) -> ObjectModel:
+    return build_object(spec, base_dir=base_dir)
 
 
-def _local_footprint(spec: ObjectSpec) -> np.ndarray:
-    """``(N, 2)`` vertices of the object's convex footprint in its own frame (N=1 for a mesh)."""
-    if spec.shape in ("box", "brick"):
-        if spec.size is not None:
-            sx, sy = spec.size[0], spec.size[1]
-        else:
-            sx, sy = spec.studs[0] * _DUPLO_PITCH, spec.studs[1] * _DUPLO_PITCH
-        hx, hy = sx / 2, sy / 2
-        return np.array([[-hx, -hy], [hx, -hy], [hx, hy], [-hx, hy]])
-    if spec.shape == "mesh":
-        return np.zeros((1, 2))
-    if spec.shape == "bottle" and spec.size is not None:
-        rx, ry = spec.size[0] / 2, spec.size[1] / 2
-    else:
-        r = float(spec.radius)
-        if spec.shape in ("mug", "pitcher"):
-            r *= _HANDLE_FACTOR
-        rx = ry = r
-    a = np.linspace(0.0, 2 * np.pi, 24, endpoint=False)
-    # Circumscribe the ellipse with the polygon so the footprint is never underestimated.
-    k = 1.0 / np.cos(np.pi / 24)
-    return np.stack([k * rx * np.cos(a), k * ry * np.sin(a)], axis=1)
+def nominal_height(spec: ObjectSpec, base_dir: Path | None = None) -> float:
+    """The object's height (m) as built by the library."""
+    return float(_model(spec, base_dir).extent[2])
 
 
-def footprint_xy(spec: ObjectSpec, pose: SE2) -> np.ndarray:
-    """``(N, 2)`` world x/y vertices of the object's convex nominal footprint at ``pose``."""
+def footprint_xy(spec: ObjectSpec, pose: SE2, base_dir: Path | None = None) -> np.ndarray:
+    """``(N, 2)`` world x/y vertices (counter-clockwise) of the object's convex footprint.
+
+    The footprint is the convex hull of the library's visual mesh projected on the table,
+    handles and spouts included. ``base_dir`` resolves a relative mesh path.
+    """
+    xy = np.asarray(_model(spec, base_dir).visual.vertices, dtype=np.float64)[:, :2]
+    local = xy[ConvexHull(xy).vertices]
     c, s = math.cos(pose.yaw), math.sin(pose.yaw)
     R = np.array([[c, -s], [s, c]])
-    return _local_footprint(spec) @ R.T + np.array([pose.x, pose.y])
+    return local @ R.T + np.array([pose.x, pose.y])
 
 
 def _polygon_gap(a: np.ndarray, b: np.ndarray) -> float:
@@ -344,10 +325,11 @@ def _parse_table(v: Any) -> TableSpec:
     return TableSpec(center=center, size=size, height=height)
 
 
-def _parse_objects(v: Any, table: TableSpec) -> tuple[SceneObject, ...]:
+def _parse_objects(v: Any, table: TableSpec, base_dir: Path | None) -> tuple[SceneObject, ...]:
     if not isinstance(v, list) or not v:
         raise InputError("objects", f"must be a non-empty list of object entries, got {v!r}")
     objects: list[SceneObject] = []
+    footprints: list[np.ndarray] = []
     seen: dict[str, int] = {}
     for i, entry in enumerate(v):
         field = f"objects[{i}]"
@@ -361,7 +343,11 @@ def _parse_objects(v: Any, table: TableSpec) -> tuple[SceneObject, ...]:
         seen[oid] = i
         pose = _se2(f"{field}.pose", d["pose"])
         spec = spec_from_dict(dict(d), field)
-        fp = footprint_xy(spec, pose)
+        try:
+            fp = footprint_xy(spec, pose, base_dir)
+        except InputError as e:
+            raise InputError(f"{field}.{e.field}", e.message) from None
+        footprints.append(fp)
         if not table.contains(fp):
             raise InputError(
                 f"{field}.pose",
@@ -372,7 +358,7 @@ def _parse_objects(v: Any, table: TableSpec) -> tuple[SceneObject, ...]:
     for j in range(len(objects)):
         for i in range(j):
             a, b = objects[i], objects[j]
-            gap = _polygon_gap(footprint_xy(a.spec, a.pose), footprint_xy(b.spec, b.pose))
+            gap = _polygon_gap(footprints[i], footprints[j])
             if gap <= 0.0:
                 raise InputError(
                     f"objects[{j}].pose", f"object {b.id!r} overlaps object {a.id!r} (objects[{i}])"
@@ -444,7 +430,8 @@ def scene_from_dict(d: Any, source: str | Path | None = None) -> SceneSpec:
     if not isinstance(description, str):
         raise InputError("description", f"must be a string, got {description!r}")
     table = _parse_table(d["table"])
-    objects = _parse_objects(d["objects"], table)
+    base_dir = None if source is None else Path(source).parent
+    objects = _parse_objects(d["objects"], table, base_dir)
     ids = [o.id for o in objects]
     pick = d["pick"]
     if not isinstance(pick, str) or pick not in ids:

@@ -162,3 +162,26 @@ def test_load_scene_empty_file(tmp_path: Path) -> None:
     with pytest.raises(InputError) as e:
         load_scene(p)
     assert e.value.field == "scene"
+
+
+def test_handle_overlap_is_caught() -> None:
+    """A can clear of a mug's body but touching its handle (+x, to 0.066 m) is refused."""
+    d = _with("objects[2].pose", [0.70, 0.0, 0.0])
+    d = _with("objects[0].pose", [0.70 + 0.11, 0.0, 0.0], d)  # 11 mm clear of the handle
+    scene_from_dict(d)
+    d = _with("objects[0].pose", [0.70 + 0.095, 0.0, 0.0], d)  # body clear, hits the handle
+    assert _field(d) == "objects[2].pose"
+
+
+def test_mesh_object_path_resolves_next_to_the_scene(tmp_path: Path) -> None:
+    import trimesh
+    import yaml
+
+    d = _with("objects[1]", {"id": "m", "shape": "mesh", "path": "m.stl", "pose": [0.4, 0, 0]})
+    p = tmp_path / "s.yaml"
+    p.write_text(yaml.safe_dump(d))
+    with pytest.raises(InputError) as e:
+        load_scene(p)
+    assert e.value.field == "objects[1].path"
+    trimesh.creation.box([0.05, 0.05, 0.05]).export(tmp_path / "m.stl")
+    assert load_scene(p).objects[1].spec.path == "m.stl"
