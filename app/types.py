@@ -18,9 +18,13 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 __all__ = [
+    "MOTION_PHASES",
     "SE2",
     "CameraIntrinsics",
     "Capture",
+    "JointTrajectory",
+    "MotionSegment",
+    "PickPlaceMotion",
     "PickSelector",
     "PlaceRegion",
     "SceneTask",
@@ -171,3 +175,84 @@ class Capture:
     task: SceneTask | None = None
     labels: np.ndarray | None = None
     truth: dict | None = field(default=None, repr=False)
+
+
+# --------------------------------------------------------------------------------------------
+# Motion
+# --------------------------------------------------------------------------------------------
+
+#: The phases of a pick-and-place motion, in order.
+MOTION_PHASES: tuple[str, ...] = (
+    "pre_grasp",
+    "approach",
+    "close",
+    "lift",
+    "transfer",
+    "descend",
+    "open",
+    "retreat",
+)
+
+
+@dataclass
+class JointTrajectory:
+    """A time-parameterised arm trajectory.
+
+    Attributes:
+        t: ``(T,)`` seconds from the start of this trajectory, increasing, ``t[0] == 0``.
+        q: ``(T, 7)`` arm joint positions (rad).
+        qd: ``(T, 7)`` joint velocities (rad/s).
+        qdd: ``(T, 7)`` joint accelerations (rad/s^2).
+    """
+
+    t: np.ndarray
+    q: np.ndarray
+    qd: np.ndarray
+    qdd: np.ndarray
+
+    @property
+    def duration(self) -> float:
+        return float(self.t[-1]) if len(self.t) else 0.0
+
+    @staticmethod
+    def hold(q: np.ndarray, duration: float, dt: float = 0.02) -> JointTrajectory:
+        """Stand still at ``q (7,)`` for ``duration`` seconds."""
+        n = max(2, int(np.ceil(duration / dt)) + 1)
+        t = np.linspace(0.0, duration, n)
+        qs = np.repeat(np.asarray(q, dtype=np.float64)[None], n, axis=0)
+        return JointTrajectory(t=t, q=qs, qd=np.zeros_like(qs), qdd=np.zeros_like(qs))
+
+
+@dataclass
+class MotionSegment:
+    """One phase of a pick-and-place motion.
+
+    Attributes:
+        phase: one of :data:`MOTION_PHASES`.
+        trajectory: the arm motion of this phase (a hold for pure gripper phases).
+        gripper: the hand command during this phase: ``"open"`` (preshaped, fingers open),
+            ``"close"`` or ``"hold"`` (keep closed).
+        preshape: the finger spread (rad) during this phase.
+    """
+
+    phase: str
+    trajectory: JointTrajectory
+    gripper: str
+    preshape: float
+
+
+@dataclass
+class PickPlaceMotion:
+    """The whole motion of a plan: phases in :data:`MOTION_PHASES` order."""
+
+    segments: list[MotionSegment]
+
+    @property
+    def duration(self) -> float:
+        return float(sum(s.trajectory.duration for s in self.segments))
+
+    def phase(self, name: str) -> MotionSegment:
+        for s in self.segments:
+            if s.phase == name:
+                return s
+        raise KeyError(name)

@@ -1,0 +1,77 @@
+import numpy as np
+import pytest
+
+from app.planning.transfer import TransferConfig, densify, plan_joint_path, time_parameterize
+
+Q_MAX = np.deg2rad([170.0, 120.0, 170.0, 120.0, 170.0, 120.0, 175.0])
+VEL = np.deg2rad([85.0, 85.0, 100.0, 75.0, 130.0, 135.0, 135.0])
+ACC = 3.0 * VEL
+
+
+def _wall(q: np.ndarray) -> bool:
+    """A wall in joint space: joints 1 and 2 may not both be near zero."""
+    return not (abs(q[0]) < 0.3 and abs(q[1]) < 1.2)
+
+
+def test_rrtconnect_path_avoids_the_obstacle_and_connects_start_to_goal():
+    start = np.zeros(7)
+    start[0] = -1.0
+    goal = np.zeros(7)
+    goal[0] = 1.0
+    config = TransferConfig(seed=3, check_resolution=0.005)
+    result = plan_joint_path(start, goal, _wall, -Q_MAX, Q_MAX, config)
+    assert result.success, result.reason
+    assert np.allclose(result.path[0], start) and np.allclose(result.path[-1], goal)
+    assert all(_wall(q) for q in densify(result.path, 0.005))
+    assert result.validity_checks > 0
+
+
+def test_same_seed_gives_the_same_path():
+    start, goal = np.full(7, -0.5), np.full(7, 0.5)
+    start[1], goal[1] = 0.0, 0.0
+    a = plan_joint_path(start, goal, _wall, -Q_MAX, Q_MAX, TransferConfig(seed=7))
+    b = plan_joint_path(start, goal, _wall, -Q_MAX, Q_MAX, TransferConfig(seed=7))
+    assert a.success and b.success
+    assert np.array_equal(a.path, b.path)
+
+
+@pytest.mark.parametrize("which", ["start", "goal"])
+def test_invalid_endpoints_are_reported(which: str):
+    start, goal = np.full(7, -1.0), np.full(7, 1.0)
+    bad = np.zeros(7)
+    if which == "start":
+        start = bad
+    else:
+        goal = bad
+    result = plan_joint_path(start, goal, _wall, -Q_MAX, Q_MAX, TransferConfig(planning_time=0.2))
+    assert not result.success
+    assert which in result.reason and "collision" in result.reason
+
+
+def test_unreachable_goal_fails_with_a_reason():
+    # The goal is enclosed: every state with q0 > 0.5 is invalid except the goal region, which is
+    # cut off by an invalid shell.
+    def enclosed(q: np.ndarray) -> bool:
+        return not (0.5 < q[0] < 0.9)
+
+    start, goal = np.zeros(7), np.zeros(7)
+    goal[0] = 1.2
+    result = plan_joint_path(
+        start, goal, enclosed, -Q_MAX, Q_MAX, TransferConfig(planning_time=0.3)
+    )
+    assert not result.success
+    assert "no collision-free transfer path" in result.reason
+
+
+def test_time_parameterisation_respects_limits_and_follows_the_path():
+    path = np.array([np.zeros(7), np.full(7, 0.6), np.r_[1.2, np.zeros(6)]])
+    traj = time_parameterize(path, VEL, ACC, dt=0.01)
+    assert traj.t[0] == 0.0 and np.all(np.diff(traj.t) > 0)
+    assert np.allclose(traj.q[0], path[0]) and np.allclose(traj.q[-1], path[-1])
+    assert np.all(np.abs(traj.qd) <= VEL + 1e-6)
+    assert np.all(np.abs(traj.qdd) <= ACC + 1e-6)
+    assert np.allclose(traj.qd[0], 0.0, atol=1e-6) and np.allclose(traj.qd[-1], 0.0, atol=1e-6)
+    # Every sample lies close to the piecewise-linear path (densified before spline fitting).
+    dense = densify(path, 0.002)
+    dist = np.min(np.linalg.norm(traj.q[:, None, :] - dense[None], axis=2), axis=1)
+    assert dist.max() < 0.02
