@@ -306,3 +306,41 @@ def test_write_rejects_inconsistent_capture(tmp_path):
     with pytest.raises(InputError, match="mask shape") as e:
         write_capture(bad_mask, tmp_path / "c")
     assert e.value.field == "task.pick.mask"
+
+
+def _real_bag() -> Path:
+    import os
+
+    env = os.environ.get("PNP_SHARED_DIR")
+    shared = Path(env) if env else Path(__file__).resolve().parents[2] / ".." / "shared"
+    return shared / "data" / "real" / "d435-office-640x480.bag"
+
+
+def test_real_bag_folder(tmp_path):
+    bag = _real_bag()
+    if not bag.is_file():
+        pytest.skip(f"real RealSense data not found at {bag} (set PNP_SHARED_DIR)")
+    folder = tmp_path / "office"
+    folder.mkdir()
+    (folder / "recording.bag").symlink_to(bag.resolve())
+    T = rigid()
+    (folder / "camera.json").write_text(json.dumps({"model": "d435", "T_world_camera": T.tolist()}))
+    first, last = read_capture(folder, frame=0), read_capture(folder)
+    assert first.depth.shape == (480, 640) and first.intrinsics.fx == pytest.approx(390.4, abs=0.1)
+    assert first.intrinsics.depth_scale == pytest.approx(0.001)
+    assert first.name == "office" and first.color is None  # D435 colour is not registered
+    np.testing.assert_array_equal(first.T_world_camera, T)
+    assert not np.array_equal(first.depth, last.depth)
+    with pytest.raises(InputError, match="out of range"):
+        read_capture(folder, frame=5)
+
+
+def test_import_does_not_load_pyrealsense2():
+    import subprocess
+    import sys
+
+    code = "import sys, app.scenes.capture_io; print('pyrealsense2' in sys.modules)"
+    root = Path(__file__).resolve().parents[2]
+    out = subprocess.run([sys.executable, "-c", code], cwd=root, capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "False"
