@@ -41,7 +41,7 @@ class WorldConfig:
             fallen off the table.
     """
 
-    physx: PhysxConfig = PhysxConfig()
+    physx: PhysxConfig = field(default_factory=PhysxConfig)
     drop_height: float = 0.002
     table_thickness: float = 0.05
     floor_depth: float = 0.75
