@@ -115,7 +115,7 @@ def build_object(
         if not p.is_absolute():
             p = Path(base_dir if base_dir is not None else Path.cwd()) / p
         if not p.is_file():
-            raise InputError("path", f"mesh file {str(p)!r} does not exist")
+            raise InputError("path", f"mesh file {str(p)!r} does not exist or is not a file")
         key_path, mtime = str(p.resolve()), p.stat().st_mtime_ns
     model = _build_cached(spec, key_path, mtime, config)
     return ObjectModel(

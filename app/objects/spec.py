@@ -285,6 +285,9 @@ def spec_from_dict(d: dict, field_prefix: str = "") -> ObjectSpec:
             if base.shape == "bottle" and ("radius" in values or "size" in values):
                 # A bottle's footprint is radius *or* size: a new one replaces the preset's.
                 merged.update(radius=None, size=None)
+                size = values.get("size")
+                if hasattr(size, "__len__") and len(size) == 3 and "height" not in values:
+                    merged["height"] = None  # size (x, y, z) carries the height
             merged.update(values)
             return ObjectSpec(**merged)
         if "shape" not in values:
