@@ -1,0 +1,446 @@
+"""Scene signed-distance field for the placement collision constraint (paper Sec. III-C).
+
+A :class:`SceneSDF` is a discrete, truncated signed-distance grid of the environment, built
+from the partial-view world cloud ``Z_E`` of the other objects, the table height and the camera
+position, and queried with differentiable trilinear interpolation (torch autograd).
+
+Occupancy (what counts as solid), all of it conservative for a single partial view:
+
+* the table: every voxel whose centre lies below the table height (the grid is aligned so that
+  a voxel face lies exactly on the table top), so the zero level set is the table top;
+* every voxel holding an observed point of ``Z_E`` (points closer than
+  ``min_height_above_table`` to the table are table noise and skipped);
+* camera shadows (when the camera origin is given): a depth camera sees only the first surface
+  along each ray, so everything on the ray from the camera *beyond* an observed point is
+  unknown. Any hidden point of an object lies on such a ray (the segment from the camera to it
+  crosses the visible surface first), so marking each ray from its observed point down to the
+  table (or at most ``max_shadow_length`` when the ray does not descend) covers every hidden
+  object volume. It may also cover free space behind objects: that is the conservative choice,
+  a placement there could hit an unseen part;
+* columns (``fill_columns``): each observed point also occupies the vertical column from the
+  table up to it. Objects rest on the table, so the column under a visible surface point is
+  solid or an overhang; this closes the small gaps between diverging shadow rays and is the
+  only fill used when no camera origin is known (and for :meth:`SceneSDF.add_object`).
+
+Signed distance: positive outside, negative inside, from two Euclidean distance transforms
+(``scipy.ndimage.distance_transform_edt``) of the occupancy and of its complement, shifted by
+half a voxel so that the zero crossing lies on the faces of occupied voxels. Distances are
+truncated at ``truncation_outside`` (outside) and ``truncation_inside`` (inside): far from every
+object the field is flat, which the collision constraints (thresholds of a few cm) never
+notice, and the truncation bounds the window that :meth:`SceneSDF.add_object` must recompute,
+which keeps the incremental update exact and fast.
+
+Frames: world frame (robot base), metres. Grid index ``(i, j, k)`` has its voxel centre at
+``origin + (i, j, k) * voxel_size``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from scipy import ndimage
+
+from app.errors import InputError
+
+__all__ = ["SDFConfig", "SceneSDF"]
+
+
+@dataclass(frozen=True)
+class SDFConfig:
+    """Settings of :class:`SceneSDF` (world frame, metres).
+
+    Attributes:
+        voxel_size: grid resolution. 1 cm with trilinear interpolation keeps a full build at a
+            few hundred ms and an incremental object update well under 20 ms on 2 cores.
+        xy_min, xy_max: the workspace box in world x/y covered by the grid.
+        z_below_table, z_above_table: the grid's z extent relative to the table height.
+        truncation_outside: distances outside objects are capped here (positive).
+        truncation_inside: distances inside objects are capped here (negative side).
+        fill_columns: fill the column from the table up to each observed point.
+        max_shadow_length: length of a camera shadow ray that does not reach the table.
+        min_height_above_table: observed points lower than this above the table are ignored
+            (table noise left in ``Z_E``).
+    """
+
+    voxel_size: float = 0.01
+    xy_min: tuple[float, float] = (0.1, -0.8)
+    xy_max: tuple[float, float] = (1.3, 0.8)
+    z_below_table: float = 0.05
+    z_above_table: float = 0.6
+    truncation_outside: float = 0.10
+    truncation_inside: float = 0.05
+    fill_columns: bool = True
+    max_shadow_length: float = 0.6
+    min_height_above_table: float = 0.005
+
+    def __post_init__(self) -> None:
+        positive = {
+            "voxel_size": self.voxel_size,
+            "z_below_table": self.z_below_table,
+            "z_above_table": self.z_above_table,
+            "truncation_outside": self.truncation_outside,
+            "truncation_inside": self.truncation_inside,
+            "max_shadow_length": self.max_shadow_length,
+        }
+        for name, value in positive.items():
+            if not (math.isfinite(value) and value > 0.0):
+                raise InputError(f"sdf.{name}", f"must be a finite number > 0, got {value}")
+        for i, axis in enumerate("xy"):
+            if not self.xy_min[i] + 2 * self.voxel_size <= self.xy_max[i]:
+                raise InputError(
+                    f"sdf.xy_min[{i}]",
+                    f"workspace {axis} min {self.xy_min[i]} must be at least two voxels below "
+                    f"max {self.xy_max[i]}",
+                )
+        if not self.min_height_above_table >= 0.0:
+            raise InputError("sdf.min_height_above_table", "must be >= 0")
+
+
+def _check_points(points: np.ndarray, name: str) -> np.ndarray:
+    arr = np.asarray(points, dtype=np.float64)
+    if arr.size == 0:
+        return np.zeros((0, 3))
+    if arr.ndim != 2 or arr.shape[1] != 3:
+        raise InputError(name, f"expected an (N, 3) array of world points, got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise InputError(name, "contains NaN or infinite coordinates; drop invalid points first")
+    return arr
+
+
+class SceneSDF:
+    """Truncated signed-distance grid of a table scene; see the module docstring.
+
+    Build with :meth:`build`. Attributes (read-only by convention):
+
+    * ``origin``: ``(3,)`` world position of the centre of voxel ``(0, 0, 0)``.
+    * ``voxel_size``: metres.
+    * ``shape``: ``(X, Y, Z)`` voxel counts.
+    * ``table_height``: world z of the table top.
+    * ``config``: the :class:`SDFConfig`.
+    """
+
+    def __init__(
+        self,
+        occupancy: np.ndarray,
+        origin: np.ndarray,
+        table_height: float,
+        config: SDFConfig,
+    ) -> None:
+        """Wrap an occupancy grid ``(X, Y, Z)`` bool and compute its full SDF.
+
+        Prefer :meth:`build`; this constructor is for grids made elsewhere (and :meth:`rebuilt`).
+        """
+        occ = np.ascontiguousarray(occupancy, dtype=bool)
+        if occ.ndim != 3 or min(occ.shape) < 2:
+            raise InputError("occupancy", f"expected an (X, Y, Z) grid, >= 2 each, got {occ.shape}")
+        self.config = config
+        self.voxel_size = float(config.voxel_size)
+        self.origin = np.asarray(origin, dtype=np.float64).reshape(3).copy()
+        self.shape = tuple(int(n) for n in occ.shape)
+        self.table_height = float(table_height)
+        # First voxel layer above the table top (centres below it are table).
+        self._k_table = round((self.table_height - self.origin[2]) / self.voxel_size + 0.5)
+        self._occ = occ.copy()
+        self._d_out = self._edt_out(self._occ)
+        self._d_in = self._edt_in(self._occ)
+        self._sdf = np.empty(self.shape, dtype=np.float64)
+        self._compose((slice(None),) * 3)
+        # Shares memory with self._sdf: in-place local updates are visible to queries.
+        self._sdf_t = torch.from_numpy(self._sdf)
+        # (1, 1, Z, Y, X) view for grid_sample, whose coordinates are ordered (x, y, z).
+        self._vol = self._sdf_t.permute(2, 1, 0)[None, None]
+
+    # ----------------------------------------------------------------------------------------
+    # Construction
+    # ----------------------------------------------------------------------------------------
+
+    @classmethod
+    def build(
+        cls,
+        points_world: np.ndarray,
+        table_height: float,
+        camera_origin: np.ndarray | None = None,
+        config: SDFConfig | None = None,
+    ) -> SceneSDF:
+        """The SDF of a scene from one partial view.
+
+        Args:
+            points_world: ``(M, 3)`` observed environment points ``Z_E`` (world); may be empty.
+            table_height: world z of the table top (table normal = +z).
+            camera_origin: ``(3,)`` camera position in the world (translation of
+                ``T_world_camera``); enables shadow marking. None: columns only.
+            config: grid settings.
+
+        Points outside the grid box are ignored: choose ``config`` bounds that cover the
+        workspace.
+        """
+        config = config or SDFConfig()
+        points = _check_points(points_world, "Z_E")
+        h = float(table_height)
+        if not math.isfinite(h):
+            raise InputError("table_height", f"must be a finite world z, got {table_height}")
+        vs = config.voxel_size
+        nz_below = max(1, math.ceil(config.z_below_table / vs))
+        nz_above = max(1, math.ceil(config.z_above_table / vs))
+        nx = math.ceil((config.xy_max[0] - config.xy_min[0]) / vs) + 1
+        ny = math.ceil((config.xy_max[1] - config.xy_min[1]) / vs) + 1
+        # Voxel centres at h +- vs/2, ...: a voxel face lies on the table top.
+        origin = np.array(
+            [config.xy_min[0], config.xy_min[1], h - (nz_below - 0.5) * vs], dtype=np.float64
+        )
+        shape = (nx, ny, nz_below + nz_above)
+        occ = np.zeros(shape, dtype=bool)
+        occ[:, :, :nz_below] = True
+        sdf_geom = _Geometry(origin, vs, shape, h, nz_below)
+        points = points[points[:, 2] >= h + config.min_height_above_table]
+        if points.shape[0]:
+            sdf_geom.mark_points(occ, points)
+            if config.fill_columns:
+                sdf_geom.mark_columns(occ, points)
+            if camera_origin is not None:
+                cam = np.asarray(camera_origin, dtype=np.float64).reshape(-1)
+                if cam.shape != (3,) or not np.all(np.isfinite(cam)):
+                    raise InputError(
+                        "camera_origin", f"expected a finite world (3,) position, got {cam}"
+                    )
+                sdf_geom.mark_shadows(occ, points, cam, config.max_shadow_length)
+        return cls(occ, origin, h, config)
+
+    def rebuilt(self) -> SceneSDF:
+        """A new SDF with every distance recomputed from this grid's current occupancy."""
+        return SceneSDF(self._occ, self.origin, self.table_height, self.config)
+
+    # ----------------------------------------------------------------------------------------
+    # Accessors
+    # ----------------------------------------------------------------------------------------
+
+    @property
+    def grid(self) -> torch.Tensor:
+        """``(X, Y, Z)`` float64 signed distances at the voxel centres (shares memory)."""
+        return self._sdf_t
+
+    @property
+    def occupancy(self) -> np.ndarray:
+        """``(X, Y, Z)`` bool occupancy (a copy)."""
+        return self._occ.copy()
+
+    def occupied_points(self, min_height: float = 0.0) -> np.ndarray:
+        """``(M, 3)`` world centres of occupied voxels above ``table_height + min_height``.
+
+        Observed points, their shadows and added objects: the conservative scene occupancy
+        to hand to :func:`app.planning.place_starts.place_starts`.
+        """
+        idx = np.argwhere(self._occ)
+        centres = self.origin + idx * self.voxel_size
+        return centres[centres[:, 2] > self.table_height + min_height]
+
+    # ----------------------------------------------------------------------------------------
+    # Query
+    # ----------------------------------------------------------------------------------------
+
+    def query(self, points: torch.Tensor) -> torch.Tensor:
+        """Signed distance at world points, differentiable with respect to them.
+
+        Args:
+            points: ``(B, P, 3)`` or ``(P, 3)`` world points (any float dtype, any grad state).
+
+        Returns:
+            ``(B, P)`` or ``(P,)`` signed distances in metres (positive = free), the points'
+            dtype. Inside the grid: trilinear interpolation of :attr:`grid`. Outside it: the
+            value at the nearest point of the grid box plus the distance to the box. Everywhere
+            combined (min) with the exact table half-space ``z - table_height``.
+        """
+        if not isinstance(points, torch.Tensor):
+            points = torch.as_tensor(np.asarray(points, dtype=np.float64))
+        if points.ndim not in (2, 3) or points.shape[-1] != 3:
+            raise InputError("points", f"expected (P, 3) or (B, P, 3), got {tuple(points.shape)}")
+        out_shape = points.shape[:-1]
+        p = points.reshape(-1, 3).to(torch.float64)
+        n = torch.tensor(self.shape, dtype=torch.long)
+        lo = torch.from_numpy(self.origin)
+        hi = lo + (n - 1).to(torch.float64) * self.voxel_size
+        pc = torch.maximum(torch.minimum(p, hi), lo)
+        sq = ((p - pc) ** 2).sum(-1)
+        outside = sq > 0.0
+        dist_box = torch.where(outside, torch.sqrt(torch.where(outside, sq, 1.0)), 0.0)
+        # Trilinear interpolation (grid_sample's 5-D "bilinear"), corners aligned to centres.
+        coords = (pc - lo) / (hi - lo) * 2.0 - 1.0
+        val = torch.nn.functional.grid_sample(
+            self._vol, coords.view(1, 1, 1, -1, 3), mode="bilinear", align_corners=True
+        ).view(-1)
+        val = torch.minimum(val + dist_box, p[:, 2] - self.table_height)
+        return val.reshape(out_shape).to(points.dtype)
+
+    # ----------------------------------------------------------------------------------------
+    # Incremental update
+    # ----------------------------------------------------------------------------------------
+
+    def add_object(self, points: np.ndarray) -> None:
+        """Add a (placed) object's points ``(K, 3)`` (world) to the scene, updating locally.
+
+        The object's voxels and the columns under them (down to the table) become occupied.
+        Only a window around the new voxels is recomputed: adding occupancy only lowers
+        outside distances, and only within ``truncation_outside`` of the new voxels (exactly:
+        new = min(old, distance to the new voxels)); inside distances change only within
+        ``truncation_inside``, recomputed on a crop padded by that much again so the truncated
+        values are exact. The result equals :meth:`rebuilt` up to float rounding.
+        """
+        pts = _check_points(points, "points")
+        h = self.table_height
+        pts = pts[pts[:, 2] >= h + self.config.min_height_above_table]
+        if pts.shape[0] == 0:
+            return
+        vs = self.voxel_size
+        nz_below = self._k_table
+        geom = _Geometry(self.origin, vs, self.shape, h, nz_below)
+        idx = geom.index(pts)
+        idx = idx[geom.inside(idx)]
+        if idx.shape[0] == 0:
+            return
+        lo = idx.min(axis=0)
+        lo[2] = min(lo[2], nz_below)
+        hi = idx.max(axis=0) + 1
+        box = tuple(slice(int(a), int(b)) for a, b in zip(lo, hi, strict=True))
+        new_local = np.zeros(tuple(int(b - a) for a, b in zip(lo, hi, strict=True)), dtype=bool)
+        rel = idx - lo
+        new_local[rel[:, 0], rel[:, 1], rel[:, 2]] = True
+        # Columns: from the table up to the highest new voxel of each (x, y).
+        top = np.full(new_local.shape[:2], -1, dtype=np.int64)
+        np.maximum.at(top, (rel[:, 0], rel[:, 1]), rel[:, 2])
+        zr = np.arange(new_local.shape[2])
+        new_local |= (zr[None, None, :] <= top[:, :, None]) & (top[:, :, None] >= 0)
+        new_local &= ~self._occ[box]
+        if not new_local.any():
+            return
+        self._occ[box] |= new_local
+
+        # Outside distances: min(old, distance to the new voxels) in the window box + T_out.
+        pad_out = math.ceil(self.config.truncation_outside / vs) + 1
+        w_out = self._window(lo, hi, pad_out)
+        new_in_w = np.zeros(tuple(s.stop - s.start for s in w_out), dtype=bool)
+        off = [box[a].start - w_out[a].start for a in range(3)]
+        new_in_w[
+            off[0] : off[0] + new_local.shape[0],
+            off[1] : off[1] + new_local.shape[1],
+            off[2] : off[2] + new_local.shape[2],
+        ] = new_local
+        d_new = ndimage.distance_transform_edt(~new_in_w) * vs
+        np.minimum(self._d_out[w_out], d_new, out=self._d_out[w_out])
+        np.minimum(self._d_out[w_out], self.config.truncation_outside, out=self._d_out[w_out])
+
+        # Inside distances: exact recompute in box + T_in from a crop padded by T_in again.
+        pad_in = math.ceil(self.config.truncation_inside / vs) + 1
+        w_in = self._window(lo, hi, pad_in)
+        crop = self._window(lo, hi, 2 * pad_in)
+        d_in_crop = self._edt_in(self._occ[crop])
+        inner = tuple(
+            slice(w_in[a].start - crop[a].start, w_in[a].stop - crop[a].start) for a in range(3)
+        )
+        self._d_in[w_in] = d_in_crop[inner]
+
+        self._compose(_union(w_out, w_in))
+
+    # ----------------------------------------------------------------------------------------
+    # Internals
+    # ----------------------------------------------------------------------------------------
+
+    def _window(self, lo: np.ndarray, hi: np.ndarray, pad: int) -> tuple[slice, slice, slice]:
+        return tuple(
+            slice(max(0, int(lo[a]) - pad), min(self.shape[a], int(hi[a]) + pad)) for a in range(3)
+        )
+
+    def _edt_out(self, occ: np.ndarray) -> np.ndarray:
+        """Distance (m) of each voxel centre to the nearest occupied centre, truncated."""
+        t = self.config.truncation_outside
+        if not occ.any():
+            return np.full(occ.shape, t)
+        return np.minimum(ndimage.distance_transform_edt(~occ) * self.voxel_size, t)
+
+    def _edt_in(self, occ: np.ndarray) -> np.ndarray:
+        """Distance (m) of each voxel centre to the nearest free centre, truncated."""
+        t = self.config.truncation_inside
+        if occ.all():
+            return np.full(occ.shape, t)
+        return np.minimum(ndimage.distance_transform_edt(occ) * self.voxel_size, t)
+
+    def _compose(self, window: tuple[slice, slice, slice] | None) -> None:
+        w = window if window is not None else (slice(None),) * 3
+        half = 0.5 * self.voxel_size
+        self._sdf[w] = np.where(self._occ[w], half - self._d_in[w], self._d_out[w] - half)
+
+
+def _union(a: tuple[slice, ...], b: tuple[slice, ...]) -> tuple[slice, ...]:
+    return tuple(
+        slice(min(sa.start, sb.start), max(sa.stop, sb.stop)) for sa, sb in zip(a, b, strict=True)
+    )
+
+
+class _Geometry:
+    """Index arithmetic and occupancy marking of a grid (internal)."""
+
+    def __init__(
+        self, origin: np.ndarray, vs: float, shape: tuple[int, ...], h: float, nz_below: int
+    ) -> None:
+        self.origin = origin
+        self.vs = vs
+        self.shape = np.asarray(shape)
+        self.h = h
+        self.k_table = nz_below  # first voxel layer above the table top
+
+    def index(self, points: np.ndarray) -> np.ndarray:
+        """Voxel indices ``(N, 3)`` int64 of world points ``(N, 3)`` (nearest centre)."""
+        return np.floor((points - self.origin) / self.vs + 0.5).astype(np.int64)
+
+    def inside(self, idx: np.ndarray) -> np.ndarray:
+        return np.all((idx >= 0) & (idx < self.shape), axis=1)
+
+    def mark_points(self, occ: np.ndarray, points: np.ndarray) -> None:
+        idx = self.index(points)
+        idx = idx[self.inside(idx)]
+        occ[idx[:, 0], idx[:, 1], idx[:, 2]] = True
+
+    def mark_columns(self, occ: np.ndarray, points: np.ndarray) -> None:
+        idx = self.index(points)
+        idx = idx[self.inside(idx)]
+        if idx.shape[0] == 0:
+            return
+        top = np.full(occ.shape[:2], -1, dtype=np.int64)
+        np.maximum.at(top, (idx[:, 0], idx[:, 1]), idx[:, 2])
+        z = np.arange(occ.shape[2])
+        occ |= z[None, None, :] <= top[:, :, None]
+
+    def mark_shadows(
+        self, occ: np.ndarray, points: np.ndarray, camera: np.ndarray, max_length: float
+    ) -> None:
+        """Mark the ray beyond each point (away from ``camera``) down to the table."""
+        # One ray per distinct half-voxel cell: keeps coverage, drops duplicate work.
+        cell = np.floor(points / (0.5 * self.vs)).astype(np.int64)
+        _, first = np.unique(cell, axis=0, return_index=True)
+        pts = points[first]
+        d = pts - camera
+        norm = np.linalg.norm(d, axis=1)
+        keep = norm > 1e-9
+        pts, d = pts[keep], d[keep] / norm[keep, None]
+        descending = d[:, 2] < -1e-9
+        length = np.full(pts.shape[0], max_length)
+        length[descending] = np.minimum(
+            (pts[descending, 2] - self.h) / -d[descending, 2], max_length
+        )
+        step = 0.5 * self.vs
+        n_steps = np.ceil(length / step).astype(np.int64) + 1
+        budget = 2_000_000
+        start = 0
+        while start < pts.shape[0]:
+            # Chunk so the sample array stays bounded.
+            csum = np.cumsum(n_steps[start:])
+            stop = start + max(1, int(np.searchsorted(csum, budget)))
+            p, dd, ns, ln = pts[start:stop], d[start:stop], n_steps[start:stop], length[start:stop]
+            ray = np.repeat(np.arange(p.shape[0]), ns)
+            offs = np.arange(ray.shape[0]) - np.repeat(np.cumsum(ns) - ns, ns)
+            t = np.minimum(offs * step, ln[ray])
+            samples = p[ray] + t[:, None] * dd[ray]
+            self.mark_points(occ, samples)
+            start = stop
