@@ -78,3 +78,15 @@ def test_render_round_trips_through_a_capture_folder(tmp_path: Path) -> None:
     assert np.allclose(back.T_world_camera, cap.T_world_camera)
     assert np.array_equal(back.task.pick.mask, cap.task.pick.mask)
     assert back.truth["objects"][0]["id"] == spec.objects[0].id
+
+
+def test_scene_camera_size_overrides_the_default() -> None:
+    import dataclasses
+
+    spec = load_scene(next(e.path for e in SHIPPED if e.name == "clutter-4-a"))
+    cam = dataclasses.replace(spec.camera, width=424, height=240)
+    cap = render_scene(dataclasses.replace(spec, camera=cam), seed=0)
+    assert cap.depth.shape == (240, 424)
+    K = cap.intrinsics
+    assert K.fx == pytest.approx(212.0) and K.cx == pytest.approx(211.5)
+    assert all(((cap.labels == i + 1) & (cap.depth > 0)).sum() > 20 for i in range(4))
