@@ -90,7 +90,7 @@ def backproject(
 def transform_points(T_to_from: np.ndarray, points_from: np.ndarray) -> np.ndarray:
     """Apply a ``(4, 4)`` rigid transform to points ``(N, 3)``; returns ``(N, 3)``."""
     T = np.asarray(T_to_from, dtype=np.float64)
-    return points_from @ T[:3, :3].T + T[:3, 3]
+    return np.einsum("ij,kj->ik", points_from, T[:3, :3]) + T[:3, 3]
 
 
 def voxel_downsample(points: np.ndarray, voxel: float) -> tuple[np.ndarray, np.ndarray]:

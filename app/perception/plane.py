@@ -47,14 +47,16 @@ class PlaneFit:
 
 def signed_distance(coefficients: np.ndarray, points: np.ndarray) -> np.ndarray:
     """Signed distances ``(N,)`` of points ``(N, 3)`` to the plane ``coefficients (4,)``."""
-    return points @ coefficients[:3] + coefficients[3]
+    # einsum, not BLAS: skinny products are faster without BLAS threads on a busy CPU.
+    return np.einsum("ij,j->i", points, coefficients[:3]) + coefficients[3]
 
 
 def _lstsq_plane(points: np.ndarray) -> np.ndarray:
     """Total-least-squares plane through points ``(N, 3)``; returns ``[a, b, c, d]``."""
     centre = points.mean(axis=0)
-    _, _, vt = np.linalg.svd(points - centre, full_matrices=False)
-    normal = vt[-1]
+    q = points - centre
+    _, vecs = np.linalg.eigh(np.einsum("ij,ik->jk", q, q))
+    normal = vecs[:, 0]  # eigenvalues ascending: the direction of least spread
     return np.append(normal, -normal @ centre)
 
 
@@ -89,7 +91,7 @@ def fit_plane_ransac(
     up: np.ndarray | None = None,
     max_tilt: float | None = None,
     viewpoint: np.ndarray | None = None,
-    n_score: int = 3000,
+    n_score: int = 1500,
     refine_steps: int = 3,
 ) -> PlaneFit:
     """Find the plane with the most inliers, optionally only among planes near-perpendicular to
@@ -136,7 +138,7 @@ def fit_plane_ransac(
     chunk = max(1, 2_000_000 // max(m, 1))
     for s in range(0, len(coeffs), chunk):
         c = coeffs[s : s + chunk]
-        dist = np.abs(sample @ c[:, :3].T + c[:, 3])
+        dist = np.abs(np.einsum("ij,kj->ik", sample, c[:, :3]) + c[:, 3])
         counts[s : s + chunk] = (dist < threshold).sum(axis=0)
 
     tilt = np.zeros(len(coeffs))
