@@ -53,8 +53,8 @@ class SDFConfig:
     """Settings of :class:`SceneSDF` (world frame, metres).
 
     Attributes:
-        voxel_size: grid resolution. 1 cm with trilinear interpolation keeps a full build at a
-            few hundred ms and an incremental object update well under 20 ms on 2 cores.
+        voxel_size: grid resolution. 1 cm with trilinear interpolation keeps a full build near
+            half a second and an incremental object update well under 20 ms on 2 cores.
         xy_min, xy_max: the workspace box in world x/y covered by the grid.
         z_below_table, z_above_table: the grid's z extent relative to the table height.
         truncation_outside: distances outside objects are capped here (positive).
