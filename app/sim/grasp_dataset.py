@@ -1,0 +1,590 @@
+"""The simulated grasp dataset: views of library objects, grasp candidates from their partial-view
+clouds, SAPIEN trials, written chunk by chunk and merged into one ``grasps.npz``.
+
+Layout of an output folder::
+
+    manifest.json          the generation settings (a rerun must match them to resume)
+    chunks/chunk_00012.npz one chunk of views and trials, written atomically
+    grasps.npz             the merged dataset (see :func:`merge_chunks`)
+
+A chunk is fully determined by ``(seed, chunk index)``, so an interrupted run resumes by skipping
+the chunks already on disk and gives the same data as an uninterrupted one.
+
+The merged file holds, per view ``v`` (``V`` views): ``voxels`` ``(V, 32, 32, 32)`` uint8,
+``dims`` ``(V, 3)``, ``view_object`` (object preset name), ``T_world_obj``, ``T_world_objframe``,
+``T_world_camera`` ``(V, 4, 4)``, ``cloud_world`` ``(V, P, 3)`` float32 padded with NaN and
+``cloud_size`` ``(V,)``; per trial ``t``: ``view_index``, ``theta`` ``(T, 10)`` (palm pose in the
+object frame + preshape, see :mod:`app.planning.grasp_model`), ``T_world_palm`` ``(T, 4, 4)``,
+``preshape``, ``kind`` (0 top, 1 side), ``label`` (1 = success), ``reason`` (index into
+:data:`app.sim.grasp_trials.REASONS`), ``rise_m``, ``push_m``; and ``heldout_objects``,
+``reasons``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from app.errors import InputError, PerceptionError
+from app.sim.grasp_candidates import (
+    CandidateConfig,
+    ViewConfig,
+    random_camera,
+    render_object_cloud,
+    rest_poses,
+    sample_candidates,
+)
+from app.sim.grasp_trials import REASONS, TrialConfig, run_trial
+
+__all__ = [
+    "DEFAULT_HELDOUT",
+    "DEFAULT_OBJECTS",
+    "DatasetConfig",
+    "GenerationSummary",
+    "generate_chunk",
+    "generate_dataset",
+    "load_dataset",
+    "merge_chunks",
+    "settle_object",
+]
+
+#: Library presets used by default (every preset of app.objects.library at the time of writing).
+DEFAULT_OBJECTS: tuple[str, ...] = (
+    "cracker_box",
+    "sugar_box",
+    "mustard_bottle",
+    "tomato_soup_can",
+    "pitcher",
+    "gelatin_box",
+    "potted_meat_can",
+    "bleach_bottle",
+    "mug",
+    "duplo_2x2",
+    "duplo_2x4",
+    "duplo_1x2",
+)
+#: Object types kept out of training entirely (a box and a can; boxes and round objects remain).
+DEFAULT_HELDOUT: tuple[str, ...] = ("sugar_box", "tomato_soup_can")
+
+#: Default sampling weights (others 1): the three brick presets count as one object type, the
+#: pitcher (wider than the open hand, almost never graspable) half.
+_DEFAULT_WEIGHTS = {"duplo_2x2": 1 / 3, "duplo_2x4": 1 / 3, "duplo_1x2": 1 / 3, "pitcher": 0.5}
+
+DATASET_FILE = "grasps.npz"
+MANIFEST_FILE = "manifest.json"
+_FORMAT = "pnp-grasp-dataset/1"
+
+
+@dataclass(frozen=True)
+class DatasetConfig:
+    """Settings of a generation run.
+
+    Attributes:
+        objects: library preset names to sample views of.
+        object_weights: relative sampling weights of ``objects`` (None: each brick preset
+            ``duplo_*`` 1/3, the pitcher 1/2, every other object 1).
+        heldout_objects: presets whose trials are for the held-out test only.
+        grasps_per_view: trials per rendered view.
+        chunk_trials: trials per chunk file.
+        p_lying: probability of a lying rest pose where the shape has one.
+        position_range: object x, y on the table (world, m): centre +- half range.
+        settle_s: seconds the object alone settles before its view is rendered.
+        settle_limit_m, settle_limit_rad: a rest pose that moves more is rejected (upright used).
+        friction_range: object friction (static = dynamic * 1.15) drawn per view.
+        view, candidates, trial: the components' configs.
+    """
+
+    objects: tuple[str, ...] = DEFAULT_OBJECTS
+    object_weights: tuple[float, ...] | None = None
+    heldout_objects: tuple[str, ...] = DEFAULT_HELDOUT
+    grasps_per_view: int = 10
+    chunk_trials: int = 100
+    p_lying: float = 0.35
+    position: tuple[float, float] = (0.6, 0.0)
+    position_jitter: float = 0.1
+    settle_s: float = 0.5
+    settle_limit_m: float = 0.005
+    settle_limit_rad: float = np.deg2rad(3.0)
+    friction_range: tuple[float, float] = (0.5, 1.0)
+    view: ViewConfig = field(default_factory=ViewConfig)
+    candidates: CandidateConfig = field(default_factory=CandidateConfig)
+    trial: TrialConfig = field(default_factory=TrialConfig)
+
+    def __post_init__(self) -> None:
+        if self.grasps_per_view < 1:
+            raise InputError("grasps_per_view", "must be >= 1")
+        if self.chunk_trials < 1:
+            raise InputError("chunk_trials", "must be >= 1")
+        if self.object_weights is not None and (
+            len(self.object_weights) != len(self.objects)
+            or min(self.object_weights) < 0
+            or sum(self.object_weights) <= 0
+        ):
+            raise InputError("object_weights", "need one non-negative weight per object")
+        unknown = [h for h in self.heldout_objects if h not in self.objects]
+        if unknown:
+            raise InputError("heldout_objects", f"{unknown} are not among the objects")
+
+    def weights(self) -> np.ndarray:
+        """Normalised sampling probabilities of :attr:`objects`."""
+        if self.object_weights is None:
+            w = np.array([_DEFAULT_WEIGHTS.get(o, 1.0) for o in self.objects])
+        else:
+            w = np.asarray(self.object_weights, dtype=np.float64)
+        return w / w.sum()
+
+    def fingerprint(self) -> dict:
+        """The settings that determine the data (compared when a run resumes)."""
+        d = asdict(self)
+        return json.loads(json.dumps(d, default=float))
+
+
+@dataclass(frozen=True)
+class GenerationSummary:
+    """What a generation run produced.
+
+    Attributes:
+        path: the merged dataset file.
+        n_trials, n_views, n_positive: totals of the merged file.
+        positive_rate: ``n_positive / n_trials``.
+        chunks_total, chunks_skipped: chunk counts (skipped = already on disk).
+        reasons: count per outcome reason.
+        per_object: ``{name: {"trials", "positive_rate"}}``.
+        wall_s: seconds of this run; trials_per_hour: the rate of the chunks generated now.
+    """
+
+    path: Path
+    n_trials: int
+    n_views: int
+    n_positive: int
+    positive_rate: float
+    chunks_total: int
+    chunks_skipped: int
+    reasons: dict[str, int]
+    per_object: dict[str, dict[str, float]]
+    wall_s: float
+    trials_per_hour: float
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["path"] = str(self.path)
+        return d
+
+
+# --------------------------------------------------------------------------------------------
+# One view
+# --------------------------------------------------------------------------------------------
+
+
+def settle_object(
+    convex_pieces: Sequence,
+    T_world_obj: np.ndarray,
+    seconds: float,
+    density: float,
+    friction: tuple[float, float],
+    trial: TrialConfig,
+) -> np.ndarray:
+    """Let the object alone settle on the trial's table; return its ``(4, 4)`` rest pose."""
+    from app.sim.physx import PhysxConfig, PhysxWorld
+
+    world = PhysxWorld(
+        PhysxConfig(
+            timestep=trial.timestep,
+            position_iterations=trial.position_iterations,
+            velocity_iterations=trial.velocity_iterations,
+        )
+    )
+    T_table = np.eye(4)
+    T_table[2, 3] = trial.table_height - trial.table_half_size[2]
+    T_table[:2, 3] = T_world_obj[:2, 3]
+    world.add_static_box("table", trial.table_half_size, T_table, friction=trial.table_friction)
+    body = world.add_rigid("object", convex_pieces, T_world_obj, density=density, friction=friction)
+    world.step(max(1, round(seconds / trial.timestep)))
+    return world.body_pose(body)
+
+
+def _rotation_angle(R: np.ndarray) -> float:
+    return float(np.arccos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)))
+
+
+def _sample_view(name: str, config: DatasetConfig, rng: np.random.Generator):
+    """One view of ``name``: rest pose, settled pose, camera, cloud. Returns a dict."""
+    from app.objects.library import PRESETS, build_object
+
+    model = build_object(PRESETS[name])
+    mu = rng.uniform(*config.friction_range)
+    friction = (min(1.15 * mu, 1.2), mu)
+    poses = rest_poses(model.shape, model.visual)
+    T_rest = poses[0]
+    if len(poses) > 1 and rng.random() < config.p_lying:
+        T_rest = poses[1 + rng.integers(len(poses) - 1)]
+    yaw = rng.uniform(-np.pi, np.pi)
+    c, s = np.cos(yaw), np.sin(yaw)
+    T_place = np.eye(4)
+    T_place[:2, :2] = [[c, -s], [s, c]]
+    T_place[:2, 3] = np.asarray(config.position) + rng.uniform(
+        -config.position_jitter, config.position_jitter, 2
+    )
+    T_place[2, 3] = config.trial.table_height
+    T0 = T_place @ T_rest
+    T_settled = settle_object(
+        model.collision, T0, config.settle_s, model.density, friction, config.trial
+    )
+    moved = np.linalg.norm(T_settled[:3, 3] - T0[:3, 3])
+    turned = _rotation_angle(T_settled[:3, :3].T @ T0[:3, :3])
+    if moved > config.settle_limit_m or turned > config.settle_limit_rad:
+        T0 = T_place @ poses[0]  # not a stable rest: upright instead
+        T_settled = settle_object(
+            model.collision, T0, config.settle_s, model.density, friction, config.trial
+        )
+    visual = model.visual.copy()
+    visual.apply_transform(T_settled)
+    centre = np.asarray(visual.bounds).mean(axis=0)
+    for _ in range(8):
+        T_cam = random_camera(centre, rng, config.view)
+        try:
+            cloud = render_object_cloud(visual, T_cam, rng, config.view)
+            break
+        except PerceptionError:
+            continue
+    else:
+        return None
+    return {
+        "model": model,
+        "friction": friction,
+        "T_world_obj": T_settled,
+        "T_world_camera": T_cam,
+        "cloud": cloud,
+    }
+
+
+# --------------------------------------------------------------------------------------------
+# Chunks
+# --------------------------------------------------------------------------------------------
+
+
+def _chunk_path(out_dir: Path, index: int) -> Path:
+    return Path(out_dir) / "chunks" / f"chunk_{index:05d}.npz"
+
+
+def generate_chunk(
+    index: int,
+    n_trials: int,
+    seed: int,
+    config: DatasetConfig,
+    out_dir: Path | None = None,
+    on_trial: Callable[[], None] | None = None,
+) -> dict[str, np.ndarray]:
+    """Generate chunk ``index`` (``n_trials`` trials, seeded by ``(seed, index)``).
+
+    Written atomically to ``out_dir/chunks/chunk_XXXXX.npz`` when ``out_dir`` is given.
+    Returns the chunk's arrays (views: ``view_object``, ``T_world_obj``, ``T_world_camera``,
+    ``cloud_world`` (V, P, 3) NaN-padded, ``cloud_size``; trials: ``view_index``, ``T_world_palm``,
+    ``preshape``, ``kind``, ``label``, ``reason``, ``rise_m``, ``push_m``, ``wall_s``).
+    """
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), int(index)]))
+    P = config.view.max_points
+    views: dict[str, list] = {k: [] for k in ("view_object", "T_world_obj", "T_world_camera")}
+    clouds: list[np.ndarray] = []
+    trials: dict[str, list] = {
+        k: []
+        for k in (
+            "view_index",
+            "T_world_palm",
+            "preshape",
+            "kind",
+            "label",
+            "reason",
+            "rise_m",
+            "push_m",
+            "wall_s",
+        )
+    }
+    done = 0
+    while done < n_trials:
+        name = config.objects[rng.choice(len(config.objects), p=config.weights())]
+        view = _sample_view(name, config, rng)
+        if view is None:
+            continue
+        v = len(clouds)
+        views["view_object"].append(name)
+        views["T_world_obj"].append(view["T_world_obj"])
+        views["T_world_camera"].append(view["T_world_camera"])
+        clouds.append(view["cloud"].astype(np.float32))
+        k = min(config.grasps_per_view, n_trials - done)
+        cands = sample_candidates(
+            view["cloud"], k, rng, config.candidates, config.trial.table_height
+        )
+        for j in range(k):
+            r = run_trial(
+                view["model"].collision,
+                view["T_world_obj"],
+                cands.T_world_palm[j],
+                float(cands.preshape[j]),
+                config.trial,
+                object_friction=view["friction"],
+                object_density=view["model"].density,
+            )
+            trials["view_index"].append(v)
+            trials["T_world_palm"].append(cands.T_world_palm[j])
+            trials["preshape"].append(cands.preshape[j])
+            trials["kind"].append(cands.kind[j])
+            trials["label"].append(int(r.success))
+            trials["reason"].append(r.reason_code)
+            trials["rise_m"].append(r.rise_m)
+            trials["push_m"].append(r.push_m)
+            trials["wall_s"].append(r.wall_s)
+            if on_trial is not None:
+                on_trial()
+        done += k
+    cloud_arr = np.full((len(clouds), P, 3), np.nan, dtype=np.float32)
+    for i, cl in enumerate(clouds):
+        cloud_arr[i, : len(cl)] = cl
+    out = {
+        "view_object": np.array(views["view_object"]),
+        "T_world_obj": np.array(views["T_world_obj"], dtype=np.float64),
+        "T_world_camera": np.array(views["T_world_camera"], dtype=np.float64),
+        "cloud_world": cloud_arr,
+        "cloud_size": np.array([len(c) for c in clouds], dtype=np.int32),
+        "view_index": np.array(trials["view_index"], dtype=np.int32),
+        "T_world_palm": np.array(trials["T_world_palm"], dtype=np.float64),
+        "preshape": np.array(trials["preshape"], dtype=np.float64),
+        "kind": np.array(trials["kind"], dtype=np.int8),
+        "label": np.array(trials["label"], dtype=np.int8),
+        "reason": np.array(trials["reason"], dtype=np.int8),
+        "rise_m": np.array(trials["rise_m"], dtype=np.float32),
+        "push_m": np.array(trials["push_m"], dtype=np.float32),
+        "wall_s": np.array(trials["wall_s"], dtype=np.float32),
+    }
+    if out_dir is not None:
+        path = _chunk_path(Path(out_dir), index)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.npz")
+        np.savez_compressed(tmp, **out)
+        os.replace(tmp, path)
+    return out
+
+
+def _worker(args: tuple) -> tuple[int, int, float]:
+    index, n, seed, config, out_dir = args
+    t0 = time.perf_counter()
+    out = generate_chunk(index, n, seed, config, out_dir)
+    return index, len(out["label"]), time.perf_counter() - t0
+
+
+def _chunk_sizes(n_trials: int, chunk_trials: int) -> list[int]:
+    n_chunks = math.ceil(n_trials / chunk_trials)
+    return [min(chunk_trials, n_trials - i * chunk_trials) for i in range(n_chunks)]
+
+
+def _check_manifest(out_dir: Path, n_trials: int, seed: int, config: DatasetConfig) -> None:
+    manifest = {
+        "format": _FORMAT,
+        "trials": int(n_trials),
+        "seed": int(seed),
+        "config": config.fingerprint(),
+    }
+    path = out_dir / MANIFEST_FILE
+    if path.is_file():
+        old = json.loads(path.read_text())
+        same = old.get("seed") == manifest["seed"] and old.get("config") == manifest["config"]
+        if not same:
+            raise InputError(
+                "out",
+                f"{out_dir} holds a run with other settings (seed or config); use a new --out "
+                "folder or the same settings to resume",
+            )
+        if old.get("trials") == manifest["trials"]:
+            return
+    out_dir.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(manifest, indent=1))
+
+
+def generate_dataset(
+    out_dir: Path,
+    n_trials: int,
+    *,
+    workers: int = 2,
+    seed: int = 0,
+    config: DatasetConfig | None = None,
+    progress: bool = True,
+) -> GenerationSummary:
+    """Generate ``n_trials`` trials into ``out_dir`` (resuming), then merge to ``grasps.npz``.
+
+    Chunks already on disk are skipped, so rerunning an interrupted command continues it.
+    ``workers`` processes run chunks in parallel (1 = in this process). A tqdm bar on stderr
+    counts trials when ``progress``.
+    """
+    config = config or DatasetConfig()
+    if n_trials < 1:
+        raise InputError("trials", f"must be >= 1, got {n_trials}")
+    if workers < 1:
+        raise InputError("workers", f"must be >= 1, got {workers}")
+    out_dir = Path(out_dir)
+    _check_manifest(out_dir, n_trials, seed, config)
+    sizes = _chunk_sizes(n_trials, config.chunk_trials)
+    todo = [i for i in range(len(sizes)) if not _chunk_path(out_dir, i).is_file()]
+    skipped = len(sizes) - len(todo)
+    t0 = time.perf_counter()
+    from tqdm import tqdm
+
+    bar = tqdm(
+        total=n_trials,
+        initial=sum(sizes[i] for i in range(len(sizes)) if i not in set(todo)),
+        unit="trial",
+        file=sys.stderr,
+        disable=not progress,
+        smoothing=0.05,
+    )
+    made = 0
+    try:
+        if workers == 1 or len(todo) <= 1:
+            for i in todo:
+                generate_chunk(i, sizes[i], seed, config, out_dir, on_trial=lambda: bar.update(1))
+                made += sizes[i]
+        else:
+            import multiprocessing as mp
+
+            ctx = mp.get_context("spawn")
+            jobs = [(i, sizes[i], seed, config, out_dir) for i in todo]
+            with ctx.Pool(processes=workers) as pool:
+                for _, n, _ in pool.imap_unordered(_worker, jobs):
+                    bar.update(n)
+                    made += n
+    finally:
+        bar.close()
+    wall = time.perf_counter() - t0
+    path = merge_chunks(out_dir, n_chunks=len(sizes), config=config)
+    data = load_dataset(path)
+    label = data["label"]
+    names = data["view_object"][data["view_index"]]
+    per_object = {}
+    for name in sorted(set(names.tolist())):
+        m = names == name
+        per_object[name] = {"trials": int(m.sum()), "positive_rate": float(label[m].mean())}
+    reasons = {r: int((data["reason"] == i).sum()) for i, r in enumerate(REASONS)}
+    return GenerationSummary(
+        path=path,
+        n_trials=len(label),
+        n_views=len(data["view_object"]),
+        n_positive=int(label.sum()),
+        positive_rate=float(label.mean()) if len(label) else 0.0,
+        chunks_total=len(sizes),
+        chunks_skipped=skipped,
+        reasons=reasons,
+        per_object=per_object,
+        wall_s=wall,
+        trials_per_hour=3600.0 * made / wall if made and wall > 0 else 0.0,
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# Merge and load
+# --------------------------------------------------------------------------------------------
+
+
+def merge_chunks(
+    out_dir: Path, n_chunks: int | None = None, config: DatasetConfig | None = None
+) -> Path:
+    """Merge the chunk files of ``out_dir`` into ``out_dir/grasps.npz`` and return its path.
+
+    Computes per view the object frame and 32^3 voxels of the cloud and per trial ``theta`` in
+    that frame (:mod:`app.planning.grasp_model`). ``n_chunks`` limits the merge to chunks
+    ``0..n_chunks-1`` (all present chunks by default).
+    """
+    import torch
+
+    from app.planning.grasp_model import matrix_to_grasp, object_frame, voxelize
+
+    config = config or DatasetConfig()
+    out_dir = Path(out_dir)
+    files = sorted((out_dir / "chunks").glob("chunk_*.npz"))
+    if n_chunks is not None:
+        files = [f for f in files if int(f.stem.split("_")[1]) < n_chunks]
+    if not files:
+        raise InputError("out", f"no chunk files under {out_dir / 'chunks'}")
+    view_keys = ("view_object", "T_world_obj", "T_world_camera", "cloud_world", "cloud_size")
+    trial_keys = (
+        "T_world_palm",
+        "preshape",
+        "kind",
+        "label",
+        "reason",
+        "rise_m",
+        "push_m",
+        "wall_s",
+    )
+    acc: dict[str, list] = {k: [] for k in (*view_keys, *trial_keys, "view_index")}
+    offset = 0
+    for f in files:
+        with np.load(f) as z:
+            for k in view_keys:
+                acc[k].append(z[k])
+            for k in trial_keys:
+                acc[k].append(z[k])
+            acc["view_index"].append(z["view_index"].astype(np.int64) + offset)
+            offset += len(z["view_object"])
+    merged = {k: np.concatenate(v) for k, v in acc.items()}
+    n_views = len(merged["view_object"])
+    voxels = np.zeros((n_views, 32, 32, 32), dtype=np.uint8)
+    dims = np.zeros((n_views, 3))
+    T_objframe = np.zeros((n_views, 4, 4))
+    for v in range(n_views):
+        pts = merged["cloud_world"][v, : merged["cloud_size"][v]].astype(np.float64)
+        T, d = object_frame(pts)
+        T_objframe[v], dims[v] = T, d
+        pts_obj = (pts - T[:3, 3]) @ T[:3, :3]
+        voxels[v] = (voxelize(pts_obj, 32)[0] > 0).astype(np.uint8)
+    T_obj_palm = np.linalg.inv(T_objframe[merged["view_index"]]) @ merged["T_world_palm"]
+    theta = (
+        matrix_to_grasp(
+            torch.as_tensor(T_obj_palm, dtype=torch.float64),
+            torch.as_tensor(merged["preshape"], dtype=torch.float64),
+        )
+        .numpy()
+        .astype(np.float32)
+    )
+    path = out_dir / DATASET_FILE
+    tmp = out_dir / f".{DATASET_FILE}.{os.getpid()}.tmp.npz"
+    np.savez_compressed(
+        tmp,
+        format=np.array(_FORMAT),
+        voxels=voxels,
+        dims=dims.astype(np.float32),
+        T_world_objframe=T_objframe,
+        theta=theta,
+        heldout_objects=np.array(list(config.heldout_objects)),
+        reasons=np.array(list(REASONS)),
+        **merged,
+    )
+    os.replace(tmp, path)
+    return path
+
+
+def load_dataset(path: Path) -> dict[str, np.ndarray]:
+    """Load a merged dataset (a ``grasps.npz`` file or the folder holding it) as arrays.
+
+    Raises:
+        InputError: ``data`` when the file is missing or not a grasp dataset.
+    """
+    path = Path(path)
+    if path.is_dir():
+        path = path / DATASET_FILE
+    if not path.is_file():
+        raise InputError("data", f"no grasp dataset at {path} (run `pnp grasp gen` first)")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            data = {k: z[k] for k in z.files}
+    except (OSError, ValueError) as exc:
+        raise InputError("data", f"{path} is not a readable .npz file: {exc}") from None
+    if str(data.get("format", "")) != _FORMAT:
+        raise InputError("data", f"{path} is not a grasp dataset ({_FORMAT})")
+    return data
