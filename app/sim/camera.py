@@ -151,7 +151,7 @@ def _pixel_rays_camera(K: CameraIntrinsics) -> np.ndarray:
     """
     u = (np.arange(K.width, dtype=np.float64) - K.cx) / K.fx
     v = (np.arange(K.height, dtype=np.float64) - K.cy) / K.fy
-    d = np.empty((K.height, K.width, 3), dtype=np.float64)
+    d = np.empty((K.height, K.width, 3), dtype=np.float32)
     d[..., 0] = u[None, :]
     d[..., 1] = v[:, None]
     d[..., 2] = 1.0
@@ -193,7 +193,7 @@ def render_depth(
     R, p = T[:3, :3], T[:3, 3]
     H, W = K.height, K.width
 
-    dirs_world = (_pixel_rays_camera(K) @ R.T).astype(np.float32)  # (H, W, 3)
+    dirs_world = _pixel_rays_camera(K) @ R.T.astype(np.float32)  # (H, W, 3)
     rays = np.empty((H, W, 6), dtype=np.float32)
     rays[..., :3] = p
     rays[..., 3:] = dirs_world
@@ -252,17 +252,16 @@ def render_depth(
     depth.reshape(-1)[vidx[ok]] = np.clip(units[ok], 0, np.iinfo(np.uint16).max).astype(np.uint16)
 
     # ---- colour ------------------------------------------------------------------------
-    color = np.full((H, W, 3), 40, dtype=np.uint8)
-    hidx = np.flatnonzero(hit_mask)
-    nrm = hit["primitive_normals"].numpy().reshape(-1, 3)[hidx]
-    nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
-    facing = np.einsum("ij,ij->i", nrm, dirs_world.reshape(-1, 3)[hidx]) > 0
-    nrm[facing] *= -1.0
     light = np.array([0.3, 0.2, 1.0]) - 0.5 * R[:, 2]  # from above, a little from the camera
     light = (light / np.linalg.norm(light)).astype(np.float32)
-    shade = 0.3 + 0.7 * np.clip(nrm @ light, 0.0, 1.0)
-    rgb = color_of[gidx.reshape(-1)[hidx]] * (shade[:, None] * 255.0)
-    if config.color_noise > 0:
-        rgb += rng.standard_normal(rgb.shape, dtype=np.float32) * np.float32(config.color_noise)
-    color.reshape(-1, 3)[hidx] = np.clip(np.round(rgb), 0, 255).astype(np.uint8)
+    # Library meshes are closed with outward normals, so every visible face faces the camera.
+    nrm = hit["primitive_normals"].numpy()  # (H, W, 3) unit triangle normals, world frame
+    shade = np.clip(nrm @ light, 0.0, 1.0) * np.float32(0.7 * 255.0) + np.float32(0.3 * 255.0)
+    if config.color_noise > 0:  # sensor noise on the luminance, uniform with that std
+        shade += (rng.random((H, W), dtype=np.float32) - np.float32(0.5)) * np.float32(
+            config.color_noise * np.sqrt(12.0)
+        )
+    rgb = color_of[gidx] * shade[..., None]
+    rgb[~hit_mask] = 40.0
+    color = np.clip(rgb + 0.5, 0, 255).astype(np.uint8)
     return RenderedFrame(depth=depth, labels=labels, color=color)
