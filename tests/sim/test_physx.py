@@ -77,3 +77,71 @@ def test_user_errors() -> None:
         world.add_rigid("y", [trimesh.creation.box((0.1, 0.1, 0.1))], np.diag([1, 1, -1, 1.0]))
     with pytest.raises(InputError, match="static"):
         world.set_body_pose(world.body("table"), np.eye(4))
+
+
+# --------------------------------------------------------------------------------------------
+# Robot
+# --------------------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def robot_urdf(tmp_path_factory):
+    from app.robot.urdf import write_urdf
+
+    return write_urdf(tmp_path_factory.mktemp("urdf"), visuals=False)
+
+
+def test_palm_fk_agrees_with_pytorch_kinematics(robot_urdf) -> None:
+    """Acceptance: 100 random configurations within the limits, palm pose to 1e-5."""
+    import torch
+
+    from app.planning.kinematics import KinematicsConfig, RobotKinematics
+    from app.robot import model as m
+
+    world = PhysxWorld()
+    robot = world.load_robot(robot_urdf)
+    assert set(robot.joint_names) == set(m.ALL_JOINT_NAMES)
+    assert m.PALM_LINK in robot.link_names
+    kin = RobotKinematics(KinematicsConfig(urdf_path=robot_urdf))
+    rng = np.random.default_rng(2024)
+    q = rng.uniform(m.ARM_Q_MIN, m.ARM_Q_MAX, size=(100, 7))
+    q_hand = rng.uniform(m.HAND_Q_MIN, m.HAND_Q_MAX, size=(100, 8))
+    T_kin = kin.fk_palm(torch.as_tensor(q)).numpy()
+    poses = kin.link_poses(torch.as_tensor(q), torch.as_tensor(q_hand))
+    names = list(m.ARM_JOINT_NAMES + m.HAND_JOINT_NAMES)
+    arm_idx = [robot.joint_names.index(n) for n in m.ARM_JOINT_NAMES]
+    worst_palm = worst_link = 0.0
+    for i in range(100):
+        robot.set_qpos(np.concatenate([q[i], q_hand[i]]), names)
+        np.testing.assert_allclose(robot.qpos()[arm_idx], q[i], atol=1e-6)
+        worst_palm = max(worst_palm, np.abs(robot.link_pose(m.PALM_LINK) - T_kin[i]).max())
+        for link in ("lbr_iiwa_link_4", "reflex_distal_link_1", "reflex_distal_link_3"):
+            err = np.abs(robot.link_pose(link) - poses[link][i].numpy()).max()
+            worst_link = max(worst_link, err)
+    print(f"palm FK max |dT| {worst_palm:.2e}, links {worst_link:.2e}")
+    assert worst_palm < 1e-5, worst_palm
+    assert worst_link < 1e-5, worst_link
+
+
+def test_robot_holds_a_pose_under_drives(robot_urdf) -> None:
+    from app.robot import model as m
+
+    world = PhysxWorld()
+    world.add_ground()
+    robot = world.load_robot(robot_urdf)
+    q0 = np.array([0.2, 0.6, 0.0, -1.2, 0.0, 0.8, 0.3])
+    arm = list(m.ARM_JOINT_NAMES)
+    robot.set_qpos(q0, arm)
+    robot.set_drive(1e4, 2e2, 500.0, arm)
+    robot.set_drive(1e3, 5.0, 5.0, list(m.HAND_JOINT_NAMES))
+    robot.set_targets(q0, joint_names=arm)
+    robot.set_targets(np.zeros(8), joint_names=list(m.HAND_JOINT_NAMES))
+    for _ in range(120):
+        robot.compensate_gravity()
+        world.step()
+    assert np.abs(robot.qpos()[:7] - q0).max() < 5e-3
+    assert not any(m.PALM_LINK in (c.name_a, c.name_b) for c in robot.contacts())
+    with pytest.raises(InputError, match="unknown joint"):
+        robot.set_targets([0.0], joint_names=["nope"])
+    with pytest.raises(InputError, match="unknown link"):
+        robot.link_pose("nope")
