@@ -1,0 +1,328 @@
+"""Fast batched kinematics for the solver: arm FK, palm Jacobian, arm spheres, hand points, IK.
+
+:class:`app.planning.kinematics.RobotKinematics` (pytorch-kinematics) is the reference model, the
+one that agrees with SAPIEN; this module re-expresses the same :mod:`app.robot.model` joint specs
+as a handful of batched matrix products, which is an order of magnitude faster for the small
+batches of the optimiser (tests check both agree to 1e-9).
+
+Shapes: ``q (B, 7)``; transforms ``(B, 4, 4)``; ``T_world_palm`` is the ``reflex_palm`` tool
+frame in the world (robot base) frame.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from app.robot import model as m
+
+__all__ = [
+    "ArmKinematics",
+    "IKConfig",
+    "IKResult",
+    "hand_points_palm",
+    "pose_error",
+    "solve_ik",
+]
+
+
+def _t(x, dtype=torch.float64) -> torch.Tensor:
+    return torch.as_tensor(np.asarray(x, dtype=np.float64), dtype=dtype)
+
+
+def _rot_z(q: torch.Tensor) -> torch.Tensor:
+    """``(..., 4, 4)`` rotation about z by ``q (...)``."""
+    c, s = torch.cos(q), torch.sin(q)
+    o, z = torch.ones_like(q), torch.zeros_like(q)
+    return torch.stack(
+        [
+            torch.stack([c, -s, z, z], -1),
+            torch.stack([s, c, z, z], -1),
+            torch.stack([z, z, o, z], -1),
+            torch.stack([z, z, z, o], -1),
+        ],
+        -2,
+    )
+
+
+def _rot_axis(axis: np.ndarray, q: torch.Tensor) -> torch.Tensor:
+    """``(..., 4, 4)`` rotation about a unit ``axis (3,)`` by ``q (...)`` (Rodrigues)."""
+    k = _t(axis, q.dtype)
+    K = torch.zeros(3, 3, dtype=q.dtype)
+    K[0, 1], K[0, 2], K[1, 0], K[1, 2], K[2, 0], K[2, 1] = -k[2], k[1], k[2], -k[0], -k[1], k[0]
+    s, c = torch.sin(q)[..., None, None], torch.cos(q)[..., None, None]
+    R = torch.eye(3, dtype=q.dtype) + s * K + (1 - c) * (K @ K)
+    T = torch.zeros(*q.shape, 4, 4, dtype=q.dtype)
+    T[..., :3, :3] = R
+    T[..., 3, 3] = 1.0
+    return T
+
+
+class ArmKinematics:
+    """Batched FK of the iiwa chain and the rigidly mounted palm, its Jacobian and arm spheres.
+
+    Attributes:
+        q_min, q_max: ``(7,)`` joint limits (rad).
+        sphere_radii: ``(S,)`` radii of the arm + palm sphere model (fingers excluded: they are
+            covered by :func:`hand_points_palm`).
+        sphere_links: ``S`` link names.
+    """
+
+    def __init__(self, dtype: torch.dtype = torch.float64) -> None:
+        self.dtype = dtype
+        self._origins = torch.stack([_t(j.origin_matrix(), dtype) for j in m.ARM_JOINTS])
+        self._T7_palm = _t(m.T_LINK7_PALM, dtype)
+        self.q_min = _t(m.ARM_Q_MIN, dtype)
+        self.q_max = _t(m.ARM_Q_MAX, dtype)
+        from app.robot.spheres import link_spheres
+
+        spheres = link_spheres(hand=True)
+        rigid_hand = {m.HAND_BASE_LINK, m.PALM_LINK}
+        # Frames of the rigid hand links in link 7.
+        T7 = {"lbr_iiwa_link_7": np.eye(4)}
+        for j in m.HAND_JOINTS:
+            if j.fixed and j.parent in T7:
+                T7[j.child] = T7[j.parent] @ j.origin_matrix()
+        link_index, centres, radii, names = [], [], [], []
+        for link, arr in spheres.items():
+            if link in m.ARM_LINK_NAMES:
+                idx = m.ARM_LINK_NAMES.index(link)  # 0 = base
+                local = arr[:, :3]
+            elif link in rigid_hand:
+                idx = 7
+                local = (T7[link][:3, :3] @ arr[:, :3].T).T + T7[link][:3, 3]
+            else:
+                continue
+            link_index += [idx] * len(arr)
+            centres.append(local)
+            radii.append(arr[:, 3])
+            names += [link] * len(arr)
+        self._sphere_link = torch.tensor(link_index, dtype=torch.long)
+        self._sphere_local = _t(np.vstack(centres), dtype)
+        self.sphere_radii = _t(np.concatenate(radii), dtype)
+        self.sphere_links: tuple[str, ...] = tuple(names)
+
+    def link_frames(self, q: torch.Tensor) -> torch.Tensor:
+        """``(B, 9, 4, 4)``: link_0 (identity), link_1 .. link_7, then the palm."""
+        B = q.shape[0]
+        T = torch.eye(4, dtype=q.dtype).expand(B, 4, 4)
+        frames = [T]
+        Rz = _rot_z(q)  # (B, 7, 4, 4)
+        for i in range(7):
+            T = T @ self._origins[i].to(q.dtype) @ Rz[:, i]
+            frames.append(T)
+        frames.append(T @ self._T7_palm.to(q.dtype))
+        return torch.stack(frames, 1)
+
+    def fk_palm(self, q: torch.Tensor) -> torch.Tensor:
+        """``T_world_palm (B, 4, 4)`` for ``q (B, 7)``."""
+        return self.link_frames(q)[:, -1]
+
+    def jacobian_palm(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(T_world_palm (B, 4, 4), J (B, 6, 7))``: the geometric Jacobian of the palm origin
+        in the world frame, rows ``[v (3); omega (3)]``."""
+        F = self.link_frames(q)
+        p = F[:, -1, :3, 3]
+        z = F[:, 1:8, :3, 2]  # joint i rotates about z of link i's frame
+        o = F[:, 1:8, :3, 3]
+        Jv = torch.cross(z, p[:, None, :] - o, dim=-1)
+        J = torch.cat([Jv, z], dim=-1).transpose(1, 2)
+        return F[:, -1], J
+
+    def spheres(self, q: torch.Tensor) -> torch.Tensor:
+        """``(B, S, 3)`` world centres of the arm + palm spheres (radii ``sphere_radii``)."""
+        F = self.link_frames(q)[:, self._sphere_link]  # (B, S, 4, 4)
+        local = self._sphere_local.to(q.dtype)
+        return torch.einsum("bsij,sj->bsi", F[..., :3, :3], local) + F[..., :3, 3]
+
+
+def hand_points_palm(
+    preshape: torch.Tensor,
+    proximal: float = 0.35,
+    distal: float = 0.35,
+    points_per_link: int = 6,
+    palm_grid: int = 5,
+) -> torch.Tensor:
+    """Surface points of the Reflex hand in the palm frame, the gripper geometry ``R_G`` of
+    Eq. (4e), differentiable in the preshape.
+
+    Args:
+        preshape: ``(B,)`` finger spread (rad).
+        proximal, distal: flex of every finger (rad); the default is a loosely closed hand.
+        points_per_link: points along each finger link (on its two closing faces and sides).
+        palm_grid: points per side of the palm's contact face and back.
+    Returns:
+        ``(B, P, 3)`` points in the palm frame.
+    """
+    h = m.HAND
+    dtype = preshape.dtype
+    B = preshape.shape[0]
+    joints = {j.name: j for j in m.HAND_JOINTS}
+    T_base_palm = _t(joints["reflex_palm_joint"].origin_matrix(), dtype)
+    T_palm_base = torch.linalg.inv(T_base_palm)
+    pts = []
+    # Palm box: contact face (z = 0 in the palm frame) and back face (z = -depth), plus rims.
+    sx, sy, sz = h.palm_size
+    g = torch.linspace(-0.5, 0.5, palm_grid, dtype=dtype)
+    gx, gy = torch.meshgrid(g * sx, g * sy, indexing="ij")
+    face = torch.stack([gx.reshape(-1), gy.reshape(-1)], -1)
+    for z in (0.0, -sz):
+        pts.append(torch.cat([face, torch.full((face.shape[0], 1), z, dtype=dtype)], 1))
+    palm = torch.cat(pts, 0).expand(B, -1, -1)
+    # Fingers: sample along each link's length at its centre line and its faces.
+    t = torch.linspace(0.0, 1.0, points_per_link, dtype=dtype)
+    offsets = [(0.0, 0.0), (h.finger_thickness / 2, 0.0), (-h.finger_thickness / 2, 0.0)]
+    offsets += [(0.0, h.finger_width / 2), (0.0, -h.finger_width / 2)]
+
+    def link_points(length: float) -> torch.Tensor:
+        rows = [
+            torch.stack(
+                [torch.full_like(t, ox), torch.full_like(t, oy), t * length, torch.ones_like(t)], -1
+            )
+            for ox, oy in offsets
+        ]
+        return torch.cat(rows, 0)  # (K, 4) homogeneous in the link frame
+
+    prox_pts = link_points(h.proximal_length)
+    dist_pts = link_points(h.distal_length)
+    fingers = []
+    q_flex_p = torch.full((B,), proximal, dtype=dtype)
+    q_flex_d = torch.full((B,), distal, dtype=dtype)
+    for i in (1, 2, 3):
+        if i in (1, 2):
+            jp = joints[f"reflex_preshape_{i}"]
+            T = _t(jp.origin_matrix(), dtype) @ _rot_axis(np.asarray(jp.axis), preshape)
+        else:
+            T = torch.eye(4, dtype=dtype).expand(B, 4, 4)
+        jf = joints[f"reflex_proximal_{i}"]
+        T = T @ _t(jf.origin_matrix(), dtype) @ _rot_axis(np.asarray(jf.axis), q_flex_p)
+        fingers.append(torch.einsum("bij,kj->bki", T, prox_pts)[..., :3])
+        jd = joints[f"reflex_distal_{i}"]
+        T = T @ _t(jd.origin_matrix(), dtype) @ _rot_axis(np.asarray(jd.axis), q_flex_d)
+        fingers.append(torch.einsum("bij,kj->bki", T, dist_pts)[..., :3])
+    base_pts = torch.cat(fingers, 1)  # in the hand base frame
+    finger_palm = torch.einsum("ij,bkj->bki", T_palm_base[:3, :3], base_pts) + T_palm_base[:3, 3]
+    return torch.cat([palm, finger_palm], 1)
+
+
+def pose_error(T: torch.Tensor, T_target: torch.Tensor) -> torch.Tensor:
+    """``(B, 6)`` error ``[p_target - p; log(R_target R^T)]`` (world frame)."""
+    dp = T_target[:, :3, 3] - T[:, :3, 3]
+    R_err = T_target[:, :3, :3] @ T[:, :3, :3].transpose(1, 2)
+    # Rotation vector of R_err (robust near 0; near pi the axis from the symmetric part).
+    cos = ((R_err.diagonal(dim1=1, dim2=2).sum(-1) - 1) / 2).clamp(-1.0, 1.0)
+    angle = torch.acos(cos)
+    v = torch.stack(
+        [
+            R_err[:, 2, 1] - R_err[:, 1, 2],
+            R_err[:, 0, 2] - R_err[:, 2, 0],
+            R_err[:, 1, 0] - R_err[:, 0, 1],
+        ],
+        -1,
+    )
+    s = torch.sin(angle)
+    scale = torch.where(s > 1e-6, angle / (2 * s.clamp(min=1e-12)), torch.full_like(s, 0.5))
+    w = v * scale[:, None]
+    near_pi = angle > np.pi - 1e-3
+    if bool(near_pi.any()):
+        S = (R_err[near_pi] + torch.eye(3, dtype=T.dtype)) / 2
+        axis = S[:, :, torch.argmax(S.diagonal(dim1=1, dim2=2), -1)[0]]
+        axis = axis / axis.norm(dim=-1, keepdim=True)
+        w = w.clone()
+        w[near_pi] = axis * angle[near_pi][:, None]
+    return torch.cat([dp, w], -1)
+
+
+@dataclass(frozen=True)
+class IKConfig:
+    """Damped-least-squares IK settings.
+
+    Attributes:
+        iterations: DLS iterations.
+        damping: lambda of ``J^T (J J^T + lambda^2 I)^-1``.
+        restarts: random seeds per target (besides the given seed).
+        limit_fraction: keep to this fraction of each joint range (the paper's code: 0.9).
+        position_tol, rotation_tol: success thresholds (m, rad).
+        max_step: largest joint step per iteration (rad).
+        seed: RNG seed for restarts.
+    """
+
+    iterations: int = 60
+    damping: float = 0.05
+    restarts: int = 8
+    limit_fraction: float = 0.9
+    position_tol: float = 1e-3
+    rotation_tol: float = 1e-2
+    max_step: float = 0.4
+    seed: int = 0
+
+
+@dataclass
+class IKResult:
+    """Per-target IK result.
+
+    Attributes:
+        q: ``(B, 7)`` best joints found for each target.
+        success: ``(B,)`` bool, within both tolerances and the joint limits.
+        position_error: ``(B,)`` metres.
+        rotation_error: ``(B,)`` radians.
+    """
+
+    q: torch.Tensor
+    success: torch.Tensor
+    position_error: torch.Tensor
+    rotation_error: torch.Tensor
+
+
+def solve_ik(
+    arm: ArmKinematics,
+    T_target: torch.Tensor,
+    q_seed: torch.Tensor | None = None,
+    config: IKConfig = IKConfig(),
+) -> IKResult:
+    """Batched IK for palm poses ``T_target (B, 4, 4)`` with random restarts.
+
+    Every target is solved from ``q_seed`` (if given) and ``config.restarts`` random seeds at
+    once; the best solution per target is returned. Joints are clamped to
+    ``limit_fraction`` of their ranges.
+    """
+    dtype = arm.dtype
+    T_target = T_target.to(dtype)
+    B = T_target.shape[0]
+    gen = torch.Generator().manual_seed(config.seed)
+    mid = 0.5 * (arm.q_min + arm.q_max)
+    half = 0.5 * (arm.q_max - arm.q_min) * config.limit_fraction
+    lo, hi = mid - half, mid + half
+    seeds = []
+    if q_seed is not None:
+        seeds.append(q_seed.to(dtype).reshape(B, 7))
+    R = config.restarts
+    if R > 0:
+        rnd = lo + (hi - lo) * torch.rand(R, B, 7, generator=gen, dtype=dtype)
+        seeds += list(rnd)
+    S = len(seeds)
+    q = torch.cat(seeds, 0).clamp(lo, hi)  # (S * B, 7)
+    target = T_target.repeat(S, 1, 1)
+    eye = torch.eye(6, dtype=dtype)
+    lam2 = config.damping**2
+    with torch.no_grad():
+        for _ in range(config.iterations):
+            T, J = arm.jacobian_palm(q)
+            e = pose_error(T, target)
+            JJt = J @ J.transpose(1, 2) + lam2 * eye
+            dq = (J.transpose(1, 2) @ torch.linalg.solve(JJt, e[..., None]))[..., 0]
+            dq = dq.clamp(-config.max_step, config.max_step)
+            q = (q + dq).clamp(lo, hi)
+        T = arm.fk_palm(q)
+        e = pose_error(T, target)
+    pos = e[:, :3].norm(dim=-1).reshape(S, B)
+    rot = e[:, 3:].norm(dim=-1).reshape(S, B)
+    score = pos + 0.1 * rot
+    best = torch.argmin(score, dim=0)
+    idx = torch.arange(B)
+    q_best = q.reshape(S, B, 7)[best, idx]
+    pos_b, rot_b = pos[best, idx], rot[best, idx]
+    ok = (pos_b <= config.position_tol) & (rot_b <= config.rotation_tol)
+    return IKResult(q=q_best, success=ok, position_error=pos_b, rotation_error=rot_b)

@@ -1,0 +1,82 @@
+import numpy as np
+import pytest
+import torch
+
+from app.planning.arm import ArmKinematics, IKConfig, hand_points_palm, pose_error, solve_ik
+from app.planning.kinematics import RobotKinematics
+from app.robot import model as m
+
+
+@pytest.fixture(scope="module")
+def arm() -> ArmKinematics:
+    return ArmKinematics()
+
+
+def _random_q(n: int, seed: int = 0, fraction: float = 0.9) -> torch.Tensor:
+    g = torch.Generator().manual_seed(seed)
+    lo, hi = torch.as_tensor(m.ARM_Q_MIN) * fraction, torch.as_tensor(m.ARM_Q_MAX) * fraction
+    return lo + (hi - lo) * torch.rand(n, 7, generator=g, dtype=torch.float64)
+
+
+def test_fast_fk_agrees_with_pytorch_kinematics(arm):
+    q = _random_q(50)
+    ref = RobotKinematics()
+    assert torch.allclose(arm.fk_palm(q), ref.fk_palm(q), atol=1e-9)
+    # Spheres of the arm links and the rigid palm agree with the reference sphere model.
+    names = list(ref.sphere_links)
+    ours = arm.spheres(q)
+    theirs = ref.sphere_positions(q)
+    cols = [i for i, n in enumerate(names) if n in set(arm.sphere_links)]
+    assert len(cols) == ours.shape[1]
+    assert torch.allclose(ours, theirs[:, cols], atol=1e-9)
+
+
+def test_jacobian_matches_finite_differences(arm):
+    q = _random_q(4, seed=1)
+    T0, J = arm.jacobian_palm(q)
+    eps = 1e-6
+    for j in range(7):
+        dq = torch.zeros_like(q)
+        dq[:, j] = eps
+        Tp = arm.fk_palm(q + dq)
+        Tm = arm.fk_palm(q - dq)
+        v = (Tp[:, :3, 3] - Tm[:, :3, 3]) / (2 * eps)
+        w = (pose_error(T0, Tp)[:, 3:] - pose_error(T0, Tm)[:, 3:]) / (2 * eps)
+        assert torch.allclose(J[:, :3, j], v, atol=1e-6)
+        assert torch.allclose(J[:, 3:, j], w, atol=1e-6)
+
+
+def test_ik_recovers_reachable_palm_poses(arm):
+    q_true = _random_q(16, seed=2, fraction=0.8)
+    T = arm.fk_palm(q_true)
+    result = solve_ik(arm, T, config=IKConfig(seed=3))
+    assert result.success.float().mean() >= 0.9
+    T_found = arm.fk_palm(result.q)
+    err = pose_error(T_found, T)
+    ok = result.success
+    assert (err[ok, :3].norm(dim=-1) <= 1e-3).all()
+    lo, hi = arm.q_min * 0.9, arm.q_max * 0.9
+    assert ((result.q >= lo - 1e-9) & (result.q <= hi + 1e-9)).all()
+
+
+def test_ik_reports_unreachable_poses(arm):
+    T = torch.eye(4, dtype=torch.float64)[None].repeat(2, 1, 1)
+    T[:, 0, 3] = 2.5  # 2.5 m away: beyond the arm's 1.3 m reach
+    result = solve_ik(arm, T)
+    assert not result.success.any()
+    assert (result.position_error > 0.5).all()
+
+
+def test_hand_points_follow_the_preshape_and_are_differentiable():
+    s = torch.tensor([0.0, np.pi / 2], dtype=torch.float64, requires_grad=True)
+    pts = hand_points_palm(s)
+    assert pts.shape[0] == 2 and pts.shape[2] == 3
+    # Palm points are the same; finger 1/2 points move with the preshape.
+    assert not torch.allclose(pts[0], pts[1])
+    # Fingers stand in front of the palm (+z), the palm back behind it.
+    assert pts[:, :, 2].max() > 0.08 and pts[:, :, 2].min() < -0.04
+    pts.sum().backward()
+    assert s.grad is not None and torch.isfinite(s.grad).all()
+    assert torch.autograd.gradcheck(
+        lambda x: hand_points_palm(x).sum(-1), (s.detach().requires_grad_(),)
+    )
