@@ -1,0 +1,418 @@
+"""A robot driver that runs trajectories on a simulated iiwa + Reflex in its own SAPIEN world.
+
+The world holds the ground and the robot only (through :mod:`app.sim.physx`, the one module that
+imports SAPIEN). Arm joints follow PD drives with the trajectory's velocities as feedforward and
+gravity compensated every step; the drive target at each physics step is the cubic Hermite
+interpolation of the trajectory's samples (positions and velocities). A trajectory runs in a
+background thread, paced to ``real_time_factor`` simulated seconds per wall-clock second (or as
+fast as the CPU allows); :meth:`SimulatedRobotDriver.stop` halts it within one batch of steps
+and the arm holds the position it had reached. The simulation advances only while the driver
+executes a trajectory or moves the hand.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from app.drivers.base import (
+    HOME_Q,
+    DriverError,
+    DriverResult,
+    ExecutionHandle,
+    ExecutionStatus,
+    RobotState,
+    check_preshape,
+)
+from app.drivers.guard import GuardConfig, LimitGuard
+from app.errors import InputError
+from app.robot.model import (
+    ARM_EFFORT_LIMITS,
+    ARM_JOINT_NAMES,
+    ARM_Q_MAX,
+    ARM_Q_MIN,
+    HAND_JOINT_NAMES,
+    hand_q,
+)
+from app.sim.physx import PhysxConfig, PhysxWorld
+from app.types import JointTrajectory
+
+__all__ = ["SimRobotConfig", "SimulatedRobotDriver", "sample_trajectory"]
+
+_PRESHAPE_JOINTS = ("reflex_preshape_1", "reflex_preshape_2")
+_PROXIMAL_JOINTS = ("reflex_proximal_1", "reflex_proximal_2", "reflex_proximal_3")
+_DISTAL_JOINTS = ("reflex_distal_1", "reflex_distal_2", "reflex_distal_3")
+
+
+@dataclass(frozen=True)
+class SimRobotConfig:
+    """Settings of the simulated robot.
+
+    Attributes:
+        initial_q: ``(7,)`` arm joints at :meth:`SimulatedRobotDriver.connect`.
+        initial_preshape: the hand's finger spread at connect (rad).
+        real_time_factor: simulated seconds per wall-clock second (1 = real time, 5 = five times
+            faster); None runs as fast as the CPU allows.
+        physx: the physics world's settings.
+        arm_stiffness, arm_damping: PD gains of the arm drives (N m / rad, N m s / rad).
+        arm_force_scale: drive torque limits as a multiple of ``ARM_EFFORT_LIMITS`` (gravity is
+            compensated separately, so the drives only track).
+        preshape_stiffness, preshape_damping, preshape_force_limit: swivel drives of the hand.
+        finger_stiffness, finger_damping, finger_force_limit: flexion drives of the fingers.
+        proximal_close, distal_close: flexion targets (rad) of a closed hand.
+        gripper_move_s: simulated seconds a gripper command ramps its targets over (it then
+            settles for ``settle_s``).
+        settle_s: simulated seconds of holding after a trajectory's last point (or a gripper
+            ramp) before the final error is measured.
+        stop_settle_s: simulated seconds of braking after a stop before it is reported.
+        batch_steps: physics steps between checks for a stop and for pacing.
+        guard: the limit guard every trajectory passes.
+    """
+
+    initial_q: tuple[float, ...] = HOME_Q
+    initial_preshape: float = 0.0
+    real_time_factor: float | None = 1.0
+    physx: PhysxConfig = field(default_factory=PhysxConfig)
+    arm_stiffness: float = 1e4
+    arm_damping: float = 2e2
+    arm_force_scale: float = 1.0
+    preshape_stiffness: float = 1e3
+    preshape_damping: float = 10.0
+    preshape_force_limit: float = 5.0
+    finger_stiffness: float = 3e3
+    finger_damping: float = 5.0
+    finger_force_limit: float = 2.0
+    proximal_close: float = 1.9
+    distal_close: float = 1.4
+    gripper_move_s: float = 0.4
+    settle_s: float = 0.1
+    stop_settle_s: float = 0.05
+    batch_steps: int = 4
+    guard: GuardConfig = field(default_factory=GuardConfig)
+
+
+def sample_trajectory(trajectory: JointTrajectory, t: float) -> tuple[np.ndarray, np.ndarray]:
+    """Position and velocity ``((7,), (7,))`` at time ``t`` (s): cubic Hermite interpolation of
+    the samples' positions and velocities, held at the ends outside ``[0, duration]``."""
+    ts = np.asarray(trajectory.t, dtype=np.float64)
+    q = np.asarray(trajectory.q, dtype=np.float64)
+    qd = np.asarray(trajectory.qd, dtype=np.float64)
+    if t <= ts[0]:
+        return q[0].copy(), qd[0].copy()
+    if t >= ts[-1]:
+        return q[-1].copy(), qd[-1].copy()
+    i = int(np.clip(np.searchsorted(ts, t, side="right") - 1, 0, len(ts) - 2))
+    h = ts[i + 1] - ts[i]
+    u = (t - ts[i]) / h
+    u2, u3 = u * u, u * u * u
+    h00, h10, h01, h11 = 2 * u3 - 3 * u2 + 1, u3 - 2 * u2 + u, -2 * u3 + 3 * u2, u3 - u2
+    pos = h00 * q[i] + h10 * h * qd[i] + h01 * q[i + 1] + h11 * h * qd[i + 1]
+    d00, d10, d01, d11 = 6 * u2 - 6 * u, 3 * u2 - 4 * u + 1, -6 * u2 + 6 * u, 3 * u2 - 2 * u
+    vel = (d00 * q[i] + d01 * q[i + 1]) / h + d10 * qd[i] + d11 * qd[i + 1]
+    return pos, vel
+
+
+class SimulatedRobotDriver:
+    """:class:`app.drivers.base.RobotDriver` on a SAPIEN simulation of the iiwa + Reflex.
+
+    Example::
+
+        driver = SimulatedRobotDriver(SimRobotConfig(real_time_factor=None))
+        driver.connect()
+        handle = driver.execute(trajectory)   # guarded; runs in a background thread
+        result = handle.result()              # DriverResult: completed, tracking error
+        driver.close()
+    """
+
+    def __init__(self, config: SimRobotConfig | None = None) -> None:
+        self.config = config or SimRobotConfig()
+        c = self.config
+        if c.real_time_factor is not None and not c.real_time_factor > 0.0:
+            raise InputError(
+                "real_time_factor", f"must be positive (or None), got {c.real_time_factor}"
+            )
+        if c.batch_steps < 1:
+            raise InputError("batch_steps", f"must be >= 1, got {c.batch_steps}")
+        self.guard = LimitGuard(c.guard)
+        self._lock = threading.RLock()  # guards the world and the snapshot
+        self._world: PhysxWorld | None = None
+        self._robot = None
+        self._arm_idx: list[int] = []
+        self._pre_idx: list[int] = []
+        self._q = np.asarray(c.initial_q, dtype=np.float64)
+        self._qd = np.zeros(len(ARM_JOINT_NAMES))
+        self._q_hold = self._q.copy()
+        self._preshape = float(c.initial_preshape)
+        self._preshape_target = float(c.initial_preshape)
+        self._closed = False
+        self._thread: threading.Thread | None = None
+        self._handle: ExecutionHandle | None = None
+        self._stop = threading.Event()
+        self._hand_moving = False
+
+    # ------------------------------------------------------------------ lifecycle
+
+    def connect(self) -> None:
+        """Build the world (ground + robot) with the arm at ``initial_q`` and let it settle."""
+        from app.robot.urdf import default_urdf_path
+
+        c = self.config
+        with self._lock:
+            if self._world is not None:
+                return
+            q0 = np.asarray(c.initial_q, dtype=np.float64)
+            if q0.shape != (7,) or not np.all(np.isfinite(q0)):
+                raise InputError("initial_q", f"expected 7 finite joint values, got {q0.shape}")
+            if np.any(q0 < ARM_Q_MIN) or np.any(q0 > ARM_Q_MAX):
+                j = int(np.argmax((q0 < ARM_Q_MIN) | (q0 > ARM_Q_MAX)))
+                raise InputError(
+                    "initial_q",
+                    f"joint {ARM_JOINT_NAMES[j]} at {q0[j]:.3f} rad is outside "
+                    f"[{ARM_Q_MIN[j]:.3f}, {ARM_Q_MAX[j]:.3f}] rad",
+                )
+            s0 = check_preshape(c.initial_preshape, "initial_preshape")
+            world = PhysxWorld(c.physx)
+            world.add_ground()
+            robot = world.load_robot(default_urdf_path(visuals=False))
+            names = robot.joint_names
+            self._arm_idx = [names.index(n) for n in ARM_JOINT_NAMES]
+            self._pre_idx = [names.index(n) for n in _PRESHAPE_JOINTS]
+            robot.set_qpos(np.r_[q0, hand_q(s0)], list(ARM_JOINT_NAMES + HAND_JOINT_NAMES))
+            robot.set_drive(
+                c.arm_stiffness,
+                c.arm_damping,
+                ARM_EFFORT_LIMITS * c.arm_force_scale,
+                ARM_JOINT_NAMES,
+            )
+            robot.set_drive(
+                c.preshape_stiffness, c.preshape_damping, c.preshape_force_limit, _PRESHAPE_JOINTS
+            )
+            robot.set_drive(
+                c.finger_stiffness,
+                c.finger_damping,
+                c.finger_force_limit,
+                _PROXIMAL_JOINTS + _DISTAL_JOINTS,
+            )
+            robot.set_targets(q0, np.zeros(7), ARM_JOINT_NAMES)
+            robot.set_targets([s0, s0], np.zeros(2), _PRESHAPE_JOINTS)
+            robot.set_targets(np.zeros(6), np.zeros(6), _PROXIMAL_JOINTS + _DISTAL_JOINTS)
+            self._world, self._robot = world, robot
+            self._q_hold = q0.copy()
+            self._preshape_target = s0
+            self._closed = False
+            self._snapshot(None)
+            self._steps(round(c.settle_s / c.physx.timestep))
+
+    def close(self) -> None:
+        """Stop any execution and drop the world."""
+        self.stop()
+        with self._lock:
+            self._world = None
+            self._robot = None
+            self._qd = np.zeros(7)
+
+    # ------------------------------------------------------------------ state
+
+    def state(self) -> RobotState:
+        with self._lock:
+            return self._state_unlocked(busy=self._busy())
+
+    def _busy(self) -> bool:
+        """A hand command or a trajectory is running (done once its handle is finished)."""
+        return self._hand_moving or (self._handle is not None and not self._handle.done)
+
+    def _require_idle(self, what: str) -> None:
+        if self._world is None:
+            raise DriverError(f"cannot {what}: the simulated robot is not connected")
+        if self._busy():
+            raise DriverError(f"cannot {what}: the robot is executing a trajectory; stop it first")
+
+    # ------------------------------------------------------------------ stepping
+
+    def _snapshot(self, dt: float | None) -> None:
+        qpos = self._robot.qpos()
+        q = qpos[self._arm_idx]
+        self._qd = np.zeros(7) if dt is None else (q - self._q) / dt
+        self._q = q
+        self._preshape = float(np.mean(qpos[self._pre_idx]))
+
+    def _step(self, q_target: np.ndarray, qd_target: np.ndarray) -> None:
+        """One physics step toward arm targets (caller holds the lock)."""
+        self._robot.set_targets(q_target, qd_target, ARM_JOINT_NAMES)
+        self._robot.compensate_gravity()
+        self._world.step(1)
+        self._snapshot(self.config.physx.timestep)
+
+    def _steps(self, n: int) -> None:
+        """``n`` steps holding the arm at ``_q_hold`` (caller holds the lock)."""
+        zero = np.zeros(7)
+        for _ in range(n):
+            self._step(self._q_hold, zero)
+
+    def _pace(self, wall0: float, sim_elapsed: float) -> None:
+        rtf = self.config.real_time_factor
+        if rtf is None:
+            return
+        delay = wall0 + sim_elapsed / rtf - time.perf_counter()
+        if delay > 0.0:
+            self._stop.wait(delay)
+
+    # ------------------------------------------------------------------ arm
+
+    def execute(self, trajectory: JointTrajectory) -> ExecutionHandle:
+        with self._lock:
+            self._require_idle("execute a trajectory")
+            self.guard.check(trajectory, self._q)
+            self._stop.clear()
+            handle = ExecutionHandle(trajectory.duration, cancel=self.stop)
+            self._handle = handle
+            self._thread = threading.Thread(
+                target=self._run, args=(trajectory, handle), name="sim-robot", daemon=True
+            )
+            self._thread.start()
+            return handle
+
+    def _run(self, trajectory: JointTrajectory, handle: ExecutionHandle) -> None:
+        c = self.config
+        dt = c.physx.timestep
+        duration = trajectory.duration
+        n_steps = max(1, math.ceil(duration / dt - 1e-9))
+        k = 0
+        err_max = 0.0
+        stopped = False
+        wall0 = time.perf_counter()
+        try:
+            while k < n_steps:
+                if self._stop.is_set():
+                    stopped = True
+                    break
+                with self._lock:
+                    for _ in range(min(c.batch_steps, n_steps - k)):
+                        k += 1
+                        q_t, qd_t = sample_trajectory(trajectory, min(k * dt, duration))
+                        self._step(q_t, qd_t)
+                        err_max = max(err_max, float(np.max(np.abs(self._q - q_t))))
+                handle.report_progress(min(k * dt, duration) / max(duration, 1e-12))
+                self._pace(wall0, k * dt)
+            with self._lock:
+                if stopped:
+                    self._q_hold = self._q.copy()
+                    self._steps(max(1, round(c.stop_settle_s / dt)))
+                    result = DriverResult(
+                        status=ExecutionStatus.STOPPED,
+                        reason=f"stopped at t={k * dt:.3f} s of {duration:.3f} s",
+                        final_state=self._state_unlocked(busy=False),
+                        tracking_error=err_max,
+                        executed_s=min(k * dt, duration),
+                    )
+                else:
+                    self._q_hold = np.asarray(trajectory.q[-1], dtype=np.float64).copy()
+                    self._steps(round(c.settle_s / dt))
+                    final = float(np.max(np.abs(self._q - self._q_hold)))
+                    result = DriverResult(
+                        status=ExecutionStatus.COMPLETED,
+                        reason=f"completed {duration:.3f} s; final error {final:.4f} rad",
+                        final_state=self._state_unlocked(busy=False),
+                        tracking_error=err_max,
+                        final_error=final,
+                        executed_s=duration,
+                    )
+        except Exception as e:  # a physics failure must end the handle, not hang it
+            with self._lock:
+                self._q_hold = self._q.copy()
+                result = DriverResult(
+                    status=ExecutionStatus.FAILED,
+                    reason=f"the simulation failed at t={k * dt:.3f} s: {e}",
+                    final_state=self._state_unlocked(busy=False),
+                    tracking_error=err_max,
+                    executed_s=min(k * dt, duration),
+                )
+        handle.finish(result)
+
+    def _state_unlocked(self, busy: bool) -> RobotState:
+        return RobotState(
+            q=self._q.copy(),
+            qd=self._qd.copy(),
+            preshape=self._preshape,
+            gripper_closed=self._closed,
+            connected=self._world is not None,
+            busy=busy,
+            time=self._world.time if self._world is not None else 0.0,
+        )
+
+    def stop(self) -> None:
+        """Halt a running trajectory; returns when the arm has braked and holds its position."""
+        thread = self._thread
+        if thread is None or not thread.is_alive():
+            return
+        self._stop.set()
+        thread.join()
+
+    # ------------------------------------------------------------------ hand
+
+    def _move_hand(self, preshape: float, flex: tuple[float, float]) -> None:
+        """Ramp the hand targets to ``preshape`` and ``(proximal, distal)`` flexion, then settle;
+        paced like a trajectory. Blocks. The caller has set ``_hand_moving``."""
+        try:
+            self._ramp_hand(preshape, flex)
+        finally:
+            with self._lock:
+                self._hand_moving = False
+
+    def _ramp_hand(self, preshape: float, flex: tuple[float, float]) -> None:
+        c = self.config
+        dt = c.physx.timestep
+        robot = self._robot
+        with self._lock:
+            qpos = robot.qpos()
+            names = robot.joint_names
+            s0 = float(np.mean(qpos[self._pre_idx]))
+            p0 = float(np.mean([qpos[names.index(n)] for n in _PROXIMAL_JOINTS]))
+            d0 = float(np.mean([qpos[names.index(n)] for n in _DISTAL_JOINTS]))
+        n_ramp = max(1, round(c.gripper_move_s / dt))
+        n_total = n_ramp + round(c.settle_s / dt)
+        zero7 = np.zeros(7)
+        wall0 = time.perf_counter()
+        k = 0
+        while k < n_total:
+            with self._lock:
+                for _ in range(min(c.batch_steps, n_total - k)):
+                    k += 1
+                    u = min(1.0, k / n_ramp)
+                    w = 0.5 - 0.5 * math.cos(math.pi * u)  # smooth ramp
+                    s = s0 + w * (preshape - s0)
+                    robot.set_targets([s, s], None, _PRESHAPE_JOINTS)
+                    robot.set_targets(np.full(3, p0 + w * (flex[0] - p0)), None, _PROXIMAL_JOINTS)
+                    robot.set_targets(np.full(3, d0 + w * (flex[1] - d0)), None, _DISTAL_JOINTS)
+                    self._step(self._q_hold, zero7)
+            self._pace(wall0, k * dt)
+
+    def _flex(self) -> tuple[float, float]:
+        c = self.config
+        return (c.proximal_close, c.distal_close) if self._closed else (0.0, 0.0)
+
+    def gripper_preshape(self, s: float) -> None:
+        s = check_preshape(s)
+        with self._lock:
+            self._require_idle("move the gripper")
+            self._preshape_target = s
+            self._hand_moving = True
+        self._move_hand(s, self._flex())
+
+    def gripper_close(self) -> None:
+        with self._lock:
+            self._require_idle("close the gripper")
+            self._closed = True
+            self._hand_moving = True
+        self._move_hand(self._preshape_target, self._flex())
+
+    def gripper_open(self) -> None:
+        with self._lock:
+            self._require_idle("open the gripper")
+            self._closed = False
+            self._hand_moving = True
+        self._move_hand(self._preshape_target, self._flex())
