@@ -6,8 +6,11 @@ position, and queried with differentiable trilinear interpolation (torch autogra
 
 Occupancy (what counts as solid), all of it conservative for a single partial view:
 
-* the table: every voxel whose centre lies below the table height (the grid is aligned so that
-  a voxel face lies exactly on the table top), so the zero level set is the table top;
+* the table: the exact half-space below ``table_height``, combined into :meth:`SceneSDF.query`
+  (``include_table=True``, the default) rather than stored in the grid, so the environment
+  objects' own distance field is available too (``include_table=False``: a placed object rests
+  on the table, only its clearance to the other objects counts). Inside distances treat the
+  table as solid (an object's inside ends at the table top, not below it);
 * every voxel holding an observed point of ``Z_E`` (points closer than
   ``min_height_above_table`` to the table are table noise and skipped);
 * camera shadows (when the camera origin is given): a depth camera sees only the first surface
@@ -144,8 +147,9 @@ class SceneSDF:
         # First voxel layer above the table top (centres below it are table).
         self._k_table = round((self.table_height - self.origin[2]) / self.voxel_size + 0.5)
         self._occ = occ.copy()
+        self._occ[:, :, : self._k_table] = False  # the table is the exact plane, not voxels
         self._d_out = self._edt_out(self._occ)
-        self._d_in = self._edt_in(self._occ)
+        self._d_in = self._edt_in(self._with_table(self._occ, 0))
         self._sdf = np.empty(self.shape, dtype=np.float64)
         self._compose((slice(None),) * 3)
         # Shares memory with self._sdf: in-place local updates are visible to queries.
@@ -193,7 +197,6 @@ class SceneSDF:
         )
         shape = (nx, ny, nz_below + nz_above)
         occ = np.zeros(shape, dtype=bool)
-        occ[:, :, :nz_below] = True
         sdf_geom = _Geometry(origin, vs, shape, h, nz_below)
         points = points[points[:, 2] >= h + config.min_height_above_table]
         if points.shape[0]:
@@ -241,17 +244,21 @@ class SceneSDF:
     # Query
     # ----------------------------------------------------------------------------------------
 
-    def query(self, points: torch.Tensor) -> torch.Tensor:
+    def query(self, points: torch.Tensor, include_table: bool = True) -> torch.Tensor:
         """Signed distance at world points, differentiable with respect to them.
 
         Args:
             points: ``(B, P, 3)`` or ``(P, 3)`` world points (any float dtype, any grad state).
+            include_table: combine with the table plane (the default). False gives the distance
+                to the environment objects alone (for a placed object, which rests on the table).
 
         Returns:
             ``(B, P)`` or ``(P,)`` signed distances in metres (positive = free), the points'
             dtype. Inside the grid: trilinear interpolation of :attr:`grid`. Outside it: the
-            value at the nearest point of the grid box plus the distance to the box. Everywhere
-            combined (min) with the exact table half-space ``z - table_height``.
+            value at the nearest point of the grid box plus the distance to the box. With
+            ``include_table``, combined (min) with the exact table half-space
+            ``z - table_height``; the grid itself holds the objects only (for distances outside
+            them; inside distances treat the table as solid too).
         """
         if not isinstance(points, torch.Tensor):
             points = torch.as_tensor(np.asarray(points, dtype=np.float64))
@@ -271,7 +278,9 @@ class SceneSDF:
         val = torch.nn.functional.grid_sample(
             self._vol, coords.view(1, 1, 1, -1, 3), mode="bilinear", align_corners=True
         ).view(-1)
-        val = torch.minimum(val + dist_box, p[:, 2] - self.table_height)
+        val = val + dist_box
+        if include_table:
+            val = torch.minimum(val, p[:, 2] - self.table_height)
         return val.reshape(out_shape).to(points.dtype)
 
     # ----------------------------------------------------------------------------------------
@@ -335,7 +344,7 @@ class SceneSDF:
         pad_in = math.ceil(self.config.truncation_inside / vs) + 1
         w_in = self._window(lo, hi, pad_in)
         crop = self._window(lo, hi, 2 * pad_in)
-        d_in_crop = self._edt_in(self._occ[crop])
+        d_in_crop = self._edt_in(self._with_table(self._occ[crop], crop[2].start))
         inner = tuple(
             slice(w_in[a].start - crop[a].start, w_in[a].stop - crop[a].start) for a in range(3)
         )
@@ -351,6 +360,12 @@ class SceneSDF:
         return tuple(
             slice(max(0, int(lo[a]) - pad), min(self.shape[a], int(hi[a]) + pad)) for a in range(3)
         )
+
+    def _with_table(self, occ: np.ndarray, k0: int) -> np.ndarray:
+        """``occ`` (a crop starting at z layer ``k0``) with the layers below the table solid."""
+        solid = occ.copy()
+        solid[:, :, : max(0, self._k_table - k0)] = True
+        return solid
 
     def _edt_out(self, occ: np.ndarray) -> np.ndarray:
         """Distance (m) of each voxel centre to the nearest occupied centre, truncated."""

@@ -234,3 +234,22 @@ def test_bad_inputs() -> None:
     sdf = SceneSDF.build(np.zeros((0, 3)), 0.0, config=CFG)
     with pytest.raises(InputError):
         sdf.query(torch.zeros(4, 2))
+
+
+def test_environment_only_distance_ignores_the_table() -> None:
+    """``include_table=False`` measures clearance to the objects alone (for placed objects)."""
+    # A 10 cm cube of surface points standing on the table at x = 0.6.
+    g = np.linspace(-0.05, 0.05, 21)
+    X, Y, Z = np.meshgrid(g, g, np.linspace(0.0, 0.1, 21), indexing="ij")
+    cube = np.stack([X.ravel() + 0.6, Y.ravel(), Z.ravel()], 1)
+    sdf = SceneSDF.build(cube, table_height=0.0)
+    # A point 1 cm above the table, 5 cm beside the cube.
+    p = torch.tensor([[0.70, 0.0, 0.01], [0.60, 0.0, 0.20]], dtype=torch.float64)
+    with_table = sdf.query(p)
+    objects_only = sdf.query(p, include_table=False)
+    assert with_table[0] == pytest.approx(0.01, abs=1e-9)  # the table is nearest
+    assert objects_only[0] == pytest.approx(0.05, abs=0.012)  # the cube is 5 cm away
+    assert objects_only[1] == pytest.approx(0.10, abs=0.012)  # 10 cm above the cube's top
+    # Points inside the table are only negative when the table counts.
+    below = torch.tensor([[1.0, 0.5, -0.02]], dtype=torch.float64)
+    assert sdf.query(below).item() < 0 < sdf.query(below, include_table=False).item()
