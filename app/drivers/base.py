@@ -296,13 +296,15 @@ def execute_motion(
     done_s = 0.0
     worst: float | None = None
     last: DriverResult | None = None
+    preshape = start.preshape  # the commanded spread (a measured one may lag slightly)
     for i, seg in enumerate(motion.segments):
         state = driver.state()
         if seg.gripper == "open":
             if state.gripper_closed:
                 driver.gripper_open()
-            if abs(state.preshape - seg.preshape) > 1e-3:
+            if abs(preshape - seg.preshape) > 1e-3:
                 driver.gripper_preshape(seg.preshape)
+                preshape = seg.preshape
         elif not state.gripper_closed:  # "close", or "hold" of a hand that is not closed yet
             driver.gripper_close()
 
