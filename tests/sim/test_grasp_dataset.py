@@ -1,0 +1,131 @@
+"""Grasp dataset generator: candidates from the partial-view cloud, chunked resumable runs."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from app.errors import InputError
+from app.objects.library import PRESETS, build_object
+from app.planning.grasp_model import grasp_to_matrix
+from app.sim.grasp_candidates import (
+    CandidateConfig,
+    random_camera,
+    render_object_cloud,
+    rest_poses,
+    sample_candidates,
+)
+from app.sim.grasp_dataset import DatasetConfig, generate_dataset, load_dataset
+from app.sim.grasp_trials import REASONS
+
+TINY = DatasetConfig(
+    objects=("cracker_box", "tomato_soup_can"),
+    heldout_objects=("tomato_soup_can",),
+    grasps_per_view=4,
+    chunk_trials=4,
+)
+
+
+@pytest.fixture(scope="module")
+def cracker_view():
+    model = build_object(PRESETS["cracker_box"])
+    T = np.eye(4)
+    T[:2, 3] = (0.6, 0.05)
+    visual = model.visual.copy()
+    visual.apply_transform(T)
+    rng = np.random.default_rng(0)
+    T_cam = random_camera(np.asarray(visual.bounds).mean(axis=0), rng)
+    return visual, render_object_cloud(visual, T_cam, rng)
+
+
+def test_cloud_is_a_partial_view_of_the_object(cracker_view):
+    visual, cloud = cracker_view
+    assert cloud.shape[1] == 3 and len(cloud) > 200
+    lo, hi = np.asarray(visual.bounds)
+    assert np.all(cloud >= lo - 0.02) and np.all(cloud <= hi + 0.02)  # depth noise: mm
+    # one view sees the top and at most two of the four side faces (a partial view)
+    obj = cloud - np.array([0.6, 0.05, 0.0])
+    assert obj[:, 2].min() > -0.01
+    side = obj[obj[:, 2] < 0.19]  # below the top face's edges
+    x, y = side[:, 0], side[:, 1]
+    mid_x, mid_y = np.abs(y) < 0.02, np.abs(x) < 0.07  # away from the vertical edges
+    faces = [(x > 0.075) & mid_x, (x < -0.075) & mid_x, (y > 0.025) & mid_y, (y < -0.025) & mid_y]
+    seen = [int(f.sum()) > 20 for f in faces]
+    assert 1 <= sum(seen) <= 2
+    assert not (seen[0] and seen[1]) and not (seen[2] and seen[3])
+
+
+def test_candidates_come_from_the_cloud(cracker_view):
+    _, cloud = cracker_view
+    c = sample_candidates(cloud, 64, np.random.default_rng(1))
+    assert c.T_world_palm.shape == (64, 4, 4) and c.preshape.shape == (64,)
+    assert set(np.unique(c.kind)) <= {0, 1}
+    assert np.all((c.preshape >= 0.0) & (c.preshape <= np.pi / 2))
+    # every aimed-at point is a cloud point; every palm lies near the cloud
+    d_aim = np.linalg.norm(c.aim_world[:, None, :] - cloud[None, :, :], axis=2).min(axis=1)
+    assert d_aim.max() < 1e-9
+    d_palm = np.linalg.norm(c.T_world_palm[:, None, :3, 3] - cloud[None, :, :], axis=2).min(axis=1)
+    cfg = CandidateConfig()
+    assert d_palm.max() < cfg.standoff[1] + cfg.far_offset[1] + 0.01
+    R = c.T_world_palm[:, :3, :3]
+    assert np.allclose(R @ np.transpose(R, (0, 2, 1)), np.eye(3), atol=1e-9)
+    # the candidates follow the cloud: shifting it on the table shifts them
+    shift = np.array([0.2, -0.1, 0.0])
+    c2 = sample_candidates(cloud + shift, 64, np.random.default_rng(1))
+    assert np.allclose(c2.T_world_palm[:, :3, 3], c.T_world_palm[:, :3, 3] + shift, atol=1e-9)
+    assert np.allclose(c2.T_world_palm[:, :3, :3], R, atol=1e-9)
+
+
+def test_rest_poses_touch_the_table():
+    model = build_object(PRESETS["cracker_box"])
+    poses = rest_poses("box", model.visual)
+    assert len(poses) == 5
+    for T in poses:
+        z = (np.asarray(model.visual.vertices) @ T[:3, :3].T + T[:3, 3])[:, 2]
+        assert abs(z.min()) < 1e-9
+    assert len(rest_poses("cylinder", model.visual)) == 1
+
+
+def test_tiny_run_writes_a_valid_dataset_and_resumes(tmp_path):
+    out = tmp_path / "grasps"
+    s1 = generate_dataset(out, 8, workers=1, seed=3, config=TINY, progress=False)
+    assert s1.n_trials == 8 and s1.chunks_total == 2 and s1.chunks_skipped == 0
+    d = load_dataset(out)
+    V, T = len(d["view_object"]), len(d["label"])
+    assert T == 8 and V == 2
+    assert d["voxels"].shape == (V, 32, 32, 32) and d["voxels"].dtype == np.uint8
+    assert d["voxels"].reshape(V, -1).sum(axis=1).min() > 10
+    assert d["dims"].shape == (V, 3) and d["theta"].shape == (T, 10)
+    assert d["T_world_objframe"].shape == (V, 4, 4) and d["T_world_camera"].shape == (V, 4, 4)
+    assert set(d["view_object"].tolist()) <= set(TINY.objects)
+    assert d["heldout_objects"].tolist() == ["tomato_soup_can"]
+    assert np.all((d["view_index"] >= 0) & (d["view_index"] < V))
+    assert set(np.unique(d["label"])) <= {0, 1}
+    assert np.all((d["reason"] == 0) == (d["label"] == 1))
+    assert d["reasons"].tolist() == list(REASONS)
+    # theta is the palm pose in the view's object frame
+    T_obj_palm = grasp_to_matrix(torch.as_tensor(d["theta"], dtype=torch.float64)).numpy()
+    T_world_palm = d["T_world_objframe"][d["view_index"]] @ T_obj_palm
+    assert np.allclose(T_world_palm, d["T_world_palm"], atol=1e-4)
+
+    # interrupt: lose the second chunk; a rerun regenerates only it, identically
+    chunk0, chunk1 = sorted((out / "chunks").glob("chunk_*.npz"))
+    mtime0 = chunk0.stat().st_mtime_ns
+    chunk1.unlink()
+    s2 = generate_dataset(out, 8, workers=1, seed=3, config=TINY, progress=False)
+    assert s2.chunks_skipped == 1 and s2.n_trials == 8
+    assert chunk0.stat().st_mtime_ns == mtime0
+    d2 = load_dataset(out)
+    assert np.array_equal(d2["label"], d["label"])
+    assert np.allclose(d2["T_world_palm"], d["T_world_palm"])
+    assert np.array_equal(d2["view_object"], d["view_object"])
+
+    # a rerun with other settings must not mix into this folder
+    with pytest.raises(InputError):
+        generate_dataset(out, 8, workers=1, seed=4, config=TINY, progress=False)
+
+
+def test_load_dataset_reports_missing_file(tmp_path):
+    with pytest.raises(InputError, match="pnp grasp gen"):
+        load_dataset(tmp_path)

@@ -1,0 +1,89 @@
+"""Simulated Reflex grasp trials (SAPIEN, CPU PhysX): the named acceptance tests."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+
+from app.errors import InputError
+from app.sim.grasp_hand import HAND_JOINTS, PALM_LINK, floating_hand_urdf
+from app.sim.grasp_trials import REASONS, TrialConfig, run_trial
+
+BOX_SIZE = (0.06, 0.09, 0.15)  # narrow side along x
+
+
+def _box() -> list[trimesh.Trimesh]:
+    box = trimesh.creation.box(BOX_SIZE)
+    box.apply_translation((0.0, 0.0, BOX_SIZE[2] / 2))  # object frame: bottom-face centre
+    return [box]
+
+
+def _object_pose() -> np.ndarray:
+    T = np.eye(4)
+    T[:2, 3] = (0.6, 0.0)
+    return T
+
+
+def _top_palm(x: float, y: float, z: float, yaw: float = 0.0) -> np.ndarray:
+    """Palm pointing down (+z palm = -z world), palm x (thumb -> fingers) at ``yaw``."""
+    T = np.eye(4)
+    T[:3, 0] = (np.cos(yaw), np.sin(yaw), 0.0)
+    T[:3, 2] = (0.0, 0.0, -1.0)
+    T[:3, 1] = np.cross(T[:3, 2], T[:3, 0])
+    T[:3, 3] = (x, y, z)
+    return T
+
+
+def test_top_grasp_across_narrow_side_of_box_succeeds():
+    # fingers close along palm x = world x, across the 0.06 m side; palm 1 cm above the top
+    r = run_trial(_box(), _object_pose(), _top_palm(0.6, 0.0, BOX_SIZE[2] + 0.01), 0.0)
+    assert r.success, r
+    assert r.reason == "success"
+    assert r.rise_m > 0.12  # lifted with the hand (0.15 m)
+    assert not r.pushed and not r.hit_table and r.held
+    assert r.wall_s < 5.0
+
+
+def test_grasp_10cm_off_object_fails():
+    r = run_trial(_box(), _object_pose(), _top_palm(0.7, 0.0, BOX_SIZE[2] + 0.01), 0.0)
+    assert not r.success
+    assert r.reason == "not_lifted"
+    assert abs(r.rise_m) < 0.01
+
+
+def test_side_approach_through_the_object_is_labelled_pushed():
+    # side approach along +x aimed 3 cm past the near face: the approach shoves the box
+    T = np.eye(4)
+    T[:3, 2] = (1.0, 0.0, 0.0)
+    T[:3, 0] = (0.0, 1.0, 0.0)
+    T[:3, 1] = np.cross(T[:3, 2], T[:3, 0])
+    T[:3, 3] = (0.6, 0.0, 0.08)
+    r = run_trial(_box(), _object_pose(), T, 0.0)
+    assert not r.success
+    assert r.reason == "pushed"
+    assert r.pushed and r.push_m > TrialConfig().push_limit_m
+
+
+def test_hand_overlapping_object_at_pregrasp_fails_fast():
+    # fingers 1/2 and thumb straddle world y (palm x = y) across the 0.09 m side, palm pressed
+    # 6 cm into the box top: at the pre-grasp pose the open fingers already cut into it
+    r = run_trial(_box(), _object_pose(), _top_palm(0.6, 0.0, 0.05, np.pi / 4), 0.0)
+    assert r.reason in ("pregrasp_collision", "pushed", "hit_table")
+    assert not r.success
+
+
+def test_reason_codes_and_input_errors():
+    assert REASONS[0] == "success"
+    with pytest.raises(InputError):
+        run_trial(_box(), _object_pose(), _top_palm(0.6, 0.0, 0.16), 2.0)
+    with pytest.raises(InputError):
+        run_trial(_box(), _object_pose(), np.zeros((4, 4)), 0.0)
+
+
+def test_floating_hand_urdf_has_reflex_joints_and_no_visuals():
+    text = floating_hand_urdf()
+    for j in HAND_JOINTS:
+        assert f'joint name="{j}"' in text
+    assert f'link name="{PALM_LINK}"' in text
+    assert "<visual" not in text and "<mesh" not in text
