@@ -14,6 +14,7 @@ This is the only module of the project that imports OMPL. OMPL objects live insi
 from __future__ import annotations
 
 import itertools
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -199,20 +200,29 @@ def time_parameterize(
     s = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(dense, axis=0), axis=1))]
     s = s / s[-1]
     spline = toppra.SplineInterpolator(s, dense, bc_type="clamped")
-    # A small safety factor keeps sampled values inside the limits despite interpolation error.
+    # TOPP-RA enforces the limits at its grid points only: a dense grid and a safety factor keep
+    # the sampled values inside the limits (the driver's limit guard checks every sample).
     instance = algo.TOPPRA(
         [
-            constraint.JointVelocityConstraint(0.98 * np.asarray(vel_limits)),
-            constraint.JointAccelerationConstraint(0.98 * np.asarray(acc_limits)),
+            constraint.JointVelocityConstraint(0.95 * np.asarray(vel_limits)),
+            constraint.JointAccelerationConstraint(0.9 * np.asarray(acc_limits)),
         ],
         spline,
+        gridpoints=np.linspace(0.0, 1.0, 4 * len(dense)),
         parametrizer="ParametrizeConstAccel",
     )
     traj = instance.compute_trajectory(0.0, 0.0)
     if traj is None:
         raise RuntimeError("TOPP-RA found no feasible time parameterisation")
-    n = max(2, int(np.ceil(traj.duration / dt)) + 1)
-    t = np.linspace(0.0, traj.duration, n)
-    q = traj(t)
+    # Where the spline still overshoots a limit between grid points, slow the whole motion
+    # down uniformly (time scaled by k: velocities / k, accelerations / k^2).
+    probe = np.linspace(0.0, traj.duration, max(50, int(np.ceil(traj.duration / 0.002))))
+    ratio_v = np.max(np.abs(traj(probe, 1)) / np.asarray(vel_limits))
+    ratio_a = np.max(np.abs(traj(probe, 2)) / np.asarray(acc_limits))
+    k = max(1.0, ratio_v, math.sqrt(ratio_a)) * (1.0 + 1e-3)
+    duration = traj.duration * k
+    n = max(2, int(np.ceil(duration / dt)) + 1)
+    t = np.linspace(0.0, duration, n)
+    q = traj(t / k)
     q[0], q[-1] = path[0], path[-1]
-    return JointTrajectory(t=t, q=q, qd=traj(t, 1), qdd=traj(t, 2))
+    return JointTrajectory(t=t, q=q, qd=traj(t / k, 1) / k, qdd=traj(t / k, 2) / k**2)

@@ -75,3 +75,14 @@ def test_time_parameterisation_respects_limits_and_follows_the_path():
     dense = densify(path, 0.002)
     dist = np.min(np.linalg.norm(traj.q[:, None, :] - dense[None], axis=2), axis=1)
     assert dist.max() < 0.02
+
+
+def test_random_paths_pass_the_driver_limit_guard():
+    from app.drivers.guard import LimitGuard
+
+    rng = np.random.default_rng(0)
+    guard = LimitGuard()
+    for _ in range(5):
+        path = rng.uniform(-0.8, 0.8, size=(4, 7)) * Q_MAX
+        traj = time_parameterize(path, VEL, ACC)
+        guard.check(traj, q_current=path[0])
