@@ -4,6 +4,12 @@
 
 * ``pnp grasp gen --out DIR --trials N --workers W --seed S [--json]``: generate (or resume) a
   dataset of simulated Reflex grasp trials and merge it into ``DIR/grasps.npz``.
+* ``pnp grasp train --data DIR --out WEIGHTS [--epochs E] [--json]``: train the classifier and
+  prior on the dataset's training split.
+* ``pnp grasp eval --data DIR [--weights W] [--json] [--plots DIR]``: metrics on the held-out
+  objects and the held-out trials (views) of the training objects.
+* ``pnp grasp show NAME --out FILE.png [--weights W]``: render a view of library object NAME,
+  score grasp candidates sampled from its cloud, and draw the best ones.
 
 Also runnable on its own: ``python -m app.cli_grasp grasp gen ...``.
 """
@@ -28,7 +34,21 @@ def _cmd_gen(args: argparse.Namespace) -> int:
         raise PnpError(f"--trials: must be >= 1, got {args.trials}")
     if args.workers < 1:
         raise PnpError(f"--workers: must be >= 1, got {args.workers}")
-    config = DatasetConfig() if args.chunk is None else DatasetConfig(chunk_trials=args.chunk)
+    kw: dict = {}
+    if args.chunk is not None:
+        kw["chunk_trials"] = args.chunk
+    if args.objects:
+        from app.objects.library import PRESETS
+
+        objects = tuple(o.strip() for o in args.objects.split(",") if o.strip())
+        unknown = [o for o in objects if o not in PRESETS]
+        if unknown:
+            raise PnpError(f"--objects: unknown {unknown}; valid: {', '.join(sorted(PRESETS))}")
+        kw["objects"] = objects
+        kw["heldout_objects"] = tuple(h for h in DatasetConfig().heldout_objects if h in objects)
+    if args.heldout is not None:
+        kw["heldout_objects"] = tuple(h.strip() for h in args.heldout.split(",") if h.strip())
+    config = DatasetConfig(**kw)
     summary = generate_dataset(
         Path(args.out),
         args.trials,
@@ -53,6 +73,91 @@ def _cmd_gen(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_train(args: argparse.Namespace) -> int:
+    from app.planning.grasp_training import TrainConfig
+    from app.sim.grasp_dataset import load_dataset
+    from app.sim.grasp_learning import split_dataset, train_on_dataset
+
+    if args.epochs < 1:
+        raise PnpError(f"--epochs: must be >= 1, got {args.epochs}")
+    data = load_dataset(Path(args.data))
+    split = split_dataset(data, seed=args.seed)
+    config = TrainConfig(epochs=args.epochs, seed=args.seed, num_threads=args.threads)
+
+    def progress(p) -> None:
+        if not args.json:
+            print(
+                f"epoch {p.epoch}/{p.epochs}  "
+                f"train {p.train_loss:.4f}  val {p.val_loss:.4f}  val AUC {p.val_auc:.3f}  "
+                f"{p.seconds:.0f} s",
+                file=sys.stderr,
+                flush=True,
+            )
+
+    model, report = train_on_dataset(data, config, split, progress)
+    out = Path(args.out)
+    model.save(out)
+    summary = {
+        "out": str(out),
+        "train_trials": len(split.train),
+        "heldout_trials": len(split.heldout_trials),
+        "heldout_object_trials": len(split.heldout_objects),
+        "report": report.to_dict(),
+    }
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    else:
+        va = report.val_after.to_dict() if report.val_after else {}
+        print(
+            f"trained on {len(split.train)} trials ({report.n_train_views} views), best epoch "
+            f"{report.best_epoch}/{report.epochs_run}, {report.seconds:.0f} s -> {out}\n"
+            f"validation: AUC {va.get('roc_auc')}, accuracy {va.get('accuracy')}, "
+            f"temperature {report.temperature:.3f}"
+        )
+    return 0
+
+
+def _fmt(v) -> str:
+    return "-" if v is None else (f"{v:.3f}" if isinstance(v, float) else str(v))
+
+
+def _cmd_eval(args: argparse.Namespace) -> int:
+    from app.planning.grasp_model import GraspModel
+    from app.sim.grasp_dataset import load_dataset
+    from app.sim.grasp_learning import evaluate_on_dataset, plot_evaluation, split_dataset
+
+    data = load_dataset(Path(args.data))
+    model = GraspModel.load(Path(args.weights))
+    metrics, preds = evaluate_on_dataset(model, data, split_dataset(data, seed=args.seed))
+    plots = [str(p) for p in plot_evaluation(preds, Path(args.plots))] if args.plots else []
+    if args.json:
+        print(json.dumps({**metrics, "plots": plots}, indent=2))
+        return 0
+    keys = ("roc_auc", "accuracy", "brier", "ece", "n", "n_success")
+    print("split            " + "  ".join(f"{k:>9}" for k in keys))
+    for name, m in metrics.items():
+        print(f"{name:<16} " + "  ".join(f"{_fmt(m[k]):>9}" for k in keys))
+    for p in plots:
+        print(f"wrote {p}")
+    return 0
+
+
+def _cmd_show(args: argparse.Namespace) -> int:
+    from app.sim.grasp_show import show_object_grasps
+
+    info = show_object_grasps(
+        args.name, Path(args.out), weights=Path(args.weights), seed=args.seed, n=args.candidates
+    )
+    if args.json:
+        print(json.dumps(info, indent=2))
+    else:
+        print(
+            f"{info['object']}: {info['n_points']} cloud points, {info['n_candidates']} "
+            f"candidates, best predicted success {info['best_success']:.3f} -> {info['out']}"
+        )
+    return 0
+
+
 def register(subparsers, parser_class: type[argparse.ArgumentParser] | None = None) -> None:
     """Add ``grasp gen`` (and the other ``grasp`` commands) to ``pnp``'s subparsers."""
     kw = {} if parser_class is None else {"parser_class": parser_class}
@@ -65,9 +170,43 @@ def register(subparsers, parser_class: type[argparse.ArgumentParser] | None = No
     p.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--chunk", type=int, default=None, help="trials per chunk file (default 100)")
+    p.add_argument("--objects", default=None, help="comma-separated library presets (default: all)")
+    p.add_argument(
+        "--heldout",
+        default=None,
+        help="comma-separated held-out presets (default: sugar_box,tomato_soup_can)",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_cmd_gen)
+
+    from app.sim.grasp_learning import DEFAULT_WEIGHTS
+
+    p = gsub.add_parser("train", help="train the grasp model on a generated dataset")
+    p.add_argument("--data", required=True, help="dataset folder (or its grasps.npz)")
+    p.add_argument("--out", required=True, help="weights file to write (.pt)")
+    p.add_argument("--epochs", type=int, default=30)
+    p.add_argument("--seed", type=int, default=0, help="seeds the split and the training")
+    p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_cmd_train)
+
+    p = gsub.add_parser("eval", help="evaluate grasp weights on a dataset's held-out splits")
+    p.add_argument("--data", required=True, help="dataset folder (or its grasps.npz)")
+    p.add_argument("--weights", default=str(DEFAULT_WEIGHTS), help="weights file (.pt)")
+    p.add_argument("--seed", type=int, default=0, help="the split's seed (as in train)")
+    p.add_argument("--plots", default=None, help="folder for ROC / reliability plots")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_cmd_eval)
+
+    p = gsub.add_parser("show", help="draw scored grasp candidates on a library object")
+    p.add_argument("name", help="library preset, e.g. mustard_bottle")
+    p.add_argument("--out", required=True, help="image file to write (.png)")
+    p.add_argument("--weights", default=str(DEFAULT_WEIGHTS), help="weights file (.pt)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--candidates", type=int, default=200)
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_cmd_show)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

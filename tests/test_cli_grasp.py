@@ -1,0 +1,125 @@
+"""``pnp grasp gen|train|eval|show`` end to end on a tiny generated dataset."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import pytest
+
+from app.cli_grasp import main, register
+
+
+def _run(capsys, *argv: str) -> dict:
+    assert main(list(argv)) == 0
+    return json.loads(capsys.readouterr().out)
+
+
+def test_register_adds_the_grasp_commands():
+    parser = argparse.ArgumentParser(prog="pnp")
+    sub = parser.add_subparsers(dest="command", required=True)
+    register(sub, argparse.ArgumentParser)
+    for cmd in (
+        ["grasp", "gen", "--out", "d", "--trials", "3"],
+        ["grasp", "train", "--data", "d", "--out", "w.pt"],
+        ["grasp", "eval", "--data", "d", "--json"],
+        ["grasp", "show", "mug", "--out", "m.png"],
+    ):
+        args = parser.parse_args(cmd)
+        assert callable(args.func)
+
+
+def test_gen_train_eval_show(tmp_path, capsys):
+    data = tmp_path / "data"
+    objs = "mustard_bottle,bleach_bottle,tomato_soup_can"
+    gen = _run(
+        capsys,
+        "grasp",
+        "gen",
+        "--out",
+        str(data),
+        "--trials",
+        "20",
+        "--workers",
+        "1",
+        "--chunk",
+        "10",
+        "--seed",
+        "1",
+        "--objects",
+        objs,
+        "--heldout",
+        "tomato_soup_can",
+        "--no-progress",
+        "--json",
+    )
+    assert gen["n_trials"] == 20 and gen["chunks_total"] == 2
+    assert 0 <= gen["n_positive"] <= 20
+    assert set(gen["per_object"]) <= set(objs.split(","))
+
+    weights = tmp_path / "w.pt"
+    train = _run(
+        capsys,
+        "grasp",
+        "train",
+        "--data",
+        str(data),
+        "--out",
+        str(weights),
+        "--epochs",
+        "1",
+        "--json",
+    )
+    assert weights.is_file() and train["train_trials"] > 0
+
+    ev = _run(
+        capsys,
+        "grasp",
+        "eval",
+        "--data",
+        str(data),
+        "--weights",
+        str(weights),
+        "--plots",
+        str(tmp_path / "plots"),
+        "--json",
+    )
+    assert set(ev) >= {"heldout_objects", "heldout_trials"}
+    for k in ("roc_auc", "accuracy", "brier", "ece", "n"):
+        assert k in ev["heldout_objects"]
+    assert ev["heldout_objects"]["n"] == gen["per_object"].get("tomato_soup_can", {}).get(
+        "trials", 0
+    )
+    assert (tmp_path / "plots" / "grasp_eval.png").is_file()
+
+    png = tmp_path / "mug.png"
+    show = _run(
+        capsys,
+        "grasp",
+        "show",
+        "mug",
+        "--weights",
+        str(weights),
+        "--out",
+        str(png),
+        "--candidates",
+        "50",
+        "--json",
+    )
+    assert png.is_file() and png.stat().st_size > 10_000
+    assert 0.0 < show["best_success"] < 1.0
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["grasp", "gen", "--out", "x", "--trials", "0"],
+        ["grasp", "gen", "--out", "x", "--trials", "5", "--objects", "teapot"],
+        ["grasp", "eval", "--data", "/nonexistent/grasps"],
+        ["grasp", "show", "teapot", "--out", "x.png"],
+    ],
+)
+def test_user_errors_exit_2(tmp_path, capsys, argv, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert main(argv) == 2
+    assert "error:" in capsys.readouterr().err
