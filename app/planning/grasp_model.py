@@ -19,6 +19,7 @@ Pieces, all pure torch/numpy:
 
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
@@ -510,8 +511,6 @@ class ObjectGraspScorer:
     """
 
     def __init__(self, model: GraspModel, view: ObjectView) -> None:
-        import copy
-
         self.model = copy.deepcopy(model).eval().requires_grad_(False)
         self.view = view
         self.T_world_obj = view.T_world_obj

@@ -61,10 +61,10 @@ class TrainConfig:
     """
 
     epochs: int = 30
-    batch_size: int = 512
+    batch_size: int = 256
     max_views_per_batch: int = 64
-    lr: float = 1e-3
-    weight_decay: float = 1e-4
+    lr: float = 2e-3
+    weight_decay: float = 1e-3
     seed: int = 0
     val_fraction: float = 0.15
     pos_weight: float = 1.0
