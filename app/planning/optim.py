@@ -38,17 +38,16 @@ class ConstrainedProblem:
     """``min f(x)  s.t.  c(x) = 0,  g(x) >= 0,  lo <= x <= hi`` for a batch of starts.
 
     Attributes:
-        objective: ``x (B, n) -> (B,)``.
-        equalities: ``x (B, n) -> (B, E)`` residuals, or None.
-        inequalities: ``x (B, n) -> (B, I)`` values that must be ``>= 0``, or None.
-        lo, hi: ``(n,)`` or ``(B, n)`` bounds.
+        evaluate: ``x (B, n) -> (f (B,), c (B, E), g (B, I))``: the objective, the equality
+            residuals and the inequality values (``>= 0`` when satisfied), computed together so
+            shared work (kinematics, model evaluations) happens once per point. ``E`` or ``I``
+            may be 0.
+        lo, hi: ``(n,)`` or ``(B, n)`` bounds; ``lo == hi`` pins a variable.
     """
 
-    objective: Callable[[torch.Tensor], torch.Tensor]
+    evaluate: Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor, torch.Tensor]]
     lo: torch.Tensor
     hi: torch.Tensor
-    equalities: Callable[[torch.Tensor], torch.Tensor] | None = None
-    inequalities: Callable[[torch.Tensor], torch.Tensor] | None = None
 
 
 @dataclass(frozen=True)
@@ -249,11 +248,9 @@ def al_penalty(
     return (0.5 * mu_ * shifted**2 - lam**2 / (2 * mu_)).sum(1)
 
 
-def _violations(problem: ConstrainedProblem, x: torch.Tensor) -> tuple[torch.Tensor, ...]:
-    B = x.shape[0]
-    c = problem.equalities(x) if problem.equalities else x.new_zeros(B, 0)
-    g = problem.inequalities(x) if problem.inequalities else x.new_zeros(B, 0)
-    return c, g
+def _evaluate(problem: ConstrainedProblem, x: torch.Tensor) -> tuple[torch.Tensor, ...]:
+    with torch.no_grad():
+        return problem.evaluate(x)
 
 
 def _max_violation(c: torch.Tensor, g: torch.Tensor) -> torch.Tensor:
@@ -280,8 +277,7 @@ def solve_augmented_lagrangian(
     """
     x = x0.detach().clone()
     B = x.shape[0]
-    with torch.no_grad():
-        c, g = _violations(problem, x)
+    _, c, g = _evaluate(problem, x)
     lam_c = torch.zeros_like(c)
     lam_g = torch.zeros_like(g)
     mu = torch.full((B,), config.mu_initial, dtype=x.dtype)
@@ -293,20 +289,19 @@ def solve_augmented_lagrangian(
         lc, lg, mu_k = lam_c.clone(), lam_g.clone(), mu.clone()
 
         def merit(z: torch.Tensor, lc=lc, lg=lg, mu_k=mu_k) -> torch.Tensor:
-            value = problem.objective(z)
-            if problem.equalities is not None:
-                value = value + al_penalty(problem.equalities(z), lc, mu_k, inequality=False)
-            if problem.inequalities is not None:
-                value = value + al_penalty(problem.inequalities(z), lg, mu_k, inequality=True)
+            f, c_z, g_z = problem.evaluate(z)
+            value = f
+            if c_z.shape[1]:
+                value = value + al_penalty(c_z, lc, mu_k, inequality=False)
+            if g_z.shape[1]:
+                value = value + al_penalty(g_z, lg, mu_k, inequality=True)
             return value
 
         x_start = x
         for inner, (x, m_val) in enumerate(
             projected_lbfgs(merit, x_start, problem.lo, problem.hi, config.inner)
         ):
-            with torch.no_grad():
-                obj = problem.objective(x)
-                c, g = _violations(problem, x)
+            obj, c, g = _evaluate(problem, x)
             violation = _max_violation(c, g)
             feasible = violation <= config.tolerance
             iteration += 1
@@ -323,8 +318,8 @@ def solve_augmented_lagrangian(
             )
             yield last
         # Multiplier and penalty updates, per start.
+        _, c, g = _evaluate(problem, x)
         with torch.no_grad():
-            c, g = _violations(problem, x)
             lam_c = lam_c + mu[:, None] * c
             lam_g = torch.clamp(lam_g - mu[:, None] * g, min=0.0)
             violation = _max_violation(c, g)

@@ -41,9 +41,11 @@ def test_projected_lbfgs_respects_bounds_and_stops_on_the_active_bound():
 def test_augmented_lagrangian_equality_and_inequality():
     # min (x - 2)^2 + (y - 2)^2  s.t.  x + y = 1,  x >= 0.8  ->  (0.8, 0.2)
     problem = ConstrainedProblem(
-        objective=lambda z: (z[:, 0] - 2) ** 2 + (z[:, 1] - 2) ** 2,
-        equalities=lambda z: (z[:, 0] + z[:, 1] - 1)[:, None],
-        inequalities=lambda z: (z[:, 0] - 0.8)[:, None],
+        evaluate=lambda z: (
+            (z[:, 0] - 2) ** 2 + (z[:, 1] - 2) ** 2,
+            (z[:, 0] + z[:, 1] - 1)[:, None],
+            (z[:, 0] - 0.8)[:, None],
+        ),
         lo=torch.tensor([-5.0, -5.0]),
         hi=torch.tensor([5.0, 5.0]),
     )
@@ -73,8 +75,7 @@ def test_al_penalty_gradient_matches_finite_differences():
 def test_infeasible_start_is_reported_infeasible():
     # x^2 + 1 = 0 has no solution: the solver must not report feasibility.
     problem = ConstrainedProblem(
-        objective=lambda z: z[:, 0] ** 2,
-        equalities=lambda z: (z[:, 0] ** 2 + 1.0)[:, None],
+        evaluate=lambda z: (z[:, 0] ** 2, (z[:, 0] ** 2 + 1.0)[:, None], z.new_zeros(len(z), 0)),
         lo=torch.tensor([-1.0]),
         hi=torch.tensor([1.0]),
     )

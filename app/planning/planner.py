@@ -1,0 +1,806 @@
+"""The joint pick-and-place planner (paper Eq. 4) and its two baselines, on one harness.
+
+Decision variables per start, ``x (B, 15)``: arm joints at the grasp ``q_g`` (7), the hand
+preshape ``s`` (1), arm joints at the placement ``q_p`` (7). The placement ``x_p`` (SE(2): x, y of
+the object cloud's centroid, yaw of its object frame) is derived from the two palm poses: the
+object moves rigidly with the palm, ``T_move = FK(q_p) @ inv(FK(q_g))``, and the constraints keep
+it upright and at its original height (same face down, on the table). This is the variant of the
+paper's public code.
+
+Objective (minimised): ``w_place * -log H(x_p) + w_grasp * -log F(theta_g) + w_prior * -log
+prior(theta_g)``.
+
+Constraints (augmented Lagrangian, :mod:`app.planning.optim`):
+
+* equalities: upright (2), height (1);
+* inequalities: ``x_p`` inside the place region (4); object points clear of the other objects at
+  the placement (``SDF >= object_clearance``); gripper points clear of them
+  (``>= gripper_clearance``); the hand clear of the table and the neighbours at the grasp; arm
+  spheres above the table at the grasp and the placement;
+* bounds: joint limits (``limit_fraction`` of each range) and the preshape range.
+
+Methods:
+
+* ``joint``: all of it at once, from paired grasp and placement starts.
+* ``sequential``: the grasp problem alone (grasp terms and constraints), the best grasp fixed,
+  then the placement problem for that grasp.
+* ``sampling``: many high-F grasps and collision-free placements paired at random, refined only
+  for feasibility, the best feasible pair by ``F * H`` kept.
+
+:meth:`JointPlanner.iterate` yields a :class:`PlanIterate` per solver iteration (stream and
+cancel by stopping the iteration) and finally the :class:`PlanResult`.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field, replace
+from typing import Literal
+
+import numpy as np
+import torch
+
+from app.errors import InputError, PnpError
+from app.planning import costs
+from app.planning.arm import ArmKinematics, IKConfig, hand_points_palm, solve_ik
+from app.planning.grasp_model import GraspModel, ObjectGraspScorer
+from app.planning.optim import ALConfig, ConstrainedProblem, LBFGSConfig, solve_augmented_lagrangian
+from app.planning.place_starts import PlaceStartConfig, place_starts
+from app.planning.placement import GaussianTargetLikelihood, PlacementLikelihood
+from app.planning.sdf import SceneSDF, SDFConfig
+from app.types import SE2, PlaceRegion
+
+__all__ = [
+    "METHODS",
+    "GraspSolution",
+    "JointPlanner",
+    "NoFeasiblePlan",
+    "PlaceSolution",
+    "PlanIterate",
+    "PlanRequest",
+    "PlanResult",
+    "PlannerConfig",
+    "PlanningScene",
+]
+
+Method = Literal["joint", "sequential", "sampling"]
+METHODS: tuple[str, ...] = ("joint", "sequential", "sampling")
+CONSTRAINTS: tuple[str, ...] = (
+    "upright",
+    "height",
+    "place_region",
+    "object_clearance",
+    "gripper_clearance",
+    "grasp_clearance",
+    "arm_above_table",
+    "joint_limits",
+)
+
+
+class NoFeasiblePlan(PnpError):
+    """No start reached a plan that honours every constraint; the message says which failed."""
+
+
+# --------------------------------------------------------------------------------------------
+# Inputs
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass
+class PlanningScene:
+    """What the planner knows of a scene: sensor-derived clouds and the task's region.
+
+    Attributes:
+        Z_O: ``(N, 3)`` world points of the object to move.
+        Z_E: ``(M, 3)`` world points of everything else above the table.
+        table_height: world z of the table top.
+        place_region: where the object may be placed.
+        camera_origin: ``(3,)`` camera position in the world (shadows in the SDF), or None.
+        sdf: the environment SDF; built from the above by :meth:`build`.
+    """
+
+    Z_O: np.ndarray
+    Z_E: np.ndarray
+    table_height: float
+    place_region: PlaceRegion
+    camera_origin: np.ndarray | None = None
+    sdf: SceneSDF | None = field(default=None, repr=False)
+
+    @classmethod
+    def build(
+        cls,
+        Z_O: np.ndarray,
+        Z_E: np.ndarray,
+        table_height: float,
+        place_region: PlaceRegion,
+        camera_origin: np.ndarray | None = None,
+        sdf_config: SDFConfig | None = None,
+    ) -> PlanningScene:
+        Z_O = np.asarray(Z_O, dtype=np.float64).reshape(-1, 3)
+        if Z_O.shape[0] < 10:
+            raise InputError("Z_O", f"the pick object has only {Z_O.shape[0]} observed points")
+        sdf = SceneSDF.build(Z_E, table_height, camera_origin, sdf_config)
+        return cls(
+            Z_O,
+            np.asarray(Z_E).reshape(-1, 3),
+            float(table_height),
+            place_region,
+            camera_origin,
+            sdf,
+        )
+
+
+@dataclass(frozen=True)
+class PlanRequest:
+    """What the operator asks for: a method, a target placement and its weight ``alpha``."""
+
+    target: SE2
+    alpha: float
+    method: str = "joint"
+
+    def validate(self, region: PlaceRegion) -> None:
+        if self.method not in METHODS:
+            raise InputError("method", f"unknown method '{self.method}'; one of {list(METHODS)}")
+        a = self.alpha
+        if not (isinstance(a, int | float) and math.isfinite(a) and a > 0):
+            raise InputError("alpha", f"must be a finite number > 0, got {a}")
+        t = self.target
+        if not all(math.isfinite(v) for v in (t.x, t.y, t.yaw)):
+            raise InputError("target", f"must be finite numbers, got {(t.x, t.y, t.yaw)}")
+        if not region.contains(t.x, t.y):
+            raise InputError(
+                "target",
+                f"({t.x:.3f}, {t.y:.3f}) is outside the place region "
+                f"x {region.min[0]:.3f}..{region.max[0]:.3f}, "
+                f"y {region.min[1]:.3f}..{region.max[1]:.3f}",
+            )
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """Settings of :class:`JointPlanner`.
+
+    Attributes:
+        n_starts: batched starts of the solver.
+        w_place, w_grasp, w_prior: objective weights (the paper's public code: 15, 1, 0.5).
+        object_clearance, gripper_clearance: SDF thresholds at the placement (m).
+        grasp_clearance: hand points clear of the neighbours and the table at the grasp (m).
+        place_lift: the object is released this far above its pick height (m).
+        limit_fraction: joint-limit bounds as a fraction of each range (the paper's code: 0.9).
+        n_grasp_samples: MDN samples scored for grasp starts.
+        n_grasp_starts: best grasps (IK-feasible, collision-free) kept as grasp starts.
+        n_place_grasps: grasps for which placement starts are computed.
+        n_object_points, hand_points_per_link: point budget of the collision terms.
+        al: the augmented-Lagrangian settings; ik: the IK settings; place: the place starts.
+        feasibility_tol: a plan is feasible when its worst violation is below this (m / rad).
+        seed: seeds the MDN samples, IK restarts and k-means.
+    """
+
+    n_starts: int = 32
+    w_place: float = 15.0
+    w_grasp: float = 1.0
+    w_prior: float = 0.05
+    object_clearance: float = 0.015
+    gripper_clearance: float = 0.025
+    grasp_clearance: float = 0.005
+    place_lift: float = 0.005
+    limit_fraction: float = 0.9
+    n_grasp_samples: int = 512
+    n_grasp_starts: int = 16
+    n_place_grasps: int = 4
+    n_object_points: int = 64
+    hand_points_per_link: int = 4
+    al: ALConfig = field(
+        default_factory=lambda: ALConfig(outer_iterations=5, inner=LBFGSConfig(max_iterations=10))
+    )
+    ik: IKConfig = field(default_factory=lambda: IKConfig(iterations=40, restarts=4))
+    place: PlaceStartConfig = field(
+        default_factory=lambda: PlaceStartConfig(n_yaws=8, max_starts=24)
+    )
+    feasibility_tol: float = 2e-3
+    seed: int = 0
+
+
+# --------------------------------------------------------------------------------------------
+# Results
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass
+class GraspSolution:
+    q: np.ndarray  # (7,)
+    preshape: float
+    T_world_palm: np.ndarray  # (4, 4)
+
+
+@dataclass
+class PlaceSolution:
+    q: np.ndarray  # (7,)
+    x_p: np.ndarray  # (3,) x, y, yaw
+    T_world_palm: np.ndarray  # (4, 4)
+
+
+@dataclass
+class PlanIterate:
+    """One solver iteration, for streaming.
+
+    Attributes:
+        stage: ``"joint"``, ``"grasp"`` / ``"place"`` (sequential) or ``"refine"`` (sampling).
+        iteration: solver iteration (counted over stages).
+        cost: ``(B,)`` objective per start; ``F``, ``H``: ``(B,)``; ``violation``: ``(B,)``.
+        best: index of the best start so far; ``best_F``, ``best_H``, ``best_cost`` its values.
+        best_x: ``(15,)`` its variables (for drawing the ghost hand, object and arm).
+        elapsed_s: since the request started.
+    """
+
+    stage: str
+    iteration: int
+    cost: np.ndarray
+    F: np.ndarray
+    H: np.ndarray
+    violation: np.ndarray
+    feasible: np.ndarray
+    best: int
+    best_cost: float
+    best_F: float
+    best_H: float
+    best_x: np.ndarray
+    elapsed_s: float
+
+
+@dataclass
+class PlanResult:
+    """The planner's answer.
+
+    Attributes:
+        method: the method used.
+        feasible: every constraint holds (re-checked on the returned plan).
+        reason: for people, why it is infeasible ("" when feasible).
+        grasp, place: the chosen solution (also when infeasible: the least violating).
+        p_grasp, p_place, p_joint: F, H and F * H of the solution.
+        violations: per constraint, the worst value (m or rad; > 0 violates, 0 = satisfied).
+        constraint_ok: per constraint, whether it holds.
+        iterations: solver iterations.
+        timings: seconds per stage (``starts``, ``solve``, ``total``, ``first_iterate``).
+        T_move: ``(4, 4)`` the rigid motion applied to the object.
+        start_feasible: ``(B,)`` per-start feasibility at the end.
+        n_starts: starts solved.
+    """
+
+    method: str
+    feasible: bool
+    reason: str
+    grasp: GraspSolution
+    place: PlaceSolution
+    p_grasp: float
+    p_place: float
+    p_joint: float
+    violations: dict[str, float]
+    constraint_ok: dict[str, bool]
+    iterations: int
+    timings: dict[str, float]
+    T_move: np.ndarray
+    start_feasible: np.ndarray
+    n_starts: int
+    target: SE2 = field(default_factory=lambda: SE2(0.0, 0.0, 0.0))
+    alpha: float = 0.0
+
+    def summary(self) -> dict:
+        """JSON-ready summary (the CLI's ``--json`` fields)."""
+        return {
+            "feasible": bool(self.feasible),
+            "method": self.method,
+            "p_grasp": float(self.p_grasp),
+            "p_place": float(self.p_place),
+            "p_joint": float(self.p_joint),
+            "iterations": int(self.iterations),
+            "time_s": float(self.timings.get("total", 0.0)),
+            "first_iterate_s": float(self.timings.get("first_iterate", 0.0)),
+            "violations": {k: float(v) for k, v in self.violations.items()},
+            "reason": self.reason,
+            "target": [self.target.x, self.target.y, self.target.yaw],
+            "alpha": float(self.alpha),
+            "x_p": [float(v) for v in self.place.x_p],
+            "grasp": {
+                "q": [float(v) for v in self.grasp.q],
+                "preshape": float(self.grasp.preshape),
+                "T_world_palm": np.asarray(self.grasp.T_world_palm).tolist(),
+            },
+            "place": {
+                "q": [float(v) for v in self.place.q],
+                "T_world_palm": np.asarray(self.place.T_world_palm).tolist(),
+            },
+            "n_starts": int(self.n_starts),
+            "n_feasible_starts": int(np.sum(self.start_feasible)),
+        }
+
+
+# --------------------------------------------------------------------------------------------
+# The problem
+# --------------------------------------------------------------------------------------------
+
+
+class _Problem:
+    """Tensors and terms shared by every method for one scene and request."""
+
+    def __init__(
+        self,
+        scene: PlanningScene,
+        scorer: ObjectGraspScorer,
+        likelihood: PlacementLikelihood,
+        arm: ArmKinematics,
+        config: PlannerConfig,
+    ) -> None:
+        self.scene = scene
+        self.scorer = scorer
+        self.likelihood = likelihood
+        self.arm = arm
+        self.config = config
+        dt = torch.float64
+        self.h = float(scene.table_height)
+        Z_O = np.asarray(scene.Z_O, dtype=np.float64)
+        self.centroid_np = Z_O.mean(axis=0)
+        self.centroid = torch.as_tensor(self.centroid_np, dtype=dt)
+        rng = np.random.default_rng(config.seed)
+        n = min(config.n_object_points, Z_O.shape[0])
+        self.obj_points = torch.as_tensor(Z_O[rng.choice(Z_O.shape[0], n, replace=False)], dtype=dt)
+        T_obj = scorer.T_world_obj
+        self.yaw_pick = float(math.atan2(T_obj[1, 0], T_obj[0, 0]))
+        reg = scene.place_region
+        self.region_lo = torch.tensor(reg.min, dtype=dt)
+        self.region_hi = torch.tensor(reg.max, dtype=dt)
+        mid = 0.5 * (arm.q_min + arm.q_max)
+        half = 0.5 * (arm.q_max - arm.q_min) * config.limit_fraction
+        self.q_lo, self.q_hi = mid - half, mid + half
+        self.lo = torch.cat([self.q_lo, torch.tensor([0.0]), self.q_lo])
+        self.hi = torch.cat([self.q_hi, torch.tensor([math.pi / 2]), self.q_hi])
+        # Arm spheres checked against the table: all but the base and the first link.
+        keep = [
+            i
+            for i, n in enumerate(arm.sphere_links)
+            if n not in ("lbr_iiwa_link_0", "lbr_iiwa_link_1")
+        ]
+        self.sphere_idx = torch.tensor(keep, dtype=torch.long)
+        self.sphere_r = arm.sphere_radii[self.sphere_idx]
+        assert scene.sdf is not None
+        self.sdf = scene.sdf
+        self.last: tuple[torch.Tensor, dict[str, torch.Tensor]] | None = None
+
+    # -------------------------------------------------------------- evaluation of all terms
+
+    def terms(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
+        q_g, s, q_p = x[:, :7], x[:, 7], x[:, 8:15]
+        T_g = self.arm.fk_palm(q_g)
+        T_p = self.arm.fk_palm(q_p)
+        T_move = T_p @ costs.inverse_rigid(T_g)
+        theta = self.scorer.theta_from_world(T_g, s)
+        log_F = self.scorer.log_success(theta)
+        log_prior = self.scorer.log_prior(theta)
+        x_p = costs.place_pose(T_move, self.centroid, self.yaw_pick)
+        log_H = self.likelihood.log_prob(x_p)
+        hand = hand_points_palm(s, points_per_link=self.config.hand_points_per_link)
+        hand_grasp = costs.transform_points(T_g, hand)
+        hand_place = costs.transform_points(T_p, hand)
+        obj_place = costs.transform_points(T_move, self.obj_points)
+        sph_g = self.arm.spheres(q_g)[:, self.sphere_idx]
+        sph_p = self.arm.spheres(q_p)[:, self.sphere_idx]
+        c = self.config
+        return {
+            "log_F": log_F,
+            "log_H": log_H,
+            "log_prior": log_prior,
+            "x_p": x_p,
+            "T_g": T_g,
+            "T_p": T_p,
+            "T_move": T_move,
+            "upright": costs.upright_residual(T_move),
+            "height": (T_move[:, 2, 3] - c.place_lift)[:, None],
+            "place_region": costs.region_margins(x_p, self.region_lo, self.region_hi),
+            "object_clearance": self.sdf.query(obj_place, include_table=False) - c.object_clearance,
+            "gripper_clearance": self.sdf.query(hand_place, include_table=False)
+            - c.gripper_clearance,
+            "grasp_clearance": self.sdf.query(hand_grasp) - c.grasp_clearance,
+            "arm_above_table_g": costs.above_table(sph_g, self.sphere_r, self.h),
+            "arm_above_table_p": costs.above_table(sph_p, self.sphere_r, self.h),
+        }
+
+    # -------------------------------------------------------------- problem assembly
+
+    def problem(
+        self, stage: str, lo: torch.Tensor, hi: torch.Tensor, x_ref: torch.Tensor | None = None
+    ) -> ConstrainedProblem:
+        """The constrained problem of a stage: ``joint``, ``grasp``, ``place`` or ``refine``."""
+        c = self.config
+        grasp_terms = stage in ("joint", "grasp", "refine")
+        place_terms = stage in ("joint", "place", "refine")
+
+        def evaluate(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+            t = self.terms(x)
+            if not torch.is_grad_enabled():
+                self.last = (x, t)
+            if stage == "refine":
+                # Feasibility only: stay near the sampled start.
+                f = 1e-2 * ((x - x_ref) ** 2).sum(1)
+            else:
+                f = torch.zeros(x.shape[0], dtype=x.dtype)
+                if grasp_terms:
+                    f = f - c.w_grasp * t["log_F"] - c.w_prior * t["log_prior"]
+                if place_terms:
+                    f = f - c.w_place * t["log_H"]
+            if place_terms:
+                eq = torch.cat([t["upright"], t["height"]], 1)
+            else:
+                eq = x.new_zeros(x.shape[0], 0)
+            parts = []
+            if grasp_terms:
+                parts += [t["grasp_clearance"], t["arm_above_table_g"]]
+            if place_terms:
+                parts += [
+                    t["place_region"],
+                    t["object_clearance"],
+                    t["gripper_clearance"],
+                    t["arm_above_table_p"],
+                ]
+            return f, eq, torch.cat(parts, 1)
+
+        return ConstrainedProblem(evaluate=evaluate, lo=lo, hi=hi)
+
+    def terms_at(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
+        """:meth:`terms` without gradients, reusing the solver's last evaluation at ``x``."""
+        if self.last is not None and self.last[0].shape == x.shape and torch.equal(self.last[0], x):
+            return self.last[1]
+        with torch.no_grad():
+            return self.terms(x)
+
+    # -------------------------------------------------------------- checks
+
+    def violations(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Per constraint, the worst violation per start ``(B,)`` (0 = satisfied)."""
+        with torch.no_grad():
+            t = self.terms(x)
+
+        def neg(v: torch.Tensor) -> torch.Tensor:
+            return torch.clamp(-v, min=0.0).amax(1)
+
+        lim = torch.maximum(self.lo - x, x - self.hi).clamp(min=0.0).amax(1)
+        return {
+            "upright": t["upright"].abs().amax(1),
+            "height": t["height"].abs().amax(1),
+            "place_region": neg(t["place_region"]),
+            "object_clearance": neg(t["object_clearance"]),
+            "gripper_clearance": neg(t["gripper_clearance"]),
+            "grasp_clearance": neg(t["grasp_clearance"]),
+            "arm_above_table": torch.maximum(
+                neg(t["arm_above_table_g"]), neg(t["arm_above_table_p"])
+            ),
+            "joint_limits": lim,
+        }
+
+
+# --------------------------------------------------------------------------------------------
+# The planner
+# --------------------------------------------------------------------------------------------
+
+
+class JointPlanner:
+    """Plans a grasp and a placement, jointly or by the two baselines; see the module doc.
+
+    Build once (it holds the kinematics and the grasp model), then call :meth:`plan` or stream
+    :meth:`iterate` for each request.
+    """
+
+    def __init__(self, grasp_model: GraspModel, config: PlannerConfig | None = None) -> None:
+        self.model = grasp_model
+        self.config = config or PlannerConfig()
+        self.arm = ArmKinematics()
+
+    # -------------------------------------------------------------- public API
+
+    def plan(self, scene: PlanningScene, request: PlanRequest) -> PlanResult:
+        """Solve to the end and return the result."""
+        result = None
+        for item in self.iterate(scene, request):
+            if isinstance(item, PlanResult):
+                result = item
+        assert result is not None
+        return result
+
+    def iterate(
+        self, scene: PlanningScene, request: PlanRequest
+    ) -> Iterator[PlanIterate | PlanResult]:
+        """Yield a :class:`PlanIterate` per solver iteration, then the :class:`PlanResult`."""
+        request.validate(scene.place_region)
+        torch.manual_seed(self.config.seed)
+        t0 = time.perf_counter()
+        scorer = self.model.for_object(scene.Z_O)
+        likelihood = GaussianTargetLikelihood(request.target, request.alpha)
+        prob = _Problem(scene, scorer, likelihood, self.arm, self.config)
+        timings: dict[str, float] = {}
+        if request.method == "joint":
+            gen = self._joint(prob, t0, timings)
+        elif request.method == "sequential":
+            gen = self._sequential(prob, t0, timings)
+        else:
+            gen = self._sampling(prob, t0, timings)
+        x_final = None
+        iterations = 0
+        for item in gen:
+            if isinstance(item, PlanIterate):
+                iterations = item.iteration
+                timings.setdefault("first_iterate", item.elapsed_s)
+                yield item
+            else:
+                x_final = item
+        assert x_final is not None
+        timings["total"] = time.perf_counter() - t0
+        yield self._result(prob, request, x_final, iterations, timings)
+
+    # -------------------------------------------------------------- starts
+
+    def _grasp_starts(self, prob: _Problem) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Feasible grasps from the MDN prior: ``(q_g (G, 7), s (G,), log_F (G,))``, best first."""
+        c = self.config
+        scorer = prob.scorer
+        with torch.no_grad():
+            theta = scorer.sample(c.n_grasp_samples, seed=c.seed).to(torch.float64)
+            theta[:, 9] = theta[:, 9].clamp(0.0, math.pi / 2)
+            log_F = scorer.log_success(theta)
+            order = torch.argsort(log_F, descending=True)[: 4 * c.n_grasp_starts]
+            theta, log_F = theta[order], log_F[order]
+            T_world_palm, s = scorer.world_from_theta(theta)
+            ik = solve_ik(self.arm, T_world_palm.to(torch.float64), config=c.ik)
+            q = ik.q
+            x = torch.cat([q, s[:, None], q], 1)
+            t = prob.terms(x)
+            clear = (t["grasp_clearance"].amin(1) > -0.005) & (t["arm_above_table_g"].amin(1) > 0)
+            ok = ik.success & clear
+            if not bool(ok.any()):
+                ok = ik.success
+            if not bool(ok.any()):
+                raise NoFeasiblePlan(
+                    "grasp: no grasp sampled from the grasp prior is reachable by the arm "
+                    "(inverse kinematics failed for every one)"
+                )
+            # Re-score at the IK solution (it may differ slightly from the sampled pose).
+            log_F = t["log_F"]
+            idx = torch.nonzero(ok).squeeze(1)
+            idx = idx[torch.argsort(log_F[idx], descending=True)][: c.n_grasp_starts]
+        return q[idx], s[idx], log_F[idx]
+
+    def _place_candidates(
+        self, prob: _Problem, q_g: torch.Tensor, s: torch.Tensor, n: int
+    ) -> torch.Tensor:
+        """For each grasp ``(G,)``, up to ``n`` placement starts: ``(G, n, 3)`` x, y, yaw."""
+        c = self.config
+        scene = prob.scene
+        occupied = prob.sdf.occupied_points(min_height=0.005)
+        out = []
+        with torch.no_grad():
+            T_g = self.arm.fk_palm(q_g)
+            hand = costs.transform_points(T_g, hand_points_palm(s, points_per_link=4))
+        cz = math.cos(-prob.yaw_pick)
+        sz = math.sin(-prob.yaw_pick)
+        R = np.array([[cz, -sz], [sz, cz]])
+        cfg = replace(c.place, max_starts=n, yaw_offset=float(prob.likelihood.target[2]) - 0.0)
+        for g in range(q_g.shape[0]):
+            pts = np.vstack([scene.Z_O, hand[g].numpy()])
+            # Footprint in the object frame's orientation, centred on the cloud centroid; a
+            # start (x, y, yaw) turns it by yaw (the object frame's yaw after the move).
+            fp = (pts[:, :2] - prob.centroid_np[:2]) @ R.T
+            fp = fp[np.linalg.norm(pts[:, :2] - prob.centroid_np[:2], axis=1) < 0.4]
+            fp = fp[pts[: fp.shape[0], 2] > self.config.place_lift - 1.0]  # keep all
+            starts = place_starts(
+                occupied, scene.table_height, scene.place_region, fp, prob.likelihood, cfg
+            )
+            xy = starts.xy_yaw[:n]
+            if xy.shape[0] < n:
+                xy = np.vstack([xy, np.repeat(xy[-1:], n - xy.shape[0], 0)])
+            out.append(xy)
+        return torch.as_tensor(np.stack(out), dtype=torch.float64)
+
+    def _place_ik(
+        self, prob: _Problem, q_g: torch.Tensor, xyyaw: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Arm joints placing the object at ``xyyaw (K, 3)`` with grasps ``q_g (K, 7)``."""
+        with torch.no_grad():
+            T_g = self.arm.fk_palm(q_g)
+            K = xyyaw.shape[0]
+            dyaw = xyyaw[:, 2] - prob.yaw_pick
+            T_move = torch.eye(4, dtype=torch.float64).repeat(K, 1, 1)
+            c, s = torch.cos(dyaw), torch.sin(dyaw)
+            T_move[:, 0, 0], T_move[:, 0, 1], T_move[:, 1, 0], T_move[:, 1, 1] = c, -s, s, c
+            centre = prob.centroid
+            rotated = T_move[:, :3, :3] @ centre
+            T_move[:, 0, 3] = xyyaw[:, 0] - rotated[:, 0]
+            T_move[:, 1, 3] = xyyaw[:, 1] - rotated[:, 1]
+            T_move[:, 2, 3] = self.config.place_lift
+            ik = solve_ik(self.arm, T_move @ T_g, q_seed=q_g, config=self.config.ik)
+        return ik.q, ik.success
+
+    def _paired_starts(self, prob: _Problem) -> torch.Tensor:
+        """``(B, 15)`` joint starts: the best grasps paired with their best placements."""
+        c = self.config
+        q_g, s, _ = self._grasp_starts(prob)
+        G = min(c.n_place_grasps, q_g.shape[0])
+        per = max(1, math.ceil(2 * c.n_starts / G))
+        cands = self._place_candidates(prob, q_g[:G], s[:G], per)  # (G, per, 3)
+        qg = q_g[:G, None].expand(G, per, 7).reshape(-1, 7)
+        ss = s[:G, None].expand(G, per).reshape(-1)
+        xy = cands.reshape(-1, 3)
+        q_p, ok = self._place_ik(prob, qg, xy)
+        x = torch.cat([qg, ss[:, None], q_p], 1)
+        with torch.no_grad():
+            t = prob.terms(x)
+            score = t["log_F"] * c.w_grasp + t["log_H"] * c.w_place
+            score = score - 1e3 * (~ok).to(score.dtype)
+        order = torch.argsort(score, descending=True)[: c.n_starts]
+        x = x[order]
+        return self._fill(x, c.n_starts)
+
+    @staticmethod
+    def _fill(x: torch.Tensor, n: int) -> torch.Tensor:
+        if x.shape[0] >= n:
+            return x[:n]
+        reps = math.ceil(n / x.shape[0])
+        return x.repeat(reps, 1)[:n]
+
+    # -------------------------------------------------------------- methods
+
+    def _run(
+        self,
+        prob: _Problem,
+        problem: ConstrainedProblem,
+        x0: torch.Tensor,
+        stage: str,
+        t0: float,
+        it_offset: int = 0,
+    ) -> Iterator[PlanIterate | torch.Tensor]:
+        last = None
+        for it in solve_augmented_lagrangian(problem, x0, self.config.al):
+            last = it
+            if it.done:
+                break
+            t = prob.terms_at(it.x)
+            F = torch.exp(t["log_F"]).numpy()
+            H = torch.exp(t["log_H"]).numpy()
+            b = it.best_index
+            yield PlanIterate(
+                stage=stage,
+                iteration=it_offset + it.iteration,
+                cost=it.objective.numpy().copy(),
+                F=F,
+                H=H,
+                violation=it.max_violation.numpy().copy(),
+                feasible=it.feasible.numpy().copy(),
+                best=b,
+                best_cost=float(it.objective[b]),
+                best_F=float(F[b]),
+                best_H=float(H[b]),
+                best_x=it.x[b].numpy().copy(),
+                elapsed_s=time.perf_counter() - t0,
+            )
+        assert last is not None
+        yield last.x
+
+    def _joint(self, prob: _Problem, t0: float, timings: dict) -> Iterator:
+        ts = time.perf_counter()
+        x0 = self._paired_starts(prob)
+        timings["starts"] = time.perf_counter() - ts
+        ts = time.perf_counter()
+        yield from self._run(prob, prob.problem("joint", prob.lo, prob.hi), x0, "joint", t0)
+        timings["solve"] = time.perf_counter() - ts
+
+    def _sequential(self, prob: _Problem, t0: float, timings: dict) -> Iterator:
+        c = self.config
+        ts = time.perf_counter()
+        q_g, s, _ = self._grasp_starts(prob)
+        x0 = self._fill(torch.cat([q_g, s[:, None], q_g], 1), c.n_starts)
+        timings["starts"] = time.perf_counter() - ts
+        ts = time.perf_counter()
+        # Stage 1: the grasp problem alone (q_p pinned, unused).
+        lo = prob.lo.expand(c.n_starts, 15).clone()
+        hi = prob.hi.expand(c.n_starts, 15).clone()
+        lo[:, 8:], hi[:, 8:] = x0[:, 8:], x0[:, 8:]
+        x_grasp = None
+        n_it = 0
+        for item in self._run(prob, prob.problem("grasp", lo, hi), x0, "grasp", t0):
+            if isinstance(item, PlanIterate):
+                n_it = item.iteration
+                yield item
+            else:
+                x_grasp = item
+        viol = prob.violations(x_grasp)
+        bad = viol["grasp_clearance"] + viol["arm_above_table"] + viol["joint_limits"]
+        with torch.no_grad():
+            log_F = prob.terms(x_grasp)["log_F"]
+        score = log_F - 1e3 * (bad > c.feasibility_tol).to(log_F.dtype)
+        best = int(torch.argmax(score))
+        g = x_grasp[best]
+        # Stage 2: the placement for that fixed grasp.
+        cands = self._place_candidates(prob, g[None, :7], g[7:8], c.n_starts)[0]
+        q_p, _ = self._place_ik(prob, g[None, :7].expand(c.n_starts, 7), cands)
+        x1 = torch.cat([g[None, :8].expand(c.n_starts, 8), q_p], 1)
+        lo = prob.lo.expand(c.n_starts, 15).clone()
+        hi = prob.hi.expand(c.n_starts, 15).clone()
+        lo[:, :8], hi[:, :8] = x1[:, :8], x1[:, :8]
+        for item in self._run(prob, prob.problem("place", lo, hi), x1, "place", t0, n_it):
+            yield item
+        timings["solve"] = time.perf_counter() - ts
+
+    def _sampling(self, prob: _Problem, t0: float, timings: dict) -> Iterator:
+        c = self.config
+        ts = time.perf_counter()
+        q_g, s, _ = self._grasp_starts(prob)
+        G = min(c.n_place_grasps, q_g.shape[0])
+        cands = self._place_candidates(prob, q_g[:G], s[:G], c.n_starts)  # (G, n, 3)
+        gen = torch.Generator().manual_seed(c.seed)
+        gi = torch.randint(0, G, (c.n_starts,), generator=gen)
+        pi = torch.randint(0, cands.shape[1], (c.n_starts,), generator=gen)
+        xy = cands[gi, pi]
+        q_p, _ = self._place_ik(prob, q_g[gi], xy)
+        x0 = torch.cat([q_g[gi], s[gi, None], q_p], 1)
+        timings["starts"] = time.perf_counter() - ts
+        ts = time.perf_counter()
+        problem = prob.problem("refine", prob.lo, prob.hi, x_ref=x0.clone())
+        yield from self._run(prob, problem, x0, "refine", t0)
+        timings["solve"] = time.perf_counter() - ts
+
+    # -------------------------------------------------------------- the result
+
+    def _result(
+        self,
+        prob: _Problem,
+        request: PlanRequest,
+        x: torch.Tensor,
+        iterations: int,
+        timings: dict[str, float],
+    ) -> PlanResult:
+        c = self.config
+        viol = prob.violations(x)
+        worst = torch.stack(list(viol.values()), 1).amax(1)
+        feasible = worst <= c.feasibility_tol
+        with torch.no_grad():
+            t = prob.terms(x)
+        log_joint = t["log_F"] + t["log_H"]
+        if request.method == "sequential":
+            # The grasp was fixed by stage 1; pick the best placement for it.
+            score = t["log_H"]
+        else:
+            score = log_joint
+        score = torch.where(feasible, score, torch.full_like(score, -torch.inf))
+        b = int(torch.argmax(score)) if bool(feasible.any()) else int(torch.argmin(worst))
+        per = {k: float(v[b]) for k, v in viol.items()}
+        ok = {k: v <= c.feasibility_tol for k, v in per.items()}
+        is_feasible = bool(feasible[b])
+        reason = ""
+        if not is_feasible:
+            failed = [k for k, v in ok.items() if not v]
+            reason = "no feasible plan: " + "; ".join(
+                f"{k} violated by {per[k]:.4f}" for k in failed
+            )
+        F = float(torch.exp(t["log_F"][b]))
+        H = float(torch.exp(t["log_H"][b]))
+        xb = x[b].detach().numpy()
+        return PlanResult(
+            method=request.method,
+            feasible=is_feasible,
+            reason=reason,
+            grasp=GraspSolution(xb[:7].copy(), float(xb[7]), t["T_g"][b].numpy().copy()),
+            place=PlaceSolution(
+                xb[8:].copy(), t["x_p"][b].numpy().copy(), t["T_p"][b].numpy().copy()
+            ),
+            p_grasp=F,
+            p_place=H,
+            p_joint=F * H,
+            violations=per,
+            constraint_ok=ok,
+            iterations=iterations,
+            timings=dict(timings),
+            T_move=t["T_move"][b].numpy().copy(),
+            start_feasible=feasible.numpy().copy(),
+            n_starts=int(x.shape[0]),
+            target=request.target,
+            alpha=float(request.alpha),
+        )
