@@ -210,7 +210,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_cmd_scenes_record)
 
+    # Command groups in their own modules: app/cli_<group>.py, each with register().
+    import importlib
+
+    for group in _COMMAND_GROUPS:
+        try:
+            module = importlib.import_module(f"app.cli_{group}")
+        except ModuleNotFoundError as exc:
+            if exc.name != f"app.cli_{group}":
+                raise
+            continue
+        module.register(sub, parser_class=_ArgumentParser)
+
     return parser
+
+
+#: Command groups registered from ``app/cli_<group>.py`` (each module's ``register``).
+_COMMAND_GROUPS: tuple[str, ...] = ("grasp", "plan", "sim", "serve")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
