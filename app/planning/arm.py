@@ -11,6 +11,7 @@ frame in the world (robot base) frame.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -133,9 +134,62 @@ class ArmKinematics:
 
     def spheres(self, q: torch.Tensor) -> torch.Tensor:
         """``(B, S, 3)`` world centres of the arm + palm spheres (radii ``sphere_radii``)."""
-        F = self.link_frames(q)[:, self._sphere_link]  # (B, S, 4, 4)
-        local = self._sphere_local.to(q.dtype)
-        return torch.einsum("bsij,sj->bsi", F[..., :3, :3], local) + F[..., :3, 3]
+        return self.spheres_from_frames(self.link_frames(q))
+
+    def spheres_from_frames(self, frames: torch.Tensor) -> torch.Tensor:
+        """:meth:`spheres` from :meth:`link_frames` output ``(B, 9, 4, 4)``."""
+        F = frames[:, self._sphere_link]  # (B, S, 4, 4)
+        local = self._sphere_local.to(frames.dtype)
+        return (F[..., :3, :3] @ local[None, :, :, None])[..., 0] + F[..., :3, 3]
+
+
+@functools.lru_cache(maxsize=8)
+def _hand_constants(dtype: torch.dtype, points_per_link: int, palm_grid: int) -> dict:
+    """Constant parts of :func:`hand_points_palm` (joint origins, link sample points)."""
+    h = m.HAND
+    joints = {j.name: j for j in m.HAND_JOINTS}
+    T_base_palm = _t(joints["reflex_palm_joint"].origin_matrix(), dtype)
+    sx, sy, sz = h.palm_size
+    g = torch.linspace(-0.5, 0.5, palm_grid, dtype=dtype)
+    gx, gy = torch.meshgrid(g * sx, g * sy, indexing="ij")
+    face = torch.stack([gx.reshape(-1), gy.reshape(-1)], -1)
+    palm = torch.cat(
+        [torch.cat([face, torch.full((face.shape[0], 1), z, dtype=dtype)], 1) for z in (0.0, -sz)],
+        0,
+    )
+    t = torch.linspace(0.0, 1.0, points_per_link, dtype=dtype)
+    offsets = [(0.0, 0.0), (h.finger_thickness / 2, 0.0), (-h.finger_thickness / 2, 0.0)]
+    offsets += [(0.0, h.finger_width / 2), (0.0, -h.finger_width / 2)]
+
+    def link_points(length: float) -> torch.Tensor:
+        rows = [
+            torch.stack(
+                [torch.full_like(t, ox), torch.full_like(t, oy), t * length, torch.ones_like(t)], -1
+            )
+            for ox, oy in offsets
+        ]
+        return torch.cat(rows, 0)  # (K, 4) homogeneous in the link frame
+
+    fingers = []
+    for i in (1, 2, 3):
+        swivel = joints.get(f"reflex_preshape_{i}")
+        fingers.append(
+            {
+                "swivel_origin": None if swivel is None else _t(swivel.origin_matrix(), dtype),
+                "swivel_axis": None if swivel is None else np.asarray(swivel.axis),
+                "flex_origin": _t(joints[f"reflex_proximal_{i}"].origin_matrix(), dtype),
+                "flex_axis": np.asarray(joints[f"reflex_proximal_{i}"].axis),
+                "distal_origin": _t(joints[f"reflex_distal_{i}"].origin_matrix(), dtype),
+                "distal_axis": np.asarray(joints[f"reflex_distal_{i}"].axis),
+            }
+        )
+    return {
+        "T_palm_base": torch.linalg.inv(T_base_palm),
+        "palm": palm,
+        "proximal": link_points(h.proximal_length),
+        "distal": link_points(h.distal_length),
+        "fingers": fingers,
+    }
 
 
 def hand_points_palm(
@@ -156,55 +210,25 @@ def hand_points_palm(
     Returns:
         ``(B, P, 3)`` points in the palm frame.
     """
-    h = m.HAND
     dtype = preshape.dtype
     B = preshape.shape[0]
-    joints = {j.name: j for j in m.HAND_JOINTS}
-    T_base_palm = _t(joints["reflex_palm_joint"].origin_matrix(), dtype)
-    T_palm_base = torch.linalg.inv(T_base_palm)
-    pts = []
-    # Palm box: contact face (z = 0 in the palm frame) and back face (z = -depth), plus rims.
-    sx, sy, sz = h.palm_size
-    g = torch.linspace(-0.5, 0.5, palm_grid, dtype=dtype)
-    gx, gy = torch.meshgrid(g * sx, g * sy, indexing="ij")
-    face = torch.stack([gx.reshape(-1), gy.reshape(-1)], -1)
-    for z in (0.0, -sz):
-        pts.append(torch.cat([face, torch.full((face.shape[0], 1), z, dtype=dtype)], 1))
-    palm = torch.cat(pts, 0).expand(B, -1, -1)
-    # Fingers: sample along each link's length at its centre line and its faces.
-    t = torch.linspace(0.0, 1.0, points_per_link, dtype=dtype)
-    offsets = [(0.0, 0.0), (h.finger_thickness / 2, 0.0), (-h.finger_thickness / 2, 0.0)]
-    offsets += [(0.0, h.finger_width / 2), (0.0, -h.finger_width / 2)]
-
-    def link_points(length: float) -> torch.Tensor:
-        rows = [
-            torch.stack(
-                [torch.full_like(t, ox), torch.full_like(t, oy), t * length, torch.ones_like(t)], -1
-            )
-            for ox, oy in offsets
-        ]
-        return torch.cat(rows, 0)  # (K, 4) homogeneous in the link frame
-
-    prox_pts = link_points(h.proximal_length)
-    dist_pts = link_points(h.distal_length)
-    fingers = []
+    k = _hand_constants(dtype, points_per_link, palm_grid)
     q_flex_p = torch.full((B,), proximal, dtype=dtype)
     q_flex_d = torch.full((B,), distal, dtype=dtype)
-    for i in (1, 2, 3):
-        if i in (1, 2):
-            jp = joints[f"reflex_preshape_{i}"]
-            T = _t(jp.origin_matrix(), dtype) @ _rot_axis(np.asarray(jp.axis), preshape)
+    R_prox = _rot_axis(k["fingers"][0]["flex_axis"], q_flex_p)
+    R_dist = _rot_axis(k["fingers"][0]["distal_axis"], q_flex_d)
+    pts = []
+    for f in k["fingers"]:
+        if f["swivel_origin"] is not None:
+            T = f["swivel_origin"] @ _rot_axis(f["swivel_axis"], preshape)
         else:
             T = torch.eye(4, dtype=dtype).expand(B, 4, 4)
-        jf = joints[f"reflex_proximal_{i}"]
-        T = T @ _t(jf.origin_matrix(), dtype) @ _rot_axis(np.asarray(jf.axis), q_flex_p)
-        fingers.append(torch.einsum("bij,kj->bki", T, prox_pts)[..., :3])
-        jd = joints[f"reflex_distal_{i}"]
-        T = T @ _t(jd.origin_matrix(), dtype) @ _rot_axis(np.asarray(jd.axis), q_flex_d)
-        fingers.append(torch.einsum("bij,kj->bki", T, dist_pts)[..., :3])
-    base_pts = torch.cat(fingers, 1)  # in the hand base frame
-    finger_palm = torch.einsum("ij,bkj->bki", T_palm_base[:3, :3], base_pts) + T_palm_base[:3, 3]
-    return torch.cat([palm, finger_palm], 1)
+        T = T @ f["flex_origin"] @ R_prox
+        pts.append(T @ k["proximal"].T)
+        T = T @ f["distal_origin"] @ R_dist
+        pts.append(T @ k["distal"].T)
+    base_pts = (k["T_palm_base"] @ torch.cat(pts, 2))[:, :3].transpose(1, 2)  # (B, K, 3)
+    return torch.cat([k["palm"].expand(B, -1, -1), base_pts], 1)
 
 
 def pose_error(T: torch.Tensor, T_target: torch.Tensor) -> torch.Tensor:

@@ -207,20 +207,17 @@ def projected_lbfgs(
         store = active & (sy > 1e-10)
         if bool(store.any()):
             idx = torch.nonzero(store).squeeze(1)
-            # Shift histories of the stored starts (drop the oldest when full).
-            full = count[idx] >= m
-            for k, b in enumerate(idx.tolist()):
-                if bool(full[k]):
-                    S[b] = torch.roll(S[b], -1, dims=0)
-                    Y[b] = torch.roll(Y[b], -1, dims=0)
-                    rho[b] = torch.roll(rho[b], -1, dims=0)
-                    pos = m - 1
-                else:
-                    pos = int(count[b])
-                    count[b] += 1
-                S[b, pos] = s[b]
-                Y[b, pos] = y[b]
-                rho[b, pos] = 1.0 / sy[b]
+            # Histories are ordered oldest first; a full one drops its oldest entry.
+            full = idx[count[idx] >= m]
+            if full.numel():
+                S[full] = torch.roll(S[full], -1, dims=1)
+                Y[full] = torch.roll(Y[full], -1, dims=1)
+                rho[full] = torch.roll(rho[full], -1, dims=1)
+            pos = torch.clamp(count[idx], max=m - 1)
+            S[idx, pos] = s[idx]
+            Y[idx, pos] = y[idx]
+            rho[idx, pos] = 1.0 / sy[idx]
+            count[idx] = torch.clamp(count[idx] + 1, max=m)
         x, f, g = x_new, f_new, g_new
         yielded = True
         yield x, f

@@ -371,9 +371,12 @@ class _Problem:
     # -------------------------------------------------------------- evaluation of all terms
 
     def terms(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Every cost and constraint term at ``x (B, 15)`` (one batched FK for both configs)."""
+        B = x.shape[0]
         q_g, s, q_p = x[:, :7], x[:, 7], x[:, 8:15]
-        T_g = self.arm.fk_palm(q_g)
-        T_p = self.arm.fk_palm(q_p)
+        frames = self.arm.link_frames(torch.cat([q_g, q_p], 0))  # (2B, 9, 4, 4)
+        T_both = frames[:, -1]
+        T_g, T_p = T_both[:B], T_both[B:]
         T_move = T_p @ costs.inverse_rigid(T_g)
         theta = self.scorer.theta_from_world(T_g, s)
         log_F = self.scorer.log_success(theta)
@@ -381,11 +384,16 @@ class _Problem:
         x_p = costs.place_pose(T_move, self.centroid, self.yaw_pick)
         log_H = self.likelihood.log_prob(x_p)
         hand = hand_points_palm(s, points_per_link=self.config.hand_points_per_link)
-        hand_grasp = costs.transform_points(T_g, hand)
-        hand_place = costs.transform_points(T_p, hand)
-        obj_place = costs.transform_points(T_move, self.obj_points)
-        sph_g = self.arm.spheres(q_g)[:, self.sphere_idx]
-        sph_p = self.arm.spheres(q_p)[:, self.sphere_idx]
+        hand_both = costs.transform_points(T_both, torch.cat([hand, hand], 0))  # (2B, P, 3)
+        obj_place = costs.transform_points(T_move, self.obj_points)  # (B, No, 3)
+        # One SDF lookup for every point (objects only), the table added where it counts.
+        P, No = hand.shape[1], obj_place.shape[1]
+        pts = torch.cat([hand_both[:B], hand_both[B:], obj_place], 1)
+        d = self.sdf.query(pts, include_table=False)
+        d_hand_g = torch.minimum(d[:, :P], hand_both[:B, :, 2] - self.h)
+        d_hand_p, d_obj = d[:, P : 2 * P], d[:, 2 * P : 2 * P + No]
+        sph = self.arm.spheres_from_frames(frames)[:, self.sphere_idx]
+        above = costs.above_table(sph, self.sphere_r, self.h)
         c = self.config
         return {
             "log_F": log_F,
@@ -398,12 +406,11 @@ class _Problem:
             "upright": costs.upright_residual(T_move),
             "height": (T_move[:, 2, 3] - c.place_lift)[:, None],
             "place_region": costs.region_margins(x_p, self.region_lo, self.region_hi),
-            "object_clearance": self.sdf.query(obj_place, include_table=False) - c.object_clearance,
-            "gripper_clearance": self.sdf.query(hand_place, include_table=False)
-            - c.gripper_clearance,
-            "grasp_clearance": self.sdf.query(hand_grasp) - c.grasp_clearance,
-            "arm_above_table_g": costs.above_table(sph_g, self.sphere_r, self.h),
-            "arm_above_table_p": costs.above_table(sph_p, self.sphere_r, self.h),
+            "object_clearance": d_obj - c.object_clearance,
+            "gripper_clearance": d_hand_p - c.gripper_clearance,
+            "grasp_clearance": d_hand_g - c.grasp_clearance,
+            "arm_above_table_g": above[:B],
+            "arm_above_table_p": above[B:],
         }
 
     # -------------------------------------------------------------- problem assembly

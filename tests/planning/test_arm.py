@@ -80,3 +80,22 @@ def test_hand_points_follow_the_preshape_and_are_differentiable():
     assert torch.autograd.gradcheck(
         lambda x: hand_points_palm(x).sum(-1), (s.detach().requires_grad_(),)
     )
+
+
+def test_hand_points_match_the_reference_finger_frames():
+    """Each finger link's first sample (its centre line at t=0) is that link's origin, as the
+    pytorch-kinematics model (the one SAPIEN agrees with) places it."""
+    ref = RobotKinematics()
+    s = torch.tensor([0.0, 0.7, np.pi / 2], dtype=torch.float64)
+    ppl = 4
+    pts = hand_points_palm(s, proximal=0.35, distal=0.35, points_per_link=ppl)
+    q_hand = torch.stack([torch.as_tensor(m.hand_q(float(v), 0.35, 0.35)) for v in s])
+    poses = ref.link_poses(torch.zeros(3, 7, dtype=torch.float64), q_hand)
+    T_world_palm = poses[m.PALM_LINK]
+    palm_n = 2 * 5 * 5
+    block = 5 * ppl
+    for i in (1, 2, 3):
+        for j, link in enumerate((f"reflex_proximal_link_{i}", f"reflex_distal_link_{i}")):
+            T_palm_link = torch.linalg.inv(T_world_palm) @ poses[link]
+            k = palm_n + (2 * (i - 1) + j) * block
+            assert torch.allclose(pts[:, k], T_palm_link[:, :3, 3], atol=1e-9), (link, k)
