@@ -1,0 +1,638 @@
+"""The benchmark: joint vs sequential vs sampling over simulated scenes.
+
+For each scene and method (one *run*): render the scene's capture (:func:`app.sim.render.
+render_scene`, seed = the benchmark seed), perceive it, build the planning scene, plan with
+:class:`~app.planning.planner.JointPlanner` (the shipped grasp model), build the motion
+(:func:`app.planning.motion.build_motion`) and execute it in SAPIEN
+(:func:`app.sim.executor.execute_motion`, objects at the capture's settled poses). Every run is
+written as ``OUT/runs/<scene>__<method>__s<seed>.json`` (atomically) as soon as it ends, so an
+interrupted benchmark resumes where it stopped: runs whose file exists are not run again.
+
+A run whose plan is infeasible, whose motion cannot be built, or whose scene cannot be perceived
+counts as a failure of both the grasp and the place.
+
+Outputs in ``OUT``: ``scenes/*.yaml`` (generated scenes), ``runs/*.json``, ``summary.json``,
+``results.md`` and the plots ``success_rates.png`` (paper Fig. 6) and ``p_place.png`` (Fig. 7).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import multiprocessing as mp
+import statistics
+import sys
+import time
+import traceback
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from app.errors import InputError, PnpError
+from app.planning.motion import MotionConfig
+from app.planning.planner import METHODS, PlannerConfig
+from app.scenes.spec import SceneSpec, load_scene
+from app.sim.executor import ExecutorConfig
+
+__all__ = [
+    "RUN_FORMAT",
+    "BenchConfig",
+    "BenchSummary",
+    "MethodSummary",
+    "default_weights_path",
+    "load_scene_dir",
+    "run_benchmark",
+    "run_one",
+    "summarize",
+    "write_scenes",
+]
+
+#: ``format`` field of a run file.
+RUN_FORMAT = "pnp-bench-run/1"
+RUNS_DIR = "runs"
+SCENES_DIR = "scenes"
+
+
+def default_weights_path() -> Path:
+    """The shipped grasp model weights: ``app/planning/weights/grasp_model.pt``."""
+    return Path(__file__).resolve().parents[1] / "planning" / "weights" / "grasp_model.pt"
+
+
+@dataclass(frozen=True)
+class BenchConfig:
+    """Settings of a benchmark.
+
+    Attributes:
+        methods: the planners compared (of :data:`app.planning.planner.METHODS`).
+        seed: render seed of the captures, the planner's and the executor's seed.
+        alpha: precision of the target likelihood ``H`` of every request.
+        workers: worker processes (each with one torch thread); 1 runs in this process.
+        weights: grasp model weights (None: :func:`default_weights_path`).
+        planner, motion, executor: the components' settings.
+        progress: a tqdm progress bar on stderr.
+    """
+
+    methods: tuple[str, ...] = METHODS
+    seed: int = 0
+    alpha: float = 50.0
+    workers: int = 2
+    weights: Path | None = None
+    planner: PlannerConfig = field(default_factory=PlannerConfig)
+    motion: MotionConfig = field(default_factory=MotionConfig)
+    executor: ExecutorConfig = field(default_factory=ExecutorConfig)
+    progress: bool = True
+
+    def validate(self) -> None:
+        if not self.methods:
+            raise InputError("methods", f"give at least one method of {list(METHODS)}")
+        for m in self.methods:
+            if m not in METHODS:
+                raise InputError("methods", f"unknown method {m!r}; one of {list(METHODS)}")
+        if len(set(self.methods)) != len(self.methods):
+            raise InputError("methods", f"each method at most once, got {list(self.methods)}")
+        if isinstance(self.workers, bool) or not isinstance(self.workers, int) or self.workers < 1:
+            raise InputError("workers", f"must be an integer >= 1, got {self.workers!r}")
+        if not (math.isfinite(self.alpha) and self.alpha > 0):
+            raise InputError("alpha", f"must be a finite number > 0, got {self.alpha}")
+
+
+@dataclass(frozen=True)
+class MethodSummary:
+    """Per-method aggregate of a benchmark.
+
+    Attributes:
+        runs: runs of this method.
+        n_feasible: runs whose plan was feasible; n_motion: whose motion was built;
+            n_executed: that ran in simulation; n_errors: that failed with an error.
+        grasp_success_rate, place_success_rate, success_rate: over all runs (a run that did not
+            execute counts as a failure); ``success`` also needs no collision and undisturbed
+            neighbours.
+        mean_p_place: mean predicted placement probability ``H`` of the feasible plans (None
+            without one).
+        mean_p_place_success: mean over all runs of ``p_place`` for placed runs, 0 otherwise
+            (the quantity of the paper's Fig. 7).
+        median_plan_time_s: median planning time over the runs that planned (None without one).
+    """
+
+    runs: int
+    n_feasible: int
+    n_motion: int
+    n_executed: int
+    n_errors: int
+    grasp_success_rate: float
+    place_success_rate: float
+    success_rate: float
+    mean_p_place: float | None
+    mean_p_place_success: float
+    median_plan_time_s: float | None
+
+
+@dataclass
+class BenchSummary:
+    """The benchmark's result (``summary.json``)."""
+
+    methods: dict[str, MethodSummary]
+    n_scenes: int
+    seed: int
+    alpha: float
+    out: Path
+    runs_total: int
+    runs_run: int
+    runs_resumed: int
+    wall_s: float
+    mean_run_wall_s: float | None
+    files: dict[str, str]
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "methods": {m: asdict(s) for m, s in self.methods.items()},
+            "n_scenes": self.n_scenes,
+            "seed": self.seed,
+            "alpha": self.alpha,
+            "out": str(self.out),
+            "runs_total": self.runs_total,
+            "runs_run": self.runs_run,
+            "runs_resumed": self.runs_resumed,
+            "wall_s": self.wall_s,
+            "mean_run_wall_s": self.mean_run_wall_s,
+            "files": self.files,
+        }
+
+
+# --------------------------------------------------------------------------------------------
+# Scenes
+# --------------------------------------------------------------------------------------------
+
+
+def write_scenes(scenes: Sequence[SceneSpec], folder: Path) -> list[Path]:
+    """Write ``scenes`` as scene files ``folder/<name>.yaml`` (loadable with ``load_scene``)."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for s in scenes:
+        p = folder / f"{s.name}.yaml"
+        text = yaml.safe_dump(s.to_dict(), sort_keys=False, default_flow_style=None, width=100)
+        p.write_text(text, encoding="utf-8")
+        paths.append(p)
+    return paths
+
+
+def load_scene_dir(folder: Path) -> list[tuple[SceneSpec, Path]]:
+    """The scene files ``folder/*.yaml`` (sorted by file name), validated.
+
+    Raises:
+        InputError: field ``scenes``: no such folder, no scene file in it, or two files with
+            the same scene name; a scene file's own errors name the file.
+    """
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise InputError("scenes", f"{str(folder)!r} is not a folder")
+    paths = sorted([*folder.glob("*.yaml"), *folder.glob("*.yml")])
+    if not paths:
+        raise InputError("scenes", f"no scene files (*.yaml) in {str(folder)!r}")
+    out: list[tuple[SceneSpec, Path]] = []
+    seen: dict[str, Path] = {}
+    for p in paths:
+        try:
+            spec = load_scene(p)
+        except InputError as e:
+            raise InputError(f"scenes/{p.name}:{e.field}", e.message) from None
+        if spec.name in seen:
+            raise InputError(
+                "scenes", f"{p.name} and {seen[spec.name].name} both name scene {spec.name!r}"
+            )
+        seen[spec.name] = p
+        out.append((spec, p))
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# One run
+# --------------------------------------------------------------------------------------------
+
+_WORKER: dict[str, Any] = {}
+
+
+def _load_model(weights: Path | None):
+    from app.planning.grasp_model import GraspModel
+
+    path = Path(weights) if weights is not None else default_weights_path()
+    if not path.is_file():
+        raise PnpError(
+            f"grasp model weights not found at {path}: train them with `pnp grasp train "
+            f"--data DIR --out {path}` (or pass --weights)"
+        )
+    return GraspModel.load(path)
+
+
+def _planner(config: BenchConfig):
+    """This process's planner (the grasp model loaded once per process)."""
+    from app.planning.planner import JointPlanner
+
+    planner_config = replace(config.planner, seed=int(config.seed))
+    key = (str(config.weights), planner_config)
+    if _WORKER.get("key") != key:
+        _WORKER["planner"] = JointPlanner(_load_model(config.weights), planner_config)
+        _WORKER["key"] = key
+    return _WORKER["planner"]
+
+
+def run_file(out: Path, scene: str, method: str, seed: int) -> Path:
+    """Where the run of ``method`` on ``scene`` with ``seed`` is stored."""
+    return Path(out) / RUNS_DIR / f"{scene}__{method}__s{seed}.json"
+
+
+def run_one(scene_path: Path, method: str, config: BenchConfig) -> dict[str, Any]:
+    """Render, perceive, plan, build the motion and simulate one run; the run record.
+
+    The record (``RUN_FORMAT``): scene, scene_file, method, seed, status (``executed``,
+    ``infeasible``, ``no_motion``, ``perception_failed``, ``error``), grasp_success,
+    place_success, success, p_place, p_grasp, plan_time_s, plan (the plan's summary or None),
+    motion ({ok, reason, failed_phase, duration_s, timings} or None), outcome (the execution's
+    summary, :func:`app.bench.records.outcome_summary`, or None), error, timings (render,
+    perceive, plan, motion, simulate, total: seconds).
+    """
+    import numpy as np
+    import torch
+
+    from app.bench.records import outcome_summary
+    from app.perception import perceive
+    from app.planning.motion import build_motion
+    from app.planning.planner import PlanningScene, PlanRequest
+    from app.sim.executor import execute_motion
+    from app.sim.render import render_scene
+
+    torch.set_num_threads(1)
+    t0 = time.perf_counter()
+    timings: dict[str, float] = {}
+    spec = load_scene(scene_path)
+    planner = _planner(config)  # missing weights: PnpError, before anything is recorded
+    rec: dict[str, Any] = {
+        "format": RUN_FORMAT,
+        "scene": spec.name,
+        "scene_file": str(scene_path),
+        "method": method,
+        "seed": int(config.seed),
+        "alpha": float(config.alpha),
+        "target": [spec.target.x, spec.target.y, spec.target.yaw],
+        "pick": spec.pick,
+        "status": "error",
+        "grasp_success": False,
+        "place_success": False,
+        "success": False,
+        "p_place": None,
+        "p_grasp": None,
+        "plan_time_s": None,
+        "plan": None,
+        "motion": None,
+        "outcome": None,
+        "error": None,
+        "timings": timings,
+    }
+    stage = "render"
+    try:
+        t = time.perf_counter()
+        capture = render_scene(spec, seed=config.seed)
+        timings["render"] = time.perf_counter() - t
+        stage = "perceive"
+        t = time.perf_counter()
+        try:
+            perception = perceive(capture)
+            planning_scene = PlanningScene.build(
+                perception.Z_O,
+                perception.Z_E,
+                perception.table.height,
+                spec.place_region,
+                camera_origin=np.asarray(capture.T_world_camera)[:3, 3],
+            )
+        except PnpError as e:
+            rec["status"] = "perception_failed"
+            rec["error"] = str(e)
+            return rec
+        finally:
+            timings["perceive"] = time.perf_counter() - t
+        stage = "plan"
+        t = time.perf_counter()
+        request = PlanRequest(target=spec.target, alpha=float(config.alpha), method=method)
+        request.validate(spec.place_region)
+        result = planner.plan(planning_scene, request)
+        timings["plan"] = time.perf_counter() - t
+        rec["plan"] = result.summary()
+        rec["p_place"] = float(result.p_place)
+        rec["p_grasp"] = float(result.p_grasp)
+        rec["plan_time_s"] = float(result.timings.get("total", timings["plan"]))
+        if not result.feasible:
+            rec["status"] = "infeasible"
+            return rec
+        stage = "motion"
+        t = time.perf_counter()
+        motion = build_motion(result, planning_scene, config.motion)
+        timings["motion"] = time.perf_counter() - t
+        rec["motion"] = {
+            "ok": bool(motion.success),
+            "reason": motion.reason,
+            "failed_phase": motion.failed_phase,
+            "duration_s": float(motion.motion.duration) if motion.motion is not None else None,
+            "timings": {k: float(v) for k, v in motion.timings.items()},
+        }
+        if not motion.success or motion.motion is None:
+            rec["status"] = "no_motion"
+            return rec
+        stage = "simulate"
+        t = time.perf_counter()
+        outcome = execute_motion(
+            spec,
+            motion.motion,
+            spec.pick,
+            result.T_move,
+            truth=capture.truth,
+            config=config.executor,
+            seed=config.seed,
+        )
+        timings["simulate"] = time.perf_counter() - t
+        rec["outcome"] = outcome_summary(outcome)
+        rec["status"] = "executed"
+        rec["grasp_success"] = bool(outcome.grasp_success)
+        rec["place_success"] = bool(outcome.grasp_success and outcome.place_success)
+        rec["success"] = bool(outcome.success)
+        return rec
+    except PnpError as e:
+        rec["status"] = "error"
+        rec["error"] = f"{stage}: {e}"
+        return rec
+    except Exception as e:
+        rec["status"] = "error"
+        rec["error"] = f"{stage}: {type(e).__name__}: {e}"
+        rec["traceback"] = traceback.format_exc(limit=8)
+        return rec
+    finally:
+        timings["total"] = time.perf_counter() - t0
+
+
+def _run_and_store(job: tuple[str, str, str, BenchConfig]) -> dict[str, Any]:
+    from app.bench.records import write_json_atomic
+
+    scene_path, method, out, config = job
+    rec = run_one(Path(scene_path), method, config)
+    write_json_atomic(run_file(Path(out), rec["scene"], method, config.seed), rec)
+    return rec
+
+
+def _init_worker() -> None:
+    import torch
+
+    torch.set_num_threads(1)
+
+
+# --------------------------------------------------------------------------------------------
+# Aggregation and report
+# --------------------------------------------------------------------------------------------
+
+
+def summarize(
+    records: Sequence[dict[str, Any]], methods: Sequence[str]
+) -> dict[str, MethodSummary]:
+    """Per-method aggregates of run records (see :class:`MethodSummary`)."""
+    out: dict[str, MethodSummary] = {}
+    for m in methods:
+        rs = [r for r in records if r["method"] == m]
+        n = len(rs)
+        feasible = [r for r in rs if r["plan"] is not None and r["plan"]["feasible"]]
+        times = [r["plan_time_s"] for r in rs if r["plan_time_s"] is not None]
+        placed_p = [
+            (r["p_place"] or 0.0) if r["place_success"] else 0.0 for r in rs
+        ]  # Fig. 7: failures at 0
+        out[m] = MethodSummary(
+            runs=n,
+            n_feasible=len(feasible),
+            n_motion=sum(1 for r in rs if r["motion"] is not None and r["motion"]["ok"]),
+            n_executed=sum(1 for r in rs if r["status"] == "executed"),
+            n_errors=sum(1 for r in rs if r["status"] == "error"),
+            grasp_success_rate=sum(r["grasp_success"] for r in rs) / n if n else 0.0,
+            place_success_rate=sum(r["place_success"] for r in rs) / n if n else 0.0,
+            success_rate=sum(r["success"] for r in rs) / n if n else 0.0,
+            mean_p_place=(statistics.fmean(r["p_place"] for r in feasible) if feasible else None),
+            mean_p_place_success=statistics.fmean(placed_p) if placed_p else 0.0,
+            median_plan_time_s=statistics.median(times) if times else None,
+        )
+    return out
+
+
+def _fmt(v: float | None, spec: str) -> str:
+    return "-" if v is None else format(v, spec)
+
+
+def results_markdown(summary: BenchSummary, records: Sequence[dict[str, Any]]) -> str:
+    """The ``results.md`` text: the per-method table and how to read it."""
+    lines = [
+        "# Benchmark: joint vs sequential vs sampling",
+        "",
+        f"{summary.n_scenes} scenes, seed {summary.seed}, alpha {summary.alpha:g}, "
+        f"{summary.runs_total} runs.",
+        "",
+        "| method | runs | grasp success | place success | full success | feasible plans "
+        "| mean predicted p_place | median plan time (s) |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for m, s in summary.methods.items():
+        lines.append(
+            f"| {m} | {s.runs} | {100 * s.grasp_success_rate:.0f} % | "
+            f"{100 * s.place_success_rate:.0f} % | {100 * s.success_rate:.0f} % | "
+            f"{s.n_feasible} | {_fmt(s.mean_p_place, '.3f')} | "
+            f"{_fmt(s.median_plan_time_s, '.2f')} |"
+        )
+    statuses: dict[str, dict[str, int]] = {}
+    for r in records:
+        statuses.setdefault(r["method"], {}).setdefault(r["status"], 0)
+        statuses[r["method"]][r["status"]] += 1
+    lines += [
+        "",
+        "Rates are over all runs. A run whose plan is infeasible, whose motion could not be "
+        "built, or whose scene could not be perceived counts as a failure of both the grasp and "
+        "the place. Place success needs the grasp and the final pose within the executor's "
+        "tolerances (position, yaw, tilt); full success also needs no collision and no other "
+        "object moved. Mean predicted p_place is over the feasible plans; the plot "
+        "`p_place.png` shows it per run for placed runs, with failures at 0 (paper Fig. 7); "
+        "`success_rates.png` is the paper's Fig. 6.",
+        "",
+        "Run outcomes per method: "
+        + "; ".join(
+            f"{m}: " + ", ".join(f"{k} {v}" for k, v in sorted(st.items()))
+            for m, st in statuses.items()
+        ),
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def write_plots(
+    summary: BenchSummary, records: Sequence[dict[str, Any]], out: Path
+) -> dict[str, str]:
+    """``success_rates.png`` (Fig. 6) and ``p_place.png`` (Fig. 7) in ``out``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    methods = list(summary.methods)
+    files: dict[str, str] = {}
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    x = np.arange(len(methods))
+    g = [summary.methods[m].grasp_success_rate for m in methods]
+    p = [summary.methods[m].place_success_rate for m in methods]
+    ax.bar(x - 0.18, g, 0.36, label="grasp success")
+    ax.bar(x + 0.18, p, 0.36, label="place success")
+    ax.set_xticks(x, methods)
+    ax.set_ylim(0, 1.05)
+    ax.set_ylabel("success rate")
+    ax.set_title(f"Grasp and place success ({summary.methods[methods[0]].runs} runs per method)")
+    ax.legend(loc="upper right")
+    fig.tight_layout()
+    path = out / "success_rates.png"
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    files["success_rates_png"] = str(path)
+
+    scenes = sorted({r["scene"] for r in records})
+    fig, ax = plt.subplots(figsize=(max(6, 0.25 * len(scenes) + 2), 4))
+    for k, m in enumerate(methods):
+        by_scene = {r["scene"]: r for r in records if r["method"] == m}
+        ys = [
+            (by_scene[s]["p_place"] or 0.0)
+            if s in by_scene and by_scene[s]["place_success"]
+            else 0.0
+            for s in scenes
+        ]
+        ax.plot(np.arange(len(scenes)) + 1, ys, marker="os^"[k % 3], linestyle="-", label=m)
+    ax.set_xlabel("execution (scene)")
+    ax.set_ylabel("predicted placement probability")
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_title("Predicted p_place of successful placements (failures at 0)")
+    ax.legend(loc="upper right")
+    fig.tight_layout()
+    path = out / "p_place.png"
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    files["p_place_png"] = str(path)
+    return files
+
+
+# --------------------------------------------------------------------------------------------
+# The benchmark
+# --------------------------------------------------------------------------------------------
+
+
+def _read_record(path: Path) -> dict[str, Any] | None:
+    try:
+        rec = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    if not isinstance(rec, dict) or rec.get("format") != RUN_FORMAT:
+        return None
+    return rec
+
+
+def run_benchmark(
+    scene_paths: Sequence[Path],
+    out: Path,
+    config: BenchConfig | None = None,
+    on_run: Callable[[dict[str, Any]], None] | None = None,
+) -> BenchSummary:
+    """Run every method on every scene file, resuming from the run files already in ``out``.
+
+    Args:
+        scene_paths: scene files (``.yaml``).
+        out: the output folder (``runs/``, ``summary.json``, ``results.md``, plots).
+        config: the benchmark's settings.
+        on_run: called with each new run record as it finishes.
+
+    Raises:
+        InputError: bad settings, no scenes, duplicate scene names.
+        PnpError: the grasp model weights are missing (the message says how to make them).
+    """
+    from app.bench.records import write_json_atomic
+
+    c = config or BenchConfig()
+    c.validate()
+    if not scene_paths:
+        raise InputError("scenes", "no scenes to run")
+    t_start = time.perf_counter()
+    out = Path(out)
+    (out / RUNS_DIR).mkdir(parents=True, exist_ok=True)
+    specs = [(load_scene(p), Path(p)) for p in scene_paths]
+    names = [s.name for s, _ in specs]
+    if len(set(names)) != len(names):
+        raise InputError("scenes", "two scene files have the same scene name")
+    _load_model(c.weights)  # fail early, before any worker starts, when the weights are missing
+
+    records: dict[tuple[str, str], dict[str, Any]] = {}
+    jobs: list[tuple[str, str, str, BenchConfig]] = []
+    for spec, path in specs:
+        for m in c.methods:
+            rec = _read_record(run_file(out, spec.name, m, c.seed))
+            if rec is not None:
+                records[(spec.name, m)] = rec
+            else:
+                jobs.append((str(path), m, str(out), c))
+    resumed = len(records)
+
+    from tqdm import tqdm
+
+    bar = tqdm(
+        total=len(jobs),
+        desc="bench",
+        unit="run",
+        file=sys.stderr,
+        disable=not c.progress,
+        dynamic_ncols=True,
+    )
+    run_walls: list[float] = []
+
+    def done(rec: dict[str, Any]) -> None:
+        records[(rec["scene"], rec["method"])] = rec
+        run_walls.append(float(rec["timings"].get("total", 0.0)))
+        bar.set_postfix_str(f"{rec['scene']} {rec['method']}: {rec['status']}")
+        bar.update(1)
+        if on_run is not None:
+            on_run(rec)
+
+    try:
+        if c.workers == 1 or len(jobs) <= 1:
+            for job in jobs:
+                done(_run_and_store(job))
+        else:
+            ctx = mp.get_context("spawn")
+            with ctx.Pool(min(c.workers, len(jobs)), initializer=_init_worker) as pool:
+                for rec in pool.imap_unordered(_run_and_store, jobs):
+                    done(rec)
+    finally:
+        bar.close()
+
+    ordered = [records[(n, m)] for n in names for m in c.methods if (n, m) in records]
+    summary = BenchSummary(
+        methods=summarize(ordered, c.methods),
+        n_scenes=len(names),
+        seed=c.seed,
+        alpha=c.alpha,
+        out=out,
+        runs_total=len(ordered),
+        runs_run=len(jobs),
+        runs_resumed=resumed,
+        wall_s=time.perf_counter() - t_start,
+        mean_run_wall_s=statistics.fmean(run_walls) if run_walls else None,
+        files={},
+    )
+    files = write_plots(summary, ordered, out)
+    md = out / "results.md"
+    md.write_text(results_markdown(summary, ordered), encoding="utf-8")
+    files["results_md"] = str(md)
+    files["summary_json"] = str(out / "summary.json")
+    files["runs"] = str(out / RUNS_DIR)
+    summary.files = files
+    write_json_atomic(out / "summary.json", summary.to_dict())
+    return summary
