@@ -193,9 +193,17 @@ class PlannerConfig:
     n_object_points: int = 64
     hand_points_per_link: int = 4
     al: ALConfig = field(
-        default_factory=lambda: ALConfig(outer_iterations=5, inner=LBFGSConfig(max_iterations=10))
+        default_factory=lambda: ALConfig(
+            outer_iterations=5,
+            inner=LBFGSConfig(max_iterations=10),
+            mu_initial=1e3,
+            mu_growth=10.0,
+            mu_max=1e7,
+        )
     )
-    ik: IKConfig = field(default_factory=lambda: IKConfig(iterations=40, restarts=4))
+    ik: IKConfig = field(
+        default_factory=lambda: IKConfig(iterations=40, restarts=4, rotation_tol=2e-3)
+    )
     place: PlaceStartConfig = field(
         default_factory=lambda: PlaceStartConfig(n_yaws=8, max_starts=24)
     )

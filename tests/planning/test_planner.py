@@ -1,0 +1,179 @@
+"""The joint planner and its baselines on a shipped scene (perceived from its rendered capture)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from app.errors import InputError
+from app.planning.grasp_model import GraspModel
+from app.planning.optim import ALConfig, LBFGSConfig
+from app.planning.placement import GaussianTargetLikelihood
+from app.planning.planner import (
+    JointPlanner,
+    PlanIterate,
+    PlannerConfig,
+    PlanningScene,
+    PlanRequest,
+    PlanResult,
+    _Problem,
+)
+from app.types import SE2, PlaceRegion
+
+SMALL = PlannerConfig(
+    n_starts=8,
+    n_grasp_samples=256,
+    n_place_grasps=2,
+    al=ALConfig(outer_iterations=3, inner=LBFGSConfig(max_iterations=6), mu_initial=1e3),
+)
+
+
+@pytest.fixture(scope="module")
+def scene_and_task():
+    from app.perception import perceive
+    from app.scenes.catalog import load_capture, resolve_scene
+
+    capture = load_capture(resolve_scene("clutter-5-a"))
+    result = perceive(capture)
+    task = capture.task
+    scene = PlanningScene.build(
+        result.Z_O,
+        result.Z_E,
+        result.table.height,
+        task.place_region,
+        capture.T_world_camera[:3, 3],
+    )
+    return scene, task
+
+
+@pytest.fixture(scope="module")
+def model() -> GraspModel:
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[2] / "app" / "planning" / "weights" / "grasp_model.pt"
+    if path.exists():
+        return GraspModel.load(path)
+    torch.manual_seed(0)
+    return GraspModel()
+
+
+def test_objective_and_constraint_gradients_match_finite_differences(scene_and_task, model):
+    import copy
+
+    scene, task = scene_and_task
+    model64 = copy.deepcopy(model).double()  # finite differences need float64 throughout
+    planner = JointPlanner(model64, SMALL)
+    prob = _Problem(
+        scene,
+        model64.for_object(scene.Z_O),
+        GaussianTargetLikelihood(task.target, 10.0),
+        planner.arm,
+        SMALL,
+    )
+    problem = prob.problem("joint", prob.lo, prob.hi)
+    g = torch.Generator().manual_seed(1)
+    x = prob.lo + (prob.hi - prob.lo) * (
+        0.3 + 0.4 * torch.rand(2, 15, generator=g, dtype=torch.float64)
+    )
+
+    def smooth_parts(z: torch.Tensor) -> torch.Tensor:
+        f, c, _ = problem.evaluate(z)
+        # The SDF is trilinear (piecewise smooth): check its gradient separately below, here the
+        # objective, the equalities, the region and the arm-above-table values.
+        t = prob.terms(z)
+        return torch.cat([f[:, None], c, t["place_region"], t["arm_above_table_g"]], 1)
+
+    assert torch.autograd.gradcheck(smooth_parts, (x.clone().requires_grad_(True),), atol=1e-5)
+    # The SDF terms: central differences along a random direction agree with the gradient.
+    xg = x.clone().requires_grad_(True)
+    _, _, gi = problem.evaluate(xg)
+    direction = torch.randn(2, 15, generator=g, dtype=torch.float64)
+    weights = torch.randn(gi.shape, generator=g, dtype=torch.float64)
+    (grad,) = torch.autograd.grad((gi * weights).sum(), xg)
+    eps = 1e-6
+    with torch.no_grad():
+        fp = (problem.evaluate(x + eps * direction)[2] * weights).sum()
+        fm = (problem.evaluate(x - eps * direction)[2] * weights).sum()
+    assert float((fp - fm) / (2 * eps)) == pytest.approx(
+        float((grad * direction).sum()), rel=1e-3, abs=1e-6
+    )
+
+
+def test_joint_plan_streams_iterates_then_a_result_that_honours_the_constraints(
+    scene_and_task, model
+):
+    scene, task = scene_and_task
+    planner = JointPlanner(model, SMALL)
+    items = list(planner.iterate(scene, PlanRequest(task.target, 10.0, "joint")))
+    iterates = [i for i in items if isinstance(i, PlanIterate)]
+    result = items[-1]
+    assert isinstance(result, PlanResult) and len(iterates) >= 5
+    assert [i.iteration for i in iterates] == sorted(i.iteration for i in iterates)
+    assert all(i.cost.shape == (SMALL.n_starts,) for i in iterates)
+    assert result.feasible, result.reason
+    assert all(result.constraint_ok.values())
+    assert max(result.violations.values()) <= SMALL.feasibility_tol
+    assert 0.0 < result.p_grasp <= 1.0 and 0.0 < result.p_place <= 1.0
+    assert result.p_joint == pytest.approx(result.p_grasp * result.p_place)
+    region = scene.place_region
+    assert region.contains(result.place.x_p[0], result.place.x_p[1])
+    # The object moves upright: T_move's rotation is a yaw only.
+    assert abs(result.T_move[2, 2] - 1.0) < 1e-3
+
+
+def test_iteration_can_be_cancelled_midway(scene_and_task, model):
+    scene, task = scene_and_task
+    planner = JointPlanner(model, SMALL)
+    gen = planner.iterate(scene, PlanRequest(task.target, 10.0, "joint"))
+    first = next(gen)
+    assert isinstance(first, PlanIterate)
+    gen.close()  # the caller stops consuming: no more work is done
+    with pytest.raises(StopIteration):
+        next(gen)
+
+
+@pytest.mark.parametrize("method", ["sequential", "sampling"])
+def test_baselines_run_on_the_same_harness(scene_and_task, model, method):
+    scene, task = scene_and_task
+    result = JointPlanner(model, SMALL).plan(scene, PlanRequest(task.target, 10.0, method))
+    assert result.method == method
+    assert set(result.violations) == set(result.constraint_ok)
+    if not result.feasible:
+        assert result.reason.startswith("no feasible plan:")
+
+
+@pytest.mark.parametrize(
+    ("request_", "field"),
+    [
+        (PlanRequest(SE2(5.0, 0.0, 0.0), 10.0, "joint"), "target"),
+        (PlanRequest(SE2(0.62, 0.24, 0.0), 0.0, "joint"), "alpha"),
+        (PlanRequest(SE2(0.62, 0.24, 0.0), -1.0, "joint"), "alpha"),
+        (PlanRequest(SE2(0.62, 0.24, math.nan), 10.0, "joint"), "target"),
+        (PlanRequest(SE2(0.62, 0.24, 0.0), 10.0, "teleport"), "method"),
+    ],
+)
+def test_bad_requests_name_the_field(scene_and_task, model, request_, field):
+    scene, _ = scene_and_task
+    with pytest.raises(InputError) as err:
+        next(JointPlanner(model, SMALL).iterate(scene, request_))
+    assert err.value.field == field
+
+
+def test_a_full_place_region_gives_an_infeasible_plan_with_a_reason(model):
+    """A region packed with obstacles: nothing can be placed; the result says which constraint."""
+    rng = np.random.default_rng(0)
+    obj = np.column_stack(
+        [rng.uniform(0.50, 0.56, 400), rng.uniform(-0.33, -0.27, 400), rng.uniform(0.0, 0.12, 400)]
+    )
+    # A wall of points covering the whole place region, 20 cm tall.
+    gx, gy, gz = np.meshgrid(
+        np.arange(0.45, 0.80, 0.01), np.arange(0.05, 0.45, 0.01), np.arange(0.01, 0.2, 0.02)
+    )
+    wall = np.column_stack([gx.ravel(), gy.ravel(), gz.ravel()])
+    scene = PlanningScene.build(obj, wall, 0.0, PlaceRegion((0.5, 0.1), (0.75, 0.4)))
+    result = JointPlanner(model, SMALL).plan(scene, PlanRequest(SE2(0.6, 0.25, 0.0), 10.0, "joint"))
+    assert not result.feasible
+    assert "object_clearance" in result.reason or "gripper_clearance" in result.reason
