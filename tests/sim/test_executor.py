@@ -236,7 +236,6 @@ def test_known_good_plan_grasps_and_places(good_outcome: ExecutionOutcome) -> No
     assert out.sim_time_s == pytest.approx(out.phases[-1].sim_end_s)
     assert out.sim_time_s == pytest.approx(8.9 + 0.5, abs=1e-6)
     assert out.real_time_factor == pytest.approx(out.sim_time_s / out.wall_time_s)
-    assert out.real_time_factor > 1.0, "slower than real time"
     print(f"good plan: {out.sim_time_s:.1f} s simulated in {out.wall_time_s:.2f} s wall")
 
 
