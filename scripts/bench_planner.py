@@ -1,0 +1,95 @@
+"""Planner benchmark over the shipped scenes: the issue's speed and quality targets.
+
+For every shipped simulated scene: render and perceive it, then plan with each method (32
+starts, the shipped grasp model) ``--repeats`` times and report the median plan time, the time to
+the first iterate, feasibility and F*H; finally whether joint F*H >= sequential F*H wherever both
+are feasible. Prints a Markdown table (the README quotes it) and, with ``--json``, one object.
+
+    .venv/bin/python scripts/bench_planner.py [--repeats 3] [--threads 2] [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+from pathlib import Path
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from app.perception import perceive
+from app.planning.planner import JointPlanner, PlanningScene, PlanRequest
+from app.scenes.catalog import list_scenes, load_capture
+
+METHODS = ("joint", "sequential", "sampling")
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--alpha", type=float, default=10.0)
+    parser.add_argument("--json", action="store_true")
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+
+    from app.pipeline import load_grasp_model
+
+    planner = JointPlanner(load_grasp_model())
+    rows = []
+    for entry in list_scenes():
+        if entry.kind != "simulated":
+            continue
+        capture = load_capture(entry)
+        per = perceive(capture)
+        task = capture.task
+        scene = PlanningScene.build(
+            per.Z_O, per.Z_E, per.table.height, task.place_region, capture.T_world_camera[:3, 3]
+        )
+        row = {"scene": entry.name, "objects": len(per.objects)}
+        for method in METHODS:
+            times, firsts, result = [], [], None
+            for _ in range(args.repeats):
+                result = planner.plan(scene, PlanRequest(task.target, args.alpha, method))
+                times.append(result.timings["total"])
+                firsts.append(result.timings.get("first_iterate", float("nan")))
+            row[method] = {
+                "median_time_s": statistics.median(times),
+                "median_first_iterate_s": statistics.median(firsts),
+                "feasible": bool(result.feasible),
+                "p_joint": float(result.p_joint),
+                "iterations": int(result.iterations),
+            }
+        j, s = row["joint"], row["sequential"]
+        row["joint_ge_sequential"] = (
+            None if not (j["feasible"] and s["feasible"]) else j["p_joint"] >= s["p_joint"] - 1e-9
+        )
+        rows.append(row)
+        print(f"{entry.name}: done", file=sys.stderr)
+
+    if args.json:
+        print(json.dumps({"threads": args.threads, "repeats": args.repeats, "scenes": rows}))
+        return 0
+    print(f"threads {args.threads}, {args.repeats} repeats, alpha {args.alpha}, 32 starts\n")
+    head = "| scene | objects | " + " | ".join(f"{m} time s (first) | {m} F*H" for m in METHODS)
+    print(head + " | joint >= sequential |")
+    print("|" + "---|" * (3 + 2 * len(METHODS)))
+    for r in rows:
+        cells = [r["scene"], str(r["objects"])]
+        for m in METHODS:
+            d = r[m]
+            cells.append(f"{d['median_time_s']:.2f} ({d['median_first_iterate_s']:.2f})")
+            cells.append(f"{d['p_joint']:.3f}" + ("" if d["feasible"] else " infeasible"))
+        flag = r["joint_ge_sequential"]
+        cells.append("n/a" if flag is None else ("yes" if flag else "no"))
+        print("| " + " | ".join(cells) + " |")
+    joint_times = [r["joint"]["median_time_s"] for r in rows]
+    print(f"\nmedian joint plan time over scenes: {statistics.median(joint_times):.2f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
