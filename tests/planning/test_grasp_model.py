@@ -245,9 +245,10 @@ def test_save_load_round_trip(tmp_path) -> None:
     assert loaded.config == SMALL and loaded.meta == model.meta
     sc2 = loaded.for_object(box_cloud((0.09, 0.04, 0.175), 0.4))
     theta = random_theta(32, seed=5).float()
-    assert torch.equal(sc2.logit(theta), sc.logit(theta))
-    assert torch.equal(sc2.log_prior(theta), sc.log_prior(theta))
-    assert torch.equal(sc2.sample(8, seed=3), sc.sample(8, seed=3))
+    # Equal up to float rounding (the thread count other tests set may change summation order).
+    assert torch.allclose(sc2.logit(theta), sc.logit(theta), rtol=0, atol=1e-5)
+    assert torch.allclose(sc2.log_prior(theta), sc.log_prior(theta), rtol=0, atol=1e-4)
+    assert torch.allclose(sc2.sample(8, seed=3), sc.sample(8, seed=3), rtol=0, atol=1e-5)
     # The default architecture's file stays small.
     big = tmp_path / "default.pt"
     GraspModel().save(big)
@@ -290,7 +291,7 @@ def test_mdn_samples_are_valid_and_seeded() -> None:
     torch.testing.assert_close(b.norm(dim=1), torch.ones(500))
     assert (a * b).sum(dim=1).abs().max() < 1e-5
     assert torch.all((s >= 0) & (s <= PRESHAPE_MAX))
-    assert torch.equal(sc.sample(500, seed=11), th)
+    assert torch.allclose(sc.sample(500, seed=11), th, rtol=0, atol=1e-5)
     assert not torch.equal(sc.sample(500, seed=12), th)
     assert torch.all(torch.isfinite(sc.log_prior(th)))
     with pytest.raises(InputError):
