@@ -33,7 +33,7 @@ import yaml
 
 from app.errors import InputError, PnpError
 from app.planning.motion import MotionConfig
-from app.planning.planner import METHODS, PlannerConfig
+from app.planning.planner import METHODS, NoFeasiblePlan, PlannerConfig
 from app.scenes.spec import SceneSpec, load_scene
 from app.sim.executor import ExecutorConfig
 
@@ -250,7 +250,8 @@ def run_one(scene_path: Path, method: str, config: BenchConfig) -> dict[str, Any
 
     The record (``RUN_FORMAT``): scene, scene_file, method, seed, status (``executed``,
     ``infeasible``, ``no_motion``, ``perception_failed``, ``error``), grasp_success,
-    place_success, success, p_place, p_grasp, plan_time_s, plan (the plan's summary or None),
+    place_success, success, p_place, p_grasp, plan_time_s, plan (the plan's summary, or None when
+    no start could be made), reason (why it failed, or the executor's verdict),
     motion ({ok, reason, failed_phase, duration_s, timings} or None), outcome (the execution's
     summary, :func:`app.bench.records.outcome_summary`, or None), error, timings (render,
     perceive, plan, motion, simulate, total: seconds).
@@ -289,6 +290,7 @@ def run_one(scene_path: Path, method: str, config: BenchConfig) -> dict[str, Any
         "plan": None,
         "motion": None,
         "outcome": None,
+        "reason": "",
         "error": None,
         "timings": timings,
     }
@@ -311,6 +313,7 @@ def run_one(scene_path: Path, method: str, config: BenchConfig) -> dict[str, Any
         except PnpError as e:
             rec["status"] = "perception_failed"
             rec["error"] = str(e)
+            rec["reason"] = f"perception: {e}"
             return rec
         finally:
             timings["perceive"] = time.perf_counter() - t
@@ -318,7 +321,14 @@ def run_one(scene_path: Path, method: str, config: BenchConfig) -> dict[str, Any
         t = time.perf_counter()
         request = PlanRequest(target=spec.target, alpha=float(config.alpha), method=method)
         request.validate(spec.place_region)
-        result = planner.plan(planning_scene, request)
+        try:
+            result = planner.plan(planning_scene, request)
+        except NoFeasiblePlan as e:  # no start at all: an infeasible plan
+            timings["plan"] = time.perf_counter() - t
+            rec["status"] = "infeasible"
+            rec["plan_time_s"] = timings["plan"]
+            rec["reason"] = f"plan: {e}"
+            return rec
         timings["plan"] = time.perf_counter() - t
         rec["plan"] = result.summary()
         rec["p_place"] = float(result.p_place)
@@ -326,6 +336,7 @@ def run_one(scene_path: Path, method: str, config: BenchConfig) -> dict[str, Any
         rec["plan_time_s"] = float(result.timings.get("total", timings["plan"]))
         if not result.feasible:
             rec["status"] = "infeasible"
+            rec["reason"] = f"plan: {result.reason}"
             return rec
         stage = "motion"
         t = time.perf_counter()
@@ -340,6 +351,7 @@ def run_one(scene_path: Path, method: str, config: BenchConfig) -> dict[str, Any
         }
         if not motion.success or motion.motion is None:
             rec["status"] = "no_motion"
+            rec["reason"] = f"motion: {motion.reason}"
             return rec
         stage = "simulate"
         t = time.perf_counter()
@@ -358,14 +370,15 @@ def run_one(scene_path: Path, method: str, config: BenchConfig) -> dict[str, Any
         rec["grasp_success"] = bool(outcome.grasp_success)
         rec["place_success"] = bool(outcome.grasp_success and outcome.place_success)
         rec["success"] = bool(outcome.success)
+        rec["reason"] = outcome.reason
         return rec
     except PnpError as e:
         rec["status"] = "error"
-        rec["error"] = f"{stage}: {e}"
+        rec["error"] = rec["reason"] = f"{stage}: {e}"
         return rec
     except Exception as e:
         rec["status"] = "error"
-        rec["error"] = f"{stage}: {type(e).__name__}: {e}"
+        rec["error"] = rec["reason"] = f"{stage}: {type(e).__name__}: {e}"
         rec["traceback"] = traceback.format_exc(limit=8)
         return rec
     finally:

@@ -1,0 +1,271 @@
+"""``pnp simulate`` and ``pnp bench``: run plans in SAPIEN, and benchmark the planners.
+
+``register(subparsers)`` adds two top-level commands to the ``pnp`` parser:
+
+* ``pnp simulate PLAN.json [--json] [--record OUT] [--seed S]``: read a plan file
+  (:mod:`app.plan_file`), check that it was made for its scene's capture (same capture digest at
+  the plan's render seed), execute its motion in SAPIEN (:func:`app.sim.executor.execute_motion`,
+  objects at the capture's settled poses) and print the outcome. ``--record OUT`` writes the
+  sampled states (``.json``, or ``.npz``) for replay; ``--seed`` seeds the executor.
+* ``pnp bench (--scenes DIR | --generate N) --out DIR [--seed S] [--methods joint,...]
+  [--workers W] [--json]``: the benchmark of :mod:`app.bench.runner` (resumes from ``DIR``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+from app.errors import InputError, PnpError
+
+__all__ = ["register"]
+
+
+def _table(rows: list[list[str]], header: list[str]) -> str:
+    widths = [max(len(str(r[i])) for r in [header, *rows]) for i in range(len(header))]
+
+    def line(r: list[str]) -> str:
+        return "  ".join(str(c).ljust(w) for c, w in zip(r, widths, strict=True)).rstrip()
+
+    return "\n".join([line(header), line(["-" * w for w in widths]), *map(line, rows)])
+
+
+def _yes(b: bool) -> str:
+    return "yes" if b else "NO"
+
+
+# --------------------------------------------------------------------------------------------
+# pnp simulate
+# --------------------------------------------------------------------------------------------
+
+
+def _write_recording(path: Path, rec, meta: dict[str, Any]) -> Path:
+    import numpy as np
+
+    from app.bench.records import recording_to_dict, write_json_atomic
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if path.suffix.lower() == ".npz":
+        np.savez_compressed(
+            path,
+            t=np.asarray(rec.t),
+            phase=np.asarray(rec.phase),
+            arm_q=np.asarray(rec.arm_q),
+            hand_q=np.asarray(rec.hand_q),
+            object_ids=np.asarray(rec.object_ids),
+            T_world_obj=np.asarray(rec.T_world_obj),
+            meta=np.asarray(json.dumps(meta)),
+        )
+        return path
+    if path.suffix.lower() != ".json":
+        raise InputError("--record", f"write the recording as .json or .npz, got {path.name!r}")
+    return write_json_atomic(path, recording_to_dict(rec, **meta))
+
+
+def simulate_plan(
+    plan_path: Path, *, seed: int = 0, record: bool = False
+) -> tuple[dict[str, Any], Any]:
+    """Check and execute a plan file; ``(summary dict, ExecutionOutcome)``.
+
+    Raises:
+        InputError / PnpError: a malformed plan file (the field), a plan without a motion (its
+            reason), a plan for a recorded scene, or one made for another capture of its scene.
+    """
+    from app.bench.records import outcome_summary
+    from app.pipeline import capture_digest
+    from app.plan_file import read_plan
+    from app.scenes.catalog import load_capture, resolve_scene
+    from app.scenes.spec import load_scene
+    from app.sim.executor import execute_motion
+
+    plan = read_plan(plan_path)
+    if plan.motion is None:
+        reason = (plan.result or {}).get("reason") or "no motion was built"
+        raise PnpError(f"{plan_path}: the plan has no motion to simulate: {reason}")
+    entry = resolve_scene(plan.scene)
+    if entry.kind != "simulated":
+        raise PnpError(
+            f"scene {entry.name!r} is a recorded capture: only plans for simulated scenes "
+            "(scene files) can be executed in simulation"
+        )
+    spec = load_scene(entry.path)
+    capture = load_capture(entry, seed=plan.seed)
+    digest = capture_digest(capture)
+    if digest != plan.capture_digest:
+        raise InputError(
+            "capture_digest",
+            f"the plan was made for another scene or capture: scene {entry.name!r} at seed "
+            f"{plan.seed} has capture digest {digest[:12]}, the plan's is "
+            f"{str(plan.capture_digest)[:12]}; plan again with `pnp plan {entry.name}`",
+        )
+    outcome = execute_motion(
+        spec,
+        plan.motion,
+        plan.pick_id,
+        plan.T_move,
+        truth=capture.truth,
+        record=record,
+        seed=seed,
+    )
+    summary = {
+        "plan": str(plan_path),
+        "scene": entry.name,
+        "pick": plan.pick_id,
+        "render_seed": int(plan.seed),
+        "seed": int(seed),
+        **outcome_summary(outcome),
+    }
+    return summary, outcome
+
+
+def _cmd_simulate(args: argparse.Namespace) -> int:
+    plan_path = Path(args.plan)
+    record = Path(args.record) if args.record else None
+    if record is not None and record.suffix.lower() not in (".json", ".npz"):
+        raise InputError("--record", f"write the recording as .json or .npz, got {record.name!r}")
+    summary, outcome = simulate_plan(plan_path, seed=args.seed, record=record is not None)
+    if record is not None and outcome.recording is not None:
+        meta = {"plan": str(plan_path), "scene": summary["scene"], "pick": summary["pick"]}
+        summary["recording"] = str(_write_recording(record, outcome.recording, meta))
+    if args.json:
+        print(json.dumps(summary, indent=2))
+        return 0
+    print(f"simulated {plan_path} in scene {summary['scene']} (pick {summary['pick']})")
+    rows = [
+        ["grasp", _yes(summary["grasp_success"]), f"lift {summary['lift_m']:.3f} m"],
+        [
+            "place",
+            _yes(summary["place_success"]),
+            f"position error {1000 * summary['position_error_m']:.1f} mm, "
+            f"yaw error {summary['yaw_error_deg']:.1f} deg, tilt {summary['tilt_deg']:.1f} deg",
+        ],
+        ["collision-free", _yes(summary["collision_free"]), f"{len(summary['contacts'])} contacts"],
+        [
+            "others undisturbed",
+            _yes(summary["others_undisturbed"]),
+            f"max displacement {1000 * summary['max_other_displacement_m']:.1f} mm",
+        ],
+    ]
+    print(_table(rows, ["check", "ok", "measured"]))
+    if summary["contacts"]:
+        crow = [
+            [c["phase"], c["link"], c["body"], f"{c['impulse']:.3g}", _yes(not c["collision"])]
+            for c in summary["contacts"]
+        ]
+        print(_table(crow, ["phase", "link", "body", "impulse [N s]", "allowed"]))
+    print(
+        f"{'SUCCESS' if summary['success'] else 'FAILED'}: {summary['reason']}\n"
+        f"{summary['sim_time_s']:.2f} s simulated in {summary['wall_time_s']:.2f} s "
+        f"({summary['real_time_factor']:.1f}x real time)"
+    )
+    if "recording" in summary:
+        print(f"recording -> {summary['recording']}")
+    return 0
+
+
+# --------------------------------------------------------------------------------------------
+# pnp bench
+# --------------------------------------------------------------------------------------------
+
+
+def _cmd_bench(args: argparse.Namespace) -> int:
+    from app.bench.runner import BenchConfig, load_scene_dir, run_benchmark, write_scenes
+    from app.bench.scenes import generate_scenes
+
+    methods = tuple(m.strip() for m in args.methods.split(",") if m.strip())
+    config = BenchConfig(
+        methods=methods,
+        seed=args.seed,
+        workers=args.workers,
+        weights=Path(args.weights) if args.weights else None,
+        progress=not args.no_progress,
+        **({"alpha": args.alpha} if args.alpha is not None else {}),
+    )
+    config.validate()
+    out = Path(args.out)
+    if args.generate is not None:
+        if args.generate < 1:
+            raise InputError("--generate", f"must be >= 1, got {args.generate}")
+        scene_paths = write_scenes(generate_scenes(args.generate, args.seed), out / "scenes")
+    else:
+        scene_paths = [p for _, p in load_scene_dir(Path(args.scenes))]
+    summary = run_benchmark(scene_paths, out, config)
+    d = summary.to_dict()
+    if args.json:
+        print(json.dumps(d, indent=2))
+        return 0
+    rows = []
+    for m, s in d["methods"].items():
+        rows.append(
+            [
+                m,
+                str(s["runs"]),
+                f"{100 * s['grasp_success_rate']:.0f} %",
+                f"{100 * s['place_success_rate']:.0f} %",
+                f"{100 * s['success_rate']:.0f} %",
+                "-" if s["mean_p_place"] is None else f"{s['mean_p_place']:.3f}",
+                "-" if s["median_plan_time_s"] is None else f"{s['median_plan_time_s']:.2f}",
+            ]
+        )
+    print(
+        _table(
+            rows,
+            ["method", "runs", "grasp", "place", "full", "mean p_place", "median plan [s]"],
+        )
+    )
+    print(
+        f"{d['n_scenes']} scenes, {d['runs_run']} runs now, {d['runs_resumed']} resumed from "
+        f"{out}, {d['wall_s']:.0f} s; infeasible plans count as grasp and place failures"
+    )
+    print(f"results -> {d['files']['results_md']}", file=sys.stdout)
+    return 0
+
+
+# --------------------------------------------------------------------------------------------
+# Registration
+# --------------------------------------------------------------------------------------------
+
+
+def register(subparsers: Any, parser_class: type[argparse.ArgumentParser] | None = None) -> None:
+    """Add ``simulate`` and ``bench`` to the top-level ``pnp`` sub-parsers (``parser_class``
+    is accepted for the registry's signature; these commands have no sub-parsers of their own)."""
+    p = subparsers.add_parser(
+        "simulate", help="execute a plan file in SAPIEN and judge the outcome"
+    )
+    p.add_argument("plan", help="a plan file written by `pnp plan --out PLAN.json`")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--record", default=None, help="write the sampled states to OUT.json / .npz")
+    p.add_argument("--seed", type=int, default=0, help="executor seed (default 0)")
+    p.set_defaults(func=_cmd_simulate)
+
+    p = subparsers.add_parser(
+        "bench", help="benchmark joint vs sequential vs sampling on simulated scenes"
+    )
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--scenes", default=None, help="a folder of scene files (*.yaml)")
+    src.add_argument("--generate", type=int, default=None, help="generate N scenes")
+    p.add_argument("--out", required=True, help="output folder (resumes from its run files)")
+    p.add_argument("--seed", type=int, default=0, help="generation, render, planner seed")
+    p.add_argument(
+        "--methods", default="joint,sequential,sampling", help="comma-separated planners"
+    )
+    p.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
+    p.add_argument("--alpha", type=float, default=None, help="target precision of every request")
+    p.add_argument("--weights", default=None, help="grasp model weights (default: shipped)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=_cmd_bench)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m app.cli_sim simulate ...`` (the same as ``pnp simulate ...``)."""
+    from app.cli import main as pnp_main
+
+    return pnp_main(argv)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main(sys.argv[1:]))
