@@ -1,0 +1,945 @@
+"""The workstation's one shared session: the loaded scene, the operator's target, the plans and
+their simulations, the robot driver. The HTTP API and the viser view are two front ends of the
+same :class:`Session`, so every browser client sees the same state.
+
+Planning and simulation run one at a time on a job thread, off the server's event loop; a plan
+streams its iterates into its :class:`PlanJob` (and to the listeners) and is cancelled by no
+longer consuming :meth:`JointPlanner.iterate`. Commits run on a driver thread.
+
+Commit rule: a plan may go to the driver only when its exact content digest (the SHA-256 of its
+plan file content) passed a simulation.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import math
+import threading
+import time
+import uuid
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+from app.errors import InputError, PnpError
+from app.server.history import History
+from app.server.settings import ServerSettings
+from app.types import SE2
+
+__all__ = [
+    "CommitRun",
+    "ConflictError",
+    "NotFoundError",
+    "PlanJob",
+    "SceneState",
+    "Session",
+    "SimulationRun",
+    "iterate_event",
+]
+
+log = logging.getLogger(__name__)
+
+Listener = Callable[[str, dict[str, Any]], None]
+
+
+class NotFoundError(PnpError):
+    """The named plan (or other item) does not exist in this session."""
+
+
+class ConflictError(PnpError):
+    """The request is valid but cannot be done now (a plan is running, no passed simulation)."""
+
+
+def _f(v: Any) -> float | None:
+    """A JSON-safe float: None for NaN / inf."""
+    v = float(v)
+    return v if math.isfinite(v) else None
+
+
+def _fl(a: Any) -> list[float | None]:
+    return [_f(v) for v in np.asarray(a, dtype=np.float64).reshape(-1)]
+
+
+def _wrap(yaw: float) -> float:
+    return float((yaw + math.pi) % (2 * math.pi) - math.pi)
+
+
+# --------------------------------------------------------------------------------------------
+# State records
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass
+class SceneState:
+    """The loaded scene: the pipeline's planning inputs and what the views draw.
+
+    Attributes:
+        name, kind: the catalogue entry (``simulated`` or ``recorded``).
+        inputs: :class:`app.pipeline.PlanningInputs` (capture, perception, planning scene, spec).
+        table_min, table_max: the table's x/y extent (the scene file's, or the cloud's).
+        table_height: the table top's z.
+    """
+
+    name: str
+    kind: str
+    inputs: Any
+    table_min: tuple[float, float]
+    table_max: tuple[float, float]
+    table_height: float
+
+    @property
+    def region(self):
+        return self.inputs.planning_scene.place_region
+
+    @property
+    def simulated(self) -> bool:
+        return self.inputs.spec is not None and self.inputs.capture.truth is not None
+
+    def to_dict(self) -> dict[str, Any]:
+        r = self.region
+        t = self.inputs.task.target
+        return {
+            "name": self.name,
+            "kind": self.kind,
+            "simulated": self.simulated,
+            "table": {
+                "min": list(self.table_min),
+                "max": list(self.table_max),
+                "height": self.table_height,
+            },
+            "place_region": {"min": list(r.min), "max": list(r.max)},
+            "default_target": {"x": t.x, "y": t.y, "yaw": t.yaw},
+            "n_object_points": len(self.inputs.planning_scene.Z_O),
+            "n_environment_points": len(self.inputs.planning_scene.Z_E),
+        }
+
+
+@dataclass
+class SimulationRun:
+    """One simulation of a plan (SAPIEN, :func:`app.sim.executor.execute_motion`)."""
+
+    plan_id: str
+    digest: str
+    status: str = "queued"  # queued | running | done | failed
+    success: bool | None = None
+    reason: str = ""
+    outcome: dict[str, Any] = field(default_factory=dict)
+    recording: Any = field(default=None, repr=False)
+    done: threading.Event = field(default_factory=threading.Event, repr=False)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "status": self.status,
+            "success": self.success,
+            "reason": self.reason,
+            "digest": self.digest,
+            "outcome": self.outcome,
+            "recorded_frames": 0 if self.recording is None else len(self.recording.t),
+        }
+
+
+@dataclass
+class CommitRun:
+    """One commit of a plan to the robot driver."""
+
+    id: int
+    plan_id: str
+    digest: str
+    driver: str
+    status: str = "running"  # running | completed | stopped | failed
+    reason: str = ""
+    phase: str = ""
+    progress: float = 0.0
+    done: threading.Event = field(default_factory=threading.Event, repr=False)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "id": self.id,
+            "plan_id": self.plan_id,
+            "digest": self.digest,
+            "driver": self.driver,
+            "status": self.status,
+            "reason": self.reason,
+            "phase": self.phase,
+            "progress": self.progress,
+        }
+
+
+def iterate_event(item: Any) -> dict[str, Any]:
+    """A :class:`app.planning.planner.PlanIterate` as a JSON-ready dict (one SSE event)."""
+    b = int(item.best)
+    return {
+        "stage": item.stage,
+        "iteration": int(item.iteration),
+        "best": b,
+        "best_cost": _f(item.best_cost),
+        "best_F": _f(item.best_F),
+        "best_H": _f(item.best_H),
+        "best_violation": _f(item.violation[b]),
+        "n_feasible": int(np.sum(item.feasible)),
+        "n_starts": len(item.cost),
+        "elapsed_s": _f(item.elapsed_s),
+        "cost": _fl(item.cost),
+        "F": _fl(item.F),
+        "H": _fl(item.H),
+        "violation": _fl(item.violation),
+        "best_x": _fl(item.best_x),
+    }
+
+
+class PlanJob:
+    """One plan request: its events (iterates, then the result), result, motion and digest.
+
+    ``status``: ``queued`` -> ``running`` -> ``done`` | ``cancelled`` | ``failed``.
+    Thread-safe; :meth:`wait_events` blocks until there is something new.
+    """
+
+    def __init__(self, plan_id: str, scene: str, request: Any) -> None:
+        self.id = plan_id
+        self.scene = scene
+        self.request = request
+        self.created = time.time()
+        self.status = "queued"
+        self.error = ""
+        self.result: Any = None
+        self.motion: Any = None
+        self.motion_reason = ""
+        self.digest: str | None = None
+        self.simulation: SimulationRun | None = None
+        self.last_iterate: dict[str, Any] | None = None
+        self.n_iterates = 0
+        self.cancel_requested = threading.Event()
+        self._events: list[dict[str, Any]] = []
+        self._cond = threading.Condition()
+
+    @property
+    def finished(self) -> bool:
+        return self.status in ("done", "cancelled", "failed")
+
+    def add_event(self, event: str, data: dict[str, Any]) -> None:
+        with self._cond:
+            self._events.append({"event": event, "data": data})
+            self._cond.notify_all()
+
+    def events_since(self, cursor: int) -> tuple[list[dict[str, Any]], bool]:
+        """The events from index ``cursor`` on, and whether the job has finished."""
+        with self._cond:
+            return list(self._events[cursor:]), self.finished
+
+    def wait_events(self, cursor: int, timeout: float) -> tuple[list[dict[str, Any]], bool]:
+        """Like :meth:`events_since`, waiting up to ``timeout`` s for a new event."""
+        with self._cond:
+            if len(self._events) <= cursor and not self.finished:
+                self._cond.wait(timeout)
+            return list(self._events[cursor:]), self.finished
+
+    def finish(self, status: str) -> None:
+        with self._cond:
+            self.status = status
+            self._cond.notify_all()
+
+    def summary(self) -> dict[str, Any]:
+        """The plan's result fields (or None before it ends)."""
+        if self.result is None:
+            return {}
+        s = self.result.summary()
+        return json.loads(json.dumps(s, default=float).replace("NaN", "null"))
+
+    def to_dict(self) -> dict[str, Any]:
+        r = self.request
+        return {
+            "id": self.id,
+            "scene": self.scene,
+            "status": self.status,
+            "error": self.error,
+            "method": r.method,
+            "alpha": r.alpha,
+            "target": {"x": r.target.x, "y": r.target.y, "yaw": r.target.yaw},
+            "created": self.created,
+            "n_iterates": self.n_iterates,
+            "last_iterate": None
+            if self.last_iterate is None
+            else {k: v for k, v in self.last_iterate.items() if not isinstance(v, list)},
+            "result": self.summary() or None,
+            "motion": None
+            if self.result is None
+            else {
+                "available": self.motion is not None,
+                "reason": self.motion_reason,
+                "duration_s": None if self.motion is None else float(self.motion.duration),
+            },
+            "digest": self.digest,
+            "simulation": None if self.simulation is None else self.simulation.to_dict(),
+        }
+
+
+# --------------------------------------------------------------------------------------------
+# Plan content digest
+# --------------------------------------------------------------------------------------------
+
+
+def plan_digest(job: PlanJob, capture_digest: str) -> str:
+    """SHA-256 of a plan's content: the scene's capture, the request, the result and the motion.
+
+    Uses :mod:`app.plan_file` (the plan file's content hash) when that module provides one.
+    """
+    try:
+        from app import plan_file  # type: ignore[attr-defined]
+    except ImportError:
+        plan_file = None
+    fn = getattr(plan_file, "plan_content_digest", None) if plan_file else None
+    if fn is not None:
+        return str(fn(job.result, job.motion, capture_digest))
+    content: dict[str, Any] = {
+        "scene": job.scene,
+        "capture": capture_digest,
+        "method": job.request.method,
+        "alpha": float(job.request.alpha),
+        "target": [job.request.target.x, job.request.target.y, job.request.target.yaw],
+        "grasp_q": _fl(job.result.grasp.q),
+        "preshape": _f(job.result.grasp.preshape),
+        "place_q": _fl(job.result.place.q),
+        "T_move": _fl(job.result.T_move),
+        "motion": None,
+    }
+    if job.motion is not None:
+        content["motion"] = [
+            {
+                "phase": s.phase,
+                "gripper": s.gripper,
+                "preshape": _f(s.preshape),
+                "t": _fl(s.trajectory.t),
+                "q": _fl(s.trajectory.q),
+                "qd": _fl(s.trajectory.qd),
+            }
+            for s in job.motion.segments
+        ]
+    text = json.dumps(content, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+# --------------------------------------------------------------------------------------------
+# The session
+# --------------------------------------------------------------------------------------------
+
+
+class Session:
+    """The shared state of the workstation; see the module docstring.
+
+    Args:
+        settings: the server settings (planner size, driver, seed).
+        history: the SQLite history.
+        planner: an already warmed-up :class:`JointPlanner` to reuse (else built by
+            :meth:`start`).
+        scene_cache: loaded scenes by name, shared between sessions (tests, restarts).
+    """
+
+    def __init__(
+        self,
+        settings: ServerSettings,
+        history: History,
+        *,
+        planner: Any = None,
+        scene_cache: dict[str, SceneState] | None = None,
+    ) -> None:
+        self.settings = settings
+        self.history = history
+        self.planner = planner
+        self.model_note = ""
+        self._scene_cache = {} if scene_cache is None else scene_cache
+        self._scene: SceneState | None = None
+        self.target = SE2(0.0, 0.0, 0.0)
+        self.alpha = 1.0
+        self.method = "joint"
+        self._plans: dict[str, PlanJob] = {}
+        self._order: list[str] = []
+        self._lock = threading.RLock()
+        self._listeners: list[Listener] = []
+        self._jobs = ThreadPoolExecutor(max_workers=1, thread_name_prefix="pnp-job")
+        self._driver_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="pnp-driver")
+        self._driver: Any = None
+        self._commit: CommitRun | None = None
+        self.warmup_s: float | None = None
+
+    # ------------------------------------------------------------------ life cycle
+
+    def planner_config(self):
+        from app.planning.optim import ALConfig, LBFGSConfig
+        from app.planning.planner import PlannerConfig
+
+        s = self.settings
+        return PlannerConfig(
+            n_starts=s.n_starts,
+            n_grasp_samples=s.grasp_samples,
+            al=ALConfig(
+                outer_iterations=s.outer_iterations,
+                inner=LBFGSConfig(max_iterations=s.inner_iterations),
+            ),
+            seed=s.seed,
+        )
+
+    def start(self) -> None:
+        """Load the grasp model and the planner, load the start-up scene, warm the planner up."""
+        if self.planner is None:
+            self.planner = self._build_planner()
+        self.load_scene(self.settings.scene)
+        if self.settings.warmup:
+            self.warmup()
+
+    def _build_planner(self):
+        from app.pipeline import load_grasp_model
+        from app.planning.planner import JointPlanner
+
+        try:
+            model = load_grasp_model(self.settings.weights)
+        except PnpError as exc:
+            if not self.settings.allow_untrained:
+                raise
+            from app.planning.grasp_model import GraspModel
+
+            self.model_note = f"untrained grasp model ({exc})"
+            log.warning("planning with an untrained grasp model: %s", exc)
+            model = GraspModel()
+        return JointPlanner(model, self.planner_config())
+
+    def warmup(self) -> float:
+        """A tiny plan on the loaded scene (first-call costs paid at start-up); seconds taken."""
+        from app.planning.optim import ALConfig, LBFGSConfig
+        from app.planning.planner import JointPlanner, PlanRequest
+
+        t0 = time.perf_counter()
+        tiny = replace(
+            self.planner.config,
+            n_starts=2,
+            n_grasp_samples=32,
+            al=ALConfig(outer_iterations=1, inner=LBFGSConfig(max_iterations=1)),
+        )
+        planner = JointPlanner(self.planner.model, tiny)
+        planner.arm = self.planner.arm
+        with self._lock:
+            scene = self.scene
+        try:
+            planner.plan(scene.inputs.planning_scene, PlanRequest(self.target, self.alpha))
+        except PnpError as exc:  # a scene without a reachable grasp still warms the model up
+            log.info("warm-up plan found nothing: %s", exc)
+        self.warmup_s = time.perf_counter() - t0
+        return self.warmup_s
+
+    def close(self) -> None:
+        """Cancel running plans, stop the driver, release the threads."""
+        with self._lock:
+            jobs = list(self._plans.values())
+        for job in jobs:
+            job.cancel_requested.set()
+        self._jobs.shutdown(wait=True, cancel_futures=True)
+        if self._driver is not None:
+            try:
+                self._driver.stop()
+            except PnpError:
+                pass
+        self._driver_pool.shutdown(wait=True, cancel_futures=True)
+        if self._driver is not None:
+            self._driver.close()
+            self._driver = None
+
+    # ------------------------------------------------------------------ listeners
+
+    def subscribe(self, listener: Listener) -> None:
+        """Call ``listener(kind, payload)`` on every change (from whatever thread made it).
+
+        Kinds: ``scene``, ``target``, ``plan_started``, ``iterate``, ``plan_finished``,
+        ``simulation``, ``commit``.
+        """
+        self._listeners.append(listener)
+
+    def _emit(self, kind: str, **payload: Any) -> None:
+        for fn in list(self._listeners):
+            try:
+                fn(kind, payload)
+            except Exception:  # a broken view must not break planning
+                log.exception("session listener failed on %s", kind)
+
+    # ------------------------------------------------------------------ scenes
+
+    @property
+    def scene(self) -> SceneState:
+        if self._scene is None:
+            raise ConflictError("no scene is loaded yet: POST /api/session/scene {'name': ...}")
+        return self._scene
+
+    def scenes(self) -> list[dict[str, Any]]:
+        from app.scenes.catalog import list_scenes
+
+        current = self._scene.name if self._scene is not None else None
+        return [
+            {"name": e.name, "kind": e.kind, "current": e.name == current} for e in list_scenes()
+        ]
+
+    def _busy_plan(self) -> PlanJob | None:
+        with self._lock:
+            for pid in reversed(self._order):
+                job = self._plans[pid]
+                if not job.finished:
+                    return job
+        return None
+
+    def load_scene(self, name: str) -> SceneState:
+        """Load a shipped scene by name (never a path) and make it the session's scene.
+
+        Raises:
+            InputError: ``scene``: unknown name, or anything that looks like a path.
+            ConflictError: a plan is running.
+        """
+        from app.scenes.catalog import resolve_scene
+
+        entry = resolve_scene(name, allow_paths=False)
+        busy = self._busy_plan()
+        if busy is not None:
+            raise ConflictError(
+                f"plan {busy.id} is still {busy.status}: cancel it "
+                f"(POST /api/plans/{busy.id}/cancel) before changing the scene"
+            )
+        state = self._scene_cache.get(entry.name)
+        if state is None:
+            state = self._load_state(entry)
+            self._scene_cache[entry.name] = state
+        with self._lock:
+            self._scene = state
+            t = state.inputs.task.target
+            self.target = SE2(float(t.x), float(t.y), float(t.yaw))
+        self._emit("scene", scene=state)
+        self._emit("target", target=self.target, alpha=self.alpha)
+        return state
+
+    def _load_state(self, entry) -> SceneState:
+        from app.pipeline import load_planning_inputs
+
+        inputs = load_planning_inputs(entry.name, self.settings.seed)
+        ps = inputs.planning_scene
+        if inputs.spec is not None:
+            tmin, tmax = tuple(inputs.spec.table.min), tuple(inputs.spec.table.max)
+        else:  # a recorded capture: the table is what the camera saw of it
+            pts = np.asarray(inputs.perception.table_points)
+            tmin = tuple(float(v) for v in pts[:, :2].min(0))
+            tmax = tuple(float(v) for v in pts[:, :2].max(0))
+        return SceneState(
+            name=entry.name,
+            kind=entry.kind,
+            inputs=inputs,
+            table_min=(float(tmin[0]), float(tmin[1])),
+            table_max=(float(tmax[0]), float(tmax[1])),
+            table_height=float(ps.table_height),
+        )
+
+    # ------------------------------------------------------------------ target
+
+    def check_target(self, x: float, y: float, yaw: float) -> SE2:
+        """The target as an SE2 (yaw wrapped), or an InputError saying where it may go."""
+        vals = {"x": x, "y": y, "yaw": yaw}
+        for k, v in vals.items():
+            if not isinstance(v, int | float) or not math.isfinite(v):
+                raise InputError(f"target.{k}", f"must be a finite number, got {v!r}")
+        scene = self.scene
+        (x0, y0), (x1, y1) = scene.table_min, scene.table_max
+        if not (x0 <= x <= x1 and y0 <= y <= y1):
+            raise InputError(
+                "target",
+                f"({x:.3f}, {y:.3f}) is off the table (x {x0:.3f}..{x1:.3f}, "
+                f"y {y0:.3f}..{y1:.3f}); put it inside the place region",
+            )
+        r = scene.region
+        if not r.contains(x, y):
+            raise InputError(
+                "target",
+                f"({x:.3f}, {y:.3f}) is outside the place region "
+                f"x {r.min[0]:.3f}..{r.max[0]:.3f}, y {r.min[1]:.3f}..{r.max[1]:.3f}",
+            )
+        return SE2(float(x), float(y), _wrap(float(yaw)))
+
+    @staticmethod
+    def check_alpha(alpha: Any) -> float:
+        if (
+            isinstance(alpha, bool)
+            or not isinstance(alpha, int | float)
+            or not math.isfinite(alpha)
+            or alpha <= 0
+        ):
+            raise InputError("alpha", f"must be a finite number > 0, got {alpha!r}")
+        return float(alpha)
+
+    def set_target(
+        self, x: float, y: float, yaw: float, alpha: float | None = None
+    ) -> dict[str, Any]:
+        target = self.check_target(x, y, yaw)
+        a = self.alpha if alpha is None else self.check_alpha(alpha)
+        with self._lock:
+            self.target, self.alpha = target, a
+        self._emit("target", target=target, alpha=a)
+        return self.target_dict()
+
+    def set_method(self, method: str) -> None:
+        from app.planning.planner import METHODS
+
+        if method not in METHODS:
+            raise InputError("method", f"unknown method {method!r}; one of {list(METHODS)}")
+        self.method = method
+
+    def target_dict(self) -> dict[str, Any]:
+        t = self.target
+        return {"x": t.x, "y": t.y, "yaw": t.yaw, "alpha": self.alpha}
+
+    def state(self) -> dict[str, Any]:
+        """The session as JSON: scene, target, alpha, method, latest plan, driver."""
+        latest = self.latest_plan()
+        return {
+            "scene": None if self._scene is None else self._scene.to_dict(),
+            "target": self.target_dict(),
+            "method": self.method,
+            "model": self.model_note or "trained",
+            "latest_plan": None if latest is None else latest.id,
+            "driver": self.driver_status(),
+        }
+
+    # ------------------------------------------------------------------ plans
+
+    def latest_plan(self) -> PlanJob | None:
+        with self._lock:
+            return self._plans[self._order[-1]] if self._order else None
+
+    def plan(self, plan_id: str) -> PlanJob:
+        with self._lock:
+            job = self._plans.get(plan_id)
+        if job is None:
+            raise NotFoundError(f"no plan {plan_id!r} in this session (plans live until restart)")
+        return job
+
+    def submit_plan(
+        self,
+        method: str | None = None,
+        alpha: float | None = None,
+        target: tuple[float, float, float] | None = None,
+    ) -> PlanJob:
+        """Queue a plan (the session's target and alpha unless given); returns its job.
+
+        Raises:
+            InputError: ``method``, ``alpha`` or ``target`` is invalid.
+            ConflictError: another plan is still queued or running.
+        """
+        from app.planning.planner import PlanRequest
+
+        scene = self.scene
+        m = self.method if method is None else method
+        a = self.alpha if alpha is None else self.check_alpha(alpha)
+        t = self.target if target is None else self.check_target(*target)
+        request = PlanRequest(target=t, alpha=a, method=m)
+        request.validate(scene.region)
+        with self._lock:
+            busy = self._busy_plan()
+            if busy is not None:
+                raise ConflictError(
+                    f"plan {busy.id} is still {busy.status}: wait for it or cancel it "
+                    f"(POST /api/plans/{busy.id}/cancel)"
+                )
+            job = PlanJob(uuid.uuid4().hex[:12], scene.name, request)
+            self._plans[job.id] = job
+            self._order.append(job.id)
+        self.history.plan_started(job.id, scene.name, m, a, (t.x, t.y, t.yaw))
+        self._emit("plan_started", job=job)
+        self._jobs.submit(self._run_plan, job, scene)
+        return job
+
+    def cancel_plan(self, plan_id: str) -> PlanJob:
+        """Ask a queued or running plan to stop (it ends ``cancelled``); no-op once finished."""
+        job = self.plan(plan_id)
+        if not job.finished:
+            job.cancel_requested.set()
+        return job
+
+    def _end(self, job: PlanJob, status: str, event: str, data: dict[str, Any]) -> None:
+        job.add_event(event, data)
+        s = job.summary() or None
+        self.history.plan_finished(
+            job.id,
+            status,
+            feasible=None if job.result is None else bool(job.result.feasible),
+            reason=job.error or (job.result.reason if job.result is not None else ""),
+            digest=job.digest,
+            summary=s,
+        )
+        job.finish(status)
+        self._emit("plan_finished", job=job)
+
+    def _run_plan(self, job: PlanJob, scene: SceneState) -> None:
+        from app.planning.planner import PlanIterate
+
+        if job.cancel_requested.is_set():
+            self._end(job, "cancelled", "cancelled", {"reason": "cancelled before it started"})
+            return
+        job.status = "running"
+        gen = None
+        try:
+            gen = self.planner.iterate(scene.inputs.planning_scene, job.request)
+            for item in gen:
+                if job.cancel_requested.is_set():
+                    gen.close()
+                    n = job.n_iterates
+                    self._end(
+                        job, "cancelled", "cancelled", {"reason": f"cancelled after {n} iterates"}
+                    )
+                    return
+                if isinstance(item, PlanIterate):
+                    ev = iterate_event(item)
+                    job.last_iterate = ev
+                    job.n_iterates += 1
+                    job.add_event("iterate", ev)
+                    self.history.plan_iterate(
+                        job.id,
+                        ev["iteration"],
+                        ev["stage"],
+                        ev["best_cost"],
+                        ev["best_F"],
+                        ev["best_H"],
+                        ev["best_violation"],
+                        ev["n_feasible"],
+                        ev["elapsed_s"],
+                    )
+                    self._emit("iterate", job=job, item=item)
+                else:
+                    job.result = item
+            if job.cancel_requested.is_set():
+                self._end(job, "cancelled", "cancelled", {"reason": "cancelled at the end"})
+                return
+            self._build_motion(job, scene)
+            job.digest = plan_digest(job, self._capture_digest(scene))
+            self._end(job, "done", "result", job.to_dict())
+        except PnpError as exc:
+            job.error = str(exc)
+            self._end(job, "failed", "error", {"detail": str(exc)})
+        except Exception as exc:  # reported to the operator, logged with its traceback
+            log.exception("plan %s failed", job.id)
+            job.error = f"internal error: {type(exc).__name__}: {exc}"
+            self._end(job, "failed", "error", {"detail": job.error})
+
+    @staticmethod
+    def _capture_digest(scene: SceneState) -> str:
+        from app.pipeline import capture_digest
+
+        return str(capture_digest(scene.inputs.capture))
+
+    def _build_motion(self, job: PlanJob, scene: SceneState) -> None:
+        if not job.result.feasible:
+            job.motion_reason = f"no motion for an infeasible plan: {job.result.reason}"
+            return
+        from app.planning.motion import MotionConfig, build_motion
+
+        config = MotionConfig(seed=self.settings.seed)
+        if self._driver is not None:  # start where the robot is now
+            st = self._driver.state()
+            if st.connected and not st.busy:
+                config = replace(config, q_home=tuple(float(v) for v in st.q))
+        mr = build_motion(job.result, scene.inputs.planning_scene, config)
+        if mr.success:
+            job.motion = mr.motion
+        else:
+            job.motion_reason = f"no collision-free motion: {mr.reason}"
+
+    # ------------------------------------------------------------------ simulation
+
+    def simulate(self, plan_id: str) -> SimulationRun:
+        """Queue a SAPIEN run of a finished plan's motion; the outcome lands in the plan.
+
+        Raises:
+            ConflictError: the plan is not done, has no motion, or the scene is a recorded
+                capture (there is no world to simulate).
+        """
+        job = self.plan(plan_id)
+        if job.status != "done":
+            raise ConflictError(f"plan {plan_id} is {job.status}; only a finished plan simulates")
+        if job.motion is None:
+            raise ConflictError(f"plan {plan_id} has no motion to simulate: {job.motion_reason}")
+        scene = self._scene_cache.get(job.scene) or self.scene
+        if not scene.simulated:
+            raise ConflictError(
+                f"scene {scene.name} is a recorded capture: there is no simulated world to run "
+                "the plan in"
+            )
+        with self._lock:
+            if job.simulation is not None and not job.simulation.done.is_set():
+                return job.simulation
+            run = SimulationRun(plan_id=job.id, digest=str(job.digest))
+            job.simulation = run
+        self._jobs.submit(self._run_simulation, job, run, scene)
+        self._emit("simulation", job=job, run=run)
+        return run
+
+    def _run_simulation(self, job: PlanJob, run: SimulationRun, scene: SceneState) -> None:
+        from app.sim.executor import execute_motion
+
+        run.status = "running"
+        self._emit("simulation", job=job, run=run)
+        try:
+            capture = scene.inputs.capture
+            pick_id = str(capture.truth.get("pick") or scene.inputs.spec.pick)
+            out = execute_motion(
+                scene.inputs.spec,
+                job.motion,
+                pick_id,
+                job.result.T_move,
+                truth=capture.truth,
+                record=True,
+                seed=self.settings.seed,
+            )
+            run.success = bool(out.success)
+            run.reason = out.reason
+            run.recording = out.recording
+            run.outcome = {
+                "success": bool(out.success),
+                "grasp_success": bool(out.grasp_success),
+                "place_success": bool(out.place_success),
+                "collision_free": bool(out.collision_free),
+                "others_undisturbed": bool(out.others_undisturbed),
+                "lift_m": _f(out.lift_m),
+                "position_error_m": _f(out.position_error_m),
+                "yaw_error_deg": _f(out.yaw_error_deg),
+                "tilt_deg": _f(out.tilt_deg),
+                "sim_time_s": _f(out.sim_time_s),
+                "wall_time_s": _f(out.wall_time_s),
+                "collisions": [c.describe() for c in out.collisions][:10],
+                "reason": out.reason,
+            }
+            run.status = "done"
+        except PnpError as exc:
+            run.success, run.reason, run.status = False, str(exc), "failed"
+        except Exception as exc:
+            log.exception("simulation of plan %s failed", job.id)
+            run.success, run.status = False, "failed"
+            run.reason = f"internal error: {type(exc).__name__}: {exc}"
+        self.history.simulation(job.id, run.digest, bool(run.success), run.reason, run.outcome)
+        run.done.set()
+        self._emit("simulation", job=job, run=run)
+
+    # ------------------------------------------------------------------ commit and driver
+
+    def can_commit(self, plan_id: str) -> bool:
+        try:
+            job = self.plan(plan_id)
+        except NotFoundError:
+            return False
+        return (
+            job.motion is not None
+            and job.digest is not None
+            and job.simulation is not None
+            and job.simulation.success is True
+            and job.simulation.digest == plan_digest(job, self._capture_digest_of(job))
+            and self.history.passed_simulation(job.digest)
+        )
+
+    def _capture_digest_of(self, job: PlanJob) -> str:
+        return self._capture_digest(self._scene_cache.get(job.scene) or self.scene)
+
+    def _make_driver(self):
+        from app.planning.motion import MotionConfig
+
+        if self.settings.driver == "file":
+            from app.drivers.trajectory_file import TrajectoryFileConfig, TrajectoryFileDriver
+
+            driver = TrajectoryFileDriver(
+                self.settings.driver_out, TrajectoryFileConfig(initial_q=MotionConfig().q_home)
+            )
+        else:
+            from app.drivers.sim_robot import SimRobotConfig, SimulatedRobotDriver
+
+            speed = self.settings.driver_speed
+            driver = SimulatedRobotDriver(
+                SimRobotConfig(initial_q=MotionConfig().q_home, real_time_factor=speed or None)
+            )
+        driver.connect()
+        return driver
+
+    def commit(self, plan_id: str) -> CommitRun:
+        """Send a plan's motion to the driver: only a plan whose exact content passed a
+        simulation, and only while the driver is idle.
+
+        Raises:
+            ConflictError: no passed simulation of this content, or the driver is busy.
+        """
+        job = self.plan(plan_id)
+        if not self.can_commit(plan_id):
+            why = (
+                "it has no motion"
+                if job.motion is None
+                else "its simulation did not succeed"
+                if job.simulation is not None and job.simulation.done.is_set()
+                else "it has not passed a simulation"
+            )
+            raise ConflictError(
+                f"commit refused: plan {plan_id} (content sha256 {str(job.digest)[:12]}) cannot "
+                f"go to the robot because {why}; simulate it first "
+                f"(POST /api/plans/{plan_id}/simulate) and commit only after a success"
+            )
+        with self._lock:
+            if self._commit is not None and not self._commit.done.is_set():
+                raise ConflictError(
+                    f"the driver is executing plan {self._commit.plan_id}: wait for it or stop "
+                    "it (POST /api/driver/stop)"
+                )
+            if self._driver is None:
+                self._driver = self._make_driver()
+            cid = self.history.commit_started(job.id, str(job.digest), self.settings.driver)
+            run = CommitRun(cid, job.id, str(job.digest), self.settings.driver)
+            self._commit = run
+        self._driver_pool.submit(self._run_commit, job, run)
+        self._emit("commit", run=run)
+        return run
+
+    def _run_commit(self, job: PlanJob, run: CommitRun) -> None:
+        from app.drivers.base import execute_motion
+
+        def progress(p) -> None:
+            run.phase, run.progress = p.phase, float(p.overall)
+            self._emit("commit", run=run)
+
+        try:
+            res = execute_motion(self._driver, job.motion, progress)
+            run.status, run.reason = res.status.value, res.reason
+            if res.ok:
+                run.progress = 1.0
+        except PnpError as exc:
+            run.status, run.reason = "failed", str(exc)
+        except Exception as exc:
+            log.exception("commit of plan %s failed", job.id)
+            run.status, run.reason = "failed", f"internal error: {type(exc).__name__}: {exc}"
+        self.history.commit_finished(run.id, run.status, run.reason)
+        run.done.set()
+        self._emit("commit", run=run)
+
+    def driver_status(self) -> dict[str, Any]:
+        state = None
+        if self._driver is not None:
+            st = self._driver.state()
+            state = {
+                "q": _fl(st.q),
+                "preshape": _f(st.preshape),
+                "gripper_closed": bool(st.gripper_closed),
+                "connected": bool(st.connected),
+                "busy": bool(st.busy),
+                "time": _f(st.time),
+            }
+        c = self._commit
+        return {
+            "driver": self.settings.driver,
+            "connected": self._driver is not None,
+            "state": state,
+            "commit": None if c is None else c.to_dict(),
+        }
+
+    def stop_driver(self) -> dict[str, Any]:
+        """Halt the robot now (the running commit ends stopped); harmless when idle."""
+        if self._driver is not None:
+            self._driver.stop()
+        return self.driver_status()

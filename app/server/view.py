@@ -1,0 +1,495 @@
+"""The 3-D view of the session (viser 1.1.1), shared by every browser client.
+
+Scene: the capture's coloured point cloud, the pick object highlighted, the table and the place
+region; a target gizmo held to the table plane (x/y translation and z rotation only, read back
+as ``x, y, yaw``); while a plan runs, its best iterate live: the arm at the grasp (the ghost hand
+on the object) and at the placement with the ghost object in the hand; after a simulation the
+SAPIEN recording replayed (robot and object meshes) with the outcome.
+
+GUI: scene selector, method, alpha (slider over ``log10(alpha)``), Plan / Cancel, a convergence
+plot (best cost, F and H per iterate), the numbers, Simulate, Commit (enabled only after a
+successful simulation of the same plan content) with the driver's progress.
+
+All of it lives on ``server.scene`` / ``server.gui`` (not per client), and everything reacts to
+the :class:`app.server.session.Session`'s events, so the HTTP API and every browser agree.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import viser
+from viser import uplot
+from viser.extras import ViserUrdf
+
+from app.errors import PnpError
+from app.robot.model import ARM_JOINT_NAMES, HAND_JOINT_NAMES, hand_q
+from app.robot.urdf import default_urdf_path
+from app.server.session import PlanJob, SceneState, Session
+from app.types import matrix_from_quat_wxyz, pose_from_matrix
+
+__all__ = ["SessionView", "ViewConfig", "se2_from_pose", "yaw_wxyz"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class ViewConfig:
+    """Settings of the 3-D view.
+
+    Attributes:
+        max_cloud_points: the capture's cloud is subsampled to at most this many points.
+        point_size: drawn point size (m).
+        log_alpha_range: slider range of ``log10(alpha)``.
+        replay_speed: simulated seconds per wall second when replaying a recording.
+        ghost_color: RGB of the ghost arms.
+    """
+
+    max_cloud_points: int = 80_000
+    point_size: float = 0.004
+    log_alpha_range: tuple[float, float] = (-2.0, 2.0)
+    replay_speed: float = 1.0
+    ghost_color: tuple[int, int, int] = (120, 170, 255)
+
+
+def yaw_wxyz(yaw: float) -> np.ndarray:
+    """The quaternion ``(4,)`` wxyz of a rotation by ``yaw`` about world z."""
+    return np.array([math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)])
+
+
+def se2_from_pose(position: Any, wxyz: Any) -> tuple[float, float, float]:
+    """``(x, y, yaw)`` of a gizmo pose: its x/y and the heading of its x axis about world z."""
+    R = matrix_from_quat_wxyz(np.asarray(wxyz, dtype=np.float64))
+    p = np.asarray(position, dtype=np.float64)
+    return float(p[0]), float(p[1]), float(math.atan2(R[1, 0], R[0, 0]))
+
+
+def _rect(lo: tuple[float, float], hi: tuple[float, float], z: float) -> np.ndarray:
+    c = np.array([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]])
+    pts = np.column_stack([c, np.full(4, z)])
+    return np.stack([pts, np.roll(pts, -1, axis=0)], axis=1)  # (4, 2, 3)
+
+
+class _Robot:
+    """A ViserUrdf of the iiwa + Reflex set by arm joints and a hand configuration."""
+
+    def __init__(self, server: viser.ViserServer, root: str, color: Any = None) -> None:
+        self.urdf = ViserUrdf(
+            server, default_urdf_path(visuals=True), root_node_name=root, mesh_color_override=color
+        )
+        self.names = self.urdf.get_actuated_joint_names()
+        self.root = server.scene.add_frame(root, show_axes=False)
+
+    def set(self, q_arm: np.ndarray, q_hand: np.ndarray) -> None:
+        values = dict(zip(ARM_JOINT_NAMES, np.asarray(q_arm, dtype=np.float64), strict=True))
+        values.update(zip(HAND_JOINT_NAMES, np.asarray(q_hand, dtype=np.float64), strict=True))
+        self.urdf.update_cfg(np.array([values.get(n, 0.0) for n in self.names]))
+
+    @property
+    def visible(self) -> bool:
+        return bool(self.root.visible)
+
+    @visible.setter
+    def visible(self, v: bool) -> None:
+        self.root.visible = v
+
+
+class SessionView:
+    """The viser server and its scene and GUI, bound to a :class:`Session`.
+
+    Call :meth:`start` once (it starts viser's own server thread), :meth:`stop` at shutdown.
+    """
+
+    def __init__(
+        self, session: Session, host: str, port: int, config: ViewConfig | None = None
+    ) -> None:
+        self.session = session
+        self.host = host
+        self.requested_port = port
+        self.config = config or ViewConfig()
+        self.server: viser.ViserServer | None = None
+        self._lock = threading.RLock()
+        self._plot: dict[str, list[float]] = {"it": [], "cost": [], "F": [], "H": []}
+        self._replay_stop = threading.Event()
+        self._replay_thread: threading.Thread | None = None
+        self._object_nodes: dict[str, Any] = {}
+        self.replayed_frames = 0
+
+    @property
+    def port(self) -> int:
+        assert self.server is not None
+        return int(self.server.get_port())
+
+    # ------------------------------------------------------------------ set-up
+
+    def start(self) -> None:
+        server = viser.ViserServer(host=self.host, port=self.requested_port, verbose=False)
+        self.server = server
+        server.scene.set_up_direction("+z")
+        self._build_gui(server)
+        c = self.config
+        self.robot_grasp = _Robot(server, "/ghost/grasp_arm", (*c.ghost_color, 0.5))
+        self.robot_place = _Robot(server, "/ghost/place_arm", (255, 190, 110, 0.5))
+        self.robot_replay = _Robot(server, "/replay/robot")
+        for r in (self.robot_grasp, self.robot_place, self.robot_replay):
+            r.visible = False
+        self.draw_scene(self.session._scene)
+        self.session.subscribe(self._on_event)
+
+    def stop(self) -> None:
+        self._replay_stop.set()
+        if self._replay_thread is not None:
+            self._replay_thread.join(timeout=2.0)
+        if self.server is not None:
+            self.server.stop()
+
+    def _build_gui(self, server: viser.ViserServer) -> None:
+        s, g, c = self.session, server.gui, self.config
+        names = [e["name"] for e in s.scenes()] or ["(none)"]
+        current = s._scene.name if s._scene is not None else names[0]
+        self.gui_scene = g.add_dropdown(
+            "Scene", names, initial_value=current if current in names else names[0]
+        )
+        self.gui_method = g.add_dropdown(
+            "Method", ["joint", "sequential", "sampling"], initial_value=s.method
+        )
+        lo, hi = c.log_alpha_range
+        self.gui_alpha = g.add_slider(
+            "log10 alpha", min=lo, max=hi, step=0.05, initial_value=math.log10(s.alpha)
+        )
+        self.gui_alpha_text = g.add_markdown(f"alpha = {s.alpha:.3g}")
+        self.gui_target = g.add_markdown(self._target_text())
+        self.gui_plan = g.add_button("Plan", icon=viser.Icon.PLAYER_PLAY)
+        self.gui_cancel = g.add_button("Cancel", disabled=True)
+        self.gui_plot = g.add_uplot(
+            data=(np.zeros(1), np.zeros(1), np.zeros(1), np.zeros(1)),
+            series=(
+                uplot.Series(label="iterate"),
+                uplot.Series(label="cost", stroke="#d62728", width=2, scale="cost"),
+                uplot.Series(label="F", stroke="#1f77b4", width=2, scale="p"),
+                uplot.Series(label="H", stroke="#2ca02c", width=2, scale="p"),
+            ),
+            scales={"x": {"time": False}, "cost": {"auto": True}, "p": {"range": (0.0, 1.0)}},
+            title="convergence",
+            aspect=1.6,
+        )
+        self.gui_numbers = g.add_markdown("no plan yet")
+        self.gui_simulate = g.add_button("Simulate", disabled=True)
+        self.gui_outcome = g.add_markdown("")
+        self.gui_commit = g.add_button("Commit", disabled=True, color="red")
+        self.gui_progress = g.add_progress_bar(0.0)
+        self.gui_driver = g.add_markdown("driver idle")
+
+        self.gui_scene.on_update(self._ui(lambda e: s.load_scene(self.gui_scene.value)))
+        self.gui_method.on_update(self._ui(lambda e: s.set_method(self.gui_method.value)))
+        self.gui_alpha.on_update(self._ui(self._on_alpha))
+        self.gui_plan.on_click(self._ui(lambda e: s.submit_plan()))
+        self.gui_cancel.on_click(self._ui(self._on_cancel))
+        self.gui_simulate.on_click(self._ui(self._on_simulate))
+        self.gui_commit.on_click(self._ui(self._on_commit))
+
+    def _ui(self, fn):
+        """A GUI callback: only client-caused events; user errors become a notification."""
+
+        def cb(event: Any) -> None:
+            if getattr(event, "client", None) is None:
+                return  # set from the server side (a session event): nothing to do
+            try:
+                fn(event)
+            except PnpError as exc:
+                event.client.add_notification("Not possible", str(exc), color="red")
+
+        return cb
+
+    # ------------------------------------------------------------------ scene drawing
+
+    def draw_scene(self, scene: SceneState | None) -> None:
+        """(Re)draw the cloud, the pick object, the table, the place region and the gizmo."""
+        if scene is None or self.server is None:
+            return
+        sc, c = self.server.scene, self.config
+        inputs = scene.inputs
+        cloud, colors = self._cloud(inputs)
+        sc.add_point_cloud(
+            "/capture/cloud", cloud, colors, point_size=c.point_size, point_shape="circle"
+        )
+        sc.add_point_cloud(
+            "/capture/pick",
+            np.asarray(inputs.planning_scene.Z_O, dtype=np.float32),
+            (255, 120, 0),
+            point_size=1.6 * c.point_size,
+            point_shape="circle",
+        )
+        h = scene.table_height
+        (x0, y0), (x1, y1) = scene.table_min, scene.table_max
+        sc.add_box(
+            "/table",
+            color=(190, 170, 140),
+            dimensions=(x1 - x0, y1 - y0, 0.02),
+            position=((x0 + x1) / 2, (y0 + y1) / 2, h - 0.0105),
+            opacity=0.5,
+        )
+        r = scene.region
+        sc.add_line_segments(
+            "/place_region", _rect(r.min, r.max, h + 0.002), (40, 200, 80), thickness=0.006
+        )
+        t = self.session.target
+        self.gizmo = sc.add_transform_controls(
+            "/target",
+            scale=0.15,
+            active_axes=(True, True, False),
+            disable_sliders=False,
+            depth_test=False,
+            position=(t.x, t.y, h),
+            wxyz=yaw_wxyz(t.yaw),
+        )
+        self.gizmo.on_update(self._on_gizmo_event)
+        sc.add_frame("/target/axes", axes_length=0.06, axes_radius=0.003)
+        self.server.scene.remove_by_name("/ghost/object")
+        for r_ in (self.robot_grasp, self.robot_place, self.robot_replay):
+            r_.visible = False
+        self._draw_replay_objects(scene)
+        if scene.name in self.gui_scene.options:
+            self.gui_scene.value = scene.name
+
+    def _cloud(self, inputs: Any) -> tuple[np.ndarray, np.ndarray]:
+        from app.perception.cloud import backproject, transform_points
+
+        cap = inputs.capture
+        pts_cam, pix = backproject(cap.depth, cap.intrinsics, max_range=4.0)
+        pts = transform_points(cap.T_world_camera, pts_cam)
+        if cap.color is not None:  # pixels are flat indices v * W + u
+            cols = np.asarray(cap.color).reshape(-1, 3)[np.asarray(pix).reshape(-1)]
+        else:
+            z = pts[:, 2]
+            g = np.clip((z - z.min()) / max(np.ptp(z), 1e-6), 0, 1)
+            cols = np.column_stack([g, g, 1 - g]) * 255
+        n = self.config.max_cloud_points
+        if len(pts) > n:
+            idx = np.random.default_rng(0).choice(len(pts), n, replace=False)
+            pts, cols = pts[idx], cols[idx]
+        return pts.astype(np.float32), np.asarray(cols, dtype=np.uint8)
+
+    def _draw_replay_objects(self, scene: SceneState) -> None:
+        for node in self._object_nodes.values():
+            node.remove()
+        self._object_nodes = {}
+        spec = scene.inputs.spec
+        if spec is None:
+            return
+        from app.objects.library import build_object
+
+        base = None if spec.source is None else spec.source.parent
+        for o in spec.objects:
+            mesh = build_object(o.spec, base).visual
+            self._object_nodes[o.id] = self.server.scene.add_mesh_trimesh(
+                f"/replay/objects/{o.id}", mesh, visible=False
+            )
+
+    # ------------------------------------------------------------------ target
+
+    def _target_text(self) -> str:
+        t = self.session.target
+        return f"target x {t.x:.3f} m, y {t.y:.3f} m, yaw {math.degrees(t.yaw):.1f} deg"
+
+    def apply_gizmo(self, position: Any, wxyz: Any) -> tuple[float, float, float]:
+        """Read the gizmo as ``(x, y, yaw)``, clamp it into the place region, set the session's
+        target and snap the gizmo back onto the table plane; returns the target set."""
+        x, y, yaw = se2_from_pose(position, wxyz)
+        scene = self.session.scene
+        r = scene.region
+        x = float(np.clip(x, r.min[0], r.max[0]))
+        y = float(np.clip(y, r.min[1], r.max[1]))
+        self.session.set_target(x, y, yaw)
+        return x, y, yaw
+
+    def _on_gizmo_event(self, event: Any) -> None:
+        if getattr(event, "phase", "end") != "end" or event.client is None:
+            return
+        try:
+            self.apply_gizmo(event.target.position, event.target.wxyz)
+        except PnpError as exc:
+            event.client.add_notification("Target", str(exc), color="red")
+
+    def _on_alpha(self, event: Any) -> None:
+        t = self.session.target
+        self.session.set_target(t.x, t.y, t.yaw, alpha=10.0 ** float(self.gui_alpha.value))
+
+    def _on_cancel(self, event: Any) -> None:
+        job = self.session.latest_plan()
+        if job is not None:
+            self.session.cancel_plan(job.id)
+
+    def _on_simulate(self, event: Any) -> None:
+        job = self.session.latest_plan()
+        if job is not None:
+            self.session.simulate(job.id)
+
+    def _on_commit(self, event: Any) -> None:
+        job = self.session.latest_plan()
+        if job is not None:
+            self.session.commit(job.id)
+
+    # ------------------------------------------------------------------ session events
+
+    def _on_event(self, kind: str, payload: dict[str, Any]) -> None:
+        with self._lock:
+            if kind == "scene":
+                self.draw_scene(payload["scene"])
+            elif kind == "target":
+                self._show_target(payload["target"], payload["alpha"])
+            elif kind == "plan_started":
+                self._plan_started(payload["job"])
+            elif kind == "iterate":
+                self.show_iterate(payload["job"], payload["item"].best_x)
+            elif kind == "plan_finished":
+                self._plan_finished(payload["job"])
+            elif kind == "simulation":
+                self._simulation(payload["job"], payload["run"])
+            elif kind == "commit":
+                self._commit(payload["run"])
+
+    def _show_target(self, t: Any, alpha: float) -> None:
+        h = self.session.scene.table_height
+        self.gizmo.position = (t.x, t.y, h)
+        self.gizmo.wxyz = yaw_wxyz(t.yaw)
+        self.gui_target.content = self._target_text()
+        self.gui_alpha_text.content = f"alpha = {alpha:.3g}"
+        la = float(np.clip(math.log10(alpha), *self.config.log_alpha_range))
+        if abs(self.gui_alpha.value - la) > 1e-9:
+            self.gui_alpha.value = la
+
+    def _plan_started(self, job: PlanJob) -> None:
+        self._plot = {"it": [], "cost": [], "F": [], "H": []}
+        self.gui_plan.disabled = True
+        self.gui_cancel.disabled = False
+        self.gui_simulate.disabled = True
+        self.gui_commit.disabled = True
+        self.gui_outcome.content = ""
+        self.gui_numbers.content = f"plan {job.id}: computing starts ..."
+        self.robot_replay.visible = False
+        for node in self._object_nodes.values():
+            node.visible = False
+
+    def show_iterate(self, job: PlanJob, best_x: np.ndarray) -> None:
+        """Draw the best iterate: the arm at the grasp and at the place, the ghost object."""
+        ev = job.last_iterate or {}
+        x = np.asarray(best_x, dtype=np.float64)
+        q_g, s, q_p = x[:7], float(x[7]), x[8:15]
+        self.robot_grasp.set(q_g, hand_q(s))
+        self.robot_place.set(q_p, hand_q(s, 1.0, 0.6))
+        self.robot_grasp.visible = self.robot_place.visible = True
+        import torch
+
+        arm = self.session.planner.arm
+        with torch.no_grad():
+            T = arm.fk_palm(torch.as_tensor(np.stack([q_g, q_p]), dtype=torch.float64)).numpy()
+        T_move = T[1] @ np.linalg.inv(T[0])
+        Z_O = np.asarray(self.session.scene.inputs.planning_scene.Z_O)
+        moved = Z_O @ T_move[:3, :3].T + T_move[:3, 3]
+        self.server.scene.add_point_cloud(
+            "/ghost/object",
+            moved.astype(np.float32),
+            (255, 160, 60),
+            point_size=1.6 * self.config.point_size,
+            point_shape="circle",
+        )
+        p = self._plot
+        p["it"].append(float(ev.get("iteration", len(p["it"]))))
+        for k, key in (("cost", "best_cost"), ("F", "best_F"), ("H", "best_H")):
+            v = ev.get(key)
+            p[k].append(float("nan") if v is None else float(v))
+        self.gui_plot.data = tuple(np.asarray(p[k], dtype=np.float64) for k in p)
+        self.gui_numbers.content = (
+            f"plan {job.id} ({job.request.method}), stage {ev.get('stage')}, "
+            f"iterate {ev.get('iteration')}  \n"
+            f"best cost {ev.get('best_cost', 0):.3f}, F {ev.get('best_F', 0):.3f}, "
+            f"H {ev.get('best_H', 0):.3f}  \n"
+            f"violation {ev.get('best_violation') or 0:.4f}, feasible starts "
+            f"{ev.get('n_feasible')}/{ev.get('n_starts')}, {ev.get('elapsed_s', 0):.1f} s"
+        )
+
+    def _plan_finished(self, job: PlanJob) -> None:
+        self.gui_plan.disabled = False
+        self.gui_cancel.disabled = True
+        if job.status == "done" and job.result is not None:
+            r = job.result
+            x = np.concatenate([r.grasp.q, [r.grasp.preshape], r.place.q])
+            self.show_iterate(job, x)
+            self.gui_numbers.content = (
+                f"plan {job.id}: **{'feasible' if r.feasible else 'infeasible'}** "
+                f"({r.method}), F {r.p_grasp:.3f}, H {r.p_place:.3f}, "
+                f"{r.iterations} iterates, {r.timings.get('total', 0):.1f} s  \n"
+                f"x_p = ({r.place.x_p[0]:.3f}, {r.place.x_p[1]:.3f}, "
+                f"{math.degrees(r.place.x_p[2]):.1f} deg)  \n"
+                + (r.reason or "")
+                + ("" if job.motion is not None else f"  \n{job.motion_reason}")
+            )
+            self.gui_simulate.disabled = job.motion is None or not self.session.scene.simulated
+        else:
+            self.gui_numbers.content = f"plan {job.id}: {job.status} {job.error}"
+
+    def _simulation(self, job: PlanJob, run: Any) -> None:
+        if not run.done.is_set():
+            self.gui_simulate.disabled = True
+            self.gui_outcome.content = f"simulating plan {job.id} in SAPIEN ..."
+            return
+        self.gui_simulate.disabled = False
+        verdict = "**success**" if run.success else "**failed**"
+        self.gui_outcome.content = f"simulation {verdict}: {run.reason}"
+        self.gui_commit.disabled = not self.session.can_commit(job.id)
+        if run.recording is not None:
+            self.start_replay(run.recording)
+
+    def _commit(self, run: Any) -> None:
+        self.gui_progress.value = 100.0 * float(run.progress)
+        self.gui_driver.content = (
+            f"driver ({run.driver}): plan {run.plan_id} {run.status}"
+            + (f", phase {run.phase}" if run.phase else "")
+            + (f"  \n{run.reason}" if run.reason else "")
+        )
+
+    # ------------------------------------------------------------------ replay
+
+    def start_replay(self, recording: Any, blocking: bool = False) -> None:
+        """Replay a SAPIEN recording (robot and objects) in the view, in its own thread."""
+        self._replay_stop.set()
+        if (
+            self._replay_thread is not None
+            and self._replay_thread is not threading.current_thread()
+        ):
+            self._replay_thread.join(timeout=2.0)
+        self._replay_stop = threading.Event()
+        stop = self._replay_stop
+        self.robot_grasp.visible = self.robot_place.visible = False
+        self.server.scene.remove_by_name("/ghost/object")
+        self.robot_replay.visible = True
+
+        def run() -> None:
+            t_prev = None
+            for k in range(len(recording.t)):
+                if stop.is_set():
+                    return
+                self.robot_replay.set(recording.arm_q[k], recording.hand_q[k])
+                for j, oid in enumerate(recording.object_ids):
+                    node = self._object_nodes.get(oid)
+                    if node is not None:
+                        pos, wxyz = pose_from_matrix(recording.T_world_obj[k, j])
+                        node.position, node.wxyz, node.visible = pos, wxyz, True
+                self.replayed_frames = k + 1
+                t = float(recording.t[k])
+                if t_prev is not None and self.config.replay_speed > 0:
+                    time.sleep(max(0.0, (t - t_prev) / self.config.replay_speed))
+                t_prev = t
+
+        if blocking:
+            run()
+        else:
+            self._replay_thread = threading.Thread(target=run, name="pnp-replay", daemon=True)
+            self._replay_thread.start()

@@ -1,0 +1,300 @@
+// The operator page: plain JavaScript against the HTTP API (no build step).
+"use strict";
+
+const $ = (id) => document.getElementById(id);
+const state = { plan: null, source: null, series: [], session: null };
+
+function fmt(v, digits = 3) {
+  return v === null || v === undefined || Number.isNaN(v) ? "-" : Number(v).toFixed(digits);
+}
+
+function showMessage(text) { $("message").textContent = text || ""; }
+
+async function api(method, path, body) {
+  const headers = { "Content-Type": "application/json" };
+  const token = $("token").value.trim();
+  if (token) headers["Authorization"] = "Bearer " + token;
+  const res = await fetch(path, { method, headers, body: body === undefined ? undefined : JSON.stringify(body) });
+  let data = null;
+  try { data = await res.json(); } catch (e) { data = null; }
+  if (!res.ok) {
+    const detail = data && data.detail ? data.detail : res.status + " " + res.statusText;
+    throw new Error(typeof detail === "string" ? detail : JSON.stringify(detail));
+  }
+  return data;
+}
+
+function setTargetFields(t) {
+  $("target-x").value = fmt(t.x, 3);
+  $("target-y").value = fmt(t.y, 3);
+  $("target-yaw").value = fmt((t.yaw * 180) / Math.PI, 1);
+  $("alpha").value = Number(t.alpha).toPrecision(3);
+  $("alpha-slider").value = Math.log10(t.alpha);
+}
+
+async function loadSession() {
+  const s = await api("GET", "/api/session");
+  state.session = s;
+  const scenes = await api("GET", "/api/scenes");
+  const sel = $("scene");
+  sel.innerHTML = "";
+  for (const e of scenes.scenes) {
+    const o = document.createElement("option");
+    o.value = e.name; o.textContent = e.name + " (" + e.kind + ")"; o.selected = e.current;
+    sel.appendChild(o);
+  }
+  if (s.scene) {
+    const r = s.scene.place_region;
+    $("scene-info").textContent = s.scene.name + ": place region x " + fmt(r.min[0]) + ".." +
+      fmt(r.max[0]) + ", y " + fmt(r.min[1]) + ".." + fmt(r.max[1]) + " m; " +
+      s.scene.n_object_points + " object points";
+  }
+  setTargetFields(s.target);
+  $("method").value = s.method;
+  $("status").textContent = "connected; grasp model: " + s.model;
+  if (s.viser) {
+    const host = window.location.hostname || s.viser.host;
+    const url = window.location.protocol + "//" + host + ":" + s.viser.port + "/";
+    $("viser").src = url; $("viser-link").href = url;
+  } else {
+    $("view").hidden = true;
+  }
+  if (s.latest_plan) await showPlan(s.latest_plan);
+}
+
+function readTarget() {
+  const t = {
+    x: parseFloat($("target-x").value), y: parseFloat($("target-y").value),
+    yaw: (parseFloat($("target-yaw").value) * Math.PI) / 180,
+  };
+  for (const k of ["x", "y", "yaw"]) {
+    if (!Number.isFinite(t[k])) throw new Error("target " + k + ": enter a number");
+  }
+  return t;
+}
+
+function readAlpha() {
+  const a = parseFloat($("alpha").value);
+  if (!Number.isFinite(a) || a <= 0) throw new Error("alpha: must be a number > 0");
+  return a;
+}
+
+async function setTarget() {
+  showMessage("");
+  try {
+    const t = await api("PUT", "/api/session/target", { ...readTarget(), alpha: readAlpha() });
+    setTargetFields(t);
+  } catch (e) { showMessage(e.message); }
+}
+
+function showIterate(planId, ev) {
+  $("it-plan").textContent = planId;
+  $("it-stage").textContent = ev.stage;
+  $("it-iteration").textContent = ev.iteration;
+  $("it-cost").textContent = fmt(ev.best_cost);
+  $("it-F").textContent = fmt(ev.best_F);
+  $("it-H").textContent = fmt(ev.best_H);
+  $("it-violation").textContent = fmt(ev.best_violation, 4);
+  $("it-feasible").textContent = ev.n_feasible + " / " + ev.n_starts;
+  $("it-elapsed").textContent = fmt(ev.elapsed_s, 1) + " s";
+  state.series.push(ev);
+  drawPlot();
+}
+
+function drawPlot() {
+  const c = $("plot"), g = c.getContext("2d");
+  g.clearRect(0, 0, c.width, c.height);
+  const s = state.series;
+  if (s.length < 1) return;
+  const costs = s.map((e) => e.best_cost).filter((v) => v !== null);
+  const lo = Math.min(...costs), hi = Math.max(...costs);
+  const X = (i) => 30 + (i / Math.max(1, s.length - 1)) * (c.width - 40);
+  const line = (key, color, scale) => {
+    g.strokeStyle = color; g.lineWidth = 2; g.beginPath();
+    s.forEach((e, i) => {
+      const v = e[key]; if (v === null) return;
+      const y = c.height - 10 - scale(v) * (c.height - 20);
+      if (i === 0) g.moveTo(X(i), y); else g.lineTo(X(i), y);
+    });
+    g.stroke();
+  };
+  line("best_cost", "#d62728", (v) => (hi > lo ? (v - lo) / (hi - lo) : 0.5));
+  line("best_F", "#1f77b4", (v) => v);
+  line("best_H", "#2ca02c", (v) => v);
+  g.fillStyle = "#333"; g.font = "11px sans-serif";
+  g.fillText("cost", 2, 12); g.fillStyle = "#1f77b4"; g.fillText("F", 2, 26);
+  g.fillStyle = "#2ca02c"; g.fillText("H", 2, 40);
+}
+
+function showResult(p) {
+  const div = $("result");
+  if (!p) { div.textContent = "no plan yet"; return; }
+  if (p.status !== "done" || !p.result) {
+    div.innerHTML = "plan " + p.id + ": <b>" + p.status + "</b> " + (p.error || "");
+    $("simulate").disabled = true; $("commit").disabled = true;
+    return;
+  }
+  const r = p.result;
+  const verdict = r.feasible ? '<span class="ok">feasible</span>' : '<span class="bad">infeasible</span>';
+  div.innerHTML = "plan " + p.id + ": " + verdict + " (" + r.method + "), F " + fmt(r.p_grasp) +
+    ", H " + fmt(r.p_place) + ", " + r.iterations + " iterates, " + fmt(r.time_s, 1) + " s<br>" +
+    "placement x " + fmt(r.x_p[0]) + ", y " + fmt(r.x_p[1]) + ", yaw " +
+    fmt((r.x_p[2] * 180) / Math.PI, 1) + " deg" + (r.reason ? "<br>" + r.reason : "") +
+    (p.motion && !p.motion.available ? "<br>" + p.motion.reason : "") +
+    (p.digest ? '<br><span class="muted">content sha256 ' + p.digest.slice(0, 16) + "</span>" : "");
+  div.className = "";
+  $("simulate").disabled = !(p.motion && p.motion.available);
+  showSimulation(p);
+}
+
+function showSimulation(p) {
+  const sim = p.simulation, div = $("simulation");
+  if (!sim) { div.textContent = ""; $("commit").disabled = true; return; }
+  if (sim.status === "queued" || sim.status === "running") {
+    div.textContent = "simulating in SAPIEN (" + sim.status + ") ...";
+    $("commit").disabled = true;
+    return;
+  }
+  div.innerHTML = "simulation: " + (sim.success ? '<span class="ok">success</span>' : '<span class="bad">failed</span>') +
+    " " + sim.reason;
+  $("commit").disabled = !sim.success;
+}
+
+async function showPlan(id) {
+  const p = await api("GET", "/api/plans/" + id);
+  state.plan = p;
+  showResult(p);
+  return p;
+}
+
+function followPlan(id) {
+  if (state.source) state.source.close();
+  state.series = [];
+  const src = new EventSource("/api/plans/" + id + "/events");
+  state.source = src;
+  $("plan").disabled = true; $("cancel").disabled = false;
+  $("result").textContent = "planning ..."; $("simulation").textContent = "";
+  const end = async () => {
+    src.close(); state.source = null;
+    $("plan").disabled = false; $("cancel").disabled = true;
+    await showPlan(id); refreshHistory();
+  };
+  src.addEventListener("iterate", (m) => showIterate(id, JSON.parse(m.data)));
+  src.addEventListener("result", end);
+  src.addEventListener("cancelled", end);
+  src.addEventListener("error", (m) => {
+    if (m.data) showMessage(JSON.parse(m.data).detail);
+    end();
+  });
+}
+
+async function plan() {
+  showMessage("");
+  try {
+    const body = { method: $("method").value, alpha: readAlpha(), target: readTarget() };
+    const r = await api("POST", "/api/plans", body);
+    followPlan(r.id);
+  } catch (e) { showMessage(e.message); }
+}
+
+async function cancel() {
+  if (!state.plan && !state.source) return;
+  try {
+    const s = await api("GET", "/api/session");
+    if (s.latest_plan) await api("POST", "/api/plans/" + s.latest_plan + "/cancel");
+  } catch (e) { showMessage(e.message); }
+}
+
+async function poll(fn, done, ms = 500) {
+  for (;;) {
+    const v = await fn();
+    if (done(v)) return v;
+    await new Promise((r) => setTimeout(r, ms));
+  }
+}
+
+async function simulate() {
+  showMessage("");
+  const id = state.plan && state.plan.id; if (!id) return;
+  try {
+    await api("POST", "/api/plans/" + id + "/simulate");
+    $("simulate").disabled = true;
+    const p = await poll(() => showPlan(id), (p) => p.simulation && ["done", "failed"].includes(p.simulation.status));
+    $("simulate").disabled = false;
+    showSimulation(p); refreshHistory();
+  } catch (e) { showMessage(e.message); }
+}
+
+async function commit() {
+  showMessage("");
+  const id = state.plan && state.plan.id; if (!id) return;
+  try {
+    await api("POST", "/api/plans/" + id + "/commit");
+    await poll(async () => { const d = await api("GET", "/api/driver"); showDriver(d); return d; },
+      (d) => !d.commit || d.commit.status !== "running", 300);
+    refreshHistory();
+  } catch (e) {
+    showMessage(e.message);
+    if (/token/i.test(e.message)) $("token-label").hidden = false;
+  }
+}
+
+function showDriver(d) {
+  const c = d.commit;
+  $("driver-progress").value = c ? c.progress : 0;
+  $("driver").textContent = c ? "driver (" + d.driver + "): plan " + c.plan_id + " " + c.status +
+    (c.phase ? ", phase " + c.phase : "") + (c.reason ? " — " + c.reason : "") : "driver (" + d.driver + ") idle";
+}
+
+async function stopRobot() {
+  try { showDriver(await api("POST", "/api/driver/stop")); } catch (e) { showMessage(e.message); }
+}
+
+async function loadScene() {
+  showMessage("loading scene ...");
+  try {
+    await api("POST", "/api/session/scene", { name: $("scene").value });
+    showMessage(""); await loadSession();
+  } catch (e) { showMessage(e.message); }
+}
+
+async function refreshHistory() {
+  try {
+    const h = await api("GET", "/api/history?limit=20");
+    const body = $("history").querySelector("tbody");
+    body.innerHTML = "";
+    for (const p of h.plans) {
+      const tr = document.createElement("tr");
+      const cells = [new Date(p.created * 1000).toLocaleTimeString(), p.id, p.scene, p.method,
+        Number(p.alpha).toPrecision(3), p.status, p.feasible === null ? "-" : p.feasible ? "yes" : "no",
+        p.n_iterates, fmt(p.time_s, 1)];
+      for (const c of cells) { const td = document.createElement("td"); td.textContent = c; tr.appendChild(td); }
+      body.appendChild(tr);
+    }
+    const ul = $("history-runs"); ul.innerHTML = "";
+    for (const s of h.simulations) {
+      const li = document.createElement("li");
+      li.textContent = "simulation of " + s.plan_id + ": " + (s.success ? "success" : "failed") + " — " + s.reason;
+      ul.appendChild(li);
+    }
+    for (const c of h.commits) {
+      const li = document.createElement("li");
+      li.textContent = "commit of " + c.plan_id + " (" + c.driver + "): " + c.status + (c.reason ? " — " + c.reason : "");
+      ul.appendChild(li);
+    }
+  } catch (e) { showMessage(e.message); }
+}
+
+$("alpha-slider").addEventListener("input", () => {
+  $("alpha").value = Math.pow(10, parseFloat($("alpha-slider").value)).toPrecision(3);
+});
+$("set-target").addEventListener("click", setTarget);
+$("plan").addEventListener("click", plan);
+$("cancel").addEventListener("click", cancel);
+$("simulate").addEventListener("click", simulate);
+$("commit").addEventListener("click", commit);
+$("stop").addEventListener("click", stopRobot);
+$("load-scene").addEventListener("click", loadScene);
+$("refresh-history").addEventListener("click", refreshHistory);
+
+loadSession().then(refreshHistory).catch((e) => showMessage(e.message));

@@ -1,0 +1,240 @@
+"""The HTTP API end to end (FastAPI TestClient on one shared session): scenes, target, plans
+streamed over SSE, simulation, commit rules, cancel, history across a restart, bad input."""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+
+import pytest
+from fastapi.testclient import TestClient
+
+
+def read_sse(client: TestClient, plan_id: str, stop_after: str | None = None):
+    """The plan's events as ``[(event, data)]``; stops at the stream's end (or ``stop_after``)."""
+    out = []
+    with client.stream("GET", f"/api/plans/{plan_id}/events") as r:
+        assert r.status_code == 200
+        assert r.headers["content-type"].startswith("text/event-stream")
+        event = None
+        for line in r.iter_lines():
+            if line.startswith("event: "):
+                event = line[7:]
+            elif line.startswith("data: "):
+                out.append((event, json.loads(line[6:])))
+                if stop_after is not None and event == stop_after:
+                    break
+    return out
+
+
+def wait_for(fn, timeout: float = 300.0, every: float = 0.2):
+    t0 = time.monotonic()
+    while True:
+        v = fn()
+        if v:
+            return v
+        assert time.monotonic() - t0 < timeout, "timed out"
+        time.sleep(every)
+
+
+def test_scenes_and_session(client):
+    r = client.get("/api/scenes")
+    assert r.status_code == 200
+    scenes = {s["name"]: s for s in r.json()["scenes"]}
+    assert "clutter-5-a" in scenes and scenes["clutter-5-a"]["current"]
+    s = client.get("/api/session").json()
+    assert s["scene"]["name"] == "clutter-5-a"
+    assert s["scene"]["simulated"] is True
+    region = s["scene"]["place_region"]
+    assert region["min"][0] < region["max"][0]
+
+
+def test_set_target_and_alpha(client, session):
+    r = client.put("/api/session/target", json={"x": 0.6, "y": 0.2, "yaw": 4.0, "alpha": 2.0})
+    assert r.status_code == 200, r.text
+    t = r.json()
+    assert (t["x"], t["y"], t["alpha"]) == (0.6, 0.2, 2.0)
+    assert math.isclose(t["yaw"], 4.0 - 2 * math.pi)  # wrapped to [-pi, pi)
+    # alpha stays when left out
+    r = client.put("/api/session/target", json={"x": 0.62, "y": 0.24, "yaw": 0.0})
+    assert r.json()["alpha"] == 2.0
+    client.put("/api/session/target", json={"x": 0.62, "y": 0.24, "yaw": 0.0, "alpha": 1.0})
+    assert session.target.x == 0.62 and session.alpha == 1.0
+
+
+@pytest.mark.parametrize(
+    ("method", "path", "body", "status", "words"),
+    [
+        ("post", "/api/session/scene", {"name": "no-such-scene"}, 400, "unknown scene"),
+        ("post", "/api/session/scene", {"name": "../scenes/clutter-5-a"}, 400, "not allowed"),
+        ("post", "/api/session/scene", {"name": "/etc/passwd"}, 400, "not allowed"),
+        ("put", "/api/session/target", {"x": 5.0, "y": 0.0, "yaw": 0.0}, 400, "off the table"),
+        ("put", "/api/session/target", {"x": 0.3, "y": -0.3, "yaw": 0}, 400, "place region"),
+        ("put", "/api/session/target", {"x": 0.6, "y": 0.2, "alpha": 0}, 400, "alpha"),
+        ("put", "/api/session/target", {"x": 0.6, "y": 0.2, "alpha": -1}, 400, "alpha"),
+        ("post", "/api/plans", {"method": "joint", "alpha": 0.0}, 400, "alpha"),
+        ("post", "/api/plans", {"method": "magic"}, 422, "method"),
+        ("post", "/api/plans", {"target": {"x": 2.0, "y": 2.0}}, 400, "off the table"),
+        ("get", "/api/plans/nope", None, 404, "no plan"),
+        ("post", "/api/plans/nope/simulate", None, 404, "no plan"),
+        ("post", "/api/plans/nope/commit", None, 404, "no plan"),
+        ("get", "/api/plans/nope/events", None, 404, "no plan"),
+    ],
+)
+def test_bad_input_is_a_4xx_with_a_message(client, method, path, body, status, words):
+    r = client.request(method.upper(), path, json=body)
+    assert r.status_code == status, r.text
+    detail = r.json()["detail"]
+    assert isinstance(detail, str) and words in detail
+
+
+def test_malformed_json(client):
+    for path, method in (("/api/plans", "POST"), ("/api/session/target", "PUT")):
+        r = client.request(
+            method, path, content=b'{"x": 0.6,', headers={"Content-Type": "application/json"}
+        )
+        assert r.status_code == 422
+        assert "malformed JSON" in r.json()["detail"]
+
+
+def test_plan_stream_simulate_commit(client, idle):
+    r = client.post("/api/plans", json={"method": "joint"})
+    assert r.status_code == 202, r.text
+    pid = r.json()["id"]
+    events = read_sse(client, pid)
+    kinds = [e for e, _ in events]
+    assert kinds.count("iterate") >= 1 and kinds[-1] == "result", kinds
+    assert all(k == "iterate" for k in kinds[:-1])
+    its = [d["iteration"] for e, d in events if e == "iterate"]
+    assert its == sorted(its)
+    first = events[0][1]
+    assert len(first["best_x"]) == 15 and first["n_starts"] == 8
+    plan = client.get(f"/api/plans/{pid}").json()
+    assert plan["status"] == "done" and plan["n_iterates"] == len(its)
+    assert plan["result"]["iterations"] == its[-1]
+    assert len(plan["digest"]) == 64
+    # A replay of the stream gives the same events.
+    assert [e for e, _ in read_sse(client, pid)] == kinds
+
+    # Commit before any simulation: refused.
+    r = client.post(f"/api/plans/{pid}/commit")
+    assert r.status_code == 409 and "simulat" in r.json()["detail"]
+
+    if not plan["motion"]["available"]:
+        r = client.post(f"/api/plans/{pid}/simulate")
+        assert r.status_code == 409 and "no motion" in r.json()["detail"]
+        return
+    r = client.post(f"/api/plans/{pid}/simulate")
+    assert r.status_code == 202, r.text
+    sim = wait_for(
+        lambda: (
+            (p := client.get(f"/api/plans/{pid}").json())["simulation"]["status"]
+            in ("done", "failed")
+            and p["simulation"]
+        )
+    )
+    assert sim["digest"] == plan["digest"] and sim["recorded_frames"] > 0
+    r = client.post(f"/api/plans/{pid}/commit")
+    if not sim["success"]:
+        assert r.status_code == 409 and "did not succeed" in r.json()["detail"]
+        assert client.get("/api/driver").json()["commit"] is None
+        return
+    assert r.status_code == 202, r.text
+    done = wait_for(
+        lambda: (d := client.get("/api/driver").json())["commit"]["status"] != "running" and d
+    )
+    assert done["commit"]["status"] == "completed", done
+    assert done["commit"]["progress"] == 1.0
+    commits = client.get("/api/history").json()["commits"]
+    assert commits[0]["plan_id"] == pid and commits[0]["status"] == "completed"
+
+
+def test_cancel_mid_plan_and_one_plan_at_a_time(client, idle):
+    pid = client.post("/api/plans", json={"method": "sampling"}).json()["id"]
+    r = client.post("/api/plans", json={"method": "joint"})
+    assert r.status_code == 409 and pid in r.json()["detail"]
+    r = client.post("/api/session/scene", json={"name": "clutter-4-a"})
+    assert r.status_code == 409
+    first = read_sse(client, pid, stop_after="iterate")
+    assert first[0][0] == "iterate"
+    r = client.post(f"/api/plans/{pid}/cancel")
+    assert r.status_code == 200
+    kinds = [e for e, _ in read_sse(client, pid)]
+    assert kinds[-1] == "cancelled" and "result" not in kinds
+    plan = client.get(f"/api/plans/{pid}").json()
+    assert plan["status"] == "cancelled" and plan["result"] is None
+    row = next(p for p in client.get("/api/history").json()["plans"] if p["id"] == pid)
+    assert row["status"] == "cancelled"
+
+
+def test_history_survives_a_restart(client, idle, server_db, scene_cache, make_settings):
+    session = idle
+    from app.server.api import create_app
+    from app.server.history import History
+    from app.server.session import Session
+
+    before = client.get("/api/history").json()
+    assert before["plans"], "an earlier test made plans"
+    s2 = Session(
+        make_settings(server_db, warmup=False),
+        History(server_db),
+        planner=session.planner,
+        scene_cache=scene_cache,
+    )
+    s2.start()
+    try:
+        with TestClient(create_app(s2.settings, s2)) as c2:
+            after = c2.get("/api/history").json()
+        assert [p["id"] for p in after["plans"]] == [p["id"] for p in before["plans"]]
+        assert [p["status"] for p in after["plans"]] == [p["status"] for p in before["plans"]]
+        assert after["simulations"] == before["simulations"]
+        got = {p["id"]: p["n_iterates"] for p in after["plans"]}
+        assert all(got[p["id"]] == p["n_iterates"] for p in before["plans"])
+    finally:
+        s2.close()
+        s2.history.close()
+
+
+def test_token_beyond_localhost(session, make_settings):
+    from app.errors import InputError
+    from app.server.api import create_app
+    from app.server.settings import check_settings
+
+    with pytest.raises(InputError, match="token"):
+        check_settings(make_settings(session.settings.db, host="0.0.0.0"))
+    remote = make_settings(session.settings.db, host="0.0.0.0", token="s3cret")
+    check_settings(remote)
+    with TestClient(create_app(remote, session)) as c:
+        r = c.post("/api/plans/nope/commit")
+        assert r.status_code == 401 and "token" in r.json()["detail"]
+        r = c.post("/api/plans/nope/commit", headers={"Authorization": "Bearer wrong"})
+        assert r.status_code == 401
+        # The right token passes the check (then the unknown plan is a 404).
+        r = c.post("/api/plans/nope/commit", headers={"Authorization": "Bearer s3cret"})
+        assert r.status_code == 404
+        r = c.post("/api/plans/nope/commit", headers={"X-PNP-Token": "s3cret"})
+        assert r.status_code == 404
+
+
+def test_page_and_openapi(client):
+    r = client.get("/", follow_redirects=True)
+    assert r.status_code == 200 and "Joint pick-and-place" in r.text
+    assert client.get("/static/app.js").status_code == 200
+    paths = client.get("/openapi.json").json()["paths"]
+    for p in (
+        "/api/scenes",
+        "/api/session/scene",
+        "/api/session/target",
+        "/api/plans",
+        "/api/plans/{plan_id}",
+        "/api/plans/{plan_id}/events",
+        "/api/plans/{plan_id}/cancel",
+        "/api/plans/{plan_id}/simulate",
+        "/api/plans/{plan_id}/commit",
+        "/api/driver",
+        "/api/driver/stop",
+        "/api/history",
+    ):
+        assert p in paths, p
+    assert client.post("/api/driver/stop").status_code == 200
