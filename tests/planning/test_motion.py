@@ -1,0 +1,172 @@
+"""Tests of app.planning.motion on a small synthetic scene (no rendering, no learned model)."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+import torch
+
+from app.drivers.guard import LimitGuard
+from app.planning.arm import ArmKinematics, IKConfig, solve_ik
+from app.planning.motion import MotionConfig, build_motion
+from app.planning.planner import GraspSolution, PlaceSolution, PlanningScene, PlanResult
+from app.types import MOTION_PHASES, SE2, PlaceRegion
+
+CAN = np.array([0.55, -0.20])
+SHIFT = np.array([0.0, 0.30, 0.005])  # the object's move (pure translation)
+
+
+def _cylinder(centre_xy, radius, height, n=600, seed=0):
+    rng = np.random.default_rng(seed)
+    a = rng.uniform(0, 2 * np.pi, n)
+    z = rng.uniform(0.0, height, n)
+    pts = np.stack([centre_xy[0] + radius * np.cos(a), centre_xy[1] + radius * np.sin(a), z], 1)
+    top = rng.uniform(0, 1, (n // 4, 2))
+    r = radius * np.sqrt(top[:, 0])
+    ta = 2 * np.pi * top[:, 1]
+    cap = np.stack(
+        [centre_xy[0] + r * np.cos(ta), centre_xy[1] + r * np.sin(ta), np.full(len(r), height)], 1
+    )
+    return np.vstack([pts, cap])
+
+
+def _box(lo, hi, n=800, seed=1):
+    return np.random.default_rng(seed).uniform(lo, hi, (n, 3))
+
+
+def _plan(Z_E: np.ndarray) -> tuple[PlanResult, PlanningScene]:
+    """A top-down grasp of a soup can and its placement 0.30 m further in +y, solved by IK."""
+    Z_O = _cylinder(CAN, 0.033, 0.10)
+    scene = PlanningScene.build(Z_O, Z_E, 0.0, PlaceRegion((0.40, -0.05), (0.75, 0.30)))
+    arm = ArmKinematics()
+    T_g = np.eye(4)
+    T_g[:3, :3] = [[1, 0, 0], [0, -1, 0], [0, 0, -1]]  # palm z (approach) pointing down
+    T_g[:3, 3] = [CAN[0], CAN[1], 0.11]
+    T_move = np.eye(4)
+    T_move[:3, 3] = SHIFT
+    T_p = T_move @ T_g
+    seed = torch.tensor([[0.0, 0.3, 0.0, -1.7, 0.0, 1.1, 0.0]], dtype=torch.float64)
+    cfg = IKConfig(iterations=200, restarts=8)
+    ik_g = solve_ik(arm, torch.as_tensor(T_g)[None], q_seed=seed, config=cfg)
+    ik_p = solve_ik(arm, torch.as_tensor(T_p)[None], q_seed=ik_g.q, config=cfg)
+    assert bool(ik_g.success[0]) and bool(ik_p.success[0])
+    q_g, q_p = ik_g.q[0].numpy(), ik_p.q[0].numpy()
+    T_g = arm.fk_palm(ik_g.q)[0].numpy()
+    T_p = arm.fk_palm(ik_p.q)[0].numpy()
+    centroid = Z_O.mean(0) + SHIFT
+    result = PlanResult(
+        method="joint",
+        feasible=True,
+        reason="",
+        grasp=GraspSolution(q_g, 0.0, T_g),
+        place=PlaceSolution(q_p, np.array([centroid[0], centroid[1], 0.0]), T_p),
+        p_grasp=0.9,
+        p_place=0.9,
+        p_joint=0.81,
+        violations={},
+        constraint_ok={},
+        iterations=0,
+        timings={},
+        T_move=T_p @ np.linalg.inv(T_g),
+        start_feasible=np.array([True]),
+        n_starts=1,
+        target=SE2(centroid[0], centroid[1], 0.0),
+        alpha=1.0,
+    )
+    return result, scene
+
+
+@pytest.fixture(scope="module")
+def planned():
+    Z_E = _box([0.70, -0.45, 0.0], [0.76, -0.39, 0.15])  # a box well away from the motion
+    result, scene = _plan(Z_E)
+    return result, scene, build_motion(result, scene, MotionConfig())
+
+
+def test_motion_has_every_phase_in_order_and_joins_exactly(planned):
+    result, _, out = planned
+    assert out.success, out.reason
+    segs = out.motion.segments
+    assert tuple(s.phase for s in segs) == MOTION_PHASES
+    for a, b in itertools.pairwise(segs):
+        assert np.array_equal(a.trajectory.q[-1], b.trajectory.q[0]), (a.phase, b.phase)
+    assert np.allclose(segs[0].trajectory.q[0], MotionConfig().q_home)
+    assert np.array_equal(out.motion.phase("approach").trajectory.q[-1], result.grasp.q)
+    assert np.array_equal(out.motion.phase("descend").trajectory.q[-1], result.place.q)
+    grippers = [s.gripper for s in segs]
+    assert grippers == ["open", "open", "close", "hold", "hold", "hold", "open", "open"]
+    assert out.motion.phase("close").trajectory.duration == pytest.approx(1.0)
+    assert set(out.timings) >= {"approach", "pre_grasp", "transfer", "total"}
+
+
+def test_every_segment_passes_the_driver_limit_guard(planned):
+    _, _, out = planned
+    guard = LimitGuard()
+    q_now = np.asarray(MotionConfig().q_home)
+    for seg in out.motion.segments:
+        guard.check(seg.trajectory, q_current=q_now, field=seg.phase)
+        q_now = seg.trajectory.q[-1]
+
+
+def test_straight_line_phases_move_the_palm_as_specified(planned):
+    _, _, out = planned
+    arm = ArmKinematics()
+
+    def palm(q):
+        return arm.fk_palm(torch.as_tensor(q))[:, :3, 3].numpy()
+
+    approach = palm(out.motion.phase("approach").trajectory.q)
+    # Along the approach axis (down): starts 0.10 m above the grasp, stays on the line.
+    assert approach[0] - approach[-1] == pytest.approx([0, 0, 0.10], abs=2e-3)
+    assert np.abs(approach[:, :2] - approach[-1, :2]).max() < 3e-3
+    lift = palm(out.motion.phase("lift").trajectory.q)
+    assert lift[-1] - lift[0] == pytest.approx([0, 0, 0.15], abs=2e-3)
+    descend = palm(out.motion.phase("descend").trajectory.q)
+    assert descend[0] - descend[-1] == pytest.approx([0, 0, 0.15], abs=2e-3)
+    retreat = palm(out.motion.phase("retreat").trajectory.q)
+    assert retreat[-1] - retreat[0] == pytest.approx([0, 0, 0.10], abs=2e-3)
+    # Orientation is kept along the lines.
+    R = arm.fk_palm(torch.as_tensor(out.motion.phase("lift").trajectory.q))[:, :3, :3].numpy()
+    assert np.abs(R - R[0]).max() < 1e-2
+
+
+def test_held_object_stays_clear_of_the_table_and_objects_in_transfer(planned):
+    result, scene, out = planned
+    arm = ArmKinematics()
+    T = arm.fk_palm(torch.as_tensor(out.motion.phase("transfer").trajectory.q)).numpy()
+    T_palm_obj = np.linalg.inv(result.grasp.T_world_palm)
+    pts = (
+        np.einsum("bij,pj->bpi", (T @ T_palm_obj)[:, :3, :3], scene.Z_O)
+        + (T @ T_palm_obj)[:, None, :3, 3]
+    )
+    d = scene.sdf.query(torch.as_tensor(pts), include_table=True)
+    # The trajectory interpolates the checked path: allow a few mm below the 1 cm margin.
+    assert float(d.min()) > 0.0
+
+
+def test_an_obstacle_over_the_object_blocks_the_motion_with_a_reason():
+    # A slab right above the can: the lift (or the approach from above) must fail.
+    Z_E = _box([0.45, -0.32, 0.17], [0.65, -0.08, 0.19], n=3000)
+    result, scene = _plan(Z_E)
+    out = build_motion(result, scene, MotionConfig())
+    assert not out.success and out.motion is None
+    assert out.failed_phase in ("approach", "pre_grasp", "lift")
+    assert out.reason.startswith(out.failed_phase + ":")
+
+
+def test_an_infeasible_plan_gets_no_motion(planned):
+    result, scene, _ = planned
+    from dataclasses import replace
+
+    bad = replace(result, feasible=False, reason="no feasible plan: upright violated by 0.1")
+    out = build_motion(bad, scene)
+    assert not out.success and "infeasible" in out.reason and "upright" in out.reason
+
+
+def test_a_jump_between_waypoints_is_refused(planned):
+    result, scene, _ = planned
+    out = build_motion(result, scene, MotionConfig(max_joint_step=1e-4))
+    assert not out.success and out.failed_phase == "approach"
+    assert "jumps" in out.reason and "rad" in out.reason
