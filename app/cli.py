@@ -36,8 +36,13 @@ def _print_json(obj: Any) -> None:
     print(json.dumps(obj, indent=2, sort_keys=False))
 
 
+def _fmt(x: float, digits: int = 3) -> str:
+    """A number without a misleading sign on values that round to zero."""
+    return f"{0.0 if abs(x) < 0.5 * 10**-digits else x:.{digits}f}"
+
+
 def _fmt_vec(v: Sequence[float], digits: int = 3) -> str:
-    return "[" + ", ".join(f"{x:.{digits}f}" for x in v) + "]"
+    return "[" + ", ".join(_fmt(x, digits) for x in v) + "]"
 
 
 def _table(rows: list[list[str]], header: list[str]) -> str:
@@ -59,9 +64,7 @@ def _cmd_scenes_list(args: argparse.Namespace) -> int:
         _print_json(
             {
                 "default": DEFAULT_SCENE,
-                "scenes": [
-                    {"name": e.name, "kind": e.kind, "path": str(e.path)} for e in entries
-                ],
+                "scenes": [{"name": e.name, "kind": e.kind, "path": str(e.path)} for e in entries],
             }
         )
         return 0
@@ -117,7 +120,7 @@ def _cmd_scenes_show(args: argparse.Namespace) -> int:
     t = summary["table"]
     print(f"scene {summary['scene']} ({summary['kind']}), image {summary['image']}")
     print(
-        f"table: height {t['height']:.4f} m, normal {_fmt_vec(t['normal'])}, "
+        f"table: height {_fmt(t['height'], 4)} m, normal {_fmt_vec(t['normal'])}, "
         f"RMS {1000 * t['inlier_rms']:.1f} mm over {t['n_inliers']} points"
     )
     pick_index = summary["pick"]["index"] if summary["pick"] else None
