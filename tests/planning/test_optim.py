@@ -9,7 +9,7 @@ from app.planning.optim import (
     solve_augmented_lagrangian,
 )
 
-torch.set_default_dtype(torch.float64)
+F64 = torch.float64
 
 
 def _rosenbrock(x: torch.Tensor) -> torch.Tensor:
@@ -17,9 +17,9 @@ def _rosenbrock(x: torch.Tensor) -> torch.Tensor:
 
 
 def test_projected_lbfgs_finds_rosenbrock_minimum_for_every_start():
-    x0 = torch.tensor([[-1.2, 1.0], [0.0, 0.0], [1.5, 2.0], [-0.5, -0.5]])
-    lo = torch.tensor([-2.0, -2.0])
-    hi = torch.tensor([2.0, 3.0])
+    x0 = torch.tensor([[-1.2, 1.0], [0.0, 0.0], [1.5, 2.0], [-0.5, -0.5]], dtype=F64)
+    lo = torch.tensor([-2.0, -2.0], dtype=F64)
+    hi = torch.tensor([2.0, 3.0], dtype=F64)
     *_, (x, f) = projected_lbfgs(_rosenbrock, x0, lo, hi, LBFGSConfig(max_iterations=200))
     assert torch.allclose(x, torch.ones_like(x), atol=1e-3), x
     assert (f < 1e-6).all()
@@ -27,15 +27,15 @@ def test_projected_lbfgs_finds_rosenbrock_minimum_for_every_start():
 
 def test_projected_lbfgs_respects_bounds_and_stops_on_the_active_bound():
     # Unconstrained minimum at (1, 1) lies outside the box x0 <= 0.5.
-    lo = torch.tensor([-2.0, -2.0])
-    hi = torch.tensor([0.5, 2.0])
-    x0 = torch.tensor([[-1.0, 1.0], [0.2, -1.0]])
+    lo = torch.tensor([-2.0, -2.0], dtype=F64)
+    hi = torch.tensor([0.5, 2.0], dtype=F64)
+    x0 = torch.tensor([[-1.0, 1.0], [0.2, -1.0]], dtype=F64)
     iterates = list(projected_lbfgs(_rosenbrock, x0, lo, hi, LBFGSConfig(max_iterations=200)))
     for x, _ in iterates:
         assert (x <= hi + 1e-12).all() and (x >= lo - 1e-12).all()
     x, _ = iterates[-1]
     # Constrained optimum: x0 = 0.5, x1 = 0.25.
-    assert torch.allclose(x, torch.tensor([[0.5, 0.25]] * 2), atol=1e-3), x
+    assert torch.allclose(x, torch.tensor([[0.5, 0.25]] * 2, dtype=F64), atol=1e-3), x
 
 
 def test_augmented_lagrangian_equality_and_inequality():
@@ -46,16 +46,16 @@ def test_augmented_lagrangian_equality_and_inequality():
             (z[:, 0] + z[:, 1] - 1)[:, None],
             (z[:, 0] - 0.8)[:, None],
         ),
-        lo=torch.tensor([-5.0, -5.0]),
-        hi=torch.tensor([5.0, 5.0]),
+        lo=torch.tensor([-5.0, -5.0], dtype=F64),
+        hi=torch.tensor([5.0, 5.0], dtype=F64),
     )
-    x0 = torch.tensor([[0.0, 0.0], [3.0, -2.0], [-4.0, 4.0]])
+    x0 = torch.tensor([[0.0, 0.0], [3.0, -2.0], [-4.0, 4.0]], dtype=F64)
     iterates = list(solve_augmented_lagrangian(problem, x0, ALConfig(outer_iterations=10)))
     final = iterates[-1]
     assert final.done and not any(it.done for it in iterates[:-1])
     assert torch.equal(final.x, iterates[-2].x)
     assert final.feasible.all(), final.max_violation
-    assert torch.allclose(final.x, torch.tensor([[0.8, 0.2]] * 3), atol=1e-3), final.x
+    assert torch.allclose(final.x, torch.tensor([[0.8, 0.2]] * 3, dtype=F64), atol=1e-3), final.x
     # Iterations are counted and the best start is reported.
     assert final.iteration == len(iterates) - 1 == iterates[-2].iteration
     assert 0 <= final.best_index < 3
@@ -63,9 +63,9 @@ def test_augmented_lagrangian_equality_and_inequality():
 
 def test_al_penalty_gradient_matches_finite_differences():
     torch.manual_seed(0)
-    v = torch.randn(4, 3, requires_grad=True)
-    lam = torch.rand(4, 3)
-    mu = torch.rand(4) + 0.5
+    v = torch.randn(4, 3, dtype=F64, requires_grad=True)
+    lam = torch.rand(4, 3, dtype=F64)
+    mu = torch.rand(4, dtype=F64) + 0.5
     for ineq in (False, True):
         assert torch.autograd.gradcheck(
             lambda t, ineq=ineq: al_penalty(t, lam, mu, inequality=ineq), (v,)
@@ -76,9 +76,9 @@ def test_infeasible_start_is_reported_infeasible():
     # x^2 + 1 = 0 has no solution: the solver must not report feasibility.
     problem = ConstrainedProblem(
         evaluate=lambda z: (z[:, 0] ** 2, (z[:, 0] ** 2 + 1.0)[:, None], z.new_zeros(len(z), 0)),
-        lo=torch.tensor([-1.0]),
-        hi=torch.tensor([1.0]),
+        lo=torch.tensor([-1.0], dtype=F64),
+        hi=torch.tensor([1.0], dtype=F64),
     )
-    final = list(solve_augmented_lagrangian(problem, torch.tensor([[0.5]])))[-1]
+    final = list(solve_augmented_lagrangian(problem, torch.tensor([[0.5]], dtype=F64)))[-1]
     assert not final.feasible.any()
     assert final.max_violation.item() >= 1.0 - 1e-9
