@@ -2,11 +2,12 @@
 
 ``register(subparsers)`` adds two top-level commands to the ``pnp`` parser:
 
-* ``pnp simulate PLAN.json [--json] [--record OUT] [--seed S]``: read a plan file
-  (:mod:`app.plan_file`), check that it was made for its scene's capture (same capture digest at
-  the plan's render seed), execute its motion in SAPIEN (:func:`app.sim.executor.execute_motion`,
-  objects at the capture's settled poses) and print the outcome. ``--record OUT`` writes the
-  sampled states (``.json``, or ``.npz``) for replay; ``--seed`` seeds the executor.
+* ``pnp simulate PLAN.json [--json] [--record OUT] [--seed S] [--scene PATH]``: read a plan
+  file (:mod:`app.plan_file`), check that it was made for its scene's capture (the same capture
+  digest, rendered with the plan's seed ``S``), execute its motion in SAPIEN
+  (:func:`app.sim.executor.execute_motion`, objects at the capture's settled poses) and print
+  the outcome. ``--record OUT`` writes the sampled states (``.json``, or ``.npz``) for replay;
+  ``--scene`` points at the scene file of a scene that is not shipped (a generated one).
 * ``pnp bench (--scenes DIR | --generate N) --out DIR [--seed S] [--methods joint,...]
   [--workers W] [--json]``: the benchmark of :mod:`app.bench.runner` (resumes from ``DIR``).
 """
@@ -66,13 +67,22 @@ def _write_recording(path: Path, rec, meta: dict[str, Any]) -> Path:
 
 
 def simulate_plan(
-    plan_path: Path, *, seed: int = 0, record: bool = False
+    plan_path: Path, *, seed: int = 0, scene: str | None = None, record: bool = False
 ) -> tuple[dict[str, Any], Any]:
     """Check and execute a plan file; ``(summary dict, ExecutionOutcome)``.
 
+    Args:
+        plan_path: the plan file.
+        seed: the render seed the plan was made with (``pnp plan --seed``); also seeds the
+            executor.
+        scene: where to find the plan's scene (a name or a scene file path); default the plan's
+            scene name in the catalogue.
+        record: keep the sampled states (``outcome.recording``).
+
     Raises:
         InputError / PnpError: a malformed plan file (the field), a plan without a motion (its
-            reason), a plan for a recorded scene, or one made for another capture of its scene.
+            reason), a plan for a recorded scene or without a pick object, one made for another
+            scene or capture (the capture digests differ).
     """
     from app.bench.records import outcome_summary
     from app.pipeline import capture_digest
@@ -83,28 +93,32 @@ def simulate_plan(
 
     plan = read_plan(plan_path)
     if plan.motion is None:
-        reason = (plan.result or {}).get("reason") or "no motion was built"
+        reason = plan.motion_reason or plan.result.get("reason") or "no motion was built"
         raise PnpError(f"{plan_path}: the plan has no motion to simulate: {reason}")
-    entry = resolve_scene(plan.scene)
+    entry = resolve_scene(scene if scene is not None else plan.scene)
     if entry.kind != "simulated":
         raise PnpError(
             f"scene {entry.name!r} is a recorded capture: only plans for simulated scenes "
             "(scene files) can be executed in simulation"
         )
+    if entry.name != plan.scene:
+        raise InputError("scene", f"the plan was made for scene {plan.scene!r}, not {entry.name!r}")
     spec = load_scene(entry.path)
-    capture = load_capture(entry, seed=plan.seed)
+    capture = load_capture(entry, seed=seed)
     digest = capture_digest(capture)
     if digest != plan.capture_digest:
         raise InputError(
             "capture_digest",
-            f"the plan was made for another scene or capture: scene {entry.name!r} at seed "
-            f"{plan.seed} has capture digest {digest[:12]}, the plan's is "
-            f"{str(plan.capture_digest)[:12]}; plan again with `pnp plan {entry.name}`",
+            f"the plan was made for another scene or capture: scene {entry.name!r} rendered "
+            f"with seed {seed} has capture digest {digest[:12]}..., the plan's is "
+            f"{plan.capture_digest[:12]}...; pass the --seed the plan was made with, or plan "
+            f"again (`pnp plan {entry.name}`)",
         )
+    pick = plan.pick_id or spec.pick
     outcome = execute_motion(
         spec,
         plan.motion,
-        plan.pick_id,
+        pick,
         plan.T_move,
         truth=capture.truth,
         record=record,
@@ -113,8 +127,8 @@ def simulate_plan(
     summary = {
         "plan": str(plan_path),
         "scene": entry.name,
-        "pick": plan.pick_id,
-        "render_seed": int(plan.seed),
+        "pick": pick,
+        "method": plan.method,
         "seed": int(seed),
         **outcome_summary(outcome),
     }
@@ -126,7 +140,9 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     record = Path(args.record) if args.record else None
     if record is not None and record.suffix.lower() not in (".json", ".npz"):
         raise InputError("--record", f"write the recording as .json or .npz, got {record.name!r}")
-    summary, outcome = simulate_plan(plan_path, seed=args.seed, record=record is not None)
+    summary, outcome = simulate_plan(
+        plan_path, seed=args.seed, scene=args.scene, record=record is not None
+    )
     if record is not None and outcome.recording is not None:
         meta = {"plan": str(plan_path), "scene": summary["scene"], "pick": summary["pick"]}
         summary["recording"] = str(_write_recording(record, outcome.recording, meta))
@@ -238,7 +254,12 @@ def register(subparsers: Any, parser_class: type[argparse.ArgumentParser] | None
     p.add_argument("plan", help="a plan file written by `pnp plan --out PLAN.json`")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--record", default=None, help="write the sampled states to OUT.json / .npz")
-    p.add_argument("--seed", type=int, default=0, help="executor seed (default 0)")
+    p.add_argument(
+        "--seed", type=int, default=0, help="the render seed the plan was made with (default 0)"
+    )
+    p.add_argument(
+        "--scene", default=None, help="the plan's scene file, when it is not a shipped scene"
+    )
     p.set_defaults(func=_cmd_simulate)
 
     p = subparsers.add_parser(

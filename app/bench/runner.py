@@ -1,7 +1,8 @@
 """The benchmark: joint vs sequential vs sampling over simulated scenes.
 
 For each scene and method (one *run*): render the scene's capture (:func:`app.sim.render.
-render_scene`, seed = the benchmark seed), perceive it, build the planning scene, plan with
+render_scene`, seed = the benchmark seed), perceive it and build the planning scene (both through
+:func:`app.pipeline.load_planning_inputs`, as ``pnp plan`` does), plan with
 :class:`~app.planning.planner.JointPlanner` (the shipped grasp model), build the motion
 (:func:`app.planning.motion.build_motion`) and execute it in SAPIEN
 (:func:`app.sim.executor.execute_motion`, objects at the capture's settled poses). Every run is
@@ -31,7 +32,7 @@ from typing import Any
 
 import yaml
 
-from app.errors import InputError, PnpError
+from app.errors import CaptureError, InputError, PerceptionError, PnpError
 from app.planning.motion import MotionConfig
 from app.planning.planner import METHODS, NoFeasiblePlan, PlannerConfig
 from app.scenes.spec import SceneSpec, load_scene
@@ -57,8 +58,10 @@ SCENES_DIR = "scenes"
 
 
 def default_weights_path() -> Path:
-    """The shipped grasp model weights: ``app/planning/weights/grasp_model.pt``."""
-    return Path(__file__).resolve().parents[1] / "planning" / "weights" / "grasp_model.pt"
+    """The shipped grasp model weights (:func:`app.pipeline.default_grasp_model_path`)."""
+    from app.pipeline import default_grasp_model_path
+
+    return default_grasp_model_path()
 
 
 @dataclass(frozen=True)
@@ -77,7 +80,7 @@ class BenchConfig:
 
     methods: tuple[str, ...] = METHODS
     seed: int = 0
-    alpha: float = 50.0
+    alpha: float = 10.0
     workers: int = 2
     weights: Path | None = None
     planner: PlannerConfig = field(default_factory=PlannerConfig)
@@ -217,15 +220,9 @@ _WORKER: dict[str, Any] = {}
 
 
 def _load_model(weights: Path | None):
-    from app.planning.grasp_model import GraspModel
+    from app.pipeline import load_grasp_model
 
-    path = Path(weights) if weights is not None else default_weights_path()
-    if not path.is_file():
-        raise PnpError(
-            f"grasp model weights not found at {path}: train them with `pnp grasp train "
-            f"--data DIR --out {path}` (or pass --weights)"
-        )
-    return GraspModel.load(path)
+    return load_grasp_model(weights)
 
 
 def _planner(config: BenchConfig):
@@ -253,18 +250,16 @@ def run_one(scene_path: Path, method: str, config: BenchConfig) -> dict[str, Any
     place_success, success, p_place, p_grasp, plan_time_s, plan (the plan's summary, or None when
     no start could be made), reason (why it failed, or the executor's verdict),
     motion ({ok, reason, failed_phase, duration_s, timings} or None), outcome (the execution's
-    summary, :func:`app.bench.records.outcome_summary`, or None), error, timings (render,
-    perceive, plan, motion, simulate, total: seconds).
+    summary, :func:`app.bench.records.outcome_summary`, or None), error, timings
+    (render_perceive, perceive, plan, motion, simulate, total: seconds).
     """
-    import numpy as np
     import torch
 
     from app.bench.records import outcome_summary
-    from app.perception import perceive
+    from app.pipeline import load_planning_inputs
     from app.planning.motion import build_motion
-    from app.planning.planner import PlanningScene, PlanRequest
+    from app.planning.planner import PlanRequest
     from app.sim.executor import execute_motion
-    from app.sim.render import render_scene
 
     torch.set_num_threads(1)
     t0 = time.perf_counter()
@@ -294,29 +289,20 @@ def run_one(scene_path: Path, method: str, config: BenchConfig) -> dict[str, Any
         "error": None,
         "timings": timings,
     }
-    stage = "render"
+    stage = "perceive"
     try:
         t = time.perf_counter()
-        capture = render_scene(spec, seed=config.seed)
-        timings["render"] = time.perf_counter() - t
-        stage = "perceive"
-        t = time.perf_counter()
         try:
-            perception = perceive(capture)
-            planning_scene = PlanningScene.build(
-                perception.Z_O,
-                perception.Z_E,
-                perception.table.height,
-                spec.place_region,
-                camera_origin=np.asarray(capture.T_world_camera)[:3, 3],
-            )
-        except PnpError as e:
+            inputs = load_planning_inputs(str(scene_path), seed=config.seed)
+        except (CaptureError, PerceptionError, InputError) as e:
             rec["status"] = "perception_failed"
             rec["error"] = str(e)
             rec["reason"] = f"perception: {e}"
             return rec
         finally:
-            timings["perceive"] = time.perf_counter() - t
+            timings["render_perceive"] = time.perf_counter() - t
+        capture, planning_scene = inputs.capture, inputs.planning_scene
+        timings["perceive"] = float(inputs.perception.timings.get("total", 0.0))
         stage = "plan"
         t = time.perf_counter()
         request = PlanRequest(target=spec.target, alpha=float(config.alpha), method=method)

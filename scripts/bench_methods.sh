@@ -1,0 +1,9 @@
+#!/usr/bin/env bash
+# Reproduce the README's benchmark table: joint vs sequential vs sampling on 100 generated scenes.
+# Resumable: rerunning skips the runs already stored in runs/bench-100/runs/.
+# Outputs: runs/bench-100/{summary.json,results.md,success_rates.png,p_place.png,scenes/,runs/}.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+PY="${PY:-.venv/bin/python}"
+exec "$PY" -m app.cli bench --generate 100 --seed 0 --workers "${WORKERS:-2}" \
+  --out runs/bench-100 "$@"
