@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -177,3 +178,71 @@ def test_a_full_place_region_gives_an_infeasible_plan_with_a_reason(model):
     result = JointPlanner(model, SMALL).plan(scene, PlanRequest(SE2(0.6, 0.25, 0.0), 10.0, "joint"))
     assert not result.feasible
     assert "object_clearance" in result.reason or "gripper_clearance" in result.reason
+
+
+def test_joint_finds_a_plan_where_the_sequential_best_grasp_collides_at_the_target(
+    scene_and_task, model
+):
+    """The issue's scenario: the scene is built against the sequential baseline's best grasp.
+
+    The sequential method fixes its grasp before it looks at the placement, so obstacles at the
+    target (far from the pick object) do not change that grasp. We put obstacles exactly where
+    the hand of that grasp would be when the object sits at the target, clear of the object
+    itself. The sequential plan then collides at the target (infeasible, or placed elsewhere with
+    a lower H); the joint planner, which chooses the grasp with the placement in view, finds a
+    feasible plan at least as good.
+    """
+    from scipy.spatial import cKDTree
+
+    from app.planning.arm import hand_points_palm
+
+    scene, task = scene_and_task
+    cfg = replace(SMALL, n_starts=12)
+    planner = JointPlanner(model, cfg)
+    seq = planner.plan(scene, PlanRequest(task.target, 10.0, "sequential"))
+    # Where the object and the sequential grasp's hand would be with the object at the target.
+    prob = _Problem(
+        scene,
+        model.for_object(scene.Z_O),
+        GaussianTargetLikelihood(task.target, 10.0),
+        planner.arm,
+        cfg,
+    )
+    t = task.target
+    dyaw = t.yaw - prob.yaw_pick
+    c, s = math.cos(dyaw), math.sin(dyaw)
+    T_move = np.eye(4)
+    T_move[:2, :2] = [[c, -s], [s, c]]
+    centre = prob.centroid_np
+    T_move[:2, 3] = [t.x, t.y] - T_move[:2, :2] @ centre[:2]
+    T_move[2, 3] = cfg.place_lift
+    obj_at_target = scene.Z_O @ T_move[:3, :3].T + T_move[:3, 3]
+    hand = hand_points_palm(torch.tensor([seq.grasp.preshape], dtype=torch.float64))[0].numpy()
+    T_palm = T_move @ seq.grasp.T_world_palm
+    hand_at_target = hand @ T_palm[:3, :3].T + T_palm[:3, 3]
+    clear_of_object = cKDTree(obj_at_target).query(hand_at_target)[0] > 0.03
+    blockers = hand_at_target[clear_of_object & (hand_at_target[:, 2] > scene.table_height + 0.01)]
+    assert len(blockers) > 10, "the sequential grasp's hand must reach beyond the object"
+    # Solid columns under those hand points, as a depth camera would see boxes standing there.
+    cols = [
+        np.column_stack([np.repeat(b[None, :2], 6, 0), np.linspace(0.01, b[2], 6)])
+        for b in blockers
+    ]
+    obstacles = np.vstack(cols)
+    blocked = PlanningScene.build(
+        scene.Z_O,
+        np.vstack([scene.Z_E, obstacles]),
+        scene.table_height,
+        scene.place_region,
+        scene.camera_origin,
+    )
+    seq_b = planner.plan(blocked, PlanRequest(task.target, 10.0, "sequential"))
+    joint_b = planner.plan(blocked, PlanRequest(task.target, 10.0, "joint"))
+    # The sequential baseline kept its grasp (its first stage does not see the target) ...
+    assert np.allclose(seq_b.grasp.q, seq.grasp.q, atol=1e-6)
+    # ... so at the target it collides: it is infeasible or had to move away from the target.
+    assert (not seq_b.feasible) or seq_b.p_place < 0.5 * seq.p_place
+    # The joint planner finds a feasible plan there, at least as good as the sequential one.
+    assert joint_b.feasible, joint_b.reason
+    if seq_b.feasible:
+        assert joint_b.p_joint >= seq_b.p_joint
