@@ -267,6 +267,18 @@ def create_app(
         return sess().plan(plan_id).to_dict()
 
     @app.get(
+        "/api/plans/{plan_id}/file",
+        tags=["plans"],
+        summary="The plan file (pnp-plan/1 JSON with its content hash)",
+        responses=_ERRORS,
+    )
+    def get_plan_file(plan_id: str) -> dict[str, Any]:
+        job = sess().plan(plan_id)
+        if job.plan_doc is None:
+            raise ConflictError(f"plan {plan_id} is {job.status}: it has no plan file yet")
+        return job.plan_doc
+
+    @app.get(
         "/api/plans/{plan_id}/events",
         tags=["plans"],
         summary="The plan's iterates and result as Server-Sent Events",

@@ -12,7 +12,6 @@ plan file content) passed a simulation.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import logging
 import math
@@ -40,6 +39,8 @@ __all__ = [
     "Session",
     "SimulationRun",
     "iterate_event",
+    "plan_digest",
+    "plan_document",
 ]
 
 log = logging.getLogger(__name__)
@@ -210,6 +211,7 @@ class PlanJob:
         self.motion: Any = None
         self.motion_reason = ""
         self.digest: str | None = None
+        self.plan_doc: dict[str, Any] | None = None
         self.simulation: SimulationRun | None = None
         self.last_iterate: dict[str, Any] | None = None
         self.n_iterates = 0
@@ -283,44 +285,28 @@ class PlanJob:
 # --------------------------------------------------------------------------------------------
 
 
-def plan_digest(job: PlanJob, capture_digest: str) -> str:
-    """SHA-256 of a plan's content: the scene's capture, the request, the result and the motion.
+def plan_document(job: PlanJob, scene: SceneState) -> dict[str, Any]:
+    """The plan file document (:mod:`app.plan_file`, with its ``content_hash``) of a finished
+    plan: what the simulation approves and the commit checks."""
+    from app import pipeline
+    from app.plan_file import plan_document as make
 
-    Uses :mod:`app.plan_file` (the plan file's content hash) when that module provides one.
-    """
-    try:
-        from app import plan_file  # type: ignore[attr-defined]
-    except ImportError:
-        plan_file = None
-    fn = getattr(plan_file, "plan_content_digest", None) if plan_file else None
-    if fn is not None:
-        return str(fn(job.result, job.motion, capture_digest))
-    content: dict[str, Any] = {
-        "scene": job.scene,
-        "capture": capture_digest,
-        "method": job.request.method,
-        "alpha": float(job.request.alpha),
-        "target": [job.request.target.x, job.request.target.y, job.request.target.yaw],
-        "grasp_q": _fl(job.result.grasp.q),
-        "preshape": _f(job.result.grasp.preshape),
-        "place_q": _fl(job.result.place.q),
-        "T_move": _fl(job.result.T_move),
-        "motion": None,
-    }
-    if job.motion is not None:
-        content["motion"] = [
-            {
-                "phase": s.phase,
-                "gripper": s.gripper,
-                "preshape": _f(s.preshape),
-                "t": _fl(s.trajectory.t),
-                "q": _fl(s.trajectory.q),
-                "qd": _fl(s.trajectory.qd),
-            }
-            for s in job.motion.segments
-        ]
-    text = json.dumps(content, sort_keys=True, separators=(",", ":"))
-    return hashlib.sha256(text.encode()).hexdigest()
+    return make(
+        scene=scene.name,
+        scene_kind=scene.kind,
+        capture_digest=pipeline.capture_digest(scene.inputs.capture),
+        pick_id=pipeline.pick_id(scene.inputs),
+        result=job.result,
+        motion=job.motion,
+        motion_reason=job.motion_reason,
+    )
+
+
+def plan_digest(job: PlanJob) -> str | None:
+    """The SHA-256 content hash of the plan's document as it is now (None without one)."""
+    from app.plan_file import content_hash
+
+    return None if job.plan_doc is None else content_hash(job.plan_doc)
 
 
 # --------------------------------------------------------------------------------------------
@@ -519,7 +505,7 @@ class Session:
     def _load_state(self, entry) -> SceneState:
         from app.pipeline import load_planning_inputs
 
-        inputs = load_planning_inputs(entry.name, self.settings.seed)
+        inputs = load_planning_inputs(entry.name, self.settings.seed, allow_paths=False)
         ps = inputs.planning_scene
         if inputs.spec is not None:
             tmin, tmax = tuple(inputs.spec.table.min), tuple(inputs.spec.table.max)
@@ -715,7 +701,8 @@ class Session:
                 self._end(job, "cancelled", "cancelled", {"reason": "cancelled at the end"})
                 return
             self._build_motion(job, scene)
-            job.digest = plan_digest(job, self._capture_digest(scene))
+            job.plan_doc = plan_document(job, scene)
+            job.digest = str(job.plan_doc["content_hash"])
             self._end(job, "done", "result", job.to_dict())
         except PnpError as exc:
             job.error = str(exc)
@@ -724,12 +711,6 @@ class Session:
             log.exception("plan %s failed", job.id)
             job.error = f"internal error: {type(exc).__name__}: {exc}"
             self._end(job, "failed", "error", {"detail": job.error})
-
-    @staticmethod
-    def _capture_digest(scene: SceneState) -> str:
-        from app.pipeline import capture_digest
-
-        return str(capture_digest(scene.inputs.capture))
 
     def _build_motion(self, job: PlanJob, scene: SceneState) -> None:
         if not job.result.feasible:
@@ -784,7 +765,9 @@ class Session:
         self._emit("simulation", job=job, run=run)
         try:
             capture = scene.inputs.capture
-            pick_id = str(capture.truth.get("pick") or scene.inputs.spec.pick)
+            from app.pipeline import pick_id as pick_of
+
+            pick_id = str(pick_of(scene.inputs))
             out = execute_motion(
                 scene.inputs.spec,
                 job.motion,
@@ -820,8 +803,8 @@ class Session:
             run.success, run.status = False, "failed"
             run.reason = f"internal error: {type(exc).__name__}: {exc}"
         self.history.simulation(job.id, run.digest, bool(run.success), run.reason, run.outcome)
-        run.done.set()
         self._emit("simulation", job=job, run=run)
+        run.done.set()
 
     # ------------------------------------------------------------------ commit and driver
 
@@ -835,12 +818,9 @@ class Session:
             and job.digest is not None
             and job.simulation is not None
             and job.simulation.success is True
-            and job.simulation.digest == plan_digest(job, self._capture_digest_of(job))
+            and job.simulation.digest == job.digest == plan_digest(job)
             and self.history.passed_simulation(job.digest)
         )
-
-    def _capture_digest_of(self, job: PlanJob) -> str:
-        return self._capture_digest(self._scene_cache.get(job.scene) or self.scene)
 
     def _make_driver(self):
         from app.planning.motion import MotionConfig
@@ -915,8 +895,8 @@ class Session:
             log.exception("commit of plan %s failed", job.id)
             run.status, run.reason = "failed", f"internal error: {type(exc).__name__}: {exc}"
         self.history.commit_finished(run.id, run.status, run.reason)
-        run.done.set()
         self._emit("commit", run=run)
+        run.done.set()
 
     def driver_status(self) -> dict[str, Any]:
         state = None

@@ -436,7 +436,7 @@ class SessionView:
             self.gui_numbers.content = f"plan {job.id}: {job.status} {job.error}"
 
     def _simulation(self, job: PlanJob, run: Any) -> None:
-        if not run.done.is_set():
+        if run.status not in ("done", "failed"):
             self.gui_simulate.disabled = True
             self.gui_outcome.content = f"simulating plan {job.id} in SAPIEN ..."
             return

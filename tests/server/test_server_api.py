@@ -114,6 +114,11 @@ def test_plan_stream_simulate_commit(client, idle):
     assert plan["status"] == "done" and plan["n_iterates"] == len(its)
     assert plan["result"]["iterations"] == its[-1]
     assert len(plan["digest"]) == 64
+    doc = client.get(f"/api/plans/{pid}/file").json()
+    from app.plan_file import content_hash
+
+    assert doc["format"] == "pnp-plan/1" and doc["content_hash"] == plan["digest"]
+    assert content_hash(doc) == plan["digest"]
     # A replay of the stream gives the same events.
     assert [e for e, _ in read_sse(client, pid)] == kinds
 

@@ -1,0 +1,81 @@
+"""The viser 3-D view bound to the shared session: served over HTTP, gizmo read back as
+x, y, yaw on the table plane, alpha on a log slider, live iterates, SAPIEN replay, commit gating."""
+
+from __future__ import annotations
+
+import math
+import time
+import urllib.request
+
+import numpy as np
+import pytest
+
+from app.server.view import SessionView, se2_from_pose, yaw_wxyz
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@pytest.fixture(scope="module")
+def session_view(session):
+    v = SessionView(session, "127.0.0.1", _free_port())
+    v.start()
+    yield v
+    v.stop()
+
+
+def test_gizmo_pose_is_x_y_yaw():
+    for yaw in (-3.0, -0.5, 0.0, 1.2, 3.1):
+        x, y, got = se2_from_pose((0.5, -0.1, 0.0), yaw_wxyz(yaw))
+        assert (x, y) == (0.5, -0.1) and math.isclose(got, yaw, abs_tol=1e-9)
+
+
+def test_view_serves_and_follows_the_session(session_view, idle):
+    session = idle
+    with urllib.request.urlopen(f"http://127.0.0.1:{session_view.port}/", timeout=10) as r:
+        assert r.status == 200
+    # The gizmo sets the session's target (clamped into the place region, yaw kept).
+    r = session.scene.region
+    x, y, yaw = session_view.apply_gizmo((r.max[0] + 0.5, r.min[1] + 0.01, 0.3), yaw_wxyz(0.7))
+    assert (x, y) == (r.max[0], r.min[1] + 0.01) and math.isclose(yaw, 0.7)
+    assert session.target.x == r.max[0] and math.isclose(session.target.yaw, 0.7)
+    # ... and a target set elsewhere moves the gizmo and the alpha slider (log10).
+    session.set_target(0.6, 0.2, -0.4, alpha=10.0)
+    assert np.allclose(session_view.gizmo.position, (0.6, 0.2, session.scene.table_height))
+    assert math.isclose(
+        se2_from_pose(session_view.gizmo.position, session_view.gizmo.wxyz)[2], -0.4
+    )
+    assert math.isclose(session_view.gui_alpha.value, 1.0)
+    session.set_target(0.62, 0.24, 0.0, alpha=1.0)
+    assert math.isclose(session_view.gui_alpha.value, 0.0)
+
+
+def test_view_streams_a_plan_and_replays_the_simulation(session_view, idle):
+    session = idle
+    job = session.submit_plan(method="joint")
+    t0 = time.monotonic()
+    while not job.finished:
+        assert time.monotonic() - t0 < 300
+        time.sleep(0.1)
+    assert job.status == "done"
+    assert len(session_view.gui_plot.data[0]) >= job.n_iterates
+    assert session_view.robot_grasp.visible and session_view.robot_place.visible
+    assert "feasible" in session_view.gui_numbers.content
+    assert session_view.gui_commit.disabled  # nothing simulated yet
+    if job.motion is None:
+        assert session_view.gui_simulate.disabled
+        return
+    assert not session_view.gui_simulate.disabled
+    run = session.simulate(job.id)
+    assert run.done.wait(300)
+    assert session_view.gui_commit.disabled == (not run.success)
+    assert ("success" if run.success else "failed") in session_view.gui_outcome.content
+    session_view.config = type(session_view.config)(replay_speed=0.0)
+    session_view.start_replay(run.recording, blocking=True)
+    assert session_view.replayed_frames == len(run.recording.t)
+    assert session_view.robot_replay.visible
