@@ -16,7 +16,8 @@ Constraints (augmented Lagrangian, :mod:`app.planning.optim`):
 * inequalities: ``x_p`` inside the place region (4); object points clear of the other objects at
   the placement (``SDF >= object_clearance``); gripper points clear of them
   (``>= gripper_clearance``); the hand clear of the table and the neighbours at the grasp; arm
-  spheres above the table at the grasp and the placement;
+  spheres above the table and clear of the other objects at the grasp and the placement (sphere
+  radii capped just below the SDF's truncation distance);
 * bounds: joint limits (``limit_fraction`` of each range) and the preshape range.
 
 Methods:
@@ -75,6 +76,7 @@ CONSTRAINTS: tuple[str, ...] = (
     "gripper_clearance",
     "grasp_clearance",
     "arm_above_table",
+    "arm_clearance",
     "joint_limits",
 )
 
@@ -372,6 +374,8 @@ class _Problem:
         ]
         self.sphere_idx = torch.tensor(keep, dtype=torch.long)
         self.sphere_r = arm.sphere_radii[self.sphere_idx]
+        cap = scene.sdf.config.truncation_outside - 0.01
+        self.sphere_r_clear = torch.clamp(self.sphere_r, max=cap)
         assert scene.sdf is not None
         self.sdf = scene.sdf
         self.last: tuple[torch.Tensor, dict[str, torch.Tensor]] | None = None
@@ -402,6 +406,8 @@ class _Problem:
         d_hand_p, d_obj = d[:, P : 2 * P], d[:, 2 * P : 2 * P + No]
         sph = self.arm.spheres_from_frames(frames)[:, self.sphere_idx]
         above = costs.above_table(sph, self.sphere_r, self.h)
+        # Arm spheres clear of the other objects (radii capped below the SDF's truncation).
+        arm_clear = self.sdf.query(sph, include_table=False) - self.sphere_r_clear
         c = self.config
         return {
             "log_F": log_F,
@@ -419,6 +425,8 @@ class _Problem:
             "grasp_clearance": d_hand_g - c.grasp_clearance,
             "arm_above_table_g": above[:B],
             "arm_above_table_p": above[B:],
+            "arm_clearance_g": arm_clear[:B],
+            "arm_clearance_p": arm_clear[B:],
         }
 
     # -------------------------------------------------------------- problem assembly
@@ -450,13 +458,14 @@ class _Problem:
                 eq = x.new_zeros(x.shape[0], 0)
             parts = []
             if grasp_terms:
-                parts += [t["grasp_clearance"], t["arm_above_table_g"]]
+                parts += [t["grasp_clearance"], t["arm_above_table_g"], t["arm_clearance_g"]]
             if place_terms:
                 parts += [
                     t["place_region"],
                     t["object_clearance"],
                     t["gripper_clearance"],
                     t["arm_above_table_p"],
+                    t["arm_clearance_p"],
                 ]
             return f, eq, torch.cat(parts, 1)
 
@@ -490,6 +499,7 @@ class _Problem:
             "arm_above_table": torch.maximum(
                 neg(t["arm_above_table_g"]), neg(t["arm_above_table_p"])
             ),
+            "arm_clearance": torch.maximum(neg(t["arm_clearance_g"]), neg(t["arm_clearance_p"])),
             "joint_limits": lim,
         }
 
@@ -569,7 +579,11 @@ class JointPlanner:
             q = ik.q
             x = torch.cat([q, s[:, None], q], 1)
             t = prob.terms(x)
-            clear = (t["grasp_clearance"].amin(1) > -0.005) & (t["arm_above_table_g"].amin(1) > 0)
+            clear = (
+                (t["grasp_clearance"].amin(1) > -0.005)
+                & (t["arm_above_table_g"].amin(1) > 0)
+                & (t["arm_clearance_g"].amin(1) > -0.005)
+            )
             ok = ik.success & clear
             if not bool(ok.any()):
                 ok = ik.success
@@ -727,7 +741,12 @@ class JointPlanner:
             else:
                 x_grasp = item
         viol = prob.violations(x_grasp)
-        bad = viol["grasp_clearance"] + viol["arm_above_table"] + viol["joint_limits"]
+        bad = (
+            viol["grasp_clearance"]
+            + viol["arm_above_table"]
+            + viol["arm_clearance"]
+            + viol["joint_limits"]
+        )
         with torch.no_grad():
             log_F = prob.terms(x_grasp)["log_F"]
         score = log_F - 1e3 * (bad > c.feasibility_tol).to(log_F.dtype)
