@@ -7,7 +7,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 SCENE ?=
 
-.PHONY: run test lint format setup sysdeps clean
+.PHONY: run test lint format setup sysdeps chromium clean
 
 setup: $(STAMP)
 
@@ -24,10 +24,17 @@ $(STAMP): pyproject.toml | sysdeps
 	$(BIN)/python -m pip install -q -e ".[test]"
 	@touch $(STAMP)
 
+# Headless Chromium for the operator-page browser test (tests/server/test_server_browser.py).
+chromium:
+	@if [ ! -x /usr/bin/chromium ]; then \
+		echo "installing chromium (for the browser test)"; \
+		apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium; \
+	fi
+
 run: setup
 	$(BIN)/pnp scenes show $(SCENE)
 
-test: setup
+test: setup chromium
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 	$(BIN)/python -m pytest -q
