@@ -217,13 +217,7 @@ def build_parser() -> argparse.ArgumentParser:
     import importlib
 
     for group in _COMMAND_GROUPS:
-        try:
-            module = importlib.import_module(f"app.cli_{group}")
-        except ModuleNotFoundError as exc:
-            if exc.name != f"app.cli_{group}":
-                raise
-            continue
-        module.register(sub, parser_class=_ArgumentParser)
+        importlib.import_module(f"app.cli_{group}").register(sub, parser_class=_ArgumentParser)
 
     return parser
 
