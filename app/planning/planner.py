@@ -356,6 +356,7 @@ class _Problem:
         rng = np.random.default_rng(config.seed)
         n = min(config.n_object_points, Z_O.shape[0])
         self.obj_points = torch.as_tensor(Z_O[rng.choice(Z_O.shape[0], n, replace=False)], dtype=dt)
+        self.obj_points_full = torch.as_tensor(Z_O, dtype=dt)
         T_obj = scorer.T_world_obj
         self.yaw_pick = float(math.atan2(T_obj[1, 0], T_obj[0, 0]))
         reg = scene.place_region
@@ -481,7 +482,8 @@ class _Problem:
     # -------------------------------------------------------------- checks
 
     def violations(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
-        """Per constraint, the worst violation per start ``(B,)`` (0 = satisfied)."""
+        """Per constraint, the worst violation per start ``(B,)`` (0 = satisfied); the object
+        clearance over the whole object cloud, not the solver's subsample."""
         with torch.no_grad():
             t = self.terms(x)
 
@@ -489,11 +491,15 @@ class _Problem:
             return torch.clamp(-v, min=0.0).amax(1)
 
         lim = torch.maximum(self.lo - x, x - self.hi).clamp(min=0.0).amax(1)
+        # The solver sees a subsample of the object cloud; the final check uses all of it.
+        with torch.no_grad():
+            full = costs.transform_points(t["T_move"], self.obj_points_full)
+            obj_clear = self.sdf.query(full, include_table=False) - self.config.object_clearance
         return {
             "upright": t["upright"].abs().amax(1),
             "height": t["height"].abs().amax(1),
             "place_region": neg(t["place_region"]),
-            "object_clearance": neg(t["object_clearance"]),
+            "object_clearance": neg(obj_clear),
             "gripper_clearance": neg(t["gripper_clearance"]),
             "grasp_clearance": neg(t["grasp_clearance"]),
             "arm_above_table": torch.maximum(
