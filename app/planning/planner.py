@@ -175,6 +175,8 @@ class PlannerConfig:
         n_grasp_starts: best grasps (IK-feasible, collision-free) kept as grasp starts.
         n_place_grasps: grasps for which placement starts are computed.
         n_object_points, hand_points_per_link: point budget of the collision terms.
+        subsample_margin: extra object clearance in the solver, which sees ``n_object_points``
+            of the cloud (the final check uses every point).
         al: the augmented-Lagrangian settings; ik: the IK settings; place: the place starts.
         feasibility_tol: a plan is feasible when its worst violation is below this (m / rad).
         seed: seeds the MDN samples, IK restarts and k-means.
@@ -193,6 +195,7 @@ class PlannerConfig:
     n_grasp_starts: int = 16
     n_place_grasps: int = 4
     n_object_points: int = 64
+    subsample_margin: float = 0.003
     hand_points_per_link: int = 4
     al: ALConfig = field(
         default_factory=lambda: ALConfig(
@@ -421,7 +424,8 @@ class _Problem:
             "upright": costs.upright_residual(T_move),
             "height": (T_move[:, 2, 3] - c.place_lift)[:, None],
             "place_region": costs.region_margins(x_p, self.region_lo, self.region_hi),
-            "object_clearance": d_obj - c.object_clearance,
+            # A few mm of slack: the solver sees a subsample of the cloud, the check all of it.
+            "object_clearance": d_obj - c.object_clearance - c.subsample_margin,
             "gripper_clearance": d_hand_p - c.gripper_clearance,
             "grasp_clearance": d_hand_g - c.grasp_clearance,
             "arm_above_table_g": above[:B],
