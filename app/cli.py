@@ -227,6 +227,10 @@ _COMMAND_GROUPS: tuple[str, ...] = ("grasp", "plan", "sim", "serve")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    # The solver's tensors are small: one intra-op thread is fastest, and several oversubscribe
+    # the cores once worker processes run beside it (measured: 1.3 s vs 30 s for one plan on two
+    # busy cores). Set before torch is first imported; OMP_NUM_THREADS overrides.
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
     parser = build_parser()
     args = parser.parse_args(argv)
     func: Callable[[argparse.Namespace], int] = args.func
