@@ -31,8 +31,9 @@ chromium:
 		apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium; \
 	fi
 
+# The workstation on the default scene (or SCENE=<name>): operator page, API and 3-D view.
 run: setup
-	$(BIN)/pnp scenes show $(SCENE)
+	$(BIN)/pnp serve $(if $(SCENE),--scene $(SCENE),)
 
 test: setup chromium
 	$(BIN)/ruff check .

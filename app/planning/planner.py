@@ -169,6 +169,8 @@ class PlannerConfig:
         w_place, w_grasp, w_prior: objective weights (the paper's public code: 15, 1, 0.5).
         object_clearance, gripper_clearance: SDF thresholds at the placement (m).
         grasp_clearance: hand points clear of the neighbours and the table at the grasp (m).
+        arm_clearance: arm spheres clear of the other objects at the grasp and the placement (m;
+            slack for the straight approach and descent lines the motion adds around them).
         place_lift: the object is released this far above its pick height (m).
         limit_fraction: joint-limit bounds as a fraction of each range (the paper's code: 0.9).
         n_grasp_samples: MDN samples scored for grasp starts.
@@ -189,6 +191,7 @@ class PlannerConfig:
     object_clearance: float = 0.015
     gripper_clearance: float = 0.025
     grasp_clearance: float = 0.005
+    arm_clearance: float = 0.02
     place_lift: float = 0.005
     limit_fraction: float = 0.9
     n_grasp_samples: int = 512
@@ -378,7 +381,7 @@ class _Problem:
         ]
         self.sphere_idx = torch.tensor(keep, dtype=torch.long)
         self.sphere_r = arm.sphere_radii[self.sphere_idx]
-        cap = scene.sdf.config.truncation_outside - 0.01
+        cap = scene.sdf.config.truncation_outside - config.arm_clearance - 0.005
         self.sphere_r_clear = torch.clamp(self.sphere_r, max=cap)
         assert scene.sdf is not None
         self.sdf = scene.sdf
@@ -412,6 +415,7 @@ class _Problem:
         above = costs.above_table(sph, self.sphere_r, self.h)
         # Arm spheres clear of the other objects (radii capped below the SDF's truncation).
         arm_clear = self.sdf.query(sph, include_table=False) - self.sphere_r_clear
+        arm_clear = arm_clear - self.config.arm_clearance
         c = self.config
         return {
             "log_F": log_F,
