@@ -1,0 +1,113 @@
+"""Top-1 grasp success on held-out objects, re-simulated (not predicted).
+
+For each held-out object type of the grasp dataset and ``--poses`` random rest poses and yaws:
+settle the object alone on the table in SAPIEN, render one simulated D455 view of it, sample
+``--candidates`` grasp candidates from that partial-view cloud (the generator's sampler) plus
+samples of the model's MDN prior, score them all with the classifier, and run the single
+top-scored grasp as a fresh SAPIEN trial. Prints the success rate per object and overall
+(``--json``: one object).
+
+    .venv/bin/python scripts/bench_grasp_top1.py [--poses 25] [--candidates 200] [--seed 1]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from app.sim.grasp_dataset import DatasetConfig, _sample_view
+from app.sim.grasp_trials import run_trial
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--poses", type=int, default=25, help="views per held-out object")
+    parser.add_argument("--candidates", type=int, default=200)
+    parser.add_argument("--prior-samples", type=int, default=100)
+    parser.add_argument("--seed", type=int, default=1, help="differs from the dataset's seed")
+    parser.add_argument("--weights", default=None)
+    parser.add_argument("--json", action="store_true")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+
+    from app.pipeline import load_grasp_model
+    from app.sim.grasp_candidates import sample_candidates
+
+    model = load_grasp_model(Path(args.weights) if args.weights else None)
+    heldout = list(model.meta.get("heldout_objects") or DatasetConfig().heldout_objects)
+    config = DatasetConfig()
+    rng = np.random.default_rng(args.seed)
+    results: dict[str, list[bool]] = {}
+    predicted: dict[str, list[float]] = {}
+    t0 = time.perf_counter()
+    for name in heldout:
+        results[name], predicted[name] = [], []
+        while len(results[name]) < args.poses:
+            view = _sample_view(name, config, rng)
+            if view is None:
+                continue
+            cloud = view["cloud"]
+            scorer = model.for_object(cloud)
+            cands = sample_candidates(cloud, args.candidates, rng, config.candidates)
+            with torch.no_grad():
+                theta_c = scorer.theta_from_world(
+                    torch.as_tensor(cands.T_world_palm), torch.as_tensor(cands.preshape)
+                )
+                theta_p = scorer.sample(args.prior_samples, seed=int(rng.integers(1 << 31)))
+                theta = torch.cat([theta_c.to(theta_p.dtype), theta_p], 0)
+                p = scorer.success(theta).double().numpy()
+                best = int(np.argmax(p))
+                T_palm, s = scorer.world_from_theta(theta[best : best + 1].double())
+            trial = run_trial(
+                view["model"].collision,
+                view["T_world_obj"],
+                T_palm[0].numpy(),
+                float(np.clip(s[0].item(), 0.0, np.pi / 2)),
+                config.trial,
+                object_friction=view["friction"],
+                object_density=view["model"].density,
+            )
+            results[name].append(bool(trial.success))
+            predicted[name].append(float(p[best]))
+            print(
+                f"{name}: {len(results[name])}/{args.poses} success={trial.success}",
+                file=sys.stderr,
+            )
+    per = {
+        n: {
+            "trials": len(v),
+            "success_rate": float(np.mean(v)),
+            "mean_predicted": float(np.mean(predicted[n])),
+        }
+        for n, v in results.items()
+    }
+    allv = [x for v in results.values() for x in v]
+    out = {
+        "objects": per,
+        "overall_success_rate": float(np.mean(allv)),
+        "trials": len(allv),
+        "candidates": args.candidates,
+        "prior_samples": args.prior_samples,
+        "seconds": time.perf_counter() - t0,
+    }
+    if args.json:
+        print(json.dumps(out))
+        return 0
+    print("| held-out object | top-1 trials | re-simulated success | mean predicted F |")
+    print("|---|---|---|---|")
+    for n, d in per.items():
+        print(f"| {n} | {d['trials']} | {d['success_rate']:.0%} | {d['mean_predicted']:.2f} |")
+    print(f"| all | {out['trials']} | {out['overall_success_rate']:.0%} | |")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
