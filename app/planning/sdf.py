@@ -73,7 +73,7 @@ class SDFConfig:
     xy_max: tuple[float, float] = (1.3, 0.8)
     z_below_table: float = 0.05
     z_above_table: float = 0.6
-    truncation_outside: float = 0.10
+    truncation_outside: float = 0.14
     truncation_inside: float = 0.05
     fill_columns: bool = True
     max_shadow_length: float = 0.6
