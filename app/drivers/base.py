@@ -22,7 +22,7 @@ import numpy as np
 
 from app.drivers.guard import LimitGuard
 from app.errors import InputError, PnpError
-from app.robot.model import HAND
+from app.robot.model import ARM_HOME_Q, HAND
 from app.types import MOTION_PHASES, JointTrajectory, PickPlaceMotion
 
 __all__ = [
@@ -39,8 +39,8 @@ __all__ = [
     "execute_motion",
 ]
 
-#: A comfortable start configuration (rad): the arm bent over the table in front of it.
-HOME_Q: tuple[float, ...] = (0.0, 0.35, 0.0, -1.3, 0.0, 0.9, 0.0)
+#: The start configuration of the drivers: the robot model's ready pose, where motions start.
+HOME_Q: tuple[float, ...] = ARM_HOME_Q
 
 #: The gripper commands a :class:`app.types.MotionSegment` may carry.
 GRIPPER_COMMANDS: tuple[str, ...] = ("open", "close", "hold")

@@ -66,7 +66,7 @@ from app.planning.arm import ArmKinematics, IKConfig, hand_points_palm, solve_ik
 from app.planning.planner import PlanningScene, PlanResult
 from app.planning.sdf import SceneSDF
 from app.planning.transfer import TransferConfig, plan_joint_path, time_parameterize
-from app.robot.model import ARM_ACC_LIMITS, ARM_JOINT_NAMES, ARM_VEL_LIMITS
+from app.robot.model import ARM_ACC_LIMITS, ARM_HOME_Q, ARM_JOINT_NAMES, ARM_VEL_LIMITS
 from app.types import JointTrajectory, MotionSegment, PickPlaceMotion
 
 __all__ = ["MotionConfig", "MotionResult", "build_motion"]
@@ -106,7 +106,7 @@ class MotionConfig:
         seed: seeds the object-point subsample.
     """
 
-    q_home: tuple[float, ...] = (0.0, 0.3, 0.0, -1.7, 0.0, 1.1, 0.0)
+    q_home: tuple[float, ...] = ARM_HOME_Q
     pregrasp_standoff: float = 0.10
     lift_height: float = 0.15
     retreat_distance: float = 0.10

@@ -48,6 +48,7 @@ __all__ = [
     "ALL_JOINT_NAMES",
     "ARM_ACC_LIMITS",
     "ARM_EFFORT_LIMITS",
+    "ARM_HOME_Q",
     "ARM_JOINTS",
     "ARM_JOINT_NAMES",
     "ARM_LINK_INERTIALS",
@@ -134,6 +135,9 @@ ARM_JOINT_NAMES: tuple[str, ...] = tuple(f"lbr_iiwa_joint_{i}" for i in range(1,
 ARM_LINK_NAMES: tuple[str, ...] = tuple(f"lbr_iiwa_link_{i}" for i in range(8))
 FLANGE_LINK = "lbr_iiwa_link_7"
 
+#: (7,) the ready pose motions start from and drivers start in (rad): the palm about 0.42 m above
+#: the table in front of the robot, pointing down.
+ARM_HOME_Q: tuple[float, ...] = (0.0, 0.3, 0.0, -1.7, 0.0, 1.1, 0.0)
 #: (7,) position limits (rad).
 ARM_Q_MAX: np.ndarray = np.array([170.0, 120.0, 170.0, 120.0, 170.0, 120.0, 175.0]) * _DEG
 ARM_Q_MIN: np.ndarray = -ARM_Q_MAX

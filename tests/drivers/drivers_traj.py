@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from app.robot.model import ARM_ACC_LIMITS, ARM_VEL_LIMITS
+from app.robot.model import ARM_ACC_LIMITS, ARM_HOME_Q, ARM_VEL_LIMITS
 from app.types import JointTrajectory
 
-HOME = np.array([0.0, 0.35, 0.0, -1.3, 0.0, 0.9, 0.0])
+HOME = np.array(ARM_HOME_Q)
 
 
 def trapezoid(

@@ -42,7 +42,9 @@ def test_accepts_toppra_trajectory():
     import toppra.algorithm as algo
     import toppra.constraint as constraint
 
-    path = np.stack([HOME, HOME + DQ, HOME + DQ * [1, -1, 1, -1, 1, -1, 1], HOME - 0.5 * DQ])
+    start = HOME.copy()
+    start[3] = -1.2  # away from joint 4's limit, so every waypoint is inside the limits
+    path = np.stack([start, start + DQ, start + DQ * [1, -1, 1, -1, 1, -1, 1], start - 0.5 * DQ])
     s = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=1))]
     spline = toppra.SplineInterpolator(s / s[-1], path, bc_type="clamped")
     inst = algo.TOPPRA(
@@ -58,7 +60,7 @@ def test_accepts_toppra_trajectory():
     t = np.linspace(0.0, tt.duration, int(np.ceil(tt.duration / 0.02)) + 1)
     tr = JointTrajectory(t=t, q=tt(t), qd=tt(t, 1), qdd=tt(t, 2))
     assert np.abs(tr.qd).max() > 0.5  # it really moves
-    LimitGuard().check(tr, HOME)
+    LimitGuard().check(tr, start)
 
 
 def test_shape_and_finite():
