@@ -1,0 +1,51 @@
+"""Dataset splits and the shipped grasp weights."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from app.objects.library import PRESETS, build_object
+from app.planning.grasp_model import GraspModel
+from app.sim.grasp_candidates import random_camera, render_object_cloud
+from app.sim.grasp_learning import DEFAULT_WEIGHTS, split_dataset
+
+
+def test_split_keeps_heldout_objects_and_views_apart():
+    names = np.array(["a", "b", "c", "a", "b", "c"] * 5)
+    data = {
+        "view_object": names,
+        "heldout_objects": np.array(["c"]),
+        "view_index": np.repeat(np.arange(len(names)), 3),
+    }
+    s = split_dataset(data, heldout_view_fraction=0.2, seed=0)
+    vi = data["view_index"]
+    assert len(s.train) + len(s.heldout_trials) + len(s.heldout_objects) == len(vi)
+    assert set(names[vi[s.heldout_objects]]) == {"c"}
+    assert "c" not in set(names[vi[s.train]]) | set(names[vi[s.heldout_trials]])
+    assert not set(vi[s.train]) & set(vi[s.heldout_trials])  # split by view
+    assert len(set(vi[s.heldout_trials])) == 4  # 20 % of the 20 views of a and b
+
+
+def test_shipped_weights_prefer_a_grasp_on_the_object_to_one_beside_it():
+    model = GraspModel.load(DEFAULT_WEIGHTS)
+    obj = build_object(PRESETS["sugar_box"])  # a held-out object: 0.09 x 0.04 x 0.175
+    T = np.eye(4)
+    T[:2, 3] = (0.6, 0.0)
+    visual = obj.visual.copy()
+    visual.apply_transform(T)
+    rng = np.random.default_rng(0)
+    cloud = render_object_cloud(visual, random_camera((0.6, 0.0, 0.09), rng), rng)
+    scorer = model.for_object(cloud)
+
+    def top(x: float) -> np.ndarray:  # palm down, fingers closing across the 4 cm side (y)
+        P = np.eye(4)
+        P[:3, 0] = (0.0, 1.0, 0.0)
+        P[:3, 2] = (0.0, 0.0, -1.0)
+        P[:3, 1] = np.cross(P[:3, 2], P[:3, 0])
+        P[:3, 3] = (x, 0.0, 0.185)
+        return P
+
+    Ts = torch.as_tensor(np.stack([top(0.6), top(0.7)]))
+    p = scorer.success(scorer.theta_from_world(Ts, torch.zeros(2))).numpy()
+    assert p[0] > 0.5 > p[1], p
