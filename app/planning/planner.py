@@ -166,7 +166,9 @@ class PlannerConfig:
 
     Attributes:
         n_starts: batched starts of the solver.
-        w_place, w_grasp, w_prior: objective weights (the paper's public code: 15, 1, 0.5).
+        w_place, w_grasp, w_prior: objective weights. 1, 1 is Eq. (4) itself (maximise F * H;
+            ``alpha`` already weighs the placement); the paper's public code uses 15, 1, 0.5,
+            which trades F for H well beyond the F * H optimum.
         object_clearance, gripper_clearance: SDF thresholds at the placement (m).
         grasp_clearance: hand points clear of the neighbours and the table at the grasp (m).
         arm_clearance: arm spheres clear of the other objects at the grasp and the placement (m;
@@ -176,6 +178,8 @@ class PlannerConfig:
         n_grasp_samples: MDN samples scored for grasp starts.
         n_grasp_starts: best grasps (IK-feasible, collision-free) kept as grasp starts.
         n_place_grasps: grasps for which placement starts are computed.
+        grasp_refine_iterations: grasp-only solver iterations (per outer step, two outer steps)
+            on the grasp starts before they are paired with placements (0: none).
         n_object_points, hand_points_per_link: point budget of the collision terms.
         subsample_margin: extra object clearance in the solver, which sees ``n_object_points``
             of the cloud (the final check uses every point).
@@ -185,7 +189,7 @@ class PlannerConfig:
     """
 
     n_starts: int = 32
-    w_place: float = 15.0
+    w_place: float = 1.0
     w_grasp: float = 1.0
     w_prior: float = 0.05
     object_clearance: float = 0.015
@@ -197,13 +201,14 @@ class PlannerConfig:
     n_grasp_samples: int = 512
     n_grasp_starts: int = 16
     n_place_grasps: int = 4
+    grasp_refine_iterations: int = 10
     n_object_points: int = 64
     subsample_margin: float = 0.003
     hand_points_per_link: int = 4
     al: ALConfig = field(
         default_factory=lambda: ALConfig(
             outer_iterations=5,
-            inner=LBFGSConfig(max_iterations=10),
+            inner=LBFGSConfig(max_iterations=12),
             mu_initial=1e3,
             mu_growth=10.0,
             mu_max=1e7,
@@ -662,10 +667,38 @@ class JointPlanner:
             ik = solve_ik(self.arm, T_move @ T_g, q_seed=q_g, config=self.config.ik)
         return ik.q, ik.success
 
+    def _refined_grasps(
+        self, prob: _Problem, q_g: torch.Tensor, s: torch.Tensor, log_F: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """A few grasp-only solver iterations on the grasp starts (sharper F before pairing),
+        re-sorted by F; starts the refinement made infeasible keep their sampled values."""
+        c = self.config
+        if c.grasp_refine_iterations <= 0:
+            return q_g, s, log_F
+        G = q_g.shape[0]
+        x0 = torch.cat([q_g, s[:, None], q_g], 1)
+        lo = prob.lo.expand(G, 15).clone()
+        hi = prob.hi.expand(G, 15).clone()
+        lo[:, 8:], hi[:, 8:] = x0[:, 8:], x0[:, 8:]
+        al = replace(
+            c.al,
+            outer_iterations=2,
+            inner=replace(c.al.inner, max_iterations=c.grasp_refine_iterations),
+        )
+        final = None
+        for it in solve_augmented_lagrangian(prob.problem("grasp", lo, hi), x0, al):
+            final = it
+        assert final is not None
+        x = torch.where(final.feasible[:, None], final.x, x0)
+        with torch.no_grad():
+            new_log_F = prob.terms(x)["log_F"]
+        order = torch.argsort(new_log_F, descending=True)
+        return x[order, :7], x[order, 7], new_log_F[order]
+
     def _paired_starts(self, prob: _Problem) -> torch.Tensor:
         """``(B, 15)`` joint starts: the best grasps paired with their best placements."""
         c = self.config
-        q_g, s, _ = self._grasp_starts(prob)
+        q_g, s, _ = self._refined_grasps(prob, *self._grasp_starts(prob))
         G = min(c.n_place_grasps, q_g.shape[0])
         per = max(1, math.ceil(2 * c.n_starts / G))
         cands = self._place_candidates(prob, q_g[:G], s[:G], per)  # (G, per, 3)
