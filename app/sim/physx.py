@@ -16,13 +16,19 @@ Facts this module relies on (measured, see ``shared/notes/sapien.md``):
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import sapien
 import trimesh
+
+with warnings.catch_warnings():
+    # SAPIEN warns at import that it falls back to its bundled Vulkan loader; we use CPU physics
+    # only (no renderer), so the warning says nothing a user can act on.
+    warnings.filterwarnings("ignore", message="Failed to find system libvulkan")
+    import sapien
 
 from app.errors import InputError
 from app.types import quat_wxyz_from_matrix
