@@ -22,6 +22,8 @@ SAPIEN) instead of the solver's fast :class:`~app.planning.arm.ArmKinematics`:
   each finger box, the contact face and back of the palm box, the planner's point layout);
 * ``arm_above_table``: the reference sphere model (every link but the base and link 1, the rigid
   hand base; fingers are covered by the hand points) above the table at both configurations;
+* ``arm_clearance``: the same spheres clear of the other objects (``include_table=False``) by
+  ``arm_clearance`` at both configurations (radii capped below the SDF truncation);
 * ``joint_limits``: both arm configurations inside ``limit_fraction`` of the range, the preshape
   inside its range.
 
@@ -324,6 +326,21 @@ def verify_plan(
             -tol,
             ">=",
             "lowest arm sphere's clearance above the table at the grasp and the placement",
+        )
+    )
+    # Arm spheres clear of the other objects, radii capped as the planner caps them (just below
+    # the SDF's truncation distance, which no larger clearance can be read from).
+    cap = sdf.config.truncation_outside - c.arm_clearance - 0.005
+    r_clear = np.minimum(radii, cap)
+    d_arm = sdf.query(torch.as_tensor(centres[:, keep]), include_table=False).numpy()
+    arm_clear = float((d_arm - r_clear).min())
+    add(
+        _check(
+            "arm_clearance",
+            arm_clear,
+            c.arm_clearance - tol,
+            ">=",
+            "least clearance of an arm sphere to the other objects at the grasp and the placement",
         )
     )
     q_min, q_max = kin.q_min.numpy(), kin.q_max.numpy()

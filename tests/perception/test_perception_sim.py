@@ -38,7 +38,8 @@ def _catalog_entries() -> tuple[list, str | None]:
     if not _has_module("app.scenes.catalog"):
         return [], "app.scenes.catalog does not exist yet (list_scenes / load_capture)"
     catalog = importlib.import_module("app.scenes.catalog")
-    entries = list(catalog.list_scenes())
+    # Simulated scenes only: recorded captures carry no ground truth to compare with.
+    entries = [e for e in catalog.list_scenes() if e.kind == "simulated"]
     if not entries:
         return [], "app.scenes.catalog.list_scenes() returned no scene"
     return entries, None

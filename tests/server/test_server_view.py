@@ -63,6 +63,11 @@ def test_view_streams_a_plan_and_replays_the_simulation(session_view, idle):
         assert time.monotonic() - t0 < 300
         time.sleep(0.1)
     assert job.status == "done"
+    # The view hears of the finished plan from the job thread right after it finishes.
+    t0 = time.monotonic()
+    while not session_view.gui_numbers.content.startswith(f"plan {job.id}:"):
+        assert time.monotonic() - t0 < 10, session_view.gui_numbers.content
+        time.sleep(0.05)
     assert len(session_view.gui_plot.data[0]) >= job.n_iterates
     assert session_view.robot_grasp.visible and session_view.robot_place.visible
     assert "feasible" in session_view.gui_numbers.content
