@@ -176,8 +176,13 @@ function followPlan(id) {
   $("result").textContent = "planning ..."; $("simulation").textContent = "";
   const end = async () => {
     src.close(); state.source = null;
+    // A dropped event stream (a network hiccup, a busy server) ends the stream early: follow the
+    // plan by polling until it has finished, so the page never stops at "running".
+    const p = await poll(() => api("GET", "/api/plans/" + id),
+      (d) => d.status !== "queued" && d.status !== "running", 500);
+    state.plan = p; showResult(p);
     $("plan").disabled = false; $("cancel").disabled = true;
-    await showPlan(id); refreshHistory();
+    refreshHistory();
   };
   src.addEventListener("iterate", (m) => showIterate(id, JSON.parse(m.data)));
   src.addEventListener("result", end);
