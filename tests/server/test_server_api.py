@@ -99,6 +99,17 @@ def test_malformed_json(client):
 
 
 def test_plan_stream_simulate_commit(client, idle):
+    # clutter-4-a: a scene whose plan (this small planner, seeded) simulates successfully, so the
+    # whole flow runs to a completed commit.
+    r = client.post("/api/session/scene", json={"name": "clutter-4-a"})
+    assert r.status_code == 200, r.text
+    try:
+        _plan_stream_simulate_commit(client)
+    finally:
+        client.post("/api/session/scene", json={"name": "clutter-5-a"})
+
+
+def _plan_stream_simulate_commit(client):
     r = client.post("/api/plans", json={"method": "joint"})
     assert r.status_code == 202, r.text
     pid = r.json()["id"]
@@ -126,10 +137,7 @@ def test_plan_stream_simulate_commit(client, idle):
     r = client.post(f"/api/plans/{pid}/commit")
     assert r.status_code == 409 and "simulat" in r.json()["detail"]
 
-    if not plan["motion"]["available"]:
-        r = client.post(f"/api/plans/{pid}/simulate")
-        assert r.status_code == 409 and "no motion" in r.json()["detail"]
-        return
+    assert plan["motion"]["available"], plan["motion"]
     r = client.post(f"/api/plans/{pid}/simulate")
     assert r.status_code == 202, r.text
     sim = wait_for(
@@ -140,11 +148,8 @@ def test_plan_stream_simulate_commit(client, idle):
         )
     )
     assert sim["digest"] == plan["digest"] and sim["recorded_frames"] > 0
+    assert sim["success"], sim
     r = client.post(f"/api/plans/{pid}/commit")
-    if not sim["success"]:
-        assert r.status_code == 409 and "did not succeed" in r.json()["detail"]
-        assert client.get("/api/driver").json()["commit"] is None
-        return
     assert r.status_code == 202, r.text
     done = wait_for(
         lambda: (d := client.get("/api/driver").json())["commit"]["status"] != "running" and d
