@@ -22,7 +22,7 @@ import numpy as np
 
 from app.drivers.guard import LimitGuard
 from app.errors import InputError, PnpError
-from app.robot.model import ARM_HOME_Q, HAND
+from app.robot.model import ARM_HOME_Q, ARM_JOINT_NAMES, ARM_Q_MAX, ARM_Q_MIN, HAND
 from app.types import MOTION_PHASES, JointTrajectory, PickPlaceMotion
 
 __all__ = [
@@ -35,6 +35,7 @@ __all__ = [
     "MotionProgress",
     "RobotDriver",
     "RobotState",
+    "check_arm_q",
     "check_preshape",
     "execute_motion",
 ]
@@ -217,6 +218,22 @@ def check_preshape(s: float, field: str = "preshape") -> float:
     if not np.isfinite(v) or v < lo - 1e-9 or v > hi + 1e-9:
         raise InputError(field, f"preshape {v:.3f} rad is outside [{lo:.3f}, {hi:.3f}] rad")
     return float(np.clip(v, lo, hi))
+
+
+def check_arm_q(q, field: str = "q") -> np.ndarray:
+    """``q`` as a ``(7,)`` float array of finite joints within the iiwa limits, or an
+    InputError naming the joint."""
+    q0 = np.asarray(q, dtype=np.float64)
+    if q0.shape != (7,) or not np.all(np.isfinite(q0)):
+        raise InputError(field, f"expected 7 finite joint values, got {q0.shape}")
+    if np.any(q0 < ARM_Q_MIN) or np.any(q0 > ARM_Q_MAX):
+        j = int(np.argmax((q0 < ARM_Q_MIN) | (q0 > ARM_Q_MAX)))
+        raise InputError(
+            field,
+            f"joint {ARM_JOINT_NAMES[j]} at {q0[j]:.3f} rad is outside "
+            f"[{ARM_Q_MIN[j]:.3f}, {ARM_Q_MAX[j]:.3f}] rad",
+        )
+    return q0
 
 
 # --------------------------------------------------------------------------------------------

@@ -26,6 +26,7 @@ from app.drivers.base import (
     ExecutionHandle,
     ExecutionStatus,
     RobotState,
+    check_arm_q,
     check_preshape,
 )
 from app.drivers.guard import GuardConfig, LimitGuard
@@ -33,8 +34,6 @@ from app.errors import InputError
 from app.robot.model import (
     ARM_EFFORT_LIMITS,
     ARM_JOINT_NAMES,
-    ARM_Q_MAX,
-    ARM_Q_MIN,
     HAND_JOINT_NAMES,
     hand_q,
 )
@@ -164,16 +163,7 @@ class SimulatedRobotDriver:
         with self._lock:
             if self._world is not None:
                 return
-            q0 = np.asarray(c.initial_q, dtype=np.float64)
-            if q0.shape != (7,) or not np.all(np.isfinite(q0)):
-                raise InputError("initial_q", f"expected 7 finite joint values, got {q0.shape}")
-            if np.any(q0 < ARM_Q_MIN) or np.any(q0 > ARM_Q_MAX):
-                j = int(np.argmax((q0 < ARM_Q_MIN) | (q0 > ARM_Q_MAX)))
-                raise InputError(
-                    "initial_q",
-                    f"joint {ARM_JOINT_NAMES[j]} at {q0[j]:.3f} rad is outside "
-                    f"[{ARM_Q_MIN[j]:.3f}, {ARM_Q_MAX[j]:.3f}] rad",
-                )
+            q0 = check_arm_q(c.initial_q, "initial_q")
             s0 = check_preshape(c.initial_preshape, "initial_preshape")
             world = PhysxWorld(c.physx)
             world.add_ground()

@@ -38,12 +38,13 @@ from app.drivers.base import (
     ExecutionHandle,
     ExecutionStatus,
     RobotState,
+    check_arm_q,
     check_preshape,
     wall_stamp,
 )
 from app.drivers.guard import GuardConfig, LimitGuard
 from app.errors import InputError
-from app.robot.model import ARM_JOINT_NAMES, ARM_Q_MAX, ARM_Q_MIN
+from app.robot.model import ARM_JOINT_NAMES
 from app.types import JointTrajectory
 
 __all__ = ["TrajectoryFileConfig", "TrajectoryFileDriver", "ros_duration", "trajectory_message"]
@@ -134,16 +135,7 @@ class TrajectoryFileDriver:
     def connect(self) -> None:
         """Create ``out_dir`` and find where the numbering (and, with ``resume``, the arm) is."""
         c = self.config
-        q0 = np.asarray(c.initial_q, dtype=np.float64)
-        if q0.shape != (7,) or not np.all(np.isfinite(q0)):
-            raise InputError("initial_q", f"expected 7 finite joint values, got {q0.shape}")
-        if np.any(q0 < ARM_Q_MIN) or np.any(q0 > ARM_Q_MAX):
-            j = int(np.argmax((q0 < ARM_Q_MIN) | (q0 > ARM_Q_MAX)))
-            raise InputError(
-                "initial_q",
-                f"joint {ARM_JOINT_NAMES[j]} at {q0[j]:.3f} rad is outside "
-                f"[{ARM_Q_MIN[j]:.3f}, {ARM_Q_MAX[j]:.3f}] rad",
-            )
+        q0 = check_arm_q(c.initial_q, "initial_q")
         self._preshape = check_preshape(c.initial_preshape, "initial_preshape")
         try:
             self.out_dir.mkdir(parents=True, exist_ok=True)
