@@ -4,6 +4,7 @@ artifacts/server/operator_page.png."""
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 import pytest
@@ -52,7 +53,11 @@ def test_operator_page_plans_in_the_browser(live_server, idle):
             page.fill("#alpha", "2")
             page.click("#set-target")
             expect(page.locator("#message")).to_have_text("")
-            assert idle.target.x == 0.6 and idle.target.y == 0.22 and idle.alpha == 2.0
+            # The page clears the message as it sends the request: wait for the server's state.
+            t0 = time.monotonic()
+            while not (idle.target.x == 0.6 and idle.target.y == 0.22 and idle.alpha == 2.0):
+                assert time.monotonic() - t0 < 15, (idle.target, idle.alpha)
+                time.sleep(0.05)
 
             page.select_option("#method", "joint")
             page.click("#plan")
