@@ -71,6 +71,7 @@ from app.robot.model import (
 )
 from app.robot.urdf import default_urdf_path
 from app.scenes.spec import SceneSpec
+from app.sim.grasp_hand import DISTAL_JOINTS, PRESHAPE_JOINTS, PROXIMAL_JOINTS, set_hand_drives
 from app.sim.physx import PhysxConfig
 from app.sim.world import SceneWorld, WorldConfig, build_world
 from app.types import MOTION_PHASES, SE2, JointTrajectory, PickPlaceMotion, se2_to_matrix
@@ -87,9 +88,6 @@ __all__ = [
     "object_motion_from_se2",
 ]
 
-PRESHAPE_JOINTS: tuple[str, ...] = ("reflex_preshape_1", "reflex_preshape_2")
-PROXIMAL_JOINTS: tuple[str, ...] = ("reflex_proximal_1", "reflex_proximal_2", "reflex_proximal_3")
-DISTAL_JOINTS: tuple[str, ...] = ("reflex_distal_1", "reflex_distal_2", "reflex_distal_3")
 GRIPPER_COMMANDS: tuple[str, ...] = ("open", "close", "hold")
 #: The pseudo-phase after the last segment: the arm holds still, the released object settles.
 SETTLE_PHASE = "settle"
@@ -552,17 +550,7 @@ def execute_motion(
     robot.set_qpos(q_start, ARM_JOINT_NAMES)
     robot.set_qpos([first.preshape, first.preshape], PRESHAPE_JOINTS)
     robot.set_drive(c.arm_stiffness, c.arm_damping, c.arm_force_limits, ARM_JOINT_NAMES)
-    robot.set_drive(
-        c.preshape_stiffness, c.preshape_damping, c.preshape_force_limit, PRESHAPE_JOINTS
-    )
-    f_prox = [c.finger_force_limit, c.finger_force_limit, c.thumb_force_limit]
-    robot.set_drive(c.finger_stiffness, c.finger_damping, f_prox, PROXIMAL_JOINTS)
-    robot.set_drive(
-        c.finger_stiffness,
-        c.finger_damping,
-        [f * c.distal_force_scale for f in f_prox],
-        DISTAL_JOINTS,
-    )
+    set_hand_drives(robot, c)
     robot.set_targets(q_start, np.zeros(7), ARM_JOINT_NAMES)
     robot.set_targets([first.preshape] * 2, joint_names=PRESHAPE_JOINTS)
     robot.set_targets(np.zeros(3), joint_names=PROXIMAL_JOINTS)

@@ -34,6 +34,7 @@ __all__ = [
     "PROXIMAL_JOINTS",
     "FloatingHandConfig",
     "floating_hand_urdf",
+    "set_hand_drives",
     "write_floating_hand_urdf",
 ]
 
@@ -51,6 +52,24 @@ PROXIMAL_JOINTS: tuple[str, ...] = ("reflex_proximal_1", "reflex_proximal_2", "r
 DISTAL_JOINTS: tuple[str, ...] = ("reflex_distal_1", "reflex_distal_2", "reflex_distal_3")
 FINGER_JOINTS: tuple[str, ...] = PROXIMAL_JOINTS + DISTAL_JOINTS
 HAND_JOINTS: tuple[str, ...] = PRESHAPE_JOINTS + FINGER_JOINTS
+
+
+def set_hand_drives(robot, c) -> None:
+    """PD drives of the Reflex joints of ``robot`` (an ``app.sim.physx.Robot``) from a config
+    ``c`` with ``preshape_stiffness/_damping/_force_limit``, ``finger_stiffness/_damping``,
+    ``finger_force_limit`` (fingers 1 and 2), ``thumb_force_limit`` and ``distal_force_scale``
+    (the grasp trials' and the executor's configs): the same hand is driven alike in both."""
+    robot.set_drive(
+        c.preshape_stiffness, c.preshape_damping, c.preshape_force_limit, PRESHAPE_JOINTS
+    )
+    f_prox = [c.finger_force_limit, c.finger_force_limit, c.thumb_force_limit]
+    robot.set_drive(c.finger_stiffness, c.finger_damping, f_prox, PROXIMAL_JOINTS)
+    robot.set_drive(
+        c.finger_stiffness,
+        c.finger_damping,
+        [f * c.distal_force_scale for f in f_prox],
+        DISTAL_JOINTS,
+    )
 
 
 @dataclass(frozen=True)

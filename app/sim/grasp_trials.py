@@ -35,6 +35,7 @@ from app.sim.grasp_hand import (
     PRESHAPE_JOINTS,
     PROXIMAL_JOINTS,
     FloatingHandConfig,
+    set_hand_drives,
     write_floating_hand_urdf,
 )
 from app.sim.physx import PhysxConfig, PhysxWorld
@@ -244,17 +245,7 @@ def run_trial(
     robot = world.load_robot(write_floating_hand_urdf(c.hand), T_base, fix_root=True)
     hand_links = {n for n in robot.link_names if n.startswith("reflex_")}
     robot.set_drive(c.chain_stiffness, c.chain_damping, c.chain_force_limit, CHAIN_JOINTS)
-    robot.set_drive(
-        c.preshape_stiffness, c.preshape_damping, c.preshape_force_limit, PRESHAPE_JOINTS
-    )
-    f_prox = [c.finger_force_limit, c.finger_force_limit, c.thumb_force_limit]
-    robot.set_drive(c.finger_stiffness, c.finger_damping, f_prox, PROXIMAL_JOINTS)
-    robot.set_drive(
-        c.finger_stiffness,
-        c.finger_damping,
-        [f * c.distal_force_scale for f in f_prox],
-        DISTAL_JOINTS,
-    )
+    set_hand_drives(robot, c)
     robot.set_qpos([preshape, preshape], PRESHAPE_JOINTS)
     robot.set_targets([preshape, preshape], joint_names=PRESHAPE_JOINTS)
     robot.set_targets(np.zeros(6), joint_names=CHAIN_JOINTS)
