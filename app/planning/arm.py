@@ -192,6 +192,45 @@ def _hand_constants(dtype: torch.dtype, points_per_link: int, palm_grid: int) ->
     }
 
 
+@functools.lru_cache(maxsize=16)
+def _hand_affine(
+    dtype: torch.dtype, proximal: float, distal: float, points_per_link: int, palm_grid: int
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``(A, S, C)``, each ``(P, 3)``: the hand points in the palm frame are
+    ``A + sin(s) S + (1 - cos(s)) C`` for a preshape ``s`` (the swivel is a rotation about a fixed
+    axis, Rodrigues' formula; everything after it is constant for a fixed flex)."""
+    k = _hand_constants(torch.float64, points_per_link, palm_grid)
+    one = torch.ones(1, dtype=torch.float64)
+    R_prox = _rot_axis(k["fingers"][0]["flex_axis"], one * proximal)[0]
+    R_dist = _rot_axis(k["fingers"][0]["distal_axis"], one * distal)[0]
+    T_pb = k["T_palm_base"]
+    A, S, C = [k["palm"]], [torch.zeros_like(k["palm"])], [torch.zeros_like(k["palm"])]
+    for f in k["fingers"]:
+        T_prox = f["flex_origin"] @ R_prox
+        T_dist = T_prox @ f["distal_origin"] @ R_dist
+        Y = torch.cat([T_prox @ k["proximal"].T, T_dist @ k["distal"].T], 1)  # (4, K)
+        if f["swivel_origin"] is None:
+            A.append((T_pb @ Y)[:3].T)
+            S.append(torch.zeros(Y.shape[1], 3, dtype=torch.float64))
+            C.append(torch.zeros(Y.shape[1], 3, dtype=torch.float64))
+            continue
+        ax = torch.as_tensor(np.asarray(f["swivel_axis"], dtype=np.float64))
+        K = torch.zeros(4, 4, dtype=torch.float64)
+        K[0, 1], K[0, 2], K[1, 0], K[1, 2], K[2, 0], K[2, 1] = (
+            -ax[2],
+            ax[1],
+            ax[2],
+            -ax[0],
+            -ax[1],
+            ax[0],
+        )
+        M = T_pb @ f["swivel_origin"]
+        A.append((M @ Y)[:3].T)
+        S.append((M @ K @ Y)[:3].T)
+        C.append((M @ K @ K @ Y)[:3].T)
+    return tuple(torch.cat(v, 0).to(dtype) for v in (A, S, C))
+
+
 def hand_points_palm(
     preshape: torch.Tensor,
     proximal: float = 0.35,
@@ -210,6 +249,23 @@ def hand_points_palm(
     Returns:
         ``(B, P, 3)`` points in the palm frame.
     """
+    A, S, C = _hand_affine(
+        preshape.dtype, float(proximal), float(distal), int(points_per_link), int(palm_grid)
+    )
+    sin = torch.sin(preshape)[:, None, None]
+    vers = (1.0 - torch.cos(preshape))[:, None, None]
+    return A + sin * S + vers * C
+
+
+def _hand_points_palm_chain(
+    preshape: torch.Tensor,
+    proximal: float = 0.35,
+    distal: float = 0.35,
+    points_per_link: int = 6,
+    palm_grid: int = 5,
+) -> torch.Tensor:
+    """:func:`hand_points_palm` by composing the finger joints' transforms (the reference the
+    closed form is tested against)."""
     dtype = preshape.dtype
     B = preshape.shape[0]
     k = _hand_constants(dtype, points_per_link, palm_grid)

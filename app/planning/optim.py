@@ -38,26 +38,40 @@ class ConstrainedProblem:
     """``min f(x)  s.t.  c(x) = 0,  g(x) >= 0,  lo <= x <= hi`` for a batch of starts.
 
     Attributes:
-        evaluate: ``x (B, n) -> (f (B,), c (B, E), g (B, I))``: the objective, the equality
-            residuals and the inequality values (``>= 0`` when satisfied), computed together so
-            shared work (kinematics, model evaluations) happens once per point. ``E`` or ``I``
-            may be 0.
+        evaluate: ``x (B, n) -> (f (B,), c (B, E), g (B, I))`` or ``(f, c, g, report (B, R))``:
+            the objective, the equality residuals, the inequality values (``>= 0`` when
+            satisfied) and optionally per-start quantities the caller wants reported with every
+            iterate (for example the two factors of the objective), computed together so shared
+            work (kinematics, model evaluations) happens once per point. ``E`` or ``I`` may be 0.
         lo, hi: ``(n,)`` or ``(B, n)`` bounds; ``lo == hi`` pins a variable.
     """
 
-    evaluate: Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor, torch.Tensor]]
+    evaluate: Callable[[torch.Tensor], tuple[torch.Tensor, ...]]
     lo: torch.Tensor
     hi: torch.Tensor
 
 
 @dataclass(frozen=True)
 class LBFGSConfig:
-    """Inner solver settings."""
+    """Inner solver settings.
+
+    Attributes:
+        history: L-BFGS memory (pairs).
+        max_iterations: iterations per call.
+        armijo_c1: sufficient-decrease constant.
+        max_backtracks: halvings of a start's step before its line search has failed.
+        trials_per_iteration: function evaluations per iteration; a start whose step is not
+            accepted within them stays where it is and goes on halving its step in the next
+            iteration (so one slow start does not make every start pay for its backtracking).
+        grad_tol: a start stops once its projected gradient norm is below this.
+        initial_step: the first trial step of an iteration with curvature history.
+    """
 
     history: int = 8
     max_iterations: int = 20
     armijo_c1: float = 1e-4
     max_backtracks: int = 8
+    trials_per_iteration: int = 2
     grad_tol: float = 1e-6
     initial_step: float = 1.0
 
@@ -87,6 +101,8 @@ class ALIterate:
         max_violation: ``(B,)`` worst constraint violation (0 when feasible).
         feasible: ``(B,)`` bool, ``max_violation <= tolerance``.
         best_index: index of the best start so far (feasible first, then lowest objective).
+        report: ``(B, R)`` the problem's reported quantities at ``x``, or None.
+        evaluations: function (and gradient) evaluations so far.
         done: the final iterate.
     """
 
@@ -99,6 +115,8 @@ class ALIterate:
     max_violation: torch.Tensor
     feasible: torch.Tensor
     best_index: int
+    report: torch.Tensor | None = None
+    evaluations: int = 0
     done: bool = False
 
 
@@ -106,40 +124,45 @@ def _clamp(x: torch.Tensor, lo: torch.Tensor, hi: torch.Tensor) -> torch.Tensor:
     return torch.maximum(torch.minimum(x, hi), lo)
 
 
+Aux = tuple[torch.Tensor, ...]
+
+
 def _value_and_grad(
-    fun: Callable[[torch.Tensor], torch.Tensor], x: torch.Tensor
-) -> tuple[torch.Tensor, torch.Tensor]:
+    fun: Callable[[torch.Tensor], tuple[torch.Tensor, Aux]], x: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor, Aux]:
     with torch.enable_grad():
         xr = x.detach().requires_grad_(True)
-        f = fun(xr)
+        f, aux = fun(xr)
         (g,) = torch.autograd.grad(f.sum(), xr)
-    return f.detach(), g.detach()
+    return f.detach(), g.detach(), tuple(a.detach() for a in aux)
 
 
-def projected_lbfgs(
-    fun: Callable[[torch.Tensor], torch.Tensor],
+def _lbfgs(
+    fun: Callable[[torch.Tensor], tuple[torch.Tensor, Aux]],
     x0: torch.Tensor,
     lo: torch.Tensor,
     hi: torch.Tensor,
-    config: LBFGSConfig = LBFGSConfig(),
-) -> Iterator[tuple[torch.Tensor, torch.Tensor]]:
-    """Minimise ``fun`` (``(B, n) -> (B,)``, separable over the batch) on a box.
-
-    Yields ``(x (B, n), f (B,))`` after every iteration (at least once); the last yield is the
-    result. Starts stop moving once their projected gradient is below ``grad_tol`` or their line
-    search fails.
-    """
+    config: LBFGSConfig,
+) -> Iterator[tuple[torch.Tensor, torch.Tensor, Aux, int]]:
+    """:func:`projected_lbfgs` for a ``fun`` that also returns per-start auxiliary tensors
+    (batch first); yields ``(x, f, aux, evaluations)`` with ``aux`` at ``x``."""
     lo = lo.expand_as(x0)
     hi = hi.expand_as(x0)
     x = _clamp(x0.detach(), lo, hi)
-    f, g = _value_and_grad(fun, x)
+    f, g, aux = _value_and_grad(fun, x)
+    evaluations = 1
     B, n = x.shape
     m = config.history
+    rows = torch.arange(B)
     S = x.new_zeros(B, m, n)
     Y = x.new_zeros(B, m, n)
     rho = x.new_zeros(B, m)
     count = torch.zeros(B, dtype=torch.long)
     active = torch.ones(B, dtype=torch.bool)
+    # Per start: the step of its pending line search and how often it has been halved.
+    step = torch.full((B,), config.initial_step, dtype=x.dtype)
+    halvings = torch.zeros(B, dtype=torch.long)
+    pending = torch.zeros(B, dtype=torch.bool)
     eps = 1e-12
     yielded = False
     for _ in range(config.max_iterations):
@@ -155,19 +178,18 @@ def projected_lbfgs(
         # Two-loop recursion on the free subspace, batched over starts with ragged histories.
         q = gf.clone()
         alpha = x.new_zeros(B, m)
-        order = list(range(m))
-        for j in reversed(order):
+        for j in reversed(range(m)):
             valid = (count > j).to(x.dtype)
             a = rho[:, j] * (S[:, j] * free * q).sum(1) * valid
             alpha[:, j] = a
             q = q - a[:, None] * Y[:, j] * free
         last = (count - 1).clamp(min=0)
-        s_last = S[torch.arange(B), last] * free
-        y_last = Y[torch.arange(B), last] * free
+        s_last = S[rows, last] * free
+        y_last = Y[rows, last] * free
         gamma = (s_last * y_last).sum(1) / ((y_last * y_last).sum(1) + eps)
         gamma = torch.where(count > 0, gamma, torch.ones_like(gamma))
         r = q * gamma[:, None]
-        for j in order:
+        for j in range(m):
             valid = (count > j).to(x.dtype)
             b = rho[:, j] * (Y[:, j] * free * r).sum(1) * valid
             r = r + S[:, j] * free * (alpha[:, j] - b)[:, None]
@@ -176,35 +198,46 @@ def projected_lbfgs(
         bad = descent >= 0
         if bool(bad.any()):
             d[bad] = -gf[bad]
-        # First step without history: scale to a unit-ish move.
-        step = torch.full((B,), config.initial_step, dtype=x.dtype)
-        fresh = count == 0
-        step = torch.where(fresh, torch.clamp(1.0 / (gnorm + eps), max=1.0), step)
+        # A new line search starts at the full step (a unit-ish move without history); a
+        # pending one goes on from its halved step.
+        first = torch.where(
+            count == 0,
+            torch.clamp(1.0 / (gnorm + eps), max=1.0),
+            torch.full_like(step, config.initial_step),
+        )
+        step = torch.where(pending, step, first)
+        halvings = torch.where(pending, halvings, torch.zeros_like(halvings))
         accepted = ~active
-        x_new = x.clone()
-        f_new = f.clone()
-        g_new = g.clone()
-        for _ in range(config.max_backtracks):
+        x_new, f_new, g_new = x.clone(), f.clone(), g.clone()
+        aux_new = [a.clone() for a in aux]
+        for _ in range(config.trials_per_iteration):
             trial_x = _clamp(x + step[:, None] * d, lo, hi)
-            tf, tg = _value_and_grad(fun, trial_x)
+            tf, tg, taux = _value_and_grad(fun, trial_x)
+            evaluations += 1
             armijo = tf <= f + config.armijo_c1 * (g * (trial_x - x)).sum(1)
             ok = armijo & ~accepted & torch.isfinite(tf)
             x_new[ok] = trial_x[ok]
             f_new[ok] = tf[ok]
             g_new[ok] = tg[ok]
+            for a_new, a_trial in zip(aux_new, taux, strict=True):
+                a_new[ok] = a_trial[ok]
             accepted = accepted | ok
             if bool(accepted.all()):
                 break
-            step = torch.where(accepted, step, step * 0.5)
-        # A failed line search drops the start's history (next step is steepest descent); a
-        # start whose steepest-descent step also fails has converged as far as it can.
-        failed = active & ~accepted
+            halve = ~accepted
+            step = torch.where(halve, step * 0.5, step)
+            halvings = halvings + halve.to(halvings.dtype)
+        # A start whose line search ran out of halvings drops its history (next step is
+        # steepest descent); one whose steepest-descent search also fails has converged as far
+        # as it can. Others not accepted yet go on next iteration.
+        failed = active & ~accepted & (halvings >= config.max_backtracks)
         active = active & ~(failed & (count == 0))
         count = torch.where(failed, torch.zeros_like(count), count)
+        pending = active & ~accepted & ~failed
         s = x_new - x
         y = g_new - g
         sy = (s * y).sum(1)
-        store = active & (sy > 1e-10)
+        store = active & accepted & (sy > 1e-10)
         if bool(store.any()):
             idx = torch.nonzero(store).squeeze(1)
             # Histories are ordered oldest first; a full one drops its oldest entry.
@@ -218,10 +251,27 @@ def projected_lbfgs(
             Y[idx, pos] = y[idx]
             rho[idx, pos] = 1.0 / sy[idx]
             count[idx] = torch.clamp(count[idx] + 1, max=m)
-        x, f, g = x_new, f_new, g_new
+        x, f, g, aux = x_new, f_new, g_new, tuple(aux_new)
         yielded = True
-        yield x, f
+        yield x, f, aux, evaluations
     if not yielded:
+        yield x, f, aux, evaluations
+
+
+def projected_lbfgs(
+    fun: Callable[[torch.Tensor], torch.Tensor],
+    x0: torch.Tensor,
+    lo: torch.Tensor,
+    hi: torch.Tensor,
+    config: LBFGSConfig = LBFGSConfig(),
+) -> Iterator[tuple[torch.Tensor, torch.Tensor]]:
+    """Minimise ``fun`` (``(B, n) -> (B,)``, separable over the batch) on a box.
+
+    Yields ``(x (B, n), f (B,))`` after every iteration (at least once); the last yield is the
+    result. Starts stop moving once their projected gradient is below ``grad_tol`` or their line
+    search fails.
+    """
+    for x, f, _, _ in _lbfgs(lambda z: (fun(z), ()), x0, lo, hi, config):
         yield x, f
 
 
@@ -245,9 +295,11 @@ def al_penalty(
     return (0.5 * mu_ * shifted**2 - lam**2 / (2 * mu_)).sum(1)
 
 
-def _evaluate(problem: ConstrainedProblem, x: torch.Tensor) -> tuple[torch.Tensor, ...]:
-    with torch.no_grad():
-        return problem.evaluate(x)
+def _split(out: tuple[torch.Tensor, ...]) -> tuple[torch.Tensor, ...]:
+    """``(f, c, g, report)`` from an ``evaluate`` result (``report`` an empty ``(B, 0)``)."""
+    f, c, g = out[0], out[1], out[2]
+    report = out[3] if len(out) > 3 else f.new_zeros(f.shape[0], 0)
+    return f, c, g, report
 
 
 def _max_violation(c: torch.Tensor, g: torch.Tensor) -> torch.Tensor:
@@ -270,35 +322,41 @@ def solve_augmented_lagrangian(
 ) -> Iterator[ALIterate]:
     """Solve ``problem`` from the batch of starts ``x0 (B, n)``; yields every inner iterate.
 
-    The last yielded iterate repeats the final state with ``done=True``.
+    Every evaluation of the problem computes the merit's gradient too; the objective,
+    constraint values and report of an iterate come from the evaluation that accepted it (no
+    evaluation is repeated). The last yielded iterate repeats the final state with
+    ``done=True``.
     """
     x = x0.detach().clone()
     B = x.shape[0]
-    _, c, g = _evaluate(problem, x)
+    with torch.no_grad():
+        _, c, g, _ = _split(problem.evaluate(x))
     lam_c = torch.zeros_like(c)
     lam_g = torch.zeros_like(g)
     mu = torch.full((B,), config.mu_initial, dtype=x.dtype)
     prev_violation = _max_violation(c, g)
     iteration = 0
+    evaluations = 1
     last: ALIterate | None = None
 
     for outer in range(config.outer_iterations):
         lc, lg, mu_k = lam_c.clone(), lam_g.clone(), mu.clone()
 
-        def merit(z: torch.Tensor, lc=lc, lg=lg, mu_k=mu_k) -> torch.Tensor:
-            f, c_z, g_z = problem.evaluate(z)
+        def merit(z: torch.Tensor, lc=lc, lg=lg, mu_k=mu_k) -> tuple[torch.Tensor, Aux]:
+            f, c_z, g_z, report = _split(problem.evaluate(z))
             value = f
             if c_z.shape[1]:
                 value = value + al_penalty(c_z, lc, mu_k, inequality=False)
             if g_z.shape[1]:
                 value = value + al_penalty(g_z, lg, mu_k, inequality=True)
-            return value
+            return value, (f, c_z, g_z, report)
 
         x_start = x
-        for inner, (x, m_val) in enumerate(
-            projected_lbfgs(merit, x_start, problem.lo, problem.hi, config.inner)
+        used = 0
+        for inner, (x, m_val, (obj, c, g, report), n_eval) in enumerate(
+            _lbfgs(merit, x_start, problem.lo, problem.hi, config.inner)
         ):
-            obj, c, g = _evaluate(problem, x)
+            used = n_eval
             violation = _max_violation(c, g)
             feasible = violation <= config.tolerance
             iteration += 1
@@ -307,15 +365,17 @@ def solve_augmented_lagrangian(
                 inner=inner,
                 iteration=iteration,
                 x=x.detach().clone(),
-                objective=obj.detach(),
-                merit=m_val.detach(),
-                max_violation=violation.detach(),
+                objective=obj,
+                merit=m_val,
+                max_violation=violation,
                 feasible=feasible,
                 best_index=_best(obj, feasible, violation),
+                report=report if report.shape[1] else None,
+                evaluations=evaluations + n_eval,
             )
             yield last
-        # Multiplier and penalty updates, per start.
-        _, c, g = _evaluate(problem, x)
+        evaluations += used
+        # Multiplier and penalty updates, per start, from the values at the inner solution.
         with torch.no_grad():
             lam_c = lam_c + mu[:, None] * c
             lam_g = torch.clamp(lam_g - mu[:, None] * g, min=0.0)

@@ -212,6 +212,7 @@ class PlannerConfig:
             mu_initial=1e3,
             mu_growth=10.0,
             mu_max=1e7,
+            tolerance=1e-3,
         )
     )
     ik: IKConfig = field(
@@ -248,8 +249,9 @@ class PlanIterate:
     """One solver iteration, for streaming.
 
     Attributes:
-        stage: ``"joint"``, ``"grasp"`` / ``"place"`` (sequential) or ``"refine"`` (sampling).
-        iteration: solver iteration (counted over stages).
+        stage: ``"starts"`` (candidates while the starts are generated, before the solver),
+            ``"joint"``, ``"grasp"`` / ``"place"`` (sequential) or ``"refine"`` (sampling).
+        iteration: solver iteration (counted over stages; 0 for ``"starts"``).
         cost: ``(B,)`` objective per start; ``F``, ``H``: ``(B,)``; ``violation``: ``(B,)``.
         best: index of the best start so far; ``best_F``, ``best_H``, ``best_cost`` its values.
         best_x: ``(15,)`` its variables (for drawing the ghost hand, object and arm).
@@ -390,7 +392,6 @@ class _Problem:
         self.sphere_r_clear = torch.clamp(self.sphere_r, max=cap)
         assert scene.sdf is not None
         self.sdf = scene.sdf
-        self.last: tuple[torch.Tensor, dict[str, torch.Tensor]] | None = None
 
     # -------------------------------------------------------------- evaluation of all terms
 
@@ -453,10 +454,8 @@ class _Problem:
         grasp_terms = stage in ("joint", "grasp", "refine")
         place_terms = stage in ("joint", "place", "refine")
 
-        def evaluate(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        def evaluate(x: torch.Tensor) -> tuple[torch.Tensor, ...]:
             t = self.terms(x)
-            if not torch.is_grad_enabled():
-                self.last = (x, t)
             if stage == "refine":
                 # Feasibility only: stay near the sampled start.
                 f = 1e-2 * ((x - x_ref) ** 2).sum(1)
@@ -481,16 +480,10 @@ class _Problem:
                     t["arm_above_table_p"],
                     t["arm_clearance_p"],
                 ]
-            return f, eq, torch.cat(parts, 1)
+            report = torch.stack([t["log_F"], t["log_H"]], 1)
+            return f, eq, torch.cat(parts, 1), report
 
         return ConstrainedProblem(evaluate=evaluate, lo=lo, hi=hi)
-
-    def terms_at(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
-        """:meth:`terms` without gradients, reusing the solver's last evaluation at ``x``."""
-        if self.last is not None and self.last[0].shape == x.shape and torch.equal(self.last[0], x):
-            return self.last[1]
-        with torch.no_grad():
-            return self.terms(x)
 
     # -------------------------------------------------------------- checks
 
@@ -695,10 +688,13 @@ class JointPlanner:
         order = torch.argsort(new_log_F, descending=True)
         return x[order, :7], x[order, 7], new_log_F[order]
 
-    def _paired_starts(self, prob: _Problem) -> torch.Tensor:
-        """``(B, 15)`` joint starts: the best grasps paired with their best placements."""
+    def _paired_starts(
+        self, prob: _Problem, grasps: tuple[torch.Tensor, torch.Tensor, torch.Tensor]
+    ) -> torch.Tensor:
+        """``(B, 15)`` joint starts: the best of ``grasps`` (from :meth:`_grasp_starts`) paired
+        with their best placements."""
         c = self.config
-        q_g, s, _ = self._refined_grasps(prob, *self._grasp_starts(prob))
+        q_g, s, _ = self._refined_grasps(prob, *grasps)
         G = min(c.n_place_grasps, q_g.shape[0])
         per = max(1, math.ceil(2 * c.n_starts / G))
         cands = self._place_candidates(prob, q_g[:G], s[:G], per)  # (G, per, 3)
@@ -724,6 +720,37 @@ class JointPlanner:
 
     # -------------------------------------------------------------- methods
 
+    def _snapshot(
+        self, prob: _Problem, x: torch.Tensor, stage: str, iteration: int, t0: float
+    ) -> PlanIterate:
+        """A :class:`PlanIterate` of candidates ``x (K, 15)`` before the solver runs (streamed
+        while the starts are generated), filled to ``n_starts`` rows."""
+        c = self.config
+        x = self._fill(x, c.n_starts)
+        with torch.no_grad():
+            t = prob.terms(x)
+            viol = torch.stack(list(prob.violations(x).values()), 1).amax(1)
+        cost = -c.w_grasp * t["log_F"] - c.w_prior * t["log_prior"] - c.w_place * t["log_H"]
+        feasible = viol <= c.feasibility_tol
+        key = torch.where(feasible, cost, torch.full_like(cost, torch.inf))
+        b = int(torch.argmin(key)) if bool(feasible.any()) else int(torch.argmin(viol))
+        F, H = torch.exp(t["log_F"]).numpy(), torch.exp(t["log_H"]).numpy()
+        return PlanIterate(
+            stage=stage,
+            iteration=iteration,
+            cost=cost.numpy().copy(),
+            F=F,
+            H=H,
+            violation=viol.numpy().copy(),
+            feasible=feasible.numpy().copy(),
+            best=b,
+            best_cost=float(cost[b]),
+            best_F=float(F[b]),
+            best_H=float(H[b]),
+            best_x=x[b].numpy().copy(),
+            elapsed_s=time.perf_counter() - t0,
+        )
+
     def _run(
         self,
         prob: _Problem,
@@ -738,9 +765,8 @@ class JointPlanner:
             last = it
             if it.done:
                 break
-            t = prob.terms_at(it.x)
-            F = torch.exp(t["log_F"]).numpy()
-            H = torch.exp(t["log_H"]).numpy()
+            F = torch.exp(it.report[:, 0]).numpy()
+            H = torch.exp(it.report[:, 1]).numpy()
             b = it.best_index
             yield PlanIterate(
                 stage=stage,
@@ -762,7 +788,11 @@ class JointPlanner:
 
     def _joint(self, prob: _Problem, t0: float, timings: dict) -> Iterator:
         ts = time.perf_counter()
-        x0 = self._paired_starts(prob)
+        grasps = self._grasp_starts(prob)
+        q_g, s, _ = grasps
+        yield self._snapshot(prob, torch.cat([q_g, s[:, None], q_g], 1), "starts", 0, t0)
+        x0 = self._paired_starts(prob, grasps)
+        yield self._snapshot(prob, x0, "starts", 0, t0)
         timings["starts"] = time.perf_counter() - ts
         ts = time.perf_counter()
         yield from self._run(prob, prob.problem("joint", prob.lo, prob.hi), x0, "joint", t0)
@@ -773,6 +803,7 @@ class JointPlanner:
         ts = time.perf_counter()
         q_g, s, _ = self._grasp_starts(prob)
         x0 = self._fill(torch.cat([q_g, s[:, None], q_g], 1), c.n_starts)
+        yield self._snapshot(prob, x0, "starts", 0, t0)
         timings["starts"] = time.perf_counter() - ts
         ts = time.perf_counter()
         # Stage 1: the grasp problem alone (q_p pinned, unused).
@@ -822,6 +853,7 @@ class JointPlanner:
         xy = cands[gi, pi]
         q_p, _ = self._place_ik(prob, q_g[gi], xy)
         x0 = torch.cat([q_g[gi], s[gi, None], q_p], 1)
+        yield self._snapshot(prob, x0, "starts", 0, t0)
         timings["starts"] = time.perf_counter() - ts
         ts = time.perf_counter()
         problem = prob.problem("refine", prob.lo, prob.hi, x_ref=x0.clone())

@@ -82,6 +82,15 @@ def test_hand_points_follow_the_preshape_and_are_differentiable():
     )
 
 
+def test_closed_form_hand_points_equal_the_composed_finger_chain():
+    from app.planning.arm import _hand_points_palm_chain
+
+    s = torch.linspace(0.0, np.pi / 2, 7, dtype=torch.float64)
+    for kw in ({}, {"points_per_link": 4}, {"proximal": 0.0, "distal": 0.0, "points_per_link": 3}):
+        ref = _hand_points_palm_chain(s, **kw)
+        assert torch.allclose(hand_points_palm(s, **kw), ref, atol=1e-12)
+
+
 def test_hand_points_match_the_reference_finger_frames():
     """Each finger link's first sample (its centre line at t=0) is that link's origin, as the
     pytorch-kinematics model (the one SAPIEN agrees with) places it."""

@@ -81,7 +81,7 @@ def test_objective_and_constraint_gradients_match_finite_differences(scene_and_t
     )
 
     def smooth_parts(z: torch.Tensor) -> torch.Tensor:
-        f, c, _ = problem.evaluate(z)
+        f, c = problem.evaluate(z)[:2]
         # The SDF is trilinear (piecewise smooth): check its gradient separately below, here the
         # objective, the equalities, the region and the arm-above-table values.
         t = prob.terms(z)
@@ -90,7 +90,7 @@ def test_objective_and_constraint_gradients_match_finite_differences(scene_and_t
     assert torch.autograd.gradcheck(smooth_parts, (x.clone().requires_grad_(True),), atol=1e-5)
     # The SDF terms: central differences along a random direction agree with the gradient.
     xg = x.clone().requires_grad_(True)
-    _, _, gi = problem.evaluate(xg)
+    gi = problem.evaluate(xg)[2]
     direction = torch.randn(2, 15, generator=g, dtype=torch.float64)
     weights = torch.randn(gi.shape, generator=g, dtype=torch.float64)
     (grad,) = torch.autograd.grad((gi * weights).sum(), xg)
