@@ -3,9 +3,11 @@
 For every shipped simulated scene: render and perceive it, then plan with each method (32
 starts, the shipped grasp model) ``--repeats`` times and report the median plan time, the time to
 the first iterate, feasibility and F*H; finally whether joint F*H >= sequential F*H wherever both
-are feasible. Prints a Markdown table (the README quotes it) and, with ``--json``, one object.
+are feasible (to 1e-6: the classifier runs in float32, whose products differ in the last digits
+with the batch size). Prints a Markdown table (the README quotes it) and, with ``--json``, one
+object.
 
-    .venv/bin/python scripts/bench_planner.py [--repeats 3] [--threads 2] [--json]
+    .venv/bin/python scripts/bench_planner.py [--repeats 3] [--threads 1] [--json]
 """
 
 from __future__ import annotations
@@ -25,12 +27,14 @@ from app.planning.planner import JointPlanner, PlanningScene, PlanRequest
 from app.scenes.catalog import list_scenes, load_capture
 
 METHODS = ("joint", "sequential", "sampling")
+#: Float32 rounding of the classifier: equal plans compare equal within this.
+TOLERANCE = 1e-6
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--alpha", type=float, default=10.0)
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
@@ -51,21 +55,26 @@ def main() -> int:
         )
         row = {"scene": entry.name, "objects": len(per.objects)}
         for method in METHODS:
-            times, firsts, result = [], [], None
+            times, firsts, stages, result = [], [], {}, None
             for _ in range(args.repeats):
                 result = planner.plan(scene, PlanRequest(task.target, args.alpha, method))
                 times.append(result.timings["total"])
                 firsts.append(result.timings.get("first_iterate", float("nan")))
+                for k in ("grasp_stage", "starts", "solve"):
+                    stages.setdefault(k, []).append(result.timings.get(k, 0.0))
             row[method] = {
                 "median_time_s": statistics.median(times),
                 "median_first_iterate_s": statistics.median(firsts),
+                "median_stage_s": {k: statistics.median(v) for k, v in stages.items()},
                 "feasible": bool(result.feasible),
                 "p_joint": float(result.p_joint),
                 "iterations": int(result.iterations),
             }
         j, s = row["joint"], row["sequential"]
         row["joint_ge_sequential"] = (
-            None if not (j["feasible"] and s["feasible"]) else j["p_joint"] >= s["p_joint"] - 1e-9
+            None
+            if not (j["feasible"] and s["feasible"])
+            else j["p_joint"] >= s["p_joint"] - TOLERANCE
         )
         rows.append(row)
         print(f"{entry.name}: done", file=sys.stderr)
@@ -88,6 +97,10 @@ def main() -> int:
         print("| " + " | ".join(cells) + " |")
     joint_times = [r["joint"]["median_time_s"] for r in rows]
     print(f"\nmedian joint plan time over scenes: {statistics.median(joint_times):.2f} s")
+    print("\njoint plan time per stage, s (grasp stage / placement starts / joint solve):\n")
+    for r in rows:
+        st = r["joint"]["median_stage_s"]
+        print(f"- {r['scene']}: {st['grasp_stage']:.2f} / {st['starts']:.2f} / {st['solve']:.2f}")
     return 0
 
 

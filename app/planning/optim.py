@@ -78,7 +78,12 @@ class LBFGSConfig:
 
 @dataclass(frozen=True)
 class ALConfig:
-    """Outer (augmented Lagrangian) settings."""
+    """Outer (augmented Lagrangian) settings.
+
+    Every start runs every outer iteration (there is no batch-wide early stop), so each start's
+    path is independent of the other starts in the batch: a start solved alone or in any batch
+    ends at the same point.
+    """
 
     outer_iterations: int = 6
     inner: LBFGSConfig = LBFGSConfig()
@@ -383,8 +388,6 @@ def solve_augmented_lagrangian(
             grow = violation > config.violation_shrink * prev_violation
             mu = torch.where(grow, torch.clamp(mu * config.mu_growth, max=config.mu_max), mu)
             prev_violation = violation
-            if bool((violation <= config.tolerance).all()) and outer > 0:
-                break
 
     assert last is not None
     yield replace(last, done=True)

@@ -20,16 +20,23 @@ Constraints (augmented Lagrangian, :mod:`app.planning.optim`):
   radii capped just below the SDF's truncation distance);
 * bounds: joint limits (``limit_fraction`` of each range) and the preshape range.
 
-Methods:
+Methods (the first two share their first stage):
 
-* ``joint``: all of it at once, from paired grasp and placement starts.
-* ``sequential``: the grasp problem alone (grasp terms and constraints), the best grasp fixed,
-  then the placement problem for that grasp.
+* grasp stage: the grasp problem alone (grasp terms and constraints) from the best IK-feasible
+  grasps sampled from the MDN prior; the solutions ranked (clear grasps by F first).
+* ``sequential``: the grasp stage, the best grasp fixed, then the placement problem for that
+  grasp from ``grasp_first_rows`` placement starts.
+* ``joint``: the grasp stage, then all of it at once over ``n_starts`` starts: the sequential
+  method's placement starts for its grasp, with that grasp fixed (they follow the sequential
+  solve exactly: every start's path is independent of the batch), and the best ranked grasps
+  paired with their best placements, free to move both. The joint search thus contains the
+  sequential plan, and its F * H is never below it.
 * ``sampling``: many high-F grasps and collision-free placements paired at random, refined only
   for feasibility, the best feasible pair by ``F * H`` kept.
 
-:meth:`JointPlanner.iterate` yields a :class:`PlanIterate` per solver iteration (stream and
-cancel by stopping the iteration) and finally the :class:`PlanResult`.
+:meth:`JointPlanner.iterate` yields a :class:`PlanIterate` for the candidates of each start
+generation and for every solver iteration (stream and cancel by stopping the iteration), and
+finally the :class:`PlanResult`.
 """
 
 from __future__ import annotations
@@ -178,12 +185,16 @@ class PlannerConfig:
         n_grasp_samples: MDN samples scored for grasp starts.
         n_grasp_starts: best grasps (IK-feasible, collision-free) kept as grasp starts.
         n_place_grasps: grasps for which placement starts are computed.
-        grasp_refine_iterations: grasp-only solver iterations (per outer step, two outer steps)
-            on the grasp starts before they are paired with placements (0: none).
+        n_grasp_first_starts: placement starts of the grasp-first plan: the sequential
+            baseline's second stage, and the joint starts that keep the best grasp of the grasp
+            stage fixed (so the joint search contains the sequential plan; the other
+            ``n_starts - n_grasp_first_starts`` joint starts move grasp and placement together).
         n_object_points, hand_points_per_link: point budget of the collision terms.
         subsample_margin: extra object clearance in the solver, which sees ``n_object_points``
             of the cloud (the final check uses every point).
-        al: the augmented-Lagrangian settings; ik: the IK settings; place: the place starts.
+        al: the augmented-Lagrangian settings of the joint problem and of the placement
+            problem; grasp_al: those of the grasp problem (the grasp stage every method but
+            sampling starts with); ik: the IK settings; place: the place starts.
         feasibility_tol: a plan is feasible when its worst violation is below this (m / rad).
         seed: seeds the MDN samples, IK restarts and k-means.
     """
@@ -201,14 +212,24 @@ class PlannerConfig:
     n_grasp_samples: int = 512
     n_grasp_starts: int = 16
     n_place_grasps: int = 4
-    grasp_refine_iterations: int = 10
+    n_grasp_first_starts: int = 16
     n_object_points: int = 64
     subsample_margin: float = 0.003
     hand_points_per_link: int = 4
     al: ALConfig = field(
         default_factory=lambda: ALConfig(
             outer_iterations=5,
-            inner=LBFGSConfig(max_iterations=12),
+            inner=LBFGSConfig(max_iterations=12, trials_per_iteration=1),
+            mu_initial=1e3,
+            mu_growth=10.0,
+            mu_max=1e7,
+            tolerance=1e-3,
+        )
+    )
+    grasp_al: ALConfig = field(
+        default_factory=lambda: ALConfig(
+            outer_iterations=3,
+            inner=LBFGSConfig(max_iterations=12, trials_per_iteration=1),
             mu_initial=1e3,
             mu_growth=10.0,
             mu_max=1e7,
@@ -223,6 +244,13 @@ class PlannerConfig:
     )
     feasibility_tol: float = 2e-3
     seed: int = 0
+
+    @property
+    def grasp_first_rows(self) -> int:
+        """Placement starts of the grasp-first plan (the sequential baseline's second stage and
+        the joint starts with the grasp fixed): ``n_grasp_first_starts``, at most half of
+        ``n_starts`` so the joint batch keeps as many starts that move the grasp."""
+        return max(1, min(self.n_grasp_first_starts, self.n_starts // 2))
 
 
 # --------------------------------------------------------------------------------------------
@@ -395,74 +423,99 @@ class _Problem:
 
     # -------------------------------------------------------------- evaluation of all terms
 
-    def terms(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
-        """Every cost and constraint term at ``x (B, 15)`` (one batched FK for both configs)."""
+    def terms(self, x: torch.Tensor, place: bool = True) -> dict[str, torch.Tensor]:
+        """Every cost and constraint term at ``x (B, 15)`` (one batched FK for both configs).
+
+        ``place=False`` skips the collision terms of the placement (the grasp-only problem of
+        the sequential baseline and of the grasp refinement): only the grasp's clearance terms
+        are returned besides the objective's factors and the poses.
+        """
         B = x.shape[0]
+        c = self.config
         q_g, s, q_p = x[:, :7], x[:, 7], x[:, 8:15]
         frames = self.arm.link_frames(torch.cat([q_g, q_p], 0))  # (2B, 9, 4, 4)
         T_both = frames[:, -1]
         T_g, T_p = T_both[:B], T_both[B:]
         T_move = T_p @ costs.inverse_rigid(T_g)
         theta = self.scorer.theta_from_world(T_g, s)
-        log_F = self.scorer.log_success(theta)
-        log_prior = self.scorer.log_prior(theta)
         x_p = costs.place_pose(T_move, self.centroid, self.yaw_pick)
-        log_H = self.likelihood.log_prob(x_p)
-        hand = hand_points_palm(s, points_per_link=self.config.hand_points_per_link)
-        hand_both = costs.transform_points(T_both, torch.cat([hand, hand], 0))  # (2B, P, 3)
-        obj_place = costs.transform_points(T_move, self.obj_points)  # (B, No, 3)
-        # One SDF lookup for every point (objects only), the table added where it counts.
-        P, No = hand.shape[1], obj_place.shape[1]
-        pts = torch.cat([hand_both[:B], hand_both[B:], obj_place], 1)
-        d = self.sdf.query(pts, include_table=False)
-        d_hand_g = torch.minimum(d[:, :P], hand_both[:B, :, 2] - self.h)
-        d_hand_p, d_obj = d[:, P : 2 * P], d[:, 2 * P : 2 * P + No]
-        sph = self.arm.spheres_from_frames(frames)[:, self.sphere_idx]
-        above = costs.above_table(sph, self.sphere_r, self.h)
-        # Arm spheres clear of the other objects (radii capped below the SDF's truncation).
-        arm_clear = self.sdf.query(sph, include_table=False) - self.sphere_r_clear
-        arm_clear = arm_clear - self.config.arm_clearance
-        c = self.config
-        return {
-            "log_F": log_F,
-            "log_H": log_H,
-            "log_prior": log_prior,
+        out = {
+            "log_F": self.scorer.log_success(theta),
+            "log_H": self.likelihood.log_prob(x_p),
+            "log_prior": self.scorer.log_prior(theta),
             "x_p": x_p,
             "T_g": T_g,
             "T_p": T_p,
             "T_move": T_move,
-            "upright": costs.upright_residual(T_move),
-            "height": (T_move[:, 2, 3] - c.place_lift)[:, None],
-            "place_region": costs.region_margins(x_p, self.region_lo, self.region_hi),
-            # A few mm of slack: the solver sees a subsample of the cloud, the check all of it.
-            "object_clearance": d_obj - c.object_clearance - c.subsample_margin,
-            "gripper_clearance": d_hand_p - c.gripper_clearance,
-            "grasp_clearance": d_hand_g - c.grasp_clearance,
-            "arm_above_table_g": above[:B],
-            "arm_above_table_p": above[B:],
-            "arm_clearance_g": arm_clear[:B],
-            "arm_clearance_p": arm_clear[B:],
         }
+        hand = hand_points_palm(s, points_per_link=c.hand_points_per_link)
+        P = hand.shape[1]
+        if place:
+            hand_pts = costs.transform_points(T_both, torch.cat([hand, hand], 0))  # (2B, P, 3)
+            obj_place = costs.transform_points(T_move, self.obj_points)  # (B, No, 3)
+            pts = torch.cat([hand_pts[:B], hand_pts[B:], obj_place], 1)
+            sph = self.arm.spheres_from_frames(frames)[:, self.sphere_idx]
+        else:
+            pts = costs.transform_points(T_g, hand)
+            sph = self.arm.spheres_from_frames(frames[:B])[:, self.sphere_idx]
+        # One SDF lookup for every point (objects only), the table added where it counts.
+        d = self.sdf.query(pts, include_table=False)
+        d_hand_g = torch.minimum(d[:, :P], pts[:, :P, 2] - self.h)
+        above = costs.above_table(sph, self.sphere_r, self.h)
+        # Arm spheres clear of the other objects (radii capped below the SDF's truncation).
+        arm_clear = self.sdf.query(sph, include_table=False) - self.sphere_r_clear
+        arm_clear = arm_clear - c.arm_clearance
+        out["grasp_clearance"] = d_hand_g - c.grasp_clearance
+        out["arm_above_table_g"] = above[:B]
+        out["arm_clearance_g"] = arm_clear[:B]
+        if place:
+            d_hand_p, d_obj = d[:, P : 2 * P], d[:, 2 * P :]
+            out |= {
+                "upright": costs.upright_residual(T_move),
+                "height": (T_move[:, 2, 3] - c.place_lift)[:, None],
+                "place_region": costs.region_margins(x_p, self.region_lo, self.region_hi),
+                # A few mm of slack: the solver sees a subsample of the cloud, the check all.
+                "object_clearance": d_obj - c.object_clearance - c.subsample_margin,
+                "gripper_clearance": d_hand_p - c.gripper_clearance,
+                "arm_above_table_p": above[B:],
+                "arm_clearance_p": arm_clear[B:],
+            }
+        return out
 
     # -------------------------------------------------------------- problem assembly
 
     def problem(
-        self, stage: str, lo: torch.Tensor, hi: torch.Tensor, x_ref: torch.Tensor | None = None
+        self,
+        stage: str,
+        lo: torch.Tensor,
+        hi: torch.Tensor,
+        x_ref: torch.Tensor | None = None,
+        grasp_fixed: torch.Tensor | None = None,
     ) -> ConstrainedProblem:
-        """The constrained problem of a stage: ``joint``, ``grasp``, ``place`` or ``refine``."""
+        """The constrained problem of a stage: ``joint``, ``grasp``, ``place`` or ``refine``.
+
+        ``grasp_fixed (B,)`` (joint only) marks starts whose grasp ``lo``/``hi`` pin: their
+        grasp terms are constants (the grasp constraints were checked when it was chosen) and
+        are left out, so those starts solve exactly the placement problem of the sequential
+        baseline (the same values in the same order).
+        """
         c = self.config
         grasp_terms = stage in ("joint", "grasp", "refine")
         place_terms = stage in ("joint", "place", "refine")
 
         def evaluate(x: torch.Tensor) -> tuple[torch.Tensor, ...]:
-            t = self.terms(x)
+            t = self.terms(x, place=place_terms)
             if stage == "refine":
                 # Feasibility only: stay near the sampled start.
                 f = 1e-2 * ((x - x_ref) ** 2).sum(1)
             else:
                 f = torch.zeros(x.shape[0], dtype=x.dtype)
                 if grasp_terms:
-                    f = f - c.w_grasp * t["log_F"] - c.w_prior * t["log_prior"]
+                    grasp_cost = c.w_grasp * t["log_F"] + c.w_prior * t["log_prior"]
+                    if grasp_fixed is not None:
+                        # A constant where the grasp is fixed: left out.
+                        grasp_cost = torch.where(grasp_fixed, 0.0, grasp_cost)
+                    f = f - grasp_cost
                 if place_terms:
                     f = f - c.w_place * t["log_H"]
             if place_terms:
@@ -470,8 +523,6 @@ class _Problem:
             else:
                 eq = x.new_zeros(x.shape[0], 0)
             parts = []
-            if grasp_terms:
-                parts += [t["grasp_clearance"], t["arm_above_table_g"], t["arm_clearance_g"]]
             if place_terms:
                 parts += [
                     t["place_region"],
@@ -480,7 +531,15 @@ class _Problem:
                     t["arm_above_table_p"],
                     t["arm_clearance_p"],
                 ]
-            report = torch.stack([t["log_F"], t["log_H"]], 1)
+            if grasp_terms:
+                grasp_parts = [t["grasp_clearance"], t["arm_above_table_g"], t["arm_clearance_g"]]
+                if grasp_fixed is not None:
+                    grasp_parts = [
+                        torch.where(grasp_fixed[:, None], torch.ones_like(v), v)
+                        for v in grasp_parts
+                    ]
+                parts += grasp_parts
+            report = torch.stack([t["log_F"], t["log_H"], t["log_prior"]], 1)
             return f, eq, torch.cat(parts, 1), report
 
         return ConstrainedProblem(evaluate=evaluate, lo=lo, hi=hi)
@@ -590,7 +649,7 @@ class JointPlanner:
             ik = solve_ik(self.arm, T_world_palm.to(torch.float64), config=c.ik)
             q = ik.q
             x = torch.cat([q, s[:, None], q], 1)
-            t = prob.terms(x)
+            t = prob.terms(x, place=False)
             clear = (
                 (t["grasp_clearance"].amin(1) > -0.005)
                 & (t["arm_above_table_g"].amin(1) > 0)
@@ -660,56 +719,61 @@ class JointPlanner:
             ik = solve_ik(self.arm, T_move @ T_g, q_seed=q_g, config=self.config.ik)
         return ik.q, ik.success
 
-    def _refined_grasps(
-        self, prob: _Problem, q_g: torch.Tensor, s: torch.Tensor, log_F: torch.Tensor
-    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """A few grasp-only solver iterations on the grasp starts (sharper F before pairing),
-        re-sorted by F; starts the refinement made infeasible keep their sampled values."""
-        c = self.config
-        if c.grasp_refine_iterations <= 0:
-            return q_g, s, log_F
-        G = q_g.shape[0]
+    def _grasp_stage(self, prob: _Problem, t0: float) -> Iterator[PlanIterate | torch.Tensor]:
+        """The grasp problem alone, from the grasp starts (shared by the joint and the
+        sequential method): yields the candidates, every solver iterate, then the final
+        ``x (G, 15)`` (``q_p`` pinned to ``q_g``, unused)."""
+        q_g, s, _ = self._grasp_starts(prob)
         x0 = torch.cat([q_g, s[:, None], q_g], 1)
+        yield self._snapshot(prob, x0, "starts", 0, t0)
+        G = x0.shape[0]
         lo = prob.lo.expand(G, 15).clone()
         hi = prob.hi.expand(G, 15).clone()
         lo[:, 8:], hi[:, 8:] = x0[:, 8:], x0[:, 8:]
-        al = replace(
-            c.al,
-            outer_iterations=2,
-            inner=replace(c.al.inner, max_iterations=c.grasp_refine_iterations),
-        )
-        final = None
-        for it in solve_augmented_lagrangian(prob.problem("grasp", lo, hi), x0, al):
-            final = it
-        assert final is not None
-        x = torch.where(final.feasible[:, None], final.x, x0)
-        with torch.no_grad():
-            new_log_F = prob.terms(x)["log_F"]
-        order = torch.argsort(new_log_F, descending=True)
-        return x[order, :7], x[order, 7], new_log_F[order]
+        problem = prob.problem("grasp", lo, hi)
+        yield from self._run(prob, problem, x0, "grasp", t0, al=self.config.grasp_al)
 
-    def _paired_starts(
-        self, prob: _Problem, grasps: tuple[torch.Tensor, torch.Tensor, torch.Tensor]
-    ) -> torch.Tensor:
-        """``(B, 15)`` joint starts: the best of ``grasps`` (from :meth:`_grasp_starts`) paired
-        with their best placements."""
+    def _rank_grasps(self, prob: _Problem, x_grasp: torch.Tensor) -> torch.Tensor:
+        """Grasp-stage solutions ``(G, 15)`` best first: feasible grasps (clear of the table and
+        the neighbours, within the joint limits) by F, then the others by F."""
+        viol = prob.violations(x_grasp)
+        bad = (
+            viol["grasp_clearance"]
+            + viol["arm_above_table"]
+            + viol["arm_clearance"]
+            + viol["joint_limits"]
+        )
+        with torch.no_grad():
+            log_F = prob.terms(x_grasp, place=False)["log_F"]
+        score = log_F - 1e3 * (bad > self.config.feasibility_tol).to(log_F.dtype)
+        return x_grasp[torch.argsort(score, descending=True)]
+
+    def _grasp_first_starts(self, prob: _Problem, grasp: torch.Tensor) -> torch.Tensor:
+        """``(K, 15)``: the grasp ``(15,)`` (its first 8 values) with its ``K =
+        config.grasp_first_rows`` placement starts (the sequential baseline's second stage)."""
+        K = self.config.grasp_first_rows
+        cands = self._place_candidates(prob, grasp[None, :7], grasp[7:8], K)[0]
+        q_p, _ = self._place_ik(prob, grasp[None, :7].expand(K, 7), cands)
+        return torch.cat([grasp[None, :8].expand(K, 8), q_p], 1)
+
+    def _joint_starts(self, prob: _Problem, grasps: torch.Tensor, n: int) -> torch.Tensor:
+        """``(n, 15)`` starts that move grasp and placement together: the best
+        ``n_place_grasps`` of ``grasps (G, 15)`` (ranked) paired with their best placements,
+        the best ``n`` pairs by F * H (IK failures last)."""
         c = self.config
-        q_g, s, _ = self._refined_grasps(prob, *grasps)
-        G = min(c.n_place_grasps, q_g.shape[0])
-        per = max(1, math.ceil(2 * c.n_starts / G))
-        cands = self._place_candidates(prob, q_g[:G], s[:G], per)  # (G, per, 3)
-        qg = q_g[:G, None].expand(G, per, 7).reshape(-1, 7)
-        ss = s[:G, None].expand(G, per).reshape(-1)
-        xy = cands.reshape(-1, 3)
-        q_p, ok = self._place_ik(prob, qg, xy)
+        G = min(c.n_place_grasps, grasps.shape[0])
+        q_g, s = grasps[:G, :7], grasps[:G, 7]
+        per = max(1, math.ceil(2 * n / G))
+        cands = self._place_candidates(prob, q_g, s, per)  # (G, per, 3)
+        qg = q_g[:, None].expand(G, per, 7).reshape(-1, 7)
+        ss = s[:, None].expand(G, per).reshape(-1)
+        q_p, ok = self._place_ik(prob, qg, cands.reshape(-1, 3))
         x = torch.cat([qg, ss[:, None], q_p], 1)
         with torch.no_grad():
             t = prob.terms(x)
             score = t["log_F"] * c.w_grasp + t["log_H"] * c.w_place
             score = score - 1e3 * (~ok).to(score.dtype)
-        order = torch.argsort(score, descending=True)[: c.n_starts]
-        x = x[order]
-        return self._fill(x, c.n_starts)
+        return self._fill(x[torch.argsort(score, descending=True)[:n]], n)
 
     @staticmethod
     def _fill(x: torch.Tensor, n: int) -> torch.Tensor:
@@ -759,25 +823,34 @@ class JointPlanner:
         stage: str,
         t0: float,
         it_offset: int = 0,
+        al: ALConfig | None = None,
     ) -> Iterator[PlanIterate | torch.Tensor]:
+        c = self.config
         last = None
-        for it in solve_augmented_lagrangian(problem, x0, self.config.al):
+        for it in solve_augmented_lagrangian(problem, x0, al or c.al):
             last = it
             if it.done:
                 break
-            F = torch.exp(it.report[:, 0]).numpy()
-            H = torch.exp(it.report[:, 1]).numpy()
-            b = it.best_index
+            log_F, log_H, log_prior = it.report[:, 0], it.report[:, 1], it.report[:, 2]
+            cost = it.objective
+            if stage == "joint":
+                # The joint objective of every start (the solver leaves out the constant grasp
+                # terms of the starts whose grasp is fixed).
+                cost = -c.w_grasp * log_F - c.w_prior * log_prior - c.w_place * log_H
+            key = torch.where(it.feasible, cost, torch.full_like(cost, torch.inf))
+            b = int(torch.argmin(key)) if bool(it.feasible.any()) else int(it.best_index)
+            F = torch.exp(log_F).numpy()
+            H = torch.exp(log_H).numpy()
             yield PlanIterate(
                 stage=stage,
                 iteration=it_offset + it.iteration,
-                cost=it.objective.numpy().copy(),
+                cost=cost.numpy().copy(),
                 F=F,
                 H=H,
                 violation=it.max_violation.numpy().copy(),
                 feasible=it.feasible.numpy().copy(),
                 best=b,
-                best_cost=float(it.objective[b]),
+                best_cost=float(cost[b]),
                 best_F=float(F[b]),
                 best_H=float(H[b]),
                 best_x=it.x[b].numpy().copy(),
@@ -786,59 +859,67 @@ class JointPlanner:
         assert last is not None
         yield last.x
 
-    def _joint(self, prob: _Problem, t0: float, timings: dict) -> Iterator:
+    def _stage_one(
+        self, prob: _Problem, t0: float, timings: dict
+    ) -> Iterator[PlanIterate | torch.Tensor]:
+        """The grasp stage, timed; yields its iterates, then the ranked grasps ``(G, 15)``."""
         ts = time.perf_counter()
-        grasps = self._grasp_starts(prob)
-        q_g, s, _ = grasps
-        yield self._snapshot(prob, torch.cat([q_g, s[:, None], q_g], 1), "starts", 0, t0)
-        x0 = self._paired_starts(prob, grasps)
-        yield self._snapshot(prob, x0, "starts", 0, t0)
-        timings["starts"] = time.perf_counter() - ts
-        ts = time.perf_counter()
-        yield from self._run(prob, prob.problem("joint", prob.lo, prob.hi), x0, "joint", t0)
-        timings["solve"] = time.perf_counter() - ts
-
-    def _sequential(self, prob: _Problem, t0: float, timings: dict) -> Iterator:
-        c = self.config
-        ts = time.perf_counter()
-        q_g, s, _ = self._grasp_starts(prob)
-        x0 = self._fill(torch.cat([q_g, s[:, None], q_g], 1), c.n_starts)
-        yield self._snapshot(prob, x0, "starts", 0, t0)
-        timings["starts"] = time.perf_counter() - ts
-        ts = time.perf_counter()
-        # Stage 1: the grasp problem alone (q_p pinned, unused).
-        lo = prob.lo.expand(c.n_starts, 15).clone()
-        hi = prob.hi.expand(c.n_starts, 15).clone()
-        lo[:, 8:], hi[:, 8:] = x0[:, 8:], x0[:, 8:]
         x_grasp = None
+        for item in self._grasp_stage(prob, t0):
+            if isinstance(item, PlanIterate):
+                yield item
+            else:
+                x_grasp = item
+        assert x_grasp is not None
+        timings["grasp_stage"] = time.perf_counter() - ts
+        yield self._rank_grasps(prob, x_grasp)
+
+    def _joint(self, prob: _Problem, t0: float, timings: dict) -> Iterator:
+        c = self.config
         n_it = 0
-        for item in self._run(prob, prob.problem("grasp", lo, hi), x0, "grasp", t0):
+        grasps = None
+        for item in self._stage_one(prob, t0, timings):
             if isinstance(item, PlanIterate):
                 n_it = item.iteration
                 yield item
             else:
-                x_grasp = item
-        viol = prob.violations(x_grasp)
-        bad = (
-            viol["grasp_clearance"]
-            + viol["arm_above_table"]
-            + viol["arm_clearance"]
-            + viol["joint_limits"]
-        )
-        with torch.no_grad():
-            log_F = prob.terms(x_grasp)["log_F"]
-        score = log_F - 1e3 * (bad > c.feasibility_tol).to(log_F.dtype)
-        best = int(torch.argmax(score))
-        g = x_grasp[best]
-        # Stage 2: the placement for that fixed grasp.
-        cands = self._place_candidates(prob, g[None, :7], g[7:8], c.n_starts)[0]
-        q_p, _ = self._place_ik(prob, g[None, :7].expand(c.n_starts, 7), cands)
-        x1 = torch.cat([g[None, :8].expand(c.n_starts, 8), q_p], 1)
-        lo = prob.lo.expand(c.n_starts, 15).clone()
-        hi = prob.hi.expand(c.n_starts, 15).clone()
+                grasps = item
+        assert grasps is not None
+        ts = time.perf_counter()
+        first = self._grasp_first_starts(prob, grasps[0])
+        n_free = max(0, c.n_starts - first.shape[0])
+        x0 = torch.cat([first, self._joint_starts(prob, grasps, n_free)], 0) if n_free else first
+        fixed = torch.zeros(x0.shape[0], dtype=torch.bool)
+        fixed[: first.shape[0]] = True
+        yield self._snapshot(prob, x0, "starts", n_it, t0)
+        timings["starts"] = time.perf_counter() - ts
+        ts = time.perf_counter()
+        lo = prob.lo.expand(x0.shape[0], 15).clone()
+        hi = prob.hi.expand(x0.shape[0], 15).clone()
+        lo[fixed, :8], hi[fixed, :8] = x0[fixed, :8], x0[fixed, :8]
+        problem = prob.problem("joint", lo, hi, grasp_fixed=fixed)
+        yield from self._run(prob, problem, x0, "joint", t0, n_it)
+        timings["solve"] = time.perf_counter() - ts
+
+    def _sequential(self, prob: _Problem, t0: float, timings: dict) -> Iterator:
+        n_it = 0
+        grasps = None
+        for item in self._stage_one(prob, t0, timings):
+            if isinstance(item, PlanIterate):
+                n_it = item.iteration
+                yield item
+            else:
+                grasps = item
+        assert grasps is not None
+        # Stage 2: the placement for the best grasp, fixed.
+        ts = time.perf_counter()
+        x1 = self._grasp_first_starts(prob, grasps[0])
+        timings["starts"] = time.perf_counter() - ts
+        ts = time.perf_counter()
+        lo = prob.lo.expand(x1.shape[0], 15).clone()
+        hi = prob.hi.expand(x1.shape[0], 15).clone()
         lo[:, :8], hi[:, :8] = x1[:, :8], x1[:, :8]
-        for item in self._run(prob, prob.problem("place", lo, hi), x1, "place", t0, n_it):
-            yield item
+        yield from self._run(prob, prob.problem("place", lo, hi), x1, "place", t0, n_it)
         timings["solve"] = time.perf_counter() - ts
 
     def _sampling(self, prob: _Problem, t0: float, timings: dict) -> Iterator:

@@ -355,18 +355,21 @@ class Session:
     # ------------------------------------------------------------------ life cycle
 
     def planner_config(self):
-        from app.planning.optim import ALConfig, LBFGSConfig
+        from dataclasses import replace
+
         from app.planning.planner import PlannerConfig
 
         s = self.settings
-        return PlannerConfig(
-            n_starts=s.n_starts,
-            n_grasp_samples=s.grasp_samples,
-            al=ALConfig(
-                outer_iterations=s.outer_iterations,
-                inner=LBFGSConfig(max_iterations=s.inner_iterations),
-            ),
-            seed=s.seed,
+        base = PlannerConfig()
+        # The settings size the joint solve; everything else is the planner's own defaults
+        # (the same as the CLI's).
+        al = replace(
+            base.al,
+            outer_iterations=s.outer_iterations,
+            inner=replace(base.al.inner, max_iterations=s.inner_iterations),
+        )
+        return replace(
+            base, n_starts=s.n_starts, n_grasp_samples=s.grasp_samples, al=al, seed=s.seed
         )
 
     def start(self) -> None:

@@ -61,7 +61,7 @@ class ServerSettings(BaseSettings):
     allow_untrained: bool = False
     n_starts: int = Field(32, ge=1)
     outer_iterations: int = Field(5, ge=1)
-    inner_iterations: int = Field(10, ge=1)
+    inner_iterations: int = Field(12, ge=1)
     grasp_samples: int = Field(512, ge=8)
     warmup: bool = True
 

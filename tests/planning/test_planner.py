@@ -113,7 +113,12 @@ def test_joint_plan_streams_iterates_then_a_result_that_honours_the_constraints(
     result = items[-1]
     assert isinstance(result, PlanResult) and len(iterates) >= 5
     assert [i.iteration for i in iterates] == sorted(i.iteration for i in iterates)
-    assert all(i.cost.shape == (SMALL.n_starts,) for i in iterates)
+    # The grasp stage streams its candidates and iterates, then the joint solve its starts.
+    stages = [i.stage for i in iterates]
+    assert stages[0] == "starts" and "grasp" in stages and stages[-1] == "joint"
+    joint = [i for i in iterates if i.stage == "joint"]
+    assert joint and all(i.cost.shape == (SMALL.n_starts,) for i in joint)
+    assert all(i.F.shape == i.H.shape == i.cost.shape for i in iterates)
     assert result.feasible, result.reason
     assert all(result.constraint_ok.values())
     assert max(result.violations.values()) <= SMALL.feasibility_tol
@@ -144,6 +149,31 @@ def test_baselines_run_on_the_same_harness(scene_and_task, model, method):
     assert set(result.violations) == set(result.constraint_ok)
     if not result.feasible:
         assert result.reason.startswith("no feasible plan:")
+
+
+def test_the_joint_search_contains_the_sequential_plan(scene_and_task, model):
+    """The joint batch holds the sequential baseline's placement stage for the same best grasp
+    (same grasp stage, same starts, grasp fixed): those starts follow the sequential solve
+    exactly, and the joint plan is never worse (up to the float32 rounding of the classifier,
+    whose products depend on the batch size)."""
+    scene, task = scene_and_task
+    planner = JointPlanner(model, SMALL)
+
+    def run(method: str) -> tuple[list[PlanIterate], PlanResult]:
+        items = list(planner.iterate(scene, PlanRequest(task.target, 10.0, method)))
+        return [i for i in items if isinstance(i, PlanIterate)], items[-1]
+
+    seq_its, seq = run("sequential")
+    joint_its, joint = run("joint")
+    assert seq.feasible and joint.feasible
+    assert joint.p_joint >= seq.p_joint - 1e-6
+    K = SMALL.grasp_first_rows
+    place = [i for i in seq_its if i.stage == "place"]
+    both = [i for i in joint_its if i.stage == "joint"]
+    assert len(place) == len(both) > 0
+    for a, b in zip(place, both, strict=True):
+        assert np.allclose(a.H, b.H[:K], rtol=0, atol=1e-9)
+        assert np.array_equal(a.feasible, b.feasible[:K])
 
 
 @pytest.mark.parametrize(

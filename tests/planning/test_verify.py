@@ -46,8 +46,9 @@ def test_feasible_plans_of_shipped_scenes_pass_every_check(plans):
     assert n_feasible >= 1
 
 
-def _moved(result, dxy: np.ndarray):
-    """The plan with its placement translated by ``dxy`` (consistent: IK, palm, T_move, x_p)."""
+def _moved(result, dxy: np.ndarray, required: bool = True):
+    """The plan with its placement translated by ``dxy`` (consistent: IK, palm, T_move, x_p);
+    None when out of reach and not ``required``."""
     arm = ArmKinematics()
     T_shift = np.eye(4)
     T_shift[:2, 3] = dxy
@@ -58,6 +59,8 @@ def _moved(result, dxy: np.ndarray):
         q_seed=torch.as_tensor(result.place.q)[None],
         config=IKConfig(iterations=200, restarts=8, limit_fraction=0.9),
     )
+    if not bool(ik.success[0]) and not required:
+        return None
     assert bool(ik.success[0]), "the shifted placement is out of reach: choose another shift"
     q_p = ik.q[0].numpy()
     T_p = arm.fk_palm(ik.q)[0].numpy()
@@ -86,11 +89,17 @@ def test_a_placement_outside_the_region_fails_place_region(plans):
 
 def test_a_placement_onto_another_object_fails_object_clearance(plans):
     scene, result = _feasible(plans)
-    # The environment point nearest to the placement, above the table: put the object there.
+    # The environment points nearest to the placement, above the table: put the object on the
+    # nearest one the arm reaches.
     Z_E = scene.Z_E[scene.Z_E[:, 2] > scene.table_height + 0.03]
-    k = int(np.argmin(np.linalg.norm(Z_E[:, :2] - result.place.x_p[:2], axis=1)))
-    dxy = Z_E[k, :2] - result.place.x_p[:2]
-    report = verify_plan(_moved(result, dxy), scene, CONFIG)
+    order = np.argsort(np.linalg.norm(Z_E[:, :2] - result.place.x_p[:2], axis=1))
+    moved = None
+    for k in order[::25][:40]:
+        moved = _moved(result, Z_E[k, :2] - result.place.x_p[:2], required=False)
+        if moved is not None:
+            break
+    assert moved is not None, "no environment object within reach of the placement"
+    report = verify_plan(moved, scene, CONFIG)
     assert "object_clearance" in report.failed
     assert report.checks["object_clearance"].value < 0.0
 
