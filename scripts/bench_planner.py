@@ -16,6 +16,7 @@ import argparse
 import json
 import statistics
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import torch
@@ -23,7 +24,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from app.perception import perceive
-from app.planning.planner import JointPlanner, PlanningScene, PlanRequest
+from app.planning.planner import JointPlanner, PlannerConfig, PlanningScene, PlanRequest
 from app.scenes.catalog import list_scenes, load_capture
 
 METHODS = ("joint", "sequential", "sampling")
@@ -42,7 +43,12 @@ def main() -> int:
 
     from app.pipeline import load_grasp_model
 
-    planner = JointPlanner(load_grasp_model())
+    model = load_grasp_model()
+    planner = JointPlanner(model)
+    # The sequential baseline with twice the placement starts in its second stage (32 rather
+    # than grasp_first_rows = 16): how much the baseline gains from them, and whether the joint
+    # plan still beats it (it no longer contains it by construction).
+    seq32 = JointPlanner(model, replace(PlannerConfig(), n_starts=64, n_grasp_first_starts=32))
     rows = []
     for entry in list_scenes():
         if entry.kind != "simulated":
@@ -70,6 +76,8 @@ def main() -> int:
                 "p_joint": float(result.p_joint),
                 "iterations": int(result.iterations),
             }
+        r32 = seq32.plan(scene, PlanRequest(task.target, args.alpha, "sequential"))
+        row["sequential_32"] = {"feasible": bool(r32.feasible), "p_joint": float(r32.p_joint)}
         j, s = row["joint"], row["sequential"]
         row["joint_ge_sequential"] = (
             None
@@ -84,8 +92,8 @@ def main() -> int:
         return 0
     print(f"threads {args.threads}, {args.repeats} repeats, alpha {args.alpha}, 32 starts\n")
     head = "| scene | objects | " + " | ".join(f"{m} time s (first) | {m} F*H" for m in METHODS)
-    print(head + " | joint >= sequential |")
-    print("|" + "---|" * (3 + 2 * len(METHODS)))
+    print(head + " | joint >= sequential | sequential, 32 place starts, F*H |")
+    print("|" + "---|" * (4 + 2 * len(METHODS)))
     for r in rows:
         cells = [r["scene"], str(r["objects"])]
         for m in METHODS:
@@ -94,6 +102,8 @@ def main() -> int:
             cells.append(f"{d['p_joint']:.3f}" + ("" if d["feasible"] else " infeasible"))
         flag = r["joint_ge_sequential"]
         cells.append("n/a" if flag is None else ("yes" if flag else "no"))
+        d32 = r["sequential_32"]
+        cells.append(f"{d32['p_joint']:.3f}" + ("" if d32["feasible"] else " infeasible"))
         print("| " + " | ".join(cells) + " |")
     joint_times = [r["joint"]["median_time_s"] for r in rows]
     print(f"\nmedian joint plan time over scenes: {statistics.median(joint_times):.2f} s")

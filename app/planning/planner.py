@@ -218,7 +218,7 @@ class PlannerConfig:
     hand_points_per_link: int = 4
     al: ALConfig = field(
         default_factory=lambda: ALConfig(
-            outer_iterations=5,
+            outer_iterations=4,
             inner=LBFGSConfig(max_iterations=12, trials_per_iteration=1),
             mu_initial=1e3,
             mu_growth=10.0,
@@ -228,7 +228,7 @@ class PlannerConfig:
     )
     grasp_al: ALConfig = field(
         default_factory=lambda: ALConfig(
-            outer_iterations=3,
+            outer_iterations=2,
             inner=LBFGSConfig(max_iterations=12, trials_per_iteration=1),
             mu_initial=1e3,
             mu_growth=10.0,
@@ -458,12 +458,17 @@ class _Problem:
         else:
             pts = costs.transform_points(T_g, hand)
             sph = self.arm.spheres_from_frames(frames[:B])[:, self.sphere_idx]
-        # One SDF lookup for every point (objects only), the table added where it counts.
-        d = self.sdf.query(pts, include_table=False)
+        # One SDF lookup for every point and sphere centre (objects only), the table added
+        # where it counts.
+        n_pts = pts.shape[0] * pts.shape[1]
+        d_all = self.sdf.query(
+            torch.cat([pts.reshape(-1, 3), sph.reshape(-1, 3)], 0), include_table=False
+        )
+        d = d_all[:n_pts].reshape(pts.shape[:2])
         d_hand_g = torch.minimum(d[:, :P], pts[:, :P, 2] - self.h)
         above = costs.above_table(sph, self.sphere_r, self.h)
         # Arm spheres clear of the other objects (radii capped below the SDF's truncation).
-        arm_clear = self.sdf.query(sph, include_table=False) - self.sphere_r_clear
+        arm_clear = d_all[n_pts:].reshape(sph.shape[:2]) - self.sphere_r_clear
         arm_clear = arm_clear - c.arm_clearance
         out["grasp_clearance"] = d_hand_g - c.grasp_clearance
         out["arm_above_table_g"] = above[:B]

@@ -60,7 +60,7 @@ class ServerSettings(BaseSettings):
     weights: Path | None = None
     allow_untrained: bool = False
     n_starts: int = Field(32, ge=1)
-    outer_iterations: int = Field(5, ge=1)
+    outer_iterations: int = Field(4, ge=1)
     inner_iterations: int = Field(12, ge=1)
     grasp_samples: int = Field(512, ge=8)
     warmup: bool = True
