@@ -420,6 +420,14 @@ class _Problem:
         self.sphere_r_clear = torch.clamp(self.sphere_r, max=cap)
         assert scene.sdf is not None
         self.sdf = scene.sdf
+        self._occupied: np.ndarray | None = None
+
+    def occupied(self) -> np.ndarray:
+        """The scene's occupied voxel centres above the table (for the place starts), computed
+        once per problem."""
+        if self._occupied is None:
+            self._occupied = self.sdf.occupied_points(min_height=0.005)
+        return self._occupied
 
     # -------------------------------------------------------------- evaluation of all terms
 
@@ -680,7 +688,7 @@ class JointPlanner:
         """For each grasp ``(G,)``, up to ``n`` placement starts: ``(G, n, 3)`` x, y, yaw."""
         c = self.config
         scene = prob.scene
-        occupied = prob.sdf.occupied_points(min_height=0.005)
+        occupied = prob.occupied()
         out = []
         with torch.no_grad():
             T_g = self.arm.fk_palm(q_g)
