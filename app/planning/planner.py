@@ -167,6 +167,19 @@ class PlanRequest:
             )
 
 
+def _solver_budget(outer_iterations: int) -> ALConfig:
+    """The planner's augmented-Lagrangian settings with ``outer_iterations`` outer steps of 12
+    L-BFGS iterations, one evaluation each; feasibility to 1 mm."""
+    return ALConfig(
+        outer_iterations=outer_iterations,
+        inner=LBFGSConfig(max_iterations=12, trials_per_iteration=1),
+        mu_initial=1e3,
+        mu_growth=10.0,
+        mu_max=1e7,
+        tolerance=1e-3,
+    )
+
+
 @dataclass(frozen=True)
 class PlannerConfig:
     """Settings of :class:`JointPlanner`.
@@ -216,26 +229,8 @@ class PlannerConfig:
     n_object_points: int = 64
     subsample_margin: float = 0.003
     hand_points_per_link: int = 4
-    al: ALConfig = field(
-        default_factory=lambda: ALConfig(
-            outer_iterations=4,
-            inner=LBFGSConfig(max_iterations=12, trials_per_iteration=1),
-            mu_initial=1e3,
-            mu_growth=10.0,
-            mu_max=1e7,
-            tolerance=1e-3,
-        )
-    )
-    grasp_al: ALConfig = field(
-        default_factory=lambda: ALConfig(
-            outer_iterations=2,
-            inner=LBFGSConfig(max_iterations=12, trials_per_iteration=1),
-            mu_initial=1e3,
-            mu_growth=10.0,
-            mu_max=1e7,
-            tolerance=1e-3,
-        )
-    )
+    al: ALConfig = field(default_factory=lambda: _solver_budget(outer_iterations=4))
+    grasp_al: ALConfig = field(default_factory=lambda: _solver_budget(outer_iterations=2))
     ik: IKConfig = field(
         default_factory=lambda: IKConfig(iterations=40, restarts=4, rotation_tol=2e-3)
     )
@@ -434,9 +429,9 @@ class _Problem:
     def terms(self, x: torch.Tensor, place: bool = True) -> dict[str, torch.Tensor]:
         """Every cost and constraint term at ``x (B, 15)`` (one batched FK for both configs).
 
-        ``place=False`` skips the collision terms of the placement (the grasp-only problem of
-        the sequential baseline and of the grasp refinement): only the grasp's clearance terms
-        are returned besides the objective's factors and the poses.
+        ``place=False`` skips the collision terms of the placement (the grasp problem of the
+        grasp stage that the joint and sequential methods share): only the grasp's clearance
+        terms are returned besides the objective's factors and the poses.
         """
         B = x.shape[0]
         c = self.config
