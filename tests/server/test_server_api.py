@@ -248,3 +248,30 @@ def test_page_and_openapi(client):
     ):
         assert p in paths, p
     assert client.post("/api/driver/stop").status_code == 200
+
+
+def test_the_server_planner_is_the_planner_defaults_resized(session):
+    """The settings size the planner (starts, samples, iterations); every other setting is the
+    planner's own default, the same as the CLI's and the benchmark's."""
+    from dataclasses import replace
+
+    from app.planning.planner import PlannerConfig
+
+    cfg = session.planner_config()
+    s = session.settings
+    base = PlannerConfig()
+    assert cfg.n_starts == s.n_starts and cfg.n_grasp_samples == s.grasp_samples
+    assert cfg.al.outer_iterations == s.outer_iterations
+    assert cfg.al.inner.max_iterations == s.inner_iterations
+    resized_back = replace(
+        cfg,
+        n_starts=base.n_starts,
+        n_grasp_samples=base.n_grasp_samples,
+        seed=base.seed,
+        al=replace(
+            cfg.al,
+            outer_iterations=base.al.outer_iterations,
+            inner=replace(cfg.al.inner, max_iterations=base.al.inner.max_iterations),
+        ),
+    )
+    assert resized_back == base
