@@ -117,6 +117,21 @@ class ArmKinematics:
         frames.append(T @ self._T7_palm.to(q.dtype))
         return torch.stack(frames, 1)
 
+    #: Frame indices (in :meth:`link_frames`) of the shoulder centre (joint 2, where axes 1-3
+    #: meet) and the wrist centre (joint 6, where axes 5-7 meet).
+    SHOULDER, WRIST = 2, 6
+
+    def wrist_reach(self, limit_fraction: float) -> tuple[float, float]:
+        """``(r_min, r_max)``: the range of the shoulder-to-wrist-centre distance. It depends on
+        the elbow (joint 4) alone, ``r^2 = a^2 + b^2 + 2 a b cos(q4)``: ``r_max`` with the arm
+        straight, ``r_min`` with the elbow at ``limit_fraction`` of its limit. A wrist centre
+        outside the range has no IK solution, whatever the orientation."""
+        F = self.link_frames(torch.zeros(1, 7, dtype=self.dtype))[0]
+        a = float(torch.linalg.norm(F[4, :3, 3] - F[self.SHOULDER, :3, 3]))
+        b = float(torch.linalg.norm(F[self.WRIST, :3, 3] - F[4, :3, 3]))
+        q4 = limit_fraction * float(max(abs(self.q_min[3]), abs(self.q_max[3])))
+        return float(np.sqrt(a * a + b * b + 2 * a * b * np.cos(q4))), a + b
+
     def fk_palm(self, q: torch.Tensor) -> torch.Tensor:
         """``T_world_palm (B, 4, 4)`` for ``q (B, 7)``."""
         return self.link_frames(q)[:, -1]

@@ -63,7 +63,7 @@ import torch
 from scipy.spatial import cKDTree
 
 from app.planning.arm import ArmKinematics, IKConfig, hand_points_palm, solve_ik
-from app.planning.planner import PlanningScene, PlanResult
+from app.planning.planner import PlanningScene, PlanResult, StraightLines
 from app.planning.sdf import SceneSDF
 from app.planning.transfer import TransferConfig, plan_joint_path, time_parameterize
 from app.robot.model import ARM_ACC_LIMITS, ARM_HOME_Q, ARM_JOINT_NAMES, ARM_VEL_LIMITS
@@ -107,9 +107,10 @@ class MotionConfig:
     """
 
     q_home: tuple[float, ...] = ARM_HOME_Q
-    pregrasp_standoff: float = 0.10
-    lift_height: float = 0.15
-    retreat_distance: float = 0.10
+    # The planner keeps the ends of these lines within reach (PlannerConfig.lines).
+    pregrasp_standoff: float = StraightLines().standoff
+    lift_height: float = StraightLines().lift
+    retreat_distance: float = StraightLines().retreat
     cartesian_step: float = 0.01
     max_joint_step: float = 0.2
     close_duration: float = 1.0

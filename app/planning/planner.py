@@ -71,6 +71,7 @@ __all__ = [
     "PlanResult",
     "PlannerConfig",
     "PlanningScene",
+    "StraightLines",
 ]
 
 Method = Literal["joint", "sequential", "sampling"]
@@ -84,6 +85,8 @@ CONSTRAINTS: tuple[str, ...] = (
     "grasp_clearance",
     "arm_above_table",
     "arm_clearance",
+    "reach",
+    "line_clearance",
     "joint_limits",
 )
 
@@ -167,6 +170,34 @@ class PlanRequest:
             )
 
 
+def _distal_index(points_per_link: int) -> torch.Tensor:
+    """Indices of the distal links' points in :func:`hand_points_palm` with ``palm_grid=2``:
+    the palm's 2 x 2 x 2 first, then per finger its proximal and its distal link, 5 rows of
+    ``points_per_link`` each."""
+    per_link = 5 * points_per_link
+    start = [8 + (2 * i + 1) * per_link for i in range(3)]
+    return torch.cat([torch.arange(a, a + per_link) for a in start])
+
+
+@dataclass(frozen=True)
+class StraightLines:
+    """The straight palm lines the motion adds around the grasp and the placement (metres):
+    the approach from ``standoff`` back along the palm's approach axis, the lift and the
+    descent over ``lift``, the retreat by ``retreat`` back along the approach axis. The planner
+    keeps each line's far end within the arm's reach (wrist centre within ``reach_margin`` of
+    the shoulder-to-wrist range) and the open fingers' distal links (``sweep_points_per_link``
+    points along each) clear of the other objects by ``sweep_clearance`` at the grasp and halfway
+    along the approach, and at the placement (where the retreat starts), where the motion moves
+    the hand open; :class:`app.planning.motion.MotionConfig` builds the same lines."""
+
+    standoff: float = 0.10
+    lift: float = 0.15
+    retreat: float = 0.10
+    reach_margin: float = 0.02
+    sweep_clearance: float = 0.003
+    sweep_points_per_link: int = 2
+
+
 def _solver_budget(outer_iterations: int) -> ALConfig:
     """The planner's augmented-Lagrangian settings with ``outer_iterations`` outer steps of 12
     L-BFGS iterations, one evaluation each; feasibility to 1 mm."""
@@ -205,6 +236,8 @@ class PlannerConfig:
         n_object_points, hand_points_per_link: point budget of the collision terms.
         subsample_margin: extra object clearance in the solver, which sees ``n_object_points``
             of the cloud (the final check uses every point).
+        lines: the straight approach, lift, descent and retreat lines whose ends must be
+            within reach.
         al: the augmented-Lagrangian settings of the joint problem and of the placement
             problem; grasp_al: those of the grasp problem (the grasp stage every method but
             sampling starts with); ik: the IK settings; place: the place starts.
@@ -237,6 +270,7 @@ class PlannerConfig:
     place: PlaceStartConfig = field(
         default_factory=lambda: PlaceStartConfig(n_yaws=8, max_starts=24)
     )
+    lines: StraightLines = field(default_factory=StraightLines)
     feasibility_tol: float = 2e-3
     seed: int = 0
 
@@ -416,6 +450,9 @@ class _Problem:
         assert scene.sdf is not None
         self.sdf = scene.sdf
         self._occupied: np.ndarray | None = None
+        r_min, r_max = arm.wrist_reach(config.limit_fraction)
+        self.reach_lo = r_min + config.lines.reach_margin
+        self.reach_hi = r_max - config.lines.reach_margin
 
     def occupied(self) -> np.ndarray:
         """The scene's occupied voxel centres above the table (for the place starts), computed
@@ -453,13 +490,24 @@ class _Problem:
         }
         hand = hand_points_palm(s, points_per_link=c.hand_points_per_link)
         P = hand.shape[1]
+        L = c.lines
+        # The open fingers' distal links (they reach farthest) at the grasp and halfway along
+        # the approach, and at the placement, where the motion moves the hand open: the palm
+        # keeps its orientation along a line, the points translate.
+        open_hand = hand_points_palm(
+            s, proximal=0.0, distal=0.0, points_per_link=L.sweep_points_per_link, palm_grid=2
+        )[:, _distal_index(L.sweep_points_per_link)]
+        Q = open_hand.shape[1]
+        open_g = costs.transform_points(T_g, open_hand)
+        sweep = [open_g, open_g - 0.5 * L.standoff * T_g[:, None, :3, 2]]
         if place:
             hand_pts = costs.transform_points(T_both, torch.cat([hand, hand], 0))  # (2B, P, 3)
             obj_place = costs.transform_points(T_move, self.obj_points)  # (B, No, 3)
-            pts = torch.cat([hand_pts[:B], hand_pts[B:], obj_place], 1)
+            sweep.append(costs.transform_points(T_p, open_hand))
+            pts = torch.cat([hand_pts[:B], hand_pts[B:], obj_place, *sweep], 1)
             sph = self.arm.spheres_from_frames(frames)[:, self.sphere_idx]
         else:
-            pts = costs.transform_points(T_g, hand)
+            pts = torch.cat([costs.transform_points(T_g, hand), *sweep], 1)
             sph = self.arm.spheres_from_frames(frames[:B])[:, self.sphere_idx]
         # One SDF lookup for every point and sphere centre (objects only), the table added
         # where it counts.
@@ -476,8 +524,15 @@ class _Problem:
         out["grasp_clearance"] = d_hand_g - c.grasp_clearance
         out["arm_above_table_g"] = above[:B]
         out["arm_clearance_g"] = arm_clear[:B]
+        reach = self._line_reach(frames, B)
+        out["reach_g"] = reach[:, :4]
+        n_sweep = (3 if place else 2) * Q
+        d_sweep = d[:, d.shape[1] - n_sweep :] - L.sweep_clearance
+        out["approach_clearance"] = d_sweep[:, : 2 * Q]
         if place:
-            d_hand_p, d_obj = d[:, P : 2 * P], d[:, 2 * P :]
+            No = self.obj_points.shape[0]
+            d_hand_p, d_obj = d[:, P : 2 * P], d[:, 2 * P : 2 * P + No]
+            out["retreat_clearance"] = d_sweep[:, 2 * Q :]
             out |= {
                 "upright": costs.upright_residual(T_move),
                 "height": (T_move[:, 2, 3] - c.place_lift)[:, None],
@@ -487,8 +542,34 @@ class _Problem:
                 "gripper_clearance": d_hand_p - c.gripper_clearance,
                 "arm_above_table_p": above[B:],
                 "arm_clearance_p": arm_clear[B:],
+                "reach_p": reach[:, 4:],
             }
         return out
+
+    def _line_reach(self, frames: torch.Tensor, B: int) -> torch.Tensor:
+        """``(B, 8)`` inequality values: the wrist centre at the far end of each straight line
+        (approach start and lift end at the grasp, descent start and retreat end at the
+        placement; the palm's orientation is kept along a line, so the wrist moves with it)
+        within the reach range: ``r - r_lo`` and ``r_hi - r`` of the two grasp-side ends, then
+        of the two placement-side ends. The distance is convex along
+        a line, so its ends bound the whole line."""
+        L = self.config.lines
+        S = frames[:, self.arm.SHOULDER, :3, 3]
+        W = frames[:, self.arm.WRIST, :3, 3]
+        z = frames[:, -1, :3, 2]  # palm approach axis
+        up = torch.tensor([0.0, 0.0, 1.0], dtype=frames.dtype)
+        ends = torch.stack(
+            [
+                W[:B] - L.standoff * z[:B] - S[:B],
+                W[:B] + L.lift * up - S[:B],
+                W[B:] + L.lift * up - S[B:],
+                W[B:] - L.retreat * z[B:] - S[B:],
+            ],
+            1,
+        )  # (B, 4, 3)
+        r = torch.sqrt((ends * ends).sum(-1) + 1e-12)
+        lo, hi = r - self.reach_lo, self.reach_hi - r
+        return torch.cat([lo[:, :2], hi[:, :2], lo[:, 2:], hi[:, 2:]], 1)
 
     # -------------------------------------------------------------- problem assembly
 
@@ -538,9 +619,17 @@ class _Problem:
                     t["gripper_clearance"],
                     t["arm_above_table_p"],
                     t["arm_clearance_p"],
+                    t["reach_p"],
+                    t["retreat_clearance"],
                 ]
             if grasp_terms:
-                grasp_parts = [t["grasp_clearance"], t["arm_above_table_g"], t["arm_clearance_g"]]
+                grasp_parts = [
+                    t["grasp_clearance"],
+                    t["arm_above_table_g"],
+                    t["arm_clearance_g"],
+                    t["reach_g"],
+                    t["approach_clearance"],
+                ]
                 if grasp_fixed is not None:
                     grasp_parts = [
                         torch.where(grasp_fixed[:, None], torch.ones_like(v), v)
@@ -579,6 +668,10 @@ class _Problem:
                 neg(t["arm_above_table_g"]), neg(t["arm_above_table_p"])
             ),
             "arm_clearance": torch.maximum(neg(t["arm_clearance_g"]), neg(t["arm_clearance_p"])),
+            "reach": torch.maximum(neg(t["reach_g"]), neg(t["reach_p"])),
+            "line_clearance": torch.maximum(
+                neg(t["approach_clearance"]), neg(t["retreat_clearance"])
+            ),
             "joint_limits": lim,
         }
 
@@ -662,6 +755,8 @@ class JointPlanner:
                 (t["grasp_clearance"].amin(1) > -0.005)
                 & (t["arm_above_table_g"].amin(1) > 0)
                 & (t["arm_clearance_g"].amin(1) > -0.005)
+                & (t["reach_g"].amin(1) > -0.005)
+                & (t["approach_clearance"].amin(1) > -0.005)
             )
             ok = ik.success & clear
             if not bool(ok.any()):
@@ -743,16 +838,20 @@ class JointPlanner:
 
     def _rank_grasps(self, prob: _Problem, x_grasp: torch.Tensor) -> torch.Tensor:
         """Grasp-stage solutions ``(G, 15)`` best first: feasible grasps (clear of the table and
-        the neighbours, within the joint limits) by F, then the others by F."""
-        viol = prob.violations(x_grasp)
-        bad = (
-            viol["grasp_clearance"]
-            + viol["arm_above_table"]
-            + viol["arm_clearance"]
-            + viol["joint_limits"]
-        )
+        the neighbours, their approach and lift within reach, within the joint limits) by F,
+        then the others by F."""
         with torch.no_grad():
-            log_F = prob.terms(x_grasp, place=False)["log_F"]
+            t = prob.terms(x_grasp, place=False)
+        parts = [
+            t["grasp_clearance"],
+            t["arm_above_table_g"],
+            t["arm_clearance_g"],
+            t["reach_g"],
+            t["approach_clearance"],
+        ]
+        bad = torch.clamp(-torch.cat(parts, 1), min=0.0).amax(1)
+        bad = torch.maximum(bad, (torch.maximum(prob.lo - x_grasp, x_grasp - prob.hi)).amax(1))
+        log_F = t["log_F"]
         score = log_F - 1e3 * (bad > self.config.feasibility_tol).to(log_F.dtype)
         return x_grasp[torch.argsort(score, descending=True)]
 

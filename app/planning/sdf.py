@@ -156,6 +156,11 @@ class SceneSDF:
         self._sdf_t = torch.from_numpy(self._sdf)
         # (1, 1, Z, Y, X) view for grid_sample, whose coordinates are ordered (x, y, z).
         self._vol = self._sdf_t.permute(2, 1, 0)[None, None]
+        # The box of voxel centres and the map of world points into grid_sample's [-1, 1].
+        lo = torch.from_numpy(self.origin.copy())
+        hi = lo + (torch.tensor(self.shape, dtype=torch.float64) - 1.0) * self.voxel_size
+        self._box = (lo, hi)
+        self._to_unit = 2.0 / (hi - lo)
 
     # ----------------------------------------------------------------------------------------
     # Construction
@@ -266,19 +271,23 @@ class SceneSDF:
             raise InputError("points", f"expected (P, 3) or (B, P, 3), got {tuple(points.shape)}")
         out_shape = points.shape[:-1]
         p = points.reshape(-1, 3).to(torch.float64)
-        n = torch.tensor(self.shape, dtype=torch.long)
-        lo = torch.from_numpy(self.origin)
-        hi = lo + (n - 1).to(torch.float64) * self.voxel_size
-        pc = torch.maximum(torch.minimum(p, hi), lo)
-        sq = ((p - pc) ** 2).sum(-1)
-        outside = sq > 0.0
-        dist_box = torch.where(outside, torch.sqrt(torch.where(outside, sq, 1.0)), 0.0)
-        # Trilinear interpolation (grid_sample's 5-D "bilinear"), corners aligned to centres.
-        coords = (pc - lo) / (hi - lo) * 2.0 - 1.0
+        lo, hi = self._box
+        # Trilinear interpolation (grid_sample's 5-D "bilinear"), corners aligned to centres;
+        # "border" padding reads a point outside the box at the box's nearest point.
+        coords = (p - lo) * self._to_unit - 1.0
         val = torch.nn.functional.grid_sample(
-            self._vol, coords.view(1, 1, 1, -1, 3), mode="bilinear", align_corners=True
+            self._vol,
+            coords.view(1, 1, 1, -1, 3),
+            mode="bilinear",
+            padding_mode="border",
+            align_corners=True,
         ).view(-1)
-        val = val + dist_box
+        if bool(((p < lo) | (p > hi)).any()):
+            # Outside the box: add the distance to it.
+            pc = torch.maximum(torch.minimum(p, hi), lo)
+            sq = ((p - pc) ** 2).sum(-1)
+            outside = sq > 0.0
+            val = val + torch.where(outside, torch.sqrt(torch.where(outside, sq, 1.0)), 0.0)
         if include_table:
             val = torch.minimum(val, p[:, 2] - self.table_height)
         return val.reshape(out_shape).to(points.dtype)

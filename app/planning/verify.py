@@ -24,6 +24,11 @@ SAPIEN) instead of the solver's fast :class:`~app.planning.arm.ArmKinematics`:
   hand base; fingers are covered by the hand points) above the table at both configurations;
 * ``arm_clearance``: the same spheres clear of the other objects (``include_table=False``) by
   ``arm_clearance`` at both configurations (radii capped below the SDF truncation);
+* ``reach``: the far ends of the motion's straight lines (approach, lift, descent, retreat)
+  within the arm's reach: the wrist centre, moved with the palm, inside the shoulder distance
+  range the elbow allows (from the reference FK of the straight and the bent arm);
+* ``line_clearance``: the open fingers' distal links clear of the other objects where the
+  motion moves the hand open: at the grasp, halfway along the approach and at the placement;
 * ``joint_limits``: both arm configurations inside ``limit_fraction`` of the range, the preshape
   inside its range.
 
@@ -43,6 +48,7 @@ import torch
 from app.planning.grasp_model import object_frame
 from app.planning.kinematics import RobotKinematics
 from app.planning.planner import PlannerConfig, PlanningScene, PlanResult
+from app.planning.sdf import SceneSDF
 from app.robot import model as m
 from app.robot.urdf import hand_link_shapes
 
@@ -110,6 +116,90 @@ class VerifyReport:
             "failed": self.failed,
             "checks": {k: c.to_dict() for k, c in self.checks.items()},
         }
+
+
+_SHOULDER, _WRIST = "lbr_iiwa_link_2", "lbr_iiwa_link_6"
+
+
+def _reach_check(
+    kin: RobotKinematics, q: torch.Tensor, T_g: np.ndarray, T_p: np.ndarray, c: PlannerConfig
+) -> VerifyCheck:
+    """The far ends of the straight lines (approach start, lift end, descent start, retreat
+    end): the wrist centre (joint 6) moved with the palm, its distance to the shoulder centre
+    (joint 2) inside the range the elbow allows, by the reference FK: the straight arm gives the
+    largest distance, the elbow at ``limit_fraction`` of its limit the smallest."""
+    L = c.lines
+    q4 = c.limit_fraction * float(max(abs(kin.q_min[3]), abs(kin.q_max[3])))
+    q_ref = torch.zeros(2, 7, dtype=torch.float64)
+    q_ref[1, 3] = q4
+    with torch.no_grad():
+        ref = kin.link_poses(q_ref, links=[_SHOULDER, _WRIST])
+        at = kin.link_poses(q, links=[_SHOULDER, _WRIST])
+    span = (ref[_WRIST][:, :3, 3] - ref[_SHOULDER][:, :3, 3]).norm(dim=-1).numpy()
+    r_lo, r_hi = span[1] + L.reach_margin, span[0] - L.reach_margin
+    S = at[_SHOULDER][:, :3, 3].numpy()
+    W = at[_WRIST][:, :3, 3].numpy()
+    up = np.array([0.0, 0.0, 1.0])
+    ends = [
+        W[0] - L.standoff * T_g[:3, 2] - S[0],
+        W[0] + L.lift * up - S[0],
+        W[1] + L.lift * up - S[1],
+        W[1] - L.retreat * T_p[:3, 2] - S[1],
+    ]
+    r = np.linalg.norm(np.stack(ends), axis=1)
+    margin = float(np.min(np.minimum(r - r_lo, r_hi - r)))
+    return _check(
+        "reach",
+        margin,
+        -c.feasibility_tol,
+        ">=",
+        f"the wrist centre at the ends of the approach, lift, descent and retreat lines inside "
+        f"{r_lo:.3f}..{r_hi:.3f} m of the shoulder (least margin)",
+    )
+
+
+def _line_clearance_check(
+    kin: RobotKinematics,
+    q: torch.Tensor,
+    preshape: float,
+    T_g: np.ndarray,
+    T_p: np.ndarray,
+    sdf: SceneSDF,
+    c: PlannerConfig,
+) -> VerifyCheck:
+    """The open fingers' distal links (reference FK, every finger joint at 0) clear of the
+    other objects at the grasp, halfway along the approach and at the placement."""
+    L = c.lines
+    samples = {
+        k: v for k, v in _hand_points_links(L.sweep_points_per_link).items() if "distal" in k
+    }
+    q_open = torch.as_tensor(m.hand_q(preshape, 0.0, 0.0))
+    with torch.no_grad():
+        poses = kin.link_poses(q, q_open, links=list(samples))
+    pts = np.concatenate(
+        [
+            np.einsum("bij,pj->bpi", poses[k][:, :3, :3].numpy(), v)
+            + poses[k][:, None, :3, 3].numpy()
+            for k, v in samples.items()
+        ],
+        axis=1,
+    )  # (2, Q, 3)
+    at = np.concatenate(
+        [
+            pts[0],
+            pts[0] - 0.5 * L.standoff * T_g[:3, 2],
+            pts[1],
+        ]
+    )
+    d = float(sdf.query(torch.as_tensor(at), include_table=False).min())
+    return _check(
+        "line_clearance",
+        d,
+        L.sweep_clearance - c.feasibility_tol,
+        ">=",
+        "least SDF of the open fingers at the grasp, halfway along the approach and at the "
+        "placement (objects only)",
+    )
 
 
 def _check(name: str, value: float, threshold: float, comparison: str, detail: str) -> VerifyCheck:
@@ -343,6 +433,8 @@ def verify_plan(
             "least clearance of an arm sphere to the other objects at the grasp and the placement",
         )
     )
+    add(_reach_check(kin, q, T_g, T_p, c))
+    add(_line_clearance_check(kin, q, s, T_g, T_p, sdf, c))
     q_min, q_max = kin.q_min.numpy(), kin.q_max.numpy()
     mid, half = 0.5 * (q_min + q_max), 0.5 * (q_max - q_min) * c.limit_fraction
     excess = float(np.max(np.abs(np.stack([q_g, q_p]) - mid) - half))

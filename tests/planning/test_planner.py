@@ -276,3 +276,36 @@ def test_joint_finds_a_plan_where_the_sequential_best_grasp_collides_at_the_targ
     assert joint_b.feasible, joint_b.reason
     if seq_b.feasible:
         assert joint_b.p_joint >= seq_b.p_joint
+
+
+def test_line_reach_predicts_whether_the_lifted_palm_has_inverse_kinematics(scene_and_task, model):
+    """The reach terms (wrist centre of a line's far end inside the shoulder distance range)
+    against IK itself: lifted palm poses the terms call reachable have an IK solution, those
+    they call out of reach have none."""
+    from app.planning.arm import IKConfig, solve_ik
+
+    scene, task = scene_and_task
+    planner = JointPlanner(model, SMALL)
+    prob = _Problem(
+        scene,
+        model.for_object(scene.Z_O),
+        GaussianTargetLikelihood(task.target, 10.0),
+        planner.arm,
+        SMALL,
+    )
+    g = torch.Generator().manual_seed(3)
+    q = prob.q_lo + (prob.q_hi - prob.q_lo) * torch.rand(256, 7, generator=g, dtype=torch.float64)
+    q[:, 3] = q[:, 3].clamp(-0.6, 0.6)  # many near the straight arm, where reach runs out
+    x = torch.cat([q, torch.zeros(256, 1, dtype=torch.float64), q], 1)
+    with torch.no_grad():
+        reach = prob.terms(x, place=False)["reach_g"]
+    lift_hi = reach[:, 3]  # r_hi - r at the lift's end
+    T = planner.arm.fk_palm(q)
+    T[:, 2, 3] += SMALL.lines.lift
+    ik = solve_ik(planner.arm, T, q_seed=q, config=IKConfig(iterations=150, restarts=2))
+    inside = lift_hi > 0.0
+    # Beyond the straight arm itself by more than IK's 1 mm position tolerance.
+    outside = lift_hi < -SMALL.lines.reach_margin - 0.002
+    assert inside.sum() > 20 and outside.sum() > 20
+    assert float(ik.success[outside].float().mean()) == 0.0
+    assert float(ik.success[inside].float().mean()) > 0.9

@@ -80,8 +80,18 @@ def _feasible(plans):
 def test_a_placement_outside_the_region_fails_place_region(plans):
     scene, result = _feasible(plans)
     reg = scene.place_region
-    dx = reg.min[0] - 0.04 - result.place.x_p[0]  # 4 cm beyond the region's near edge
-    report = verify_plan(_moved(result, np.array([dx, 0.0])), scene, CONFIG)
+    x, y = result.place.x_p[:2]
+    # 4 cm beyond one of the region's edges (the first the arm reaches).
+    shifts = [
+        (reg.min[0] - 0.04 - x, 0.0),
+        (0.0, reg.min[1] - 0.04 - y),
+        (0.0, reg.max[1] + 0.04 - y),
+        (reg.max[0] + 0.04 - x, 0.0),
+    ]
+    moved = next(
+        m for d in shifts if (m := _moved(result, np.array(d), required=False)) is not None
+    )
+    report = verify_plan(moved, scene, CONFIG)
     assert "place_region" in report.failed
     assert report.checks["place_region"].value == pytest.approx(-0.04, abs=2e-3)
     assert report.checks["place_pose"].ok and report.checks["x_p"].ok
