@@ -282,12 +282,13 @@ class SceneSDF:
             padding_mode="border",
             align_corners=True,
         ).view(-1)
-        if bool(((p < lo) | (p > hi)).any()):
-            # Outside the box: add the distance to it.
-            pc = torch.maximum(torch.minimum(p, hi), lo)
-            sq = ((p - pc) ** 2).sum(-1)
-            outside = sq > 0.0
-            val = val + torch.where(outside, torch.sqrt(torch.where(outside, sq, 1.0)), 0.0)
+        outside = torch.nonzero(((p < lo) | (p > hi)).any(-1)).squeeze(-1)
+        if outside.numel():
+            # Outside the box (few points, e.g. arm spheres near the base): add the distance
+            # to it, computed for those points only.
+            po = p[outside]
+            dist = torch.linalg.vector_norm(po - torch.maximum(torch.minimum(po, hi), lo), dim=-1)
+            val = val.index_add(0, outside, dist)
         if include_table:
             val = torch.minimum(val, p[:, 2] - self.table_height)
         return val.reshape(out_shape).to(points.dtype)

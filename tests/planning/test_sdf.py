@@ -253,3 +253,31 @@ def test_environment_only_distance_ignores_the_table() -> None:
     # Points inside the table are only negative when the table counts.
     below = torch.tensor([[1.0, 0.5, -0.02]], dtype=torch.float64)
     assert sdf.query(below).item() < 0 < sdf.query(below, include_table=False).item()
+
+
+def test_a_batch_mixing_points_inside_and_outside_the_grid(box_scene: SceneSDF) -> None:
+    """Outside points get the value at the grid's nearest point plus the distance to the grid
+    (and its gradient), points inside are untouched, in the same query."""
+    lo = box_scene.origin
+    hi = lo + (np.array(box_scene.shape) - 1) * VS
+    rng = np.random.default_rng(5)
+    inside = rng.uniform(lo + 0.02, hi - 0.02, size=(30, 3))
+    outside = rng.uniform(lo - 0.1, hi + 0.1, size=(30, 3))
+    outside[:, 0] = np.where(rng.random(30) < 0.5, lo[0] - 0.05, hi[0] + 0.05)
+    p = np.vstack([inside, outside])
+    pt = torch.from_numpy(p).requires_grad_(True)
+    v = box_scene.query(pt, include_table=False)
+    nearest = np.clip(p, lo, hi)
+    expect = box_scene.query(torch.from_numpy(nearest), include_table=False).numpy()
+    expect = expect + np.linalg.norm(p - nearest, axis=1)
+    np.testing.assert_allclose(v.detach().numpy(), expect, atol=1e-12)
+    v.sum().backward()
+    eps = 1e-6
+    fd = np.zeros_like(p)
+    for a in range(3):
+        dp = np.zeros(3)
+        dp[a] = eps
+        fp = box_scene.query(torch.from_numpy(p + dp), include_table=False).numpy()
+        fm = box_scene.query(torch.from_numpy(p - dp), include_table=False).numpy()
+        fd[:, a] = (fp - fm) / (2 * eps)
+    np.testing.assert_allclose(pt.grad.numpy(), fd, atol=1e-5)
