@@ -275,3 +275,15 @@ def test_the_server_planner_is_the_planner_defaults_resized(session):
         ),
     )
     assert resized_back == base
+
+
+def test_the_server_settings_default_to_the_planner_defaults():
+    from app.planning.planner import PlannerConfig
+    from app.server.settings import ServerSettings
+
+    fields = ServerSettings.model_fields
+    base = PlannerConfig()
+    assert fields["n_starts"].default == base.n_starts
+    assert fields["grasp_samples"].default == base.n_grasp_samples
+    assert fields["outer_iterations"].default == base.al.outer_iterations
+    assert fields["inner_iterations"].default == base.al.inner.max_iterations
