@@ -895,9 +895,8 @@ class JointPlanner:
         self, prob: _Problem, x: torch.Tensor, stage: str, iteration: int, t0: float
     ) -> PlanIterate:
         """A :class:`PlanIterate` of candidates ``x (K, 15)`` before the solver runs (streamed
-        while the starts are generated), filled to ``n_starts`` rows."""
+        while the starts are generated), a row per candidate."""
         c = self.config
-        x = self._fill(x, c.n_starts)
         with torch.no_grad():
             t = prob.terms(x)
             viol = torch.stack(list(prob.violations(x).values()), 1).amax(1)
