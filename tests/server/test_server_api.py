@@ -119,8 +119,10 @@ def _plan_stream_simulate_commit(client):
     assert all(k == "iterate" for k in kinds[:-1])
     its = [d["iteration"] for e, d in events if e == "iterate"]
     assert its == sorted(its)
-    first = events[0][1]
-    assert len(first["best_x"]) == 15 and first["n_starts"] == 8
+    first, last = events[0][1], [d for e, d in events if e == "iterate"][-1]
+    # The stream starts with the grasp stage's candidates; the joint solve has the 8 starts.
+    assert first["stage"] == "starts" and len(first["best_x"]) == 15
+    assert last["stage"] == "joint" and last["n_starts"] == 8
     plan = client.get(f"/api/plans/{pid}").json()
     assert plan["status"] == "done" and plan["n_iterates"] == len(its)
     assert plan["result"]["iterations"] == its[-1]
