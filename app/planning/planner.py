@@ -43,7 +43,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Iterator
+from collections.abc import Generator, Iterator
 from dataclasses import dataclass, field, replace
 from typing import Literal
 
@@ -967,30 +967,35 @@ class JointPlanner:
 
     def _stage_one(
         self, prob: _Problem, t0: float, timings: dict
-    ) -> Iterator[PlanIterate | torch.Tensor]:
-        """The grasp stage, timed; yields its iterates, then the ranked grasps ``(G, 15)``."""
+    ) -> Generator[PlanIterate, None, tuple[torch.Tensor, int]]:
+        """The grasp stage, timed: yields its iterates and returns the ranked grasps
+        ``(G, 15)`` with the last iteration number."""
         ts = time.perf_counter()
-        x_grasp = None
+        x_grasp, n_it = None, 0
         for item in self._grasp_stage(prob, t0):
             if isinstance(item, PlanIterate):
+                n_it = item.iteration
                 yield item
             else:
                 x_grasp = item
         assert x_grasp is not None
         timings["grasp_stage"] = time.perf_counter() - ts
-        yield self._rank_grasps(prob, x_grasp)
+        return self._rank_grasps(prob, x_grasp), n_it
+
+    @staticmethod
+    def _pin_grasp(
+        prob: _Problem, x0: torch.Tensor, rows: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Per-start bounds ``(lo, hi)`` that hold the grasp (first 8 variables) of ``rows`` at
+        their values in ``x0``."""
+        lo = prob.lo.expand(x0.shape[0], 15).clone()
+        hi = prob.hi.expand(x0.shape[0], 15).clone()
+        lo[rows, :8], hi[rows, :8] = x0[rows, :8], x0[rows, :8]
+        return lo, hi
 
     def _joint(self, prob: _Problem, t0: float, timings: dict) -> Iterator:
         c = self.config
-        n_it = 0
-        grasps = None
-        for item in self._stage_one(prob, t0, timings):
-            if isinstance(item, PlanIterate):
-                n_it = item.iteration
-                yield item
-            else:
-                grasps = item
-        assert grasps is not None
+        grasps, n_it = yield from self._stage_one(prob, t0, timings)
         ts = time.perf_counter()
         first = self._grasp_first_starts(prob, grasps[0])
         n_free = max(0, c.n_starts - first.shape[0])
@@ -1000,31 +1005,19 @@ class JointPlanner:
         yield self._snapshot(prob, x0, "starts", n_it, t0)
         timings["starts"] = time.perf_counter() - ts
         ts = time.perf_counter()
-        lo = prob.lo.expand(x0.shape[0], 15).clone()
-        hi = prob.hi.expand(x0.shape[0], 15).clone()
-        lo[fixed, :8], hi[fixed, :8] = x0[fixed, :8], x0[fixed, :8]
+        lo, hi = self._pin_grasp(prob, x0, fixed)
         problem = prob.problem("joint", lo, hi, grasp_fixed=fixed)
         yield from self._run(prob, problem, x0, "joint", t0, n_it)
         timings["solve"] = time.perf_counter() - ts
 
     def _sequential(self, prob: _Problem, t0: float, timings: dict) -> Iterator:
-        n_it = 0
-        grasps = None
-        for item in self._stage_one(prob, t0, timings):
-            if isinstance(item, PlanIterate):
-                n_it = item.iteration
-                yield item
-            else:
-                grasps = item
-        assert grasps is not None
+        grasps, n_it = yield from self._stage_one(prob, t0, timings)
         # Stage 2: the placement for the best grasp, fixed.
         ts = time.perf_counter()
         x1 = self._grasp_first_starts(prob, grasps[0])
         timings["starts"] = time.perf_counter() - ts
         ts = time.perf_counter()
-        lo = prob.lo.expand(x1.shape[0], 15).clone()
-        hi = prob.hi.expand(x1.shape[0], 15).clone()
-        lo[:, :8], hi[:, :8] = x1[:, :8], x1[:, :8]
+        lo, hi = self._pin_grasp(prob, x1, torch.ones(x1.shape[0], dtype=torch.bool))
         yield from self._run(prob, prob.problem("place", lo, hi), x1, "place", t0, n_it)
         timings["solve"] = time.perf_counter() - ts
 
