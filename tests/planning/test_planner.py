@@ -61,19 +61,23 @@ def model() -> GraspModel:
     return GraspModel()
 
 
+def _problem(scene, task, model, planner: JointPlanner) -> _Problem:
+    """The planner's problem of ``scene`` for the task's target (alpha 10)."""
+    return _Problem(
+        scene,
+        model.for_object(scene.Z_O),
+        GaussianTargetLikelihood(task.target, 10.0),
+        planner.arm,
+        planner.config,
+    )
+
+
 def test_objective_and_constraint_gradients_match_finite_differences(scene_and_task, model):
     import copy
 
     scene, task = scene_and_task
     model64 = copy.deepcopy(model).double()  # finite differences need float64 throughout
-    planner = JointPlanner(model64, SMALL)
-    prob = _Problem(
-        scene,
-        model64.for_object(scene.Z_O),
-        GaussianTargetLikelihood(task.target, 10.0),
-        planner.arm,
-        SMALL,
-    )
+    prob = _problem(scene, task, model64, JointPlanner(model64, SMALL))
     problem = prob.problem("joint", prob.lo, prob.hi)
     g = torch.Generator().manual_seed(1)
     x = prob.lo + (prob.hi - prob.lo) * (
@@ -286,13 +290,7 @@ def test_line_reach_predicts_whether_the_lifted_palm_has_inverse_kinematics(scen
 
     scene, task = scene_and_task
     planner = JointPlanner(model, SMALL)
-    prob = _Problem(
-        scene,
-        model.for_object(scene.Z_O),
-        GaussianTargetLikelihood(task.target, 10.0),
-        planner.arm,
-        SMALL,
-    )
+    prob = _problem(scene, task, model, planner)
     g = torch.Generator().manual_seed(3)
     q = prob.q_lo + (prob.q_hi - prob.q_lo) * torch.rand(256, 7, generator=g, dtype=torch.float64)
     q[:, 3] = q[:, 3].clamp(-0.6, 0.6)  # many near the straight arm, where reach runs out

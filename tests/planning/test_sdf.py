@@ -149,6 +149,19 @@ def test_outside_grid_adds_distance_to_box(box_scene: SceneSDF) -> None:
     assert out.grad[0, 0].item() == pytest.approx(1.0)
 
 
+def _fd_gradient(sdf: SceneSDF, p: np.ndarray, include_table: bool = True) -> np.ndarray:
+    """Central differences of ``sdf.query`` at points ``p (..., 3)``, per axis."""
+    eps = 1e-6
+    fd = np.zeros_like(p)
+    for a in range(3):
+        dp = np.zeros(3)
+        dp[a] = eps
+        fp = sdf.query(torch.from_numpy(p + dp), include_table=include_table).numpy()
+        fm = sdf.query(torch.from_numpy(p - dp), include_table=include_table).numpy()
+        fd[..., a] = (fp - fm) / (2 * eps)
+    return fd
+
+
 def test_query_gradient_matches_finite_differences(box_scene: SceneSDF) -> None:
     rng = np.random.default_rng(2)
     p = rng.uniform([0.45, -0.15, 0.01], [0.75, 0.15, 0.25], size=(2, 20, 3))
@@ -156,15 +169,7 @@ def test_query_gradient_matches_finite_differences(box_scene: SceneSDF) -> None:
     v = box_scene.query(pt)
     assert v.shape == (2, 20)
     v.sum().backward()
-    eps = 1e-6
-    fd = np.zeros_like(p)
-    for a in range(3):
-        dp = np.zeros(3)
-        dp[a] = eps
-        fp = box_scene.query(torch.from_numpy(p + dp)).numpy()
-        fm = box_scene.query(torch.from_numpy(p - dp)).numpy()
-        fd[..., a] = (fp - fm) / (2 * eps)
-    np.testing.assert_allclose(pt.grad.numpy(), fd, atol=1e-5)
+    np.testing.assert_allclose(pt.grad.numpy(), _fd_gradient(box_scene, p), atol=1e-5)
 
 
 def test_float32_points_keep_dtype(box_scene: SceneSDF) -> None:
@@ -272,12 +277,5 @@ def test_a_batch_mixing_points_inside_and_outside_the_grid(box_scene: SceneSDF) 
     expect = expect + np.linalg.norm(p - nearest, axis=1)
     np.testing.assert_allclose(v.detach().numpy(), expect, atol=1e-12)
     v.sum().backward()
-    eps = 1e-6
-    fd = np.zeros_like(p)
-    for a in range(3):
-        dp = np.zeros(3)
-        dp[a] = eps
-        fp = box_scene.query(torch.from_numpy(p + dp), include_table=False).numpy()
-        fm = box_scene.query(torch.from_numpy(p - dp), include_table=False).numpy()
-        fd[:, a] = (fp - fm) / (2 * eps)
+    fd = _fd_gradient(box_scene, p, include_table=False)
     np.testing.assert_allclose(pt.grad.numpy(), fd, atol=1e-5)
