@@ -41,6 +41,7 @@ finally the :class:`PlanResult`.
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from collections.abc import Generator, Iterator
@@ -170,10 +171,11 @@ class PlanRequest:
             )
 
 
+@functools.lru_cache(maxsize=4)
 def _distal_index(points_per_link: int) -> torch.Tensor:
     """Indices of the distal links' points in :func:`hand_points_palm` with ``palm_grid=2``:
     the palm's 2 x 2 x 2 first, then per finger its proximal and its distal link, 5 rows of
-    ``points_per_link`` each."""
+    ``points_per_link`` each. Cached: the solver asks for it at every evaluation."""
     per_link = 5 * points_per_link
     start = [8 + (2 * i + 1) * per_link for i in range(3)]
     return torch.cat([torch.arange(a, a + per_link) for a in start])
