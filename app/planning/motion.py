@@ -44,9 +44,12 @@ Validity (what counts as a collision):
   (``include_table=False``, margin 0); the planner already holds the hand clear of the table at
   the grasp (``grasp_clearance``) and the object clear at the placement.
 
-Every phase is time-parameterised within ``ARM_VEL_LIMITS`` / ``ARM_ACC_LIMITS``
-(:func:`app.planning.transfer.time_parameterize`; straight-line phases at
-``cartesian_velocity_scale`` of the limits), and consecutive segments join exactly (the last
+Every phase is time-parameterised within ``ARM_VEL_LIMITS`` / ``ARM_ACC_LIMITS``: the free-space
+paths by TOPP-RA (:func:`app.planning.transfer.time_parameterize`), the transfer, where the hand
+holds the object, slowed down to the palm's carrying limits (``MotionConfig.carry``,
+:data:`app.robot.model.CARRY_LIMITS`); the straight lines on the palm's trapezoidal line profile
+(:func:`app.planning.timing.line_trajectory`, within ``cartesian_velocity_scale`` of the joint
+limits), the profile the grasp trials lift with. Consecutive segments join exactly (the last
 ``q`` of one is the first ``q`` of the next).
 
 Pure: no I/O. Only :mod:`app.planning.transfer` touches OMPL.
@@ -66,7 +69,16 @@ from app.planning.arm import ArmKinematics, IKConfig, hand_points_palm, solve_ik
 from app.planning.planner import PlanningScene, PlanResult, StraightLines
 from app.planning.sdf import SceneSDF
 from app.planning.transfer import TransferConfig, plan_joint_path, time_parameterize
-from app.robot.model import ARM_ACC_LIMITS, ARM_HOME_Q, ARM_JOINT_NAMES, ARM_VEL_LIMITS
+from app.planning.timing import line_trajectory, palm_rates
+from app.robot.model import (
+    ARM_ACC_LIMITS,
+    ARM_HOME_Q,
+    ARM_JOINT_NAMES,
+    ARM_VEL_LIMITS,
+    CARRY_LIMITS,
+    HAND_DRIVES,
+    CarryLimits,
+)
 from app.types import JointTrajectory, MotionSegment, PickPlaceMotion
 
 __all__ = ["MotionConfig", "MotionResult", "build_motion"]
@@ -88,7 +100,8 @@ class MotionConfig:
         retreat_distance: after release the palm backs off along -approach by this much.
         cartesian_step: spacing of the IK waypoints of the straight-line phases.
         max_joint_step: largest joint change between neighbouring waypoints (rad).
-        close_duration, open_duration: length of the gripper holds.
+        close_duration, open_duration: length of the gripper holds (the close hold is the
+            hand's closing ramp and squeeze, ``HAND_DRIVES.grip_s``, as in the grasp trials).
         arm_margin: arm spheres clear of the scene SDF (objects) by this much.
         table_margin: arm spheres clear of the table top by this much in free-space phases;
             in the contact phases the planner's own bound (0: above the table) applies.
@@ -99,7 +112,11 @@ class MotionConfig:
         limit_fraction: every configuration of the motion keeps to this fraction of each joint
             range (a little more than the planner's 0.9, so a straight line can start from a
             grasp or placement on the planner's bound).
-        cartesian_velocity_scale: straight-line phases run at this fraction of the limits.
+        cartesian_velocity_scale: straight-line phases keep within this fraction of the joint
+            limits (they are timed by the palm's line profile, ``carry``).
+        carry: the palm's speed limits: the straight lines follow its trapezoidal line profile
+            (the grasp trials lift with the same), and the transfer, where the hand holds the
+            object, is slowed down where the palm would exceed its carrying limits.
         dt: sample period of every trajectory.
         ik: IK settings of the straight-line waypoints (seeded, so few iterations).
         transfer: OMPL settings of the pre_grasp and transfer paths.
@@ -113,7 +130,7 @@ class MotionConfig:
     retreat_distance: float = StraightLines().retreat
     cartesian_step: float = 0.01
     max_joint_step: float = 0.2
-    close_duration: float = 1.0
+    close_duration: float = HAND_DRIVES.grip_s
     open_duration: float = 1.0
     arm_margin: float = 0.01
     table_margin: float = 0.01
@@ -123,6 +140,7 @@ class MotionConfig:
     hand_points_per_link: int = 4
     limit_fraction: float = 0.97
     cartesian_velocity_scale: float = 0.5
+    carry: CarryLimits = CARRY_LIMITS
     dt: float = 0.02
     ik: IKConfig = field(
         default_factory=lambda: IKConfig(iterations=100, restarts=0, position_tol=1e-3)
@@ -526,16 +544,34 @@ def _build(
     def param(path: np.ndarray, scale: float) -> JointTrajectory:
         return time_parameterize(path, scale * vel, scale * acc, dt=c.dt)
 
+    def line(path: np.ndarray, length: float) -> JointTrajectory:
+        """A straight palm line on the carry's line profile, within ``vs`` of the limits."""
+        lim = c.carry
+        return line_trajectory(
+            path, length, lim.line_speed, lim.line_accel, vs * vel, vs * acc, dt=c.dt
+        )
+
+    def carried(path: np.ndarray) -> JointTrajectory:
+        """The joint path at the arm's limits, slowed down uniformly where the palm (holding
+        the object) would exceed the carrying limits."""
+        tr = param(path, 1.0)
+        T = arm.fk_palm(torch.as_tensor(tr.q)).numpy()
+        k = palm_rates(T, tr.t).slowdown(c.carry)
+        if k <= 1.0:
+            return tr
+        k *= 1.0 + 1e-3
+        return time_parameterize(path, vel / k, acc / k**2, dt=c.dt)
+
     ts = time.perf_counter()
     segments = [
         MotionSegment("pre_grasp", param(pre_grasp_path, 1.0), "open", s),
-        MotionSegment("approach", param(approach_path, vs), "open", s),
+        MotionSegment("approach", line(approach_path, c.pregrasp_standoff), "open", s),
         MotionSegment("close", JointTrajectory.hold(q_g, c.close_duration, c.dt), "close", s),
-        MotionSegment("lift", param(lift_path, vs), "hold", s),
-        MotionSegment("transfer", param(transfer_path, 1.0), "hold", s),
-        MotionSegment("descend", param(descend_path, vs), "hold", s),
+        MotionSegment("lift", line(lift_path, c.lift_height), "hold", s),
+        MotionSegment("transfer", carried(transfer_path), "hold", s),
+        MotionSegment("descend", line(descend_path, c.lift_height), "hold", s),
         MotionSegment("open", JointTrajectory.hold(q_p, c.open_duration, c.dt), "open", s),
-        MotionSegment("retreat", param(retreat_path, vs), "open", s),
+        MotionSegment("retreat", line(retreat_path, c.retreat_distance), "open", s),
     ]
     timings["time_parameterize"] = time.perf_counter() - ts
     return segments

@@ -56,11 +56,13 @@ __all__ = [
     "ARM_Q_MAX",
     "ARM_Q_MIN",
     "ARM_VEL_LIMITS",
+    "CARRY_LIMITS",
     "FINGER_DISTAL_LENGTH",
     "FINGER_PROXIMAL_LENGTH",
     "FLANGE_LINK",
     "HAND",
     "HAND_BASE_LINK",
+    "HAND_DRIVES",
     "HAND_JOINTS",
     "HAND_JOINT_NAMES",
     "HAND_LINK_NAMES",
@@ -70,6 +72,8 @@ __all__ = [
     "T_FLANGE_PALM",
     "T_LINK7_FLANGE",
     "T_LINK7_PALM",
+    "CarryLimits",
+    "HandDrives",
     "HandGeometry",
     "JointSpec",
     "hand_q",
@@ -339,3 +343,75 @@ def hand_q(preshape: float = 0.0, proximal: float = 0.0, distal: float = 0.0) ->
     """A hand configuration ``(8,)`` in HAND_JOINT_NAMES order: both swivels at ``preshape``,
     every proximal flex at ``proximal`` and every distal flex at ``distal``."""
     return np.array([preshape, preshape, proximal, proximal, proximal, distal, distal, distal])
+
+
+# --------------------------------------------------------------------------------------------
+# Hand drives and carrying limits (every simulation of the hand: grasp trials and execution)
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class HandDrives:
+    """The Reflex's joint drives and gripper script in simulation (N m/rad, N m s/rad, N m, rad,
+    s). The grasp trials and the executor build the same drives from this and close, squeeze and
+    open the hand step for step alike (``app.sim.grasp_hand.set_hand_drives`` and
+    ``finger_targets``); measured settings: ``shared/notes/sapien.md``.
+
+    Attributes:
+        preshape_stiffness, preshape_damping, preshape_force_limit: swivel drives.
+        finger_stiffness, finger_damping: flex drives (proximal and distal).
+        finger_force_limit, thumb_force_limit: proximal flex torque limits of fingers 1+2 and
+            of the thumb (with equal limits fingers 1 and 2 overpower the thumb).
+        distal_force_scale: distal torque limits as a fraction of the proximal ones.
+        proximal_close, distal_close: flex targets of a closed hand.
+        close_s: the closing ramp (smoothstep, velocity feedforward); squeeze_s: the closed
+            hold that follows it before the hand may move; open_s: the opening ramp.
+        link_friction: friction (static = dynamic) of every hand link (the simulation's default
+            material).
+    """
+
+    preshape_stiffness: float = 1e4
+    preshape_damping: float = 20.0
+    preshape_force_limit: float = 10.0
+    finger_stiffness: float = 3e3
+    finger_damping: float = 5.0
+    finger_force_limit: float = 2.0
+    thumb_force_limit: float = 4.0
+    distal_force_scale: float = 0.5
+    proximal_close: float = 1.9
+    distal_close: float = 1.4
+    close_s: float = 0.6
+    squeeze_s: float = 0.3
+    open_s: float = 0.5
+    link_friction: float = 1.5
+
+    @property
+    def grip_s(self) -> float:
+        """Closing ramp plus squeeze: how long the hand holds still at the grasp."""
+        return self.close_s + self.squeeze_s
+
+
+HAND_DRIVES = HandDrives()
+
+
+@dataclass(frozen=True)
+class CarryLimits:
+    """How fast the palm may move (m/s, m/s^2, rad/s, rad/s^2).
+
+    The motion's straight palm lines (approach, lift, descend, retreat) follow a trapezoidal
+    speed profile at ``line_speed`` / ``line_accel``; while the hand holds the object the
+    transfer's palm stays within ``speed``, ``accel``, ``angular_speed`` and
+    ``angular_accel`` (the joint-space timing is slowed down where it would exceed them). The
+    grasp trials lift with the same line profile and carry at these limits, so a grasp labelled
+    a success has held through a carry at least as hard as the one it is executed with.
+    """
+
+    line_speed: float = 0.25
+    line_accel: float = 1.0
+    speed: float = 0.6
+    accel: float = 2.0
+    angular_speed: float = 1.5
+    angular_accel: float = 5.0
+
+
+CARRY_LIMITS = CarryLimits()

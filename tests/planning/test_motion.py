@@ -12,6 +12,8 @@ from app.drivers.guard import LimitGuard
 from app.planning.arm import ArmKinematics, IKConfig, solve_ik
 from app.planning.motion import MotionConfig, build_motion
 from app.planning.planner import GraspSolution, PlaceSolution, PlanningScene, PlanResult
+from app.planning.timing import palm_rates
+from app.robot.model import CARRY_LIMITS, HAND_DRIVES
 from app.types import MOTION_PHASES, SE2, PlaceRegion
 
 CAN = np.array([0.55, -0.20])
@@ -97,7 +99,8 @@ def test_motion_has_every_phase_in_order_and_joins_exactly(planned):
     assert np.array_equal(out.motion.phase("descend").trajectory.q[-1], result.place.q)
     grippers = [s.gripper for s in segs]
     assert grippers == ["open", "open", "close", "hold", "hold", "hold", "open", "open"]
-    assert out.motion.phase("close").trajectory.duration == pytest.approx(1.0)
+    # The hand closes and squeezes at the grasp exactly as long as in the grasp trials.
+    assert out.motion.phase("close").trajectory.duration == pytest.approx(HAND_DRIVES.grip_s)
     assert set(out.timings) >= {"approach", "pre_grasp", "transfer", "total"}
 
 
@@ -130,6 +133,26 @@ def test_straight_line_phases_move_the_palm_as_specified(planned):
     # Orientation is kept along the lines.
     R = arm.fk_palm(torch.as_tensor(out.motion.phase("lift").trajectory.q))[:, :3, :3].numpy()
     assert np.abs(R - R[0]).max() < 1e-2
+
+
+def test_the_palm_moves_within_the_carrying_limits_while_it_holds_the_object(planned):
+    _, _, out = planned
+    arm = ArmKinematics()
+    lim = CARRY_LIMITS
+
+    def rates(phase):
+        tr = out.motion.phase(phase).trajectory
+        return palm_rates(arm.fk_palm(torch.as_tensor(tr.q)).numpy(), tr.t)
+
+    for phase in ("approach", "lift", "descend", "retreat"):
+        r = rates(phase)
+        # The straight lines follow the line profile: they reach its speed, never exceed it.
+        assert 0.8 * lim.line_speed < r.speed <= 1.02 * lim.line_speed, (phase, r)
+        assert r.accel <= 1.1 * lim.line_accel, (phase, r)
+    r = rates("transfer")
+    assert r.speed <= 1.02 * lim.speed and r.accel <= 1.1 * lim.accel, r
+    assert r.angular_speed <= 1.02 * lim.angular_speed, r
+    assert r.angular_accel <= 1.1 * lim.angular_accel, r
 
 
 def test_held_object_stays_clear_of_the_table_and_objects_in_transfer(planned):
