@@ -68,8 +68,8 @@ from scipy.spatial import cKDTree
 from app.planning.arm import ArmKinematics, IKConfig, hand_points_palm, solve_ik
 from app.planning.planner import PlanningScene, PlanResult, StraightLines
 from app.planning.sdf import SceneSDF
-from app.planning.transfer import TransferConfig, plan_joint_path, time_parameterize
 from app.planning.timing import line_trajectory, palm_rates
+from app.planning.transfer import TransferConfig, plan_joint_path, time_parameterize
 from app.robot.model import (
     ARM_ACC_LIMITS,
     ARM_HOME_Q,
