@@ -16,6 +16,7 @@ from __future__ import annotations
 import hashlib
 import os
 import tempfile
+from dataclasses import replace
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
@@ -25,6 +26,7 @@ __all__ = [
     "cache_dir",
     "default_urdf_path",
     "hand_link_shapes",
+    "hand_urdf_lines",
     "joint_limits_from_urdf",
     "mesh_dir",
     "urdf_filename",
@@ -189,21 +191,46 @@ def urdf_text(*, visuals: bool = True, hand: bool = True) -> str:
     for j in m.ARM_JOINTS:
         lines += _joint(j)
     if hand:
-        h = m.HAND
-        for link, shapes in hand_link_shapes(h).items():
-            lines.append(f'  <link name="{link}">')
-            lines += _hand_inertial(link, h)
-            for kind, dims, xyz in shapes:
-                geom = _box(dims) if kind == "box" else _cylinder(*dims)
-                if visuals:
-                    mat = "reflex_dark" if link == m.HAND_BASE_LINK else "reflex_finger"
-                    lines += _geometry_element("visual", geom, xyz, mat)
-                lines += _geometry_element("collision", geom, xyz)
-            lines.append("  </link>")
-        for j in m.HAND_JOINTS:
-            lines += _joint(j)
+        lines += hand_urdf_lines(visuals=visuals)
     lines.append("</robot>")
     return "\n".join(lines) + "\n"
+
+
+def hand_urdf_lines(
+    *,
+    visuals: bool = False,
+    mount_parent: str = m.FLANGE_LINK,
+    mount_xyz: tuple[float, float, float] | None = None,
+) -> list[str]:
+    """The Reflex's links and joints as URDF lines (no ``<robot>`` element): every hand link with
+    its inertial and primitive shapes, every hand joint with its axis and limits, and the fixed
+    ``reflex_mount`` joint from ``mount_parent`` (default: the iiwa's ``lbr_iiwa_link_7``, at
+    the flange) to ``reflex_base``. The robot's URDF and the grasp trials' floating hand
+    (:mod:`app.sim.grasp_hand`) are both made of these lines: one hand.
+
+    Args:
+        visuals: add ``<visual>`` elements (materials ``reflex_dark`` / ``reflex_finger``,
+            declared by the caller).
+        mount_parent: the link the hand is bolted to.
+        mount_xyz: ``reflex_base``'s origin in ``mount_parent`` (default: the flange's).
+    """
+    h = m.HAND
+    lines: list[str] = []
+    for link, shapes in hand_link_shapes(h).items():
+        lines.append(f'  <link name="{link}">')
+        lines += _hand_inertial(link, h)
+        for kind, dims, xyz in shapes:
+            geom = _box(dims) if kind == "box" else _cylinder(*dims)
+            if visuals:
+                mat = "reflex_dark" if link == m.HAND_BASE_LINK else "reflex_finger"
+                lines += _geometry_element("visual", geom, xyz, mat)
+            lines += _geometry_element("collision", geom, xyz)
+        lines.append("  </link>")
+    for j in m.HAND_JOINTS:
+        if j.name == "reflex_mount":
+            j = replace(j, parent=mount_parent, xyz=j.xyz if mount_xyz is None else mount_xyz)
+        lines += _joint(j)
+    return lines
 
 
 def _write_atomic(path: Path, text: str) -> None:

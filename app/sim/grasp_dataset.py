@@ -16,8 +16,10 @@ The merged file holds, per view ``v`` (``V`` views): ``voxels`` ``(V, 32, 32, 32
 ``cloud_size`` ``(V,)``; per trial ``t``: ``view_index``, ``theta`` ``(T, 10)`` (palm pose in the
 object frame + preshape, see :mod:`app.planning.grasp_model`), ``T_world_palm`` ``(T, 4, 4)``,
 ``preshape``, ``kind`` (0 top, 1 side), ``label`` (1 = success), ``reason`` (index into
-:data:`app.sim.grasp_trials.REASONS`), ``rise_m``, ``push_m``; and ``heldout_objects``,
-``reasons``.
+:data:`app.sim.grasp_trials.REASONS`), ``rise_m``, ``push_m``, ``slip_m``, ``slip_deg`` (how far
+the object moved in the hand during the carry, translation and rotation), ``carried`` (the carry
+ran), ``carry_heading``, ``carry_turn_sign`` (the carry's direction and turn); and
+``heldout_objects``, ``reasons``.
 """
 
 from __future__ import annotations
@@ -80,7 +82,7 @@ _DEFAULT_WEIGHTS = {"duplo_2x2": 1 / 3, "duplo_2x4": 1 / 3, "duplo_1x2": 1 / 3, 
 
 DATASET_FILE = "grasps.npz"
 MANIFEST_FILE = "manifest.json"
-_FORMAT = "pnp-grasp-dataset/1"
+_FORMAT = "pnp-grasp-dataset/2"
 
 
 @dataclass(frozen=True)
@@ -288,7 +290,8 @@ def generate_chunk(
     Written atomically to ``out_dir/chunks/chunk_XXXXX.npz`` when ``out_dir`` is given.
     Returns the chunk's arrays (views: ``view_object``, ``T_world_obj``, ``T_world_camera``,
     ``cloud_world`` (V, P, 3) NaN-padded, ``cloud_size``; trials: ``view_index``, ``T_world_palm``,
-    ``preshape``, ``kind``, ``label``, ``reason``, ``rise_m``, ``push_m``, ``wall_s``).
+    ``preshape``, ``kind``, ``label``, ``reason``, ``rise_m``, ``push_m``, ``slip_m``, ``slip_deg``,
+    ``carried``, ``carry_heading``, ``carry_turn_sign``, ``wall_s``).
     """
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), int(index)]))
     P = config.view.max_points
@@ -305,6 +308,11 @@ def generate_chunk(
             "reason",
             "rise_m",
             "push_m",
+            "slip_m",
+            "slip_deg",
+            "carried",
+            "carry_heading",
+            "carry_turn_sign",
             "wall_s",
         )
     }
@@ -324,6 +332,9 @@ def generate_chunk(
             view["cloud"], k, rng, config.candidates, config.trial.table_height
         )
         for j in range(k):
+            # the carry goes in any horizontal direction, turning either way
+            heading = float(rng.uniform(0.0, 2.0 * math.pi))
+            turn_sign = float(rng.choice((-1.0, 1.0)))
             r = run_trial(
                 view["model"].collision,
                 view["T_world_obj"],
@@ -332,6 +343,8 @@ def generate_chunk(
                 config.trial,
                 object_friction=view["friction"],
                 object_density=view["model"].density,
+                carry_heading=heading,
+                carry_turn_sign=turn_sign,
             )
             trials["view_index"].append(v)
             trials["T_world_palm"].append(cands.T_world_palm[j])
@@ -341,6 +354,11 @@ def generate_chunk(
             trials["reason"].append(r.reason_code)
             trials["rise_m"].append(r.rise_m)
             trials["push_m"].append(r.push_m)
+            trials["slip_m"].append(r.slip_m)
+            trials["slip_deg"].append(r.slip_deg)
+            trials["carried"].append(r.carried)
+            trials["carry_heading"].append(heading)
+            trials["carry_turn_sign"].append(turn_sign)
             trials["wall_s"].append(r.wall_s)
             if on_trial is not None:
                 on_trial()
@@ -362,6 +380,11 @@ def generate_chunk(
         "reason": np.array(trials["reason"], dtype=np.int8),
         "rise_m": np.array(trials["rise_m"], dtype=np.float32),
         "push_m": np.array(trials["push_m"], dtype=np.float32),
+        "slip_m": np.array(trials["slip_m"], dtype=np.float32),
+        "slip_deg": np.array(trials["slip_deg"], dtype=np.float32),
+        "carried": np.array(trials["carried"], dtype=bool),
+        "carry_heading": np.array(trials["carry_heading"], dtype=np.float32),
+        "carry_turn_sign": np.array(trials["carry_turn_sign"], dtype=np.int8),
         "wall_s": np.array(trials["wall_s"], dtype=np.float32),
     }
     if out_dir is not None:
@@ -520,6 +543,11 @@ def merge_chunks(
         "reason",
         "rise_m",
         "push_m",
+        "slip_m",
+        "slip_deg",
+        "carried",
+        "carry_heading",
+        "carry_turn_sign",
         "wall_s",
     )
     acc: dict[str, list] = {k: [] for k in (*view_keys, *trial_keys, "view_index")}

@@ -1,18 +1,19 @@
-"""A floating Reflex TakkTile 2 hand for simulated grasp trials: URDF generation.
+"""The robot's Reflex TakkTile 2 hand, floating, for simulated grasp trials; the hand's drives and
+gripper ramps, shared by the trials and the executor.
 
-The hand is built from primitive collision boxes (no meshes, no visuals) on top of a 6-DoF chain
-from a fixed base link: three prismatic joints (x, y, z of the base frame) and three revolute
-joints (about z, y, x). The chain lets PD drives move the hand with physical forces; teleporting
-the root fails every grasp (``shared/notes/sapien.md``).
+The floating hand is the robot model's hand (:func:`app.robot.urdf.hand_urdf_lines`: the same
+links, collision shapes and their poses, inertials, joint axes and limits) bolted to a 6-DoF
+chain instead of the iiwa's flange: three prismatic joints along the world axes x, y, z, then
+three revolute joints about z, y, x (intrinsic: ``R = Rz(a) Ry(b) Rx(c)``). The chain's base is
+world-aligned and its end frame is the palm frame ``reflex_palm``, so palm positions are the
+prismatic values (plus the base position) and a turn about world z is the first revolute joint.
+PD drives move the hand with physical forces; teleporting the root fails every grasp
+(``shared/notes/sapien.md``).
 
-Hand frames follow docs/ARCHITECTURE.md: the link ``reflex_palm`` has its origin at the centre of
-the palm contact surface, +z the palm normal (approach direction), +x from the thumb (finger 3)
-toward fingers 1 and 2. Joints: ``reflex_preshape_1``, ``reflex_preshape_2`` (swivels of fingers 1
-and 2 about the palm normal, opposite senses, in [0, pi/2]; at pi/2 fingers 1 and 2 face each
-other), ``reflex_proximal_1..3`` and ``reflex_distal_1..3`` (flexion; positive closes).
-
-The geometry is generated here from the Reflex facts of DESIGN.md (fingers 1 and 2 52 mm apart,
-proximal ~0.076 m to the distal joint) because app/robot has no hand-only builder.
+Hand frames follow docs/ARCHITECTURE.md: ``reflex_palm`` has its origin at the centre of the palm
+contact surface, +z the palm normal (approach direction), +x from the thumb toward fingers 1 and
+2. Joints: ``reflex_preshape_1``, ``reflex_preshape_2`` (swivels of fingers 1 and 2),
+``reflex_proximal_1..3`` and ``reflex_distal_1..3`` (flexion; positive closes).
 """
 
 from __future__ import annotations
@@ -24,6 +25,12 @@ import tempfile
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+import numpy as np
+
+from app.robot import model as m
+from app.robot.model import HAND_DRIVES, HandDrives
+from app.robot.urdf import hand_urdf_lines
+
 __all__ = [
     "CHAIN_JOINTS",
     "DISTAL_JOINTS",
@@ -33,12 +40,14 @@ __all__ = [
     "PRESHAPE_JOINTS",
     "PROXIMAL_JOINTS",
     "FloatingHandConfig",
+    "chain_angles",
+    "finger_targets",
     "floating_hand_urdf",
     "set_hand_drives",
     "write_floating_hand_urdf",
 ]
 
-PALM_LINK = "reflex_palm"
+PALM_LINK = m.PALM_LINK
 CHAIN_JOINTS: tuple[str, ...] = (
     "float_x",
     "float_y",
@@ -47,210 +56,134 @@ CHAIN_JOINTS: tuple[str, ...] = (
     "float_ry",
     "float_rx",
 )
-PRESHAPE_JOINTS: tuple[str, ...] = ("reflex_preshape_1", "reflex_preshape_2")
-PROXIMAL_JOINTS: tuple[str, ...] = ("reflex_proximal_1", "reflex_proximal_2", "reflex_proximal_3")
-DISTAL_JOINTS: tuple[str, ...] = ("reflex_distal_1", "reflex_distal_2", "reflex_distal_3")
+PRESHAPE_JOINTS: tuple[str, ...] = m.HAND_JOINT_NAMES[:2]
+PROXIMAL_JOINTS: tuple[str, ...] = m.HAND_JOINT_NAMES[2:5]
+DISTAL_JOINTS: tuple[str, ...] = m.HAND_JOINT_NAMES[5:8]
 FINGER_JOINTS: tuple[str, ...] = PROXIMAL_JOINTS + DISTAL_JOINTS
-HAND_JOINTS: tuple[str, ...] = PRESHAPE_JOINTS + FINGER_JOINTS
+HAND_JOINTS: tuple[str, ...] = m.HAND_JOINT_NAMES
+#: The chain's last link: its frame is the palm frame.
+_CHAIN_END = "float_palm"
 
 
-def set_hand_drives(robot, c) -> None:
-    """PD drives of the Reflex joints of ``robot`` (an ``app.sim.physx.Robot``) from a config
-    ``c`` with ``preshape_stiffness/_damping/_force_limit``, ``finger_stiffness/_damping``,
-    ``finger_force_limit`` (fingers 1 and 2), ``thumb_force_limit`` and ``distal_force_scale``
-    (the grasp trials' and the executor's configs): the same hand is driven alike in both."""
+def set_hand_drives(robot, drives: HandDrives = HAND_DRIVES) -> None:
+    """The PD drives of the Reflex joints of ``robot`` (an ``app.sim.physx.Robot``: the floating
+    hand or the iiwa + Reflex) from ``drives``: the one place the hand's drives are set."""
+    d = drives
     robot.set_drive(
-        c.preshape_stiffness, c.preshape_damping, c.preshape_force_limit, PRESHAPE_JOINTS
+        d.preshape_stiffness, d.preshape_damping, d.preshape_force_limit, PRESHAPE_JOINTS
     )
-    f_prox = [c.finger_force_limit, c.finger_force_limit, c.thumb_force_limit]
-    robot.set_drive(c.finger_stiffness, c.finger_damping, f_prox, PROXIMAL_JOINTS)
+    f_prox = [d.finger_force_limit, d.finger_force_limit, d.thumb_force_limit]
+    robot.set_drive(d.finger_stiffness, d.finger_damping, f_prox, PROXIMAL_JOINTS)
     robot.set_drive(
-        c.finger_stiffness,
-        c.finger_damping,
-        [f * c.distal_force_scale for f in f_prox],
+        d.finger_stiffness,
+        d.finger_damping,
+        [f * d.distal_force_scale for f in f_prox],
         DISTAL_JOINTS,
+    )
+
+
+def _smooth(s: float) -> tuple[float, float]:
+    """Smoothstep value and derivative on [0, 1]."""
+    s = min(max(s, 0.0), 1.0)
+    return 3 * s * s - 2 * s * s * s, 6 * s - 6 * s * s
+
+
+def finger_targets(
+    t: float, start: tuple[float, float], end: tuple[float, float], ramp_s: float
+) -> tuple[float, float, float, float]:
+    """The flex drive targets ``(proximal, distal, proximal rate, distal rate)`` at ``t`` seconds
+    into a gripper ramp from ``start`` to ``end`` (each ``(proximal, distal)``, rad) over
+    ``ramp_s`` (smoothstep, velocity feedforward; held at ``end`` after it). The trials and the
+    executor close (``HandDrives.close_s``, then squeeze) and open the hand with this, step for
+    step."""
+    if ramp_s <= 0.0:
+        return end[0], end[1], 0.0, 0.0
+    s, ds = _smooth(t / ramp_s)
+    rate = ds / ramp_s if t < ramp_s else 0.0
+    return (
+        start[0] + (end[0] - start[0]) * s,
+        start[1] + (end[1] - start[1]) * s,
+        (end[0] - start[0]) * rate,
+        (end[1] - start[1]) * rate,
     )
 
 
 @dataclass(frozen=True)
 class FloatingHandConfig:
-    """Geometry (m, rad, kg) of the floating hand.
+    """The 6-DoF chain that carries the floating hand (m, kg).
 
     Attributes:
-        palm_size: palm collision box (x, y, z); its top face is the palm surface (z = 0).
-        finger_x: |x| of the finger knuckles (thumb at -x, fingers 1 and 2 at +x).
-        finger_spacing: y distance between fingers 1 and 2.
-        knuckle_height: z of the proximal joints above the palm surface.
-        proximal_length, distal_length: link lengths along the finger.
-        finger_width, finger_thickness: finger cross-section (across / along the closing
-            direction).
-        proximal_limit, distal_limit: upper flexion limits.
-        palm_mass, finger_link_mass, chain_link_mass: masses.
-        travel: range of each prismatic chain joint (+-).
+        chain_link_mass: mass of each of the chain's massless-in-spirit links (PhysX needs one).
+        travel: range of each prismatic joint (+-) around the chain's base.
     """
 
-    palm_size: tuple[float, float, float] = (0.09, 0.10, 0.06)
-    finger_x: float = 0.055
-    finger_spacing: float = 0.052
-    knuckle_height: float = 0.012
-    proximal_length: float = 0.076
-    distal_length: float = 0.045
-    finger_width: float = 0.020
-    finger_thickness: float = 0.016
-    proximal_limit: float = 2.0
-    distal_limit: float = 1.8
-    palm_mass: float = 0.4
-    finger_link_mass: float = 0.03
     chain_link_mass: float = 0.05
     travel: float = 1.0
 
 
-def _inertial(mass: float, size: tuple[float, float, float], xyz: str = "0 0 0") -> str:
-    x, y, z = size
-    ixx = mass * (y * y + z * z) / 12.0
-    iyy = mass * (x * x + z * z) / 12.0
-    izz = mass * (x * x + y * y) / 12.0
-    return (
-        f'<inertial><origin xyz="{xyz}"/><mass value="{mass:.6g}"/>'
-        f'<inertia ixx="{ixx:.6g}" iyy="{iyy:.6g}" izz="{izz:.6g}" ixy="0" ixz="0" iyz="0"/>'
-        "</inertial>"
-    )
-
-
-def _box_link(name: str, mass: float, size: tuple[float, float, float], xyz: str) -> str:
-    sx, sy, sz = size
-    return (
-        f'<link name="{name}">{_inertial(mass, size, xyz)}'
-        f'<collision><origin xyz="{xyz}"/><geometry><box size="{sx:.6g} {sy:.6g} {sz:.6g}"/>'
-        "</geometry></collision></link>"
-    )
-
-
 def _empty_link(name: str, mass: float) -> str:
-    return f'<link name="{name}">{_inertial(mass, (0.02, 0.02, 0.02))}</link>'
-
-
-def _joint(
-    name: str,
-    kind: str,
-    parent: str,
-    child: str,
-    xyz: str = "0 0 0",
-    rpy: str = "0 0 0",
-    axis: str = "0 0 1",
-    lower: float = 0.0,
-    upper: float = 0.0,
-) -> str:
-    s = (
-        f'<joint name="{name}" type="{kind}"><parent link="{parent}"/><child link="{child}"/>'
-        f'<origin xyz="{xyz}" rpy="{rpy}"/>'
+    i = mass * 0.02**2 / 6.0
+    return (
+        f'  <link name="{name}"><inertial><origin xyz="0 0 0"/><mass value="{mass:.6g}"/>'
+        f'<inertia ixx="{i:.6g}" iyy="{i:.6g}" izz="{i:.6g}" ixy="0" ixz="0" iyz="0"/>'
+        "</inertial></link>"
     )
-    if kind != "fixed":
-        s += (
-            f'<axis xyz="{axis}"/>'
-            f'<limit lower="{lower:.6g}" upper="{upper:.6g}" effort="1000" velocity="10"/>'
-        )
-    return s + "</joint>"
+
+
+def _chain_joint(name: str, kind: str, parent: str, child: str, axis: str, lim: float) -> str:
+    return (
+        f'  <joint name="{name}" type="{kind}"><parent link="{parent}"/><child link="{child}"/>'
+        f'<origin xyz="0 0 0" rpy="0 0 0"/><axis xyz="{axis}"/>'
+        f'<limit lower="{-lim:.6g}" upper="{lim:.6g}" effort="1000" velocity="10"/></joint>'
+    )
 
 
 def floating_hand_urdf(config: FloatingHandConfig = FloatingHandConfig()) -> str:
     """The URDF text of the floating hand (collision only, no visuals, no meshes).
 
-    Active joints, in order: :data:`CHAIN_JOINTS` (prismatic x, y, z of the base frame, then
-    revolute about z, y, x), then the hand joints.
+    Active joints, in order: :data:`CHAIN_JOINTS` (prismatic along world x, y, z of the
+    base, then revolute about z, y, x), then the hand joints (:data:`HAND_JOINTS`).
     """
     c = config
-    parts = ['<?xml version="1.0"?>', '<robot name="floating_reflex">']
-    parts.append(_empty_link("float_base", c.chain_link_mass))
-    chain_links = ["float_base", "float_lx", "float_ly", "float_lz", "float_lrz", "float_lry"]
+    lines = [
+        '<?xml version="1.0"?>',
+        "<!-- Generated by app/sim/grasp_hand.py: the robot's hand on a 6-DoF chain. -->",
+        '<robot name="floating_reflex">',
+        _empty_link("float_base", c.chain_link_mass),
+    ]
+    links = ["float_base", "float_lx", "float_ly", "float_lz", "float_lrz", "float_lry", _CHAIN_END]
     axes = ["1 0 0", "0 1 0", "0 0 1", "0 0 1", "0 1 0", "1 0 0"]
     for i, joint in enumerate(CHAIN_JOINTS):
-        parent = chain_links[i]
-        child = chain_links[i + 1] if i + 1 < len(chain_links) else "float_lrx"
-        parts.append(_empty_link(child, c.chain_link_mass))
+        lines.append(_empty_link(links[i + 1], c.chain_link_mass))
         prismatic = i < 3
-        lim = c.travel if prismatic else math.pi
-        parts.append(
-            _joint(
+        lines.append(
+            _chain_joint(
                 joint,
                 "prismatic" if prismatic else "revolute",
-                parent,
-                child,
-                axis=axes[i],
-                lower=-lim,
-                upper=lim,
+                links[i],
+                links[i + 1],
+                axes[i],
+                c.travel if prismatic else 2.0 * math.pi,
             )
         )
-    # Palm: box below the palm surface (z = 0), origin = centre of the contact surface.
-    px, py, pz = c.palm_size
-    parts.append(_box_link(PALM_LINK, c.palm_mass, (px, py, pz), f"0 0 {-pz / 2 - 0.002:.6g}"))
-    parts.append(_joint("float_palm_fixed", "fixed", "float_lrx", PALM_LINK))
+    depth = m.HAND.palm_size[2]
+    lines += hand_urdf_lines(visuals=False, mount_parent=_CHAIN_END, mount_xyz=(0.0, 0.0, -depth))
+    lines.append("</robot>")
+    return "\n".join(lines) + "\n"
 
-    half = c.finger_spacing / 2.0
-    # (finger index, knuckle xyz, yaw of the finger base so that local +x is the closing
-    # direction at preshape 0, swivel axis sign or None for the fixed thumb)
-    fingers = [
-        (1, (c.finger_x, half), math.pi, 1.0),
-        (2, (c.finger_x, -half), math.pi, -1.0),
-        (3, (-c.finger_x, 0.0), 0.0, None),
-    ]
-    finger_size_p = (c.finger_thickness, c.finger_width, c.proximal_length)
-    finger_size_d = (c.finger_thickness, c.finger_width, c.distal_length)
-    for k, (x, y), yaw, swivel in fingers:
-        base = f"reflex_swivel_{k}" if swivel is not None else f"reflex_thumb_base_{k}"
-        parts.append(_empty_link(base, c.finger_link_mass))
-        xyz = f"{x:.6g} {y:.6g} {c.knuckle_height:.6g}"
-        if swivel is None:
-            parts.append(
-                _joint(f"reflex_thumb_fixed_{k}", "fixed", PALM_LINK, base, xyz, f"0 0 {yaw:.6g}")
-            )
-        else:
-            parts.append(
-                _joint(
-                    f"reflex_preshape_{k}",
-                    "revolute",
-                    PALM_LINK,
-                    base,
-                    xyz,
-                    f"0 0 {yaw:.6g}",
-                    axis=f"0 0 {swivel:g}",
-                    lower=0.0,
-                    upper=math.pi / 2,
-                )
-            )
-        prox, dist = f"reflex_proximal_link_{k}", f"reflex_distal_link_{k}"
-        parts.append(
-            _box_link(prox, c.finger_link_mass, finger_size_p, f"0 0 {c.proximal_length / 2:.6g}")
-        )
-        # Positive rotation about local +y moves the finger's tip (+z) toward local +x.
-        parts.append(
-            _joint(
-                f"reflex_proximal_{k}",
-                "revolute",
-                base,
-                prox,
-                axis="0 1 0",
-                lower=0.0,
-                upper=c.proximal_limit,
-            )
-        )
-        parts.append(
-            _box_link(dist, c.finger_link_mass, finger_size_d, f"0 0 {c.distal_length / 2:.6g}")
-        )
-        parts.append(
-            _joint(
-                f"reflex_distal_{k}",
-                "revolute",
-                prox,
-                dist,
-                xyz=f"0 0 {c.proximal_length:.6g}",
-                axis="0 1 0",
-                lower=0.0,
-                upper=c.distal_limit,
-            )
-        )
-    parts.append("</robot>")
-    return "\n".join(parts)
+
+def chain_angles(R_world_palm: np.ndarray) -> np.ndarray:
+    """The chain's revolute values ``(3,)`` ``(a, b, c)`` with ``R = Rz(a) Ry(b) Rx(c)`` for a
+    palm orientation ``(3, 3)`` (``b`` in [-pi/2, pi/2])."""
+    R = np.asarray(R_world_palm, dtype=np.float64)
+    b = -math.asin(float(np.clip(R[2, 0], -1.0, 1.0)))
+    if abs(R[2, 0]) < 1.0 - 1e-9:
+        a = math.atan2(R[1, 0], R[0, 0])
+        c = math.atan2(R[2, 1], R[2, 2])
+    else:  # b = +-pi/2: only a - c (or a + c) is defined; put it all in a
+        a = math.atan2(-R[0, 1], R[1, 1])
+        c = 0.0
+    return np.array([a, b, c])
 
 
 def write_floating_hand_urdf(

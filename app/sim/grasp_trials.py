@@ -1,25 +1,36 @@
-"""One simulated grasp trial: a floating Reflex hand grasps and lifts one object off a table.
+"""One simulated grasp trial: the robot's Reflex hand, floating, grasps an object on a table, lifts
+it and carries it as the arm would.
 
 The trial runs in a :class:`app.sim.physx.PhysxWorld` (CPU PhysX, TGS, dt 1/240, 20 position and
-1 velocity iterations) and follows the script of ``shared/notes/sapien.md``:
+1 velocity iterations). The hand is the robot model's (:mod:`app.sim.grasp_hand`), with the
+robot's hand drives (:data:`app.robot.model.HAND_DRIVES`); the palm moves as the executed motion
+moves it (:data:`app.robot.model.CARRY_LIMITS`):
 
 1. settle 0.25 s (object on the table, hand held at the pre-grasp pose, preshape set);
-2. approach 0.10 m along the palm normal in 0.6 s;
-3. close the fingers with ramped drive targets in 0.6 s, then squeeze 0.3 s;
-4. lift 0.15 m (world +z) in 1.0 s, hold 0.5 s.
+2. approach ``approach_m`` along the palm normal on the palm's line profile;
+3. close the fingers (the closing ramp, then the squeeze: ``HAND_DRIVES.grip_s``), exactly as
+   the executor does at the grasp;
+4. lift ``lift_m`` straight up on the line profile (the motion's lift);
+5. carry: move ``carry_m`` horizontally while turning by ``carry_turn`` about the vertical, at
+   the carrying limits (speed, acceleration, angular speed and acceleration: what the executed
+   transfer may reach), stop, hold ``carry_hold_s``.
 
-The hand is driven through its 6-DoF chain with stiff PD drives and velocity feedforward; the
-chain's base frame is the pre-grasp palm pose, so approach and lift are prismatic targets.
+The hand is driven through its 6-DoF chain with stiff PD drives, velocity feedforward and
+gravity compensation (as the executor compensates the arm and hand).
 
-Outcome (:class:`GraspTrial`): success when the object rose more than ``success_rise_m`` and is
-still near the palm at the end. A trial whose approach pushed the object (more than
-``push_limit_m`` horizontally before closing), whose hand touched the object already at the
-pre-grasp pose, or whose hand hit the table before the lift is a failure; ``reason`` says which.
-Motion is measured from pose differences (TGS body velocities are unreliable).
+Outcome (:class:`GraspTrial`): a success is an object lifted more than ``success_rise_m`` and
+still in the hand at the end of the carry, within ``slip_tol_m`` and ``slip_tol_deg`` of its
+pose in the hand at the end of the lift; the slip (translation of the object's centre and
+rotation, in the palm frame) is measured either way. A trial whose approach pushed the object
+(more than ``push_limit_m`` horizontally before closing), whose hand touched the object already
+at the pre-grasp pose, or whose hand hit the table or a neighbour object before the carry is a
+failure; ``reason`` says which. Motion is measured from pose differences (TGS body velocities
+are unreliable).
 """
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -28,6 +39,8 @@ import numpy as np
 import trimesh
 
 from app.errors import InputError
+from app.planning.timing import trapezoid_profile
+from app.robot.model import CARRY_LIMITS, HAND_DRIVES, CarryLimits, HandDrives
 from app.sim.grasp_hand import (
     CHAIN_JOINTS,
     DISTAL_JOINTS,
@@ -35,6 +48,8 @@ from app.sim.grasp_hand import (
     PRESHAPE_JOINTS,
     PROXIMAL_JOINTS,
     FloatingHandConfig,
+    chain_angles,
+    finger_targets,
     set_hand_drives,
     write_floating_hand_urdf,
 )
@@ -52,46 +67,47 @@ __all__ = [
 REASONS: tuple[str, ...] = (
     "success",
     "pushed",  # the approach moved the object more than push_limit_m horizontally
-    "hit_table",  # a hand link pressed on the table before the lift
+    "hit_table",  # a hand link pressed on the table before the carry
     "not_lifted",  # the object did not rise success_rise_m
-    "dropped",  # the object rose but was not held near the palm at the end
+    "dropped",  # the object rose but was not held near the palm at the end of the lift
     "pregrasp_collision",  # the hand touched the object at the pre-grasp pose
     "unstable_object",  # the object moved by itself while settling (bad rest pose)
+    "dropped_in_carry",  # held after the lift, out of the hand after the carry
+    "slipped",  # still in the hand after the carry, but moved beyond the slip tolerance
+    "hit_neighbour",  # a hand link pressed on another object before the carry
 )
 
 
 @dataclass(frozen=True)
 class TrialConfig:
-    """Physics and script of a grasp trial (s, m, rad, N, N·m).
+    """Physics and script of a grasp trial (s, m, rad, N).
 
     Attributes:
         timestep, position_iterations, velocity_iterations: PhysX solver settings.
-        settle_s, approach_m, approach_s, close_s, squeeze_s, lift_m, lift_s, hold_s: the script.
+        settle_s, approach_m, lift_m: the script's settle time and line lengths.
+        carry_m, carry_turn: the carry's horizontal distance and its turn about the vertical.
+        carry_hold_s: still time at the end of the carry before judging.
         chain_stiffness, chain_damping, chain_force_limit: PD drives of the 6-DoF chain.
-        finger_stiffness, finger_damping: flexion drives.
-        finger_force_limit, thumb_force_limit: flexion torque limits of fingers 1+2 and of the
-            thumb (higher: fingers 1 and 2 otherwise overpower it).
-        distal_force_scale: distal torque limits as a fraction of the proximal ones.
-        proximal_close, distal_close: flexion targets at the end of the closing ramp.
-        preshape_stiffness, preshape_damping, preshape_force_limit: swivel drives.
-        finger_friction: friction (static = dynamic) of every hand link (the default material
-            of the trial's world).
+        drives: the hand's drives and gripper script (the robot's).
+        carry: the palm's line profile and carrying limits (the executed motion's).
         object_friction: (static, dynamic) of the object unless a trial overrides it.
         table_friction: (static, dynamic) of the table.
         object_density: kg/m^3 unless a trial overrides it.
         table_half_size: half size of the table box; its top face is at z = table_height.
         table_height: world z of the table top.
-        success_rise_m: the object must rise more than this.
-        held_margin_m: at the end the object's centre must be within (half its largest extent +
-            this margin, about the finger length) of the palm origin.
+        success_rise_m: the object must rise more than this during the lift.
+        held_margin_m: the object's centre must be within (half its largest extent + this
+            margin, about the finger length) of the palm origin to count as in the hand.
+        slip_tol_m, slip_tol_deg: the largest change of the object's pose in the hand from the
+            end of the lift to the end of the carry that is still a success.
         push_limit_m: horizontal object motion before closing that labels a trial "pushed".
         settle_limit_m: object motion while settling that labels it "unstable_object".
-        table_impulse: contact impulse (N s) between a hand link and the table that counts as a
-            hit.
-        contact_check_every: check table contacts every this many steps.
+        table_impulse: contact impulse (N s) between a hand link and the table (or a
+            neighbour) that counts as a hit.
+        contact_check_every: check contacts every this many steps.
         early_exit: stop a trial as soon as its failure is certain (pushed, hit, pre-grasp
-            collision).
-        hand: geometry of the floating hand.
+            collision, not lifted).
+        hand: the chain that carries the floating hand.
     """
 
     timestep: float = 1.0 / 240.0
@@ -99,33 +115,24 @@ class TrialConfig:
     velocity_iterations: int = 1
     settle_s: float = 0.25
     approach_m: float = 0.10
-    approach_s: float = 0.6
-    close_s: float = 0.6
-    squeeze_s: float = 0.3
     lift_m: float = 0.15
-    lift_s: float = 1.0
-    hold_s: float = 0.5
+    carry_m: float = 0.30
+    carry_turn: float = math.radians(60.0)
+    carry_hold_s: float = 0.5
     chain_stiffness: float = 1e5
     chain_damping: float = 2e3
     chain_force_limit: float = 1e3
-    finger_stiffness: float = 3e3
-    finger_damping: float = 5.0
-    finger_force_limit: float = 2.0
-    thumb_force_limit: float = 4.0
-    distal_force_scale: float = 0.5
-    proximal_close: float = 1.9
-    distal_close: float = 1.4
-    preshape_stiffness: float = 1e4
-    preshape_damping: float = 20.0
-    preshape_force_limit: float = 10.0
-    finger_friction: float = 1.5
+    drives: HandDrives = HAND_DRIVES
+    carry: CarryLimits = CARRY_LIMITS
     object_friction: tuple[float, float] = (0.8, 0.7)
     table_friction: tuple[float, float] = (0.6, 0.5)
     object_density: float = 400.0
-    table_half_size: tuple[float, float, float] = (0.5, 0.5, 0.02)
+    table_half_size: tuple[float, float, float] = (0.6, 0.6, 0.02)
     table_height: float = 0.0
     success_rise_m: float = 0.05
     held_margin_m: float = 0.15
+    slip_tol_m: float = 0.01
+    slip_tol_deg: float = 5.0
     push_limit_m: float = 0.02
     settle_limit_m: float = 0.01
     table_impulse: float = 1e-3
@@ -139,13 +146,20 @@ class GraspTrial:
     """Outcome of one trial.
 
     Attributes:
-        success: the object rose more than ``success_rise_m`` and is held near the palm.
+        success: lifted more than ``success_rise_m`` and, after the carry, still in the hand
+            within the slip tolerance of its pose in the hand at the end of the lift.
         reason: one of :data:`REASONS`; ``reason_code`` is its index.
-        rise_m: object height gain at the end (m), relative to after settling.
+        rise_m: object height gain at the end of the lift (m), relative to after settling.
         push_m: largest horizontal object displacement before closing (m).
         pushed: the approach pushed the object (``push_m > push_limit_m``).
-        hit_table: a hand link pressed on the table before the lift.
-        held: the object's centre was near the palm at the end.
+        hit_table: a hand link pressed on the table before the carry.
+        hit_neighbour: a hand link pressed on a neighbour object before the carry.
+        held: the object's centre was near the palm at the end (of the carry, or of the lift
+            when the trial stopped there).
+        carried: the carry ran (the object was lifted and held at the end of the lift).
+        slip_m: how far the object's centre moved in the palm frame from the end of the lift to
+            the end (m); 0 when the carry did not run.
+        slip_deg: the rotation of the object in the palm frame over the same time (deg).
         T_world_obj_final: ``(4, 4)`` object pose at the end of the trial.
         sim_s: simulated seconds; wall_s: wall-clock seconds including the scene build.
     """
@@ -161,6 +175,10 @@ class GraspTrial:
     T_world_obj_final: np.ndarray
     sim_s: float
     wall_s: float
+    hit_neighbour: bool = False
+    carried: bool = False
+    slip_m: float = 0.0
+    slip_deg: float = 0.0
 
 
 def pregrasp_pose(T_world_palm: np.ndarray, standoff_m: float) -> np.ndarray:
@@ -168,12 +186,6 @@ def pregrasp_pose(T_world_palm: np.ndarray, standoff_m: float) -> np.ndarray:
     T = np.array(T_world_palm, dtype=np.float64, copy=True)
     T[:3, 3] -= standoff_m * T[:3, 2]
     return T
-
-
-def _smooth(s: float) -> tuple[float, float]:
-    """Smoothstep value and derivative on [0, 1]."""
-    s = min(max(s, 0.0), 1.0)
-    return 3 * s * s - 2 * s * s * s, 6 * s - 6 * s * s
 
 
 def _check_pose(T: np.ndarray, field_name: str) -> np.ndarray:
@@ -186,6 +198,10 @@ def _check_pose(T: np.ndarray, field_name: str) -> np.ndarray:
     return T
 
 
+def _rotation_deg(R: np.ndarray) -> float:
+    return math.degrees(math.acos(float(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0))))
+
+
 def run_trial(
     convex_pieces: Sequence[trimesh.Trimesh],
     T_world_obj: np.ndarray,
@@ -195,6 +211,9 @@ def run_trial(
     *,
     object_friction: tuple[float, float] | None = None,
     object_density: float | None = None,
+    carry_heading: float = 0.0,
+    carry_turn_sign: float = 1.0,
+    neighbours: Sequence[tuple[Sequence[trimesh.Trimesh], np.ndarray]] = (),
 ) -> GraspTrial:
     """Run one grasp trial.
 
@@ -205,6 +224,11 @@ def run_trial(
         preshape: finger spread in [0, pi/2].
         config: physics and script.
         object_friction, object_density: per-trial overrides of the config's values.
+        carry_heading: direction of the carry's horizontal move (rad, about world z).
+        carry_turn_sign: +1 turns the hand counter-clockwise (seen from above) during the
+            carry, -1 clockwise.
+        neighbours: other objects on the table, ``(convex_pieces, T_world_obj)`` each (a trial in
+            clutter); a hand link pressing on one before the carry fails the trial.
 
     Returns:
         :class:`GraspTrial`.
@@ -215,15 +239,18 @@ def run_trial(
     T_world_palm = _check_pose(T_world_palm, "T_world_palm")
     if not 0.0 <= float(preshape) <= np.pi / 2 + 1e-9:
         raise InputError("preshape", f"must be in [0, pi/2], got {preshape}")
+    if carry_turn_sign not in (-1.0, 1.0):
+        raise InputError("carry_turn_sign", f"must be +1 or -1, got {carry_turn_sign}")
     preshape = float(min(preshape, np.pi / 2))
+    d = c.drives
 
     world = PhysxWorld(
         PhysxConfig(
             timestep=c.timestep,
             position_iterations=c.position_iterations,
             velocity_iterations=c.velocity_iterations,
-            static_friction=c.finger_friction,
-            dynamic_friction=c.finger_friction,
+            static_friction=d.link_friction,
+            dynamic_friction=d.link_friction,
         )
     )
     T_table = np.eye(4)
@@ -237,42 +264,63 @@ def run_trial(
         density=c.object_density if object_density is None else object_density,
         friction=c.object_friction if object_friction is None else object_friction,
     )
+    neighbour_names = set()
+    for i, (pieces, T_n) in enumerate(neighbours):
+        name = f"neighbour_{i}"
+        world.add_rigid(
+            name,
+            pieces,
+            _check_pose(T_n, f"neighbours[{i}]"),
+            density=c.object_density,
+            friction=c.object_friction,
+        )
+        neighbour_names.add(name)
     verts = np.concatenate([np.asarray(p.vertices) for p in convex_pieces])
     centre_obj = 0.5 * (verts.min(axis=0) + verts.max(axis=0))
     half_extent = 0.5 * float(np.max(verts.max(axis=0) - verts.min(axis=0)))
 
-    T_base = pregrasp_pose(T_world_palm, c.approach_m)
+    # The chain's base: world-aligned at the pre-grasp palm position; its revolute joints hold
+    # the palm's orientation.
+    T_pre = pregrasp_pose(T_world_palm, c.approach_m)
+    T_base = np.eye(4)
+    T_base[:3, 3] = T_pre[:3, 3]
+    angles0 = chain_angles(T_world_palm[:3, :3])
     robot = world.load_robot(write_floating_hand_urdf(c.hand), T_base, fix_root=True)
     hand_links = {n for n in robot.link_names if n.startswith("reflex_")}
     robot.set_drive(c.chain_stiffness, c.chain_damping, c.chain_force_limit, CHAIN_JOINTS)
-    set_hand_drives(robot, c)
+    set_hand_drives(robot, d)
+    q_chain = np.r_[0.0, 0.0, 0.0, angles0]
+    robot.set_qpos(q_chain, CHAIN_JOINTS)
     robot.set_qpos([preshape, preshape], PRESHAPE_JOINTS)
     robot.set_targets([preshape, preshape], joint_names=PRESHAPE_JOINTS)
-    robot.set_targets(np.zeros(6), joint_names=CHAIN_JOINTS)
+    robot.set_targets(q_chain, np.zeros(6), CHAIN_JOINTS)
     robot.set_targets(np.zeros(3), joint_names=PROXIMAL_JOINTS)
     robot.set_targets(np.zeros(3), joint_names=DISTAL_JOINTS)
 
     dt = c.timestep
-    R_base = T_base[:3, :3]
-    lift_dir_base = R_base.T @ np.array([0.0, 0.0, 1.0])
 
     def steps(seconds: float) -> int:
         return max(1, round(seconds / dt))
 
-    def hand_touches(other: str, min_impulse: float) -> bool:
+    def step() -> None:
+        robot.compensate_gravity()
+        world.step()
+
+    def hand_touches(others: set[str], min_impulse: float) -> bool:
         for a, b, imp in world.contact_pairs():
             if imp >= min_impulse and (
-                (a == other and b in hand_links) or (b == other and a in hand_links)
+                (a in others and b in hand_links) or (b in others and a in hand_links)
             ):
                 return True
         return False
 
+    result: dict = {"hit_neighbour": False, "carried": False, "slip_m": 0.0, "slip_deg": 0.0}
+
     def finish(reason: str, push_m: float, hit: bool, rise: float, held: bool) -> GraspTrial:
-        code = REASONS.index(reason)
         return GraspTrial(
             success=reason == "success",
             reason=reason,
-            reason_code=code,
+            reason_code=REASONS.index(reason),
             rise_m=float(rise),
             push_m=float(push_m),
             pushed=push_m > c.push_limit_m,
@@ -281,20 +329,22 @@ def run_trial(
             T_world_obj_final=world.body_pose(obj),
             sim_s=world.time,
             wall_s=time.perf_counter() - t0,
+            **result,
         )
 
     # 0. the open hand must not overlap the object at the pre-grasp pose (PhysX would eject it)
-    world.step()
+    step()
     for ct in world.contacts():
         pair = {ct.name_a, ct.name_b}
         if "object" in pair and pair & hand_links and ct.separation < -1e-3:
             return finish("pregrasp_collision", 0.0, False, 0.0, False)
 
     # 1. settle
-    world.step(steps(c.settle_s) - 1)
+    for _ in range(steps(c.settle_s) - 1):
+        step()
     T_settled = world.body_pose(obj)
     p0 = T_settled[:3, 3]
-    if hand_touches("object", c.table_impulse):
+    if hand_touches({"object"}, c.table_impulse):
         return finish("pregrasp_collision", 0.0, False, 0.0, False)
     if np.linalg.norm(p0 - T_world_obj[:3, 3]) > c.settle_limit_m:
         return finish("unstable_object", 0.0, False, 0.0, False)
@@ -303,84 +353,127 @@ def run_trial(
     push_m = 0.0
 
     def track_push() -> float:
-        d = world.body_pose(obj)[:3, 3] - p0
-        return float(np.hypot(d[0], d[1]))
+        dp = world.body_pose(obj)[:3, 3] - p0
+        return float(np.hypot(dp[0], dp[1]))
 
-    # 2. approach along the base z (the palm normal)
-    n = steps(c.approach_s)
-    for i in range(n):
-        s, ds = _smooth((i + 1) / n)
-        q = np.array([0.0, 0.0, c.approach_m * s, 0.0, 0.0, 0.0])
-        qd = np.array([0.0, 0.0, c.approach_m * ds / c.approach_s, 0.0, 0.0, 0.0])
-        robot.set_targets(q, qd, CHAIN_JOINTS)
-        world.step()
-        if (i + 1) % c.contact_check_every == 0 or i == n - 1:
-            push_m = max(push_m, track_push())
-            hit = hit or hand_touches("table", c.table_impulse)
-            if c.early_exit and (hit or push_m > c.push_limit_m):
-                break
-    q_grasp = np.array([0.0, 0.0, c.approach_m, 0.0, 0.0, 0.0])
-    robot.set_targets(q_grasp, np.zeros(6), CHAIN_JOINTS)
+    def check_hits() -> bool:
+        nonlocal hit
+        hit = hit or hand_touches({"table"}, c.table_impulse)
+        if neighbour_names and not result["hit_neighbour"]:
+            result["hit_neighbour"] = hand_touches(neighbour_names, c.table_impulse)
+        return hit or result["hit_neighbour"]
+
+    def hit_reason() -> str:
+        return "hit_table" if hit else "hit_neighbour"
+
+    def move_line(origin: np.ndarray, direction: np.ndarray, length: float, watch: bool) -> bool:
+        """The palm along a straight line on the line profile; False when it stopped early."""
+        nonlocal push_m
+        _, s, sd, _ = trapezoid_profile(length, c.carry.line_speed, c.carry.line_accel, dt)
+        q = q_chain.copy()
+        qd = np.zeros(6)
+        for i in range(1, len(s)):
+            q[:3] = origin + s[i] * direction
+            qd[:3] = sd[i] * direction
+            robot.set_targets(q, qd, CHAIN_JOINTS)
+            step()
+            if watch and (i % c.contact_check_every == 0 or i == len(s) - 1):
+                push_m = max(push_m, track_push())
+                if c.early_exit and (check_hits() or push_m > c.push_limit_m):
+                    return False
+        q[:3] = origin + length * direction
+        robot.set_targets(q, np.zeros(6), CHAIN_JOINTS)
+        return True
+
+    # 2. approach along the palm normal
+    approach = T_world_palm[:3, 2]
+    move_line(np.zeros(3), approach, c.approach_m, watch=True)
+    p_grasp = c.approach_m * approach
     if c.early_exit and push_m > c.push_limit_m:
         return finish("pushed", push_m, hit, 0.0, False)
-    if c.early_exit and hit:
-        return finish("hit_table", push_m, hit, 0.0, False)
+    if c.early_exit and (hit or result["hit_neighbour"]):
+        return finish(hit_reason(), push_m, hit, 0.0, False)
 
-    # 3. close with ramped targets, then squeeze
-    n = steps(c.close_s)
+    # 3. close with the hand's ramp, then squeeze (the executor's close, step for step)
+    closed = (d.proximal_close, d.distal_close)
+    n = steps(d.grip_s)
     for i in range(n):
-        s, ds = _smooth((i + 1) / n)
-        robot.set_targets(
-            np.full(3, c.proximal_close * s),
-            np.full(3, c.proximal_close * ds / c.close_s),
-            PROXIMAL_JOINTS,
-        )
-        robot.set_targets(
-            np.full(3, c.distal_close * s),
-            np.full(3, c.distal_close * ds / c.close_s),
-            DISTAL_JOINTS,
-        )
-        world.step()
+        prox, dist, prox_d, dist_d = finger_targets((i + 1) * dt, (0.0, 0.0), closed, d.close_s)
+        robot.set_targets(np.full(3, prox), np.full(3, prox_d), PROXIMAL_JOINTS)
+        robot.set_targets(np.full(3, dist), np.full(3, dist_d), DISTAL_JOINTS)
+        step()
         if (i + 1) % c.contact_check_every == 0:
-            hit = hit or hand_touches("table", c.table_impulse)
-    robot.set_targets(np.full(3, c.proximal_close), np.zeros(3), PROXIMAL_JOINTS)
-    robot.set_targets(np.full(3, c.distal_close), np.zeros(3), DISTAL_JOINTS)
-    n = steps(c.squeeze_s)
-    for i in range(n):
-        world.step()
-        if (i + 1) % c.contact_check_every == 0:
-            hit = hit or hand_touches("table", c.table_impulse)
-    if c.early_exit and hit:
-        return finish("hit_table", push_m, hit, 0.0, False)
+            check_hits()
+    robot.set_targets(np.full(3, closed[0]), np.zeros(3), PROXIMAL_JOINTS)
+    robot.set_targets(np.full(3, closed[1]), np.zeros(3), DISTAL_JOINTS)
+    if c.early_exit and (hit or result["hit_neighbour"]):
+        return finish(hit_reason(), push_m, hit, 0.0, False)
 
-    # 4. lift along world +z, hold
-    n = steps(c.lift_s)
-    for i in range(n):
-        s, ds = _smooth((i + 1) / n)
-        q = q_grasp.copy()
-        q[:3] += lift_dir_base * c.lift_m * s
-        qd = np.zeros(6)
-        qd[:3] = lift_dir_base * c.lift_m * ds / c.lift_s
+    def held_now() -> bool:
+        T = world.body_pose(obj)
+        centre_world = T[:3, :3] @ centre_obj + T[:3, 3]
+        palm = robot.link_pose(PALM_LINK)[:3, 3]
+        return bool(np.linalg.norm(centre_world - palm) < half_extent + c.held_margin_m)
+
+    # 4. lift straight up on the line profile
+    up = np.array([0.0, 0.0, 1.0])
+    move_line(p_grasp, up, c.lift_m, watch=False)
+    for _ in range(2):  # the drives settle onto the last target
+        step()
+    check_hits()
+    T_lift = world.body_pose(obj)
+    rise = float(T_lift[2, 3] - p0[2])
+    held = held_now()
+    if push_m > c.push_limit_m:
+        return finish("pushed", push_m, hit, rise, held)
+    if hit or result["hit_neighbour"]:
+        return finish(hit_reason(), push_m, hit, rise, held)
+    if rise <= c.success_rise_m:
+        if c.early_exit:
+            return finish("not_lifted", push_m, hit, rise, held)
+    elif not held and c.early_exit:
+        return finish("dropped", push_m, hit, rise, held)
+    T_palm_obj_lift = np.linalg.inv(robot.link_pose(PALM_LINK)) @ T_lift
+
+    # 5. carry: a horizontal move with a turn about the vertical, at the carrying limits, stop
+    lim = c.carry
+    length, turn = c.carry_m, c.carry_turn * carry_turn_sign
+    # one path parameter for both (a straight path in (distance, yaw)): the fastest profile
+    # within the linear and the angular limits
+    speed = min(lim.speed / length, lim.angular_speed / abs(turn)) if turn else lim.speed / length
+    accel = min(lim.accel / length, lim.angular_accel / abs(turn)) if turn else lim.accel / length
+    _, u, ud, _ = trapezoid_profile(1.0, speed, accel, dt)
+    heading = np.array([math.cos(carry_heading), math.sin(carry_heading), 0.0])
+    p_lifted = p_grasp + c.lift_m * up
+    q = q_chain.copy()
+    qd = np.zeros(6)
+    for i in range(1, len(u)):
+        q[:3] = p_lifted + u[i] * length * heading
+        q[3] = angles0[0] + u[i] * turn
+        qd[:3] = ud[i] * length * heading
+        qd[3] = ud[i] * turn
         robot.set_targets(q, qd, CHAIN_JOINTS)
-        world.step()
-    q = q_grasp.copy()
-    q[:3] += lift_dir_base * c.lift_m
+        step()
     robot.set_targets(q, np.zeros(6), CHAIN_JOINTS)
-    world.step(steps(c.hold_s))
+    for _ in range(steps(c.carry_hold_s)):
+        step()
+    result["carried"] = True
 
     T_end = world.body_pose(obj)
-    rise = float(T_end[2, 3] - p0[2])
-    centre_world = T_end[:3, :3] @ centre_obj + T_end[:3, 3]
-    palm = robot.link_pose(PALM_LINK)[:3, 3]
-    held = bool(np.linalg.norm(centre_world - palm) < half_extent + c.held_margin_m)
-    if push_m > c.push_limit_m:
-        reason = "pushed"
-    elif hit:
-        reason = "hit_table"
-    elif rise <= c.success_rise_m:
+    T_palm_obj_end = np.linalg.inv(robot.link_pose(PALM_LINK)) @ T_end
+    centre_lift = T_palm_obj_lift[:3, :3] @ centre_obj + T_palm_obj_lift[:3, 3]
+    centre_end = T_palm_obj_end[:3, :3] @ centre_obj + T_palm_obj_end[:3, 3]
+    result["slip_m"] = float(np.linalg.norm(centre_end - centre_lift))
+    result["slip_deg"] = _rotation_deg(T_palm_obj_lift[:3, :3].T @ T_palm_obj_end[:3, :3])
+    held_end = held_now()
+    if rise <= c.success_rise_m:
         reason = "not_lifted"
     elif not held:
         reason = "dropped"
+    elif not held_end:
+        reason = "dropped_in_carry"
+    elif result["slip_m"] > c.slip_tol_m or result["slip_deg"] > c.slip_tol_deg:
+        reason = "slipped"
     else:
         reason = "success"
-    return finish(reason, push_m, hit, rise, held)
+    return finish(reason, push_m, hit, rise, held_end)

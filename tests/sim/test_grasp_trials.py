@@ -53,13 +53,16 @@ def test_grasp_10cm_off_object_fails():
 
 
 def test_side_approach_through_the_object_is_labelled_pushed():
-    # side approach along +x aimed 3 cm past the near face: the approach shoves the box
+    # The box turned so its 0.06 m side is along world y (the open fingers straddle it); a
+    # side approach along +x aimed 4.5 cm past the near face (x = 0.555) shoves the box.
+    T_obj = _object_pose()
+    T_obj[:3, :3] = [[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]
     T = np.eye(4)
     T[:3, 2] = (1.0, 0.0, 0.0)
     T[:3, 0] = (0.0, 1.0, 0.0)
     T[:3, 1] = np.cross(T[:3, 2], T[:3, 0])
     T[:3, 3] = (0.6, 0.0, 0.08)
-    r = run_trial(_box(), _object_pose(), T, 0.0)
+    r = run_trial(_box(), T_obj, T, 0.0)
     assert not r.success
     assert r.reason == "pushed"
     assert r.pushed and r.push_m > TrialConfig().push_limit_m
