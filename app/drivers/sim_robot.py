@@ -34,17 +34,26 @@ from app.errors import InputError
 from app.robot.model import (
     ARM_EFFORT_LIMITS,
     ARM_JOINT_NAMES,
+    HAND_DRIVES,
     HAND_JOINT_NAMES,
+    HandDrives,
     hand_q,
+)
+from app.sim.grasp_hand import (
+    DISTAL_JOINTS,
+    PRESHAPE_JOINTS,
+    PROXIMAL_JOINTS,
+    finger_targets,
+    set_hand_drives,
 )
 from app.sim.physx import PhysxConfig, PhysxWorld
 from app.types import JointTrajectory
 
 __all__ = ["SimRobotConfig", "SimulatedRobotDriver", "sample_trajectory"]
 
-_PRESHAPE_JOINTS = ("reflex_preshape_1", "reflex_preshape_2")
-_PROXIMAL_JOINTS = ("reflex_proximal_1", "reflex_proximal_2", "reflex_proximal_3")
-_DISTAL_JOINTS = ("reflex_distal_1", "reflex_distal_2", "reflex_distal_3")
+_PRESHAPE_JOINTS = PRESHAPE_JOINTS
+_PROXIMAL_JOINTS = PROXIMAL_JOINTS
+_DISTAL_JOINTS = DISTAL_JOINTS
 
 
 @dataclass(frozen=True)
@@ -60,11 +69,9 @@ class SimRobotConfig:
         arm_stiffness, arm_damping: PD gains of the arm drives (N m / rad, N m s / rad).
         arm_force_scale: drive torque limits as a multiple of ``ARM_EFFORT_LIMITS`` (gravity is
             compensated separately, so the drives only track).
-        preshape_stiffness, preshape_damping, preshape_force_limit: swivel drives of the hand.
-        finger_stiffness, finger_damping, finger_force_limit: flexion drives of the fingers.
-        proximal_close, distal_close: flexion targets (rad) of a closed hand.
-        gripper_move_s: simulated seconds a gripper command ramps its targets over (it then
-            settles for ``settle_s``).
+        hand: the hand's drives and gripper ramps (the robot's, as in the grasp trials and the
+            executor): a close ramps over ``hand.close_s``, an open or a preshape change over
+            ``hand.open_s`` (then the hand settles for ``settle_s``).
         settle_s: simulated seconds of holding after a trajectory's last point (or a gripper
             ramp) before the final error is measured.
         stop_settle_s: simulated seconds of braking after a stop before it is reported.
@@ -79,15 +86,7 @@ class SimRobotConfig:
     arm_stiffness: float = 1e4
     arm_damping: float = 2e2
     arm_force_scale: float = 1.0
-    preshape_stiffness: float = 1e3
-    preshape_damping: float = 10.0
-    preshape_force_limit: float = 5.0
-    finger_stiffness: float = 3e3
-    finger_damping: float = 5.0
-    finger_force_limit: float = 2.0
-    proximal_close: float = 1.9
-    distal_close: float = 1.4
-    gripper_move_s: float = 0.4
+    hand: HandDrives = HAND_DRIVES
     settle_s: float = 0.1
     stop_settle_s: float = 0.05
     batch_steps: int = 4
@@ -178,15 +177,7 @@ class SimulatedRobotDriver:
                 ARM_EFFORT_LIMITS * c.arm_force_scale,
                 ARM_JOINT_NAMES,
             )
-            robot.set_drive(
-                c.preshape_stiffness, c.preshape_damping, c.preshape_force_limit, _PRESHAPE_JOINTS
-            )
-            robot.set_drive(
-                c.finger_stiffness,
-                c.finger_damping,
-                c.finger_force_limit,
-                _PROXIMAL_JOINTS + _DISTAL_JOINTS,
-            )
+            set_hand_drives(robot, c.hand)
             robot.set_targets(q0, np.zeros(7), ARM_JOINT_NAMES)
             robot.set_targets([s0, s0], np.zeros(2), _PRESHAPE_JOINTS)
             robot.set_targets(np.zeros(6), np.zeros(6), _PROXIMAL_JOINTS + _DISTAL_JOINTS)
@@ -363,8 +354,9 @@ class SimulatedRobotDriver:
             s0 = float(np.mean(qpos[self._pre_idx]))
             p0 = float(np.mean([qpos[names.index(n)] for n in _PROXIMAL_JOINTS]))
             d0 = float(np.mean([qpos[names.index(n)] for n in _DISTAL_JOINTS]))
-        n_ramp = max(1, round(c.gripper_move_s / dt))
-        n_total = n_ramp + round(c.settle_s / dt)
+        closing = flex[0] > p0
+        ramp_s = c.hand.close_s if closing else c.hand.open_s
+        n_total = round(ramp_s / dt) + round(c.settle_s / dt)
         zero7 = np.zeros(7)
         wall0 = time.perf_counter()
         k = 0
@@ -372,18 +364,18 @@ class SimulatedRobotDriver:
             with self._lock:
                 for _ in range(min(c.batch_steps, n_total - k)):
                     k += 1
-                    u = min(1.0, k / n_ramp)
-                    w = 0.5 - 0.5 * math.cos(math.pi * u)  # smooth ramp
-                    s = s0 + w * (preshape - s0)
-                    robot.set_targets([s, s], None, _PRESHAPE_JOINTS)
-                    robot.set_targets(np.full(3, p0 + w * (flex[0] - p0)), None, _PROXIMAL_JOINTS)
-                    robot.set_targets(np.full(3, d0 + w * (flex[1] - d0)), None, _DISTAL_JOINTS)
+                    # the hand's ramp (the executor's and the grasp trials'), the preshape alike
+                    prox, dist, prox_d, dist_d = finger_targets(k * dt, (p0, d0), flex, ramp_s)
+                    s, _, s_d, _ = finger_targets(k * dt, (s0, 0.0), (preshape, 0.0), ramp_s)
+                    robot.set_targets([s, s], [s_d, s_d], _PRESHAPE_JOINTS)
+                    robot.set_targets(np.full(3, prox), np.full(3, prox_d), _PROXIMAL_JOINTS)
+                    robot.set_targets(np.full(3, dist), np.full(3, dist_d), _DISTAL_JOINTS)
                     self._step(self._q_hold, zero7)
             self._pace(wall0, k * dt)
 
     def _flex(self) -> tuple[float, float]:
         c = self.config
-        return (c.proximal_close, c.distal_close) if self._closed else (0.0, 0.0)
+        return (c.hand.proximal_close, c.hand.distal_close) if self._closed else (0.0, 0.0)
 
     def gripper_preshape(self, s: float) -> None:
         s = check_preshape(s)

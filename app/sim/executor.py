@@ -9,11 +9,14 @@ segment under joint drives:
   (feedforward) of the segment's trajectory, linearly interpolated at the physics rate at the
   end of that step; passive forces (gravity, Coriolis) are compensated every step. Drive force
   limits are the iiwa's torque limits.
-* Hand: the preshape (both swivels) follows each segment's ``preshape``. The finger flex targets
-  ramp (smoothstep, with velocity feedforward) to closed in a ``"close"`` segment, then squeeze;
-  stay where they are in ``"hold"``; ramp back to open (0) in an ``"open"`` segment. A gripper
-  segment lasts at least as long as its ramp (``close_s + squeeze_s`` or ``open_s``): when its
-  trajectory is shorter, the arm holds the trajectory's last point for the rest.
+* Hand: the robot's hand drives (:data:`app.robot.model.HAND_DRIVES`, set by
+  :func:`app.sim.grasp_hand.set_hand_drives`, as in the grasp trials). The preshape (both
+  swivels) follows each segment's ``preshape``. The finger flex targets ramp
+  (:func:`app.sim.grasp_hand.finger_targets`: smoothstep, velocity feedforward) to closed in a
+  ``"close"`` segment, then squeeze, step for step as the grasp trials close; stay where they are
+  in ``"hold"``; ramp back to open (0) in an ``"open"`` segment. A gripper segment lasts at least
+  as long as its ramp (``grip_s`` or ``open_s``): when its trajectory is shorter, the arm holds
+  the trajectory's last point for the rest.
 * After the last segment the arm holds still for ``settle_after_release_s`` and the outcome is
   judged.
 
@@ -66,12 +69,20 @@ from app.robot.model import (
     ARM_JOINT_NAMES,
     ARM_Q_MAX,
     ARM_Q_MIN,
+    HAND_DRIVES,
     HAND_JOINT_NAMES,
     PALM_LINK,
+    HandDrives,
 )
 from app.robot.urdf import default_urdf_path
 from app.scenes.spec import SceneSpec
-from app.sim.grasp_hand import DISTAL_JOINTS, PRESHAPE_JOINTS, PROXIMAL_JOINTS, set_hand_drives
+from app.sim.grasp_hand import (
+    DISTAL_JOINTS,
+    PRESHAPE_JOINTS,
+    PROXIMAL_JOINTS,
+    finger_targets,
+    set_hand_drives,
+)
 from app.sim.physx import PhysxConfig
 from app.sim.world import SceneWorld, WorldConfig, build_world
 from app.types import MOTION_PHASES, SE2, JointTrajectory, PickPlaceMotion, se2_to_matrix
@@ -98,10 +109,11 @@ REQUIRED_PHASES: tuple[str, ...] = ("close", "lift", "open")
 
 
 def _default_world() -> WorldConfig:
-    # The robot's links take the world's default material: grippy fingertips (1.5, measured
-    # to hold in shared/notes/sapien.md); the objects get their own, ordinary friction.
+    # The robot's links take the world's default material: the hand's friction, as in the
+    # grasp trials; the objects get their own, ordinary friction.
+    f = HAND_DRIVES.link_friction
     return WorldConfig(
-        physx=PhysxConfig(static_friction=1.5, dynamic_friction=1.5), friction=(0.8, 0.7)
+        physx=PhysxConfig(static_friction=f, dynamic_friction=f), friction=(0.8, 0.7)
     )
 
 
@@ -115,14 +127,7 @@ class ExecutorConfig:
         settle_before_s: simulated settling of the objects before the motion starts.
         arm_stiffness, arm_damping: PD gains of the 7 arm drives (N m/rad, N m s/rad).
         arm_force_limits: drive torque limits (N m), the iiwa 14's.
-        finger_stiffness, finger_damping: flex drives.
-        finger_force_limit, thumb_force_limit: proximal flex torque limits of fingers 1+2 and of
-            the thumb (fingers 1 and 2 overpower an equal thumb).
-        distal_force_scale: distal torque limits as a fraction of the proximal ones.
-        preshape_stiffness, preshape_damping, preshape_force_limit: swivel drives.
-        proximal_close, distal_close: flex targets (rad) of a closed hand.
-        close_s: duration of the closing ramp; squeeze_s: closed hold that follows it.
-        open_s: duration of the opening ramp.
+        hand: the hand's drives and gripper script (the robot's, as in the grasp trials).
         settle_after_release_s: still time after the last segment before judging.
         lift_success_m: the object must rise more than this by the end of ``"lift"``.
         held_margin_m: a held object's centre is within (half its largest extent + this) of
@@ -148,19 +153,7 @@ class ExecutorConfig:
     arm_stiffness: tuple[float, ...] = (2e4, 2e4, 1e4, 1e4, 5e3, 2e3, 2e3)
     arm_damping: tuple[float, ...] = (800.0, 800.0, 400.0, 400.0, 150.0, 60.0, 60.0)
     arm_force_limits: tuple[float, ...] = tuple(float(x) for x in ARM_EFFORT_LIMITS)
-    finger_stiffness: float = 3e3
-    finger_damping: float = 5.0
-    finger_force_limit: float = 2.0
-    thumb_force_limit: float = 4.0
-    distal_force_scale: float = 0.5
-    preshape_stiffness: float = 1e4
-    preshape_damping: float = 20.0
-    preshape_force_limit: float = 10.0
-    proximal_close: float = 1.9
-    distal_close: float = 1.4
-    close_s: float = 0.6
-    squeeze_s: float = 0.3
-    open_s: float = 0.5
+    hand: HandDrives = HAND_DRIVES
     settle_after_release_s: float = 0.5
     lift_success_m: float = 0.05
     held_margin_m: float = 0.08
@@ -441,12 +434,6 @@ def _initial_poses(
 # --------------------------------------------------------------------------------------------
 
 
-def _smooth(s: float) -> tuple[float, float]:
-    """Smoothstep value and derivative on [0, 1]."""
-    s = min(max(s, 0.0), 1.0)
-    return 3 * s * s - 2 * s * s * s, 6 * s - 6 * s * s
-
-
 def _interp(tr: JointTrajectory, t: float) -> tuple[np.ndarray, np.ndarray]:
     """Linear interpolation of ``q`` and ``qd`` (7,) at time ``t`` (clamped to the ends)."""
     ts = tr.t
@@ -550,7 +537,7 @@ def execute_motion(
     robot.set_qpos(q_start, ARM_JOINT_NAMES)
     robot.set_qpos([first.preshape, first.preshape], PRESHAPE_JOINTS)
     robot.set_drive(c.arm_stiffness, c.arm_damping, c.arm_force_limits, ARM_JOINT_NAMES)
-    set_hand_drives(robot, c)
+    set_hand_drives(robot, c.hand)
     robot.set_targets(q_start, np.zeros(7), ARM_JOINT_NAMES)
     robot.set_targets([first.preshape] * 2, joint_names=PRESHAPE_JOINTS)
     robot.set_targets(np.zeros(3), joint_names=PROXIMAL_JOINTS)
@@ -646,12 +633,12 @@ def execute_motion(
         duration = tr.duration
         ramp_from = (finger["prox"], finger["dist"])
         if seg.gripper == "close":
-            ramp_to, ramp_s = (c.proximal_close, c.distal_close), c.close_s
-            duration = max(duration, c.close_s + c.squeeze_s)
+            ramp_to, ramp_s = (c.hand.proximal_close, c.hand.distal_close), c.hand.close_s
+            duration = max(duration, c.hand.grip_s)
         elif seg.gripper == "open":
-            ramp_to, ramp_s = (0.0, 0.0), c.open_s
+            ramp_to, ramp_s = (0.0, 0.0), c.hand.open_s
             if ramp_from != ramp_to:
-                duration = max(duration, c.open_s)
+                duration = max(duration, c.hand.open_s)
         else:
             ramp_to, ramp_s = ramp_from, 0.0
         robot.set_targets([seg.preshape] * 2, joint_names=PRESHAPE_JOINTS)
@@ -661,16 +648,7 @@ def execute_motion(
             q, qd = _interp(tr, t)
             robot.set_targets(q, qd, ARM_JOINT_NAMES)
             if ramp_s > 0.0:
-                s, ds = _smooth(t / ramp_s)
-                prox = ramp_from[0] + (ramp_to[0] - ramp_from[0]) * s
-                dist = ramp_from[1] + (ramp_to[1] - ramp_from[1]) * s
-                rate = ds / ramp_s if t < ramp_s else 0.0
-                set_fingers(
-                    prox,
-                    dist,
-                    (ramp_to[0] - ramp_from[0]) * rate,
-                    (ramp_to[1] - ramp_from[1]) * rate,
-                )
+                set_fingers(*finger_targets(t, ramp_from, ramp_to, ramp_s))
             step(seg.phase)
         finger["prox"], finger["dist"] = ramp_to
         set_fingers(*ramp_to)

@@ -33,7 +33,16 @@ with warnings.catch_warnings():
 from app.errors import InputError
 from app.types import quat_wxyz_from_matrix
 
-__all__ = ["Body", "Contact", "PhysxConfig", "PhysxWorld", "Robot"]
+__all__ = [
+    "Body",
+    "Contact",
+    "JointInfo",
+    "LinkInfo",
+    "PhysxConfig",
+    "PhysxWorld",
+    "Robot",
+    "ShapeInfo",
+]
 
 
 @dataclass(frozen=True)
@@ -422,6 +431,72 @@ def _component_name(component) -> str:
 # --------------------------------------------------------------------------------------------
 
 
+@dataclass(frozen=True)
+class ShapeInfo:
+    """One collision shape of a link as PhysX built it.
+
+    Attributes:
+        kind: ``"box"``, ``"cylinder"``, ``"sphere"``, ``"capsule"`` or ``"convex"``.
+        dims: box: half sizes (3,); cylinder, capsule: (radius, half length); sphere: (radius,);
+            convex: the mesh's vertex count.
+        T_link_shape: ``(4, 4)`` pose of the shape in the link frame.
+        friction: (static, dynamic) of its material.
+    """
+
+    kind: str
+    dims: tuple[float, ...]
+    T_link_shape: np.ndarray
+    friction: tuple[float, float]
+
+
+@dataclass(frozen=True)
+class LinkInfo:
+    """A link's mass, centre of mass (in the link frame) and collision shapes."""
+
+    mass: float
+    com: tuple[float, float, float]
+    shapes: tuple[ShapeInfo, ...]
+
+
+@dataclass(frozen=True)
+class JointInfo:
+    """An active joint: limits, its frame in the parent and child links, and its drive.
+
+    Attributes:
+        lower, upper: position limits.
+        T_parent_joint, T_child_joint: ``(4, 4)`` joint frame in the parent / child link.
+        stiffness, damping, force_limit: the PD drive's settings.
+    """
+
+    lower: float
+    upper: float
+    T_parent_joint: np.ndarray
+    T_child_joint: np.ndarray
+    stiffness: float
+    damping: float
+    force_limit: float
+
+
+def _shape_info(shape) -> ShapeInfo:
+    kind = type(shape).__name__.removeprefix("PhysxCollisionShape").lower()
+    if kind == "box":
+        dims = tuple(float(x) for x in shape.half_size)
+    elif kind in ("cylinder", "capsule"):
+        dims = (float(shape.radius), float(shape.half_length))
+    elif kind == "sphere":
+        dims = (float(shape.radius),)
+    else:
+        kind = "convex"
+        dims = (float(len(shape.get_vertices())),)
+    mat = shape.physical_material
+    return ShapeInfo(
+        kind,
+        dims,
+        _from_pose(shape.local_pose),
+        (float(mat.static_friction), float(mat.dynamic_friction)),
+    )
+
+
 class Robot:
     """An articulation loaded by :meth:`PhysxWorld.load_robot`.
 
@@ -517,6 +592,35 @@ class Robot:
         except KeyError:
             raise InputError("link", f"unknown link {name!r}; known: {self.link_names}") from None
         return _from_pose(link.entity_pose)
+
+    def link_info(self, name: str) -> LinkInfo:
+        """Mass, centre of mass and collision shapes of a link, as PhysX holds them."""
+        try:
+            link = self._links[name]
+        except KeyError:
+            raise InputError("link", f"unknown link {name!r}; known: {self.link_names}") from None
+        com = _from_pose(link.cmass_local_pose)[:3, 3]
+        return LinkInfo(
+            float(link.mass),
+            (float(com[0]), float(com[1]), float(com[2])),
+            tuple(_shape_info(sh) for sh in link.get_collision_shapes()),
+        )
+
+    def joint_info(self, name: str) -> JointInfo:
+        """Limits, frames and drive settings of an active joint."""
+        if name not in self._index:
+            raise InputError("joint", f"unknown joint {name!r}; known: {self.joint_names}")
+        j = self._joints[self._index[name]]
+        lo, hi = (float(x) for x in np.asarray(j.get_limits()).reshape(-1, 2)[0])
+        return JointInfo(
+            lo,
+            hi,
+            _from_pose(j.pose_in_parent),
+            _from_pose(j.pose_in_child),
+            float(j.stiffness),
+            float(j.damping),
+            float(j.force_limit),
+        )
 
     def compensate_gravity(self) -> None:
         """Apply the passive forces (gravity, Coriolis) as joint forces for this step; call it

@@ -164,7 +164,7 @@ def _motion(preshape: float) -> PickPlaceMotion:
 
 
 def test_execute_motion_runs_segments_with_gripper():
-    d = SimulatedRobotDriver(SimRobotConfig(real_time_factor=None, gripper_move_s=0.2))
+    d = SimulatedRobotDriver(SimRobotConfig(real_time_factor=None))
     d.connect()
     try:
         motion = _motion(0.8)

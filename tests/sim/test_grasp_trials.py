@@ -90,3 +90,43 @@ def test_floating_hand_urdf_has_reflex_joints_and_no_visuals():
         assert f'joint name="{j}"' in text
     assert f'link name="{PALM_LINK}"' in text
     assert "<visual" not in text and "<mesh" not in text
+
+
+def test_a_grasp_that_holds_through_the_carry_is_a_success_with_no_slip():
+    r = run_trial(_box(), _object_pose(), _top_palm(0.6, 0.0, BOX_SIZE[2] + 0.01), 0.0)
+    assert r.success and r.carried
+    assert r.slip_m < TrialConfig().slip_tol_m and r.slip_deg < TrialConfig().slip_tol_deg
+    # the carry moved the object 0.3 m sideways after the 0.15 m lift
+    moved = np.linalg.norm(r.T_world_obj_final[:2, 3] - _object_pose()[:2, 3])
+    assert moved == pytest.approx(TrialConfig().carry_m, abs=0.02)
+
+
+def test_a_grasp_that_lifts_but_slips_in_the_carry_is_a_failure_with_its_slip():
+    # A heavy, slippery box: the grip lifts it, the carry's accelerations make it slide.
+    r = run_trial(
+        _box(),
+        _object_pose(),
+        _top_palm(0.6, 0.0, BOX_SIZE[2] + 0.01),
+        0.0,
+        object_density=6000.0,
+        object_friction=(0.3, 0.25),
+    )
+    assert r.rise_m > TrialConfig().success_rise_m  # it was lifted
+    assert r.carried and not r.success
+    assert r.reason in ("slipped", "dropped_in_carry")
+    assert r.slip_m > TrialConfig().slip_tol_m  # measured, not only labelled
+
+
+def test_a_hand_that_presses_on_a_neighbour_fails_the_trial():
+    # A second box right where fingers 1 and 2 come down (world +x of the grasped box).
+    T_n = _object_pose()
+    T_n[0, 3] += 0.06
+    r = run_trial(
+        _box(),
+        _object_pose(),
+        _top_palm(0.6, 0.0, BOX_SIZE[2] + 0.01),
+        0.0,
+        neighbours=[(_box(), T_n)],
+    )
+    assert not r.success
+    assert r.reason in ("hit_neighbour", "pregrasp_collision", "pushed")

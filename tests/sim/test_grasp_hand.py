@@ -1,0 +1,123 @@
+"""The grasp trials' floating hand is the robot's hand: the same links, shapes, masses, joints,
+limits, drives and friction, compared as PhysX built them, shape by shape."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from app.robot.model import HAND_DRIVES, HAND_JOINT_NAMES, HAND_LINK_NAMES, PALM_LINK, hand_q
+from app.robot.urdf import default_urdf_path
+from app.sim.executor import ExecutorConfig
+from app.sim.grasp_hand import (
+    CHAIN_JOINTS,
+    chain_angles,
+    finger_targets,
+    set_hand_drives,
+    write_floating_hand_urdf,
+)
+from app.sim.grasp_trials import TrialConfig
+from app.sim.physx import PhysxConfig, PhysxWorld
+
+
+def _world(friction: float) -> PhysxWorld:
+    return PhysxWorld(PhysxConfig(static_friction=friction, dynamic_friction=friction))
+
+
+@pytest.fixture(scope="module")
+def hands():
+    """The iiwa + Reflex as the executor builds it, and the trials' floating hand."""
+    ex = ExecutorConfig()
+    arm_world = _world(ex.world.physx.static_friction)
+    robot = arm_world.load_robot(default_urdf_path(visuals=False))
+    set_hand_drives(robot, ex.hand)
+    tr = TrialConfig()
+    hand_world = _world(tr.drives.link_friction)
+    floating = hand_world.load_robot(write_floating_hand_urdf(tr.hand))
+    set_hand_drives(floating, tr.drives)
+    return robot, floating
+
+
+def test_the_trial_hand_has_the_robots_links_and_shapes(hands):
+    robot, floating = hands
+    hand_links = [n for n in robot.link_names if n.startswith("reflex_")]
+    assert sorted(hand_links) == sorted(HAND_LINK_NAMES)
+    assert sorted(n for n in floating.link_names if n.startswith("reflex_")) == sorted(hand_links)
+    n_shapes = 0
+    for name in hand_links:
+        a, b = robot.link_info(name), floating.link_info(name)
+        assert a.mass == pytest.approx(b.mass, rel=1e-6), name
+        assert np.allclose(a.com, b.com, atol=1e-7), name
+        assert len(a.shapes) == len(b.shapes), name
+        for sa, sb in zip(a.shapes, b.shapes, strict=True):
+            assert sa.kind == sb.kind, name
+            assert np.allclose(sa.dims, sb.dims, atol=1e-7), name
+            assert np.allclose(sa.T_link_shape, sb.T_link_shape, atol=1e-6), name
+            assert sa.friction == pytest.approx(sb.friction), name
+            n_shapes += 1
+    assert n_shapes >= 9  # palm box, two swivel hubs, six finger links
+
+
+def test_the_trial_hand_has_the_robots_joints_limits_and_drives(hands):
+    robot, floating = hands
+    for name in HAND_JOINT_NAMES:
+        a, b = robot.joint_info(name), floating.joint_info(name)
+        assert (a.lower, a.upper) == pytest.approx((b.lower, b.upper)), name
+        assert np.allclose(a.T_parent_joint, b.T_parent_joint, atol=1e-6), name
+        assert np.allclose(a.T_child_joint, b.T_child_joint, atol=1e-6), name
+        assert (a.stiffness, a.damping, a.force_limit) == pytest.approx(
+            (b.stiffness, b.damping, b.force_limit)
+        ), name
+    # the drives are the robot model's hand drives
+    thumb = robot.joint_info("reflex_proximal_3")
+    assert thumb.force_limit == pytest.approx(HAND_DRIVES.thumb_force_limit)
+    assert robot.joint_info("reflex_distal_1").force_limit == pytest.approx(
+        HAND_DRIVES.finger_force_limit * HAND_DRIVES.distal_force_scale
+    )
+
+
+def test_the_trial_hand_moves_like_the_robots_hand(hands):
+    """At the same hand configuration every hand link sits at the same pose in the palm frame."""
+    robot, floating = hands
+    rng = np.random.default_rng(0)
+    for _ in range(3):
+        q = hand_q(rng.uniform(0, 1.5), rng.uniform(0, 1.9), rng.uniform(0, 1.4))
+        robot.set_qpos(q, HAND_JOINT_NAMES)
+        floating.set_qpos(q, HAND_JOINT_NAMES)
+        Ta = np.linalg.inv(robot.link_pose(PALM_LINK))
+        Tb = np.linalg.inv(floating.link_pose(PALM_LINK))
+        for name in HAND_LINK_NAMES:
+            pa = Ta @ robot.link_pose(name)
+            pb = Tb @ floating.link_pose(name)
+            assert np.allclose(pa, pb, atol=1e-5), name
+
+
+def test_the_chain_holds_any_palm_orientation():
+    """The chain's revolute values reproduce a palm orientation (the world-aligned base)."""
+    rng = np.random.default_rng(1)
+    world = _world(1.0)
+    floating = world.load_robot(write_floating_hand_urdf())
+    from scipy.spatial.transform import Rotation
+
+    Rs = [*Rotation.random(4, random_state=2).as_matrix(), np.diag([1.0, -1.0, -1.0])]
+    Rs.append(Rotation.from_euler("ZYX", [0.3, np.pi / 2, 0.0]).as_matrix())  # gimbal lock
+    for R in Rs:
+        q = np.r_[rng.uniform(-0.1, 0.1, 3), chain_angles(R)]
+        floating.set_qpos(q, CHAIN_JOINTS)
+        T = floating.link_pose(PALM_LINK)
+        assert np.allclose(T[:3, :3], R, atol=1e-5)
+        assert np.allclose(T[:3, 3], q[:3], atol=1e-6)
+
+
+def test_the_gripper_ramp_closes_smoothly_and_holds():
+    closed = (HAND_DRIVES.proximal_close, HAND_DRIVES.distal_close)
+    ts = np.linspace(0.0, HAND_DRIVES.grip_s, 50)
+    vals = np.array([finger_targets(t, (0.0, 0.0), closed, HAND_DRIVES.close_s) for t in ts])
+    assert vals[0, :2] == pytest.approx((0.0, 0.0))
+    assert np.all(np.diff(vals[:, 0]) >= -1e-12)
+    after = ts >= HAND_DRIVES.close_s
+    assert np.allclose(vals[after, :2], closed) and np.allclose(vals[after, 2:], 0.0)
+    # the rate is the derivative of the target (velocity feedforward)
+    mid = (ts > 0.05) & (ts < HAND_DRIVES.close_s - 0.05)
+    num = np.gradient(vals[:, 0], ts)
+    assert np.allclose(num[mid], vals[mid, 2], rtol=0.05, atol=0.05)
