@@ -199,6 +199,8 @@ class ExecutionContact:
         impulse: the largest contact impulse of one step (N s).
         t_first: simulated time (s since the motion started) it was first seen.
         collision: whether this contact fails the execution (see :class:`ExecutorConfig`).
+        kind: ``"robot"`` (an arm or hand link touched ``body``) or ``"held_object"`` (the pick
+            object touched ``body``; ``link`` is then the pick object's id).
     """
 
     phase: str
@@ -207,6 +209,7 @@ class ExecutionContact:
     impulse: float
     t_first: float
     collision: bool
+    kind: str = "robot"
 
     def describe(self) -> str:
         return (
@@ -273,6 +276,15 @@ class ExecutionOutcome:
         real_time_factor: ``sim_time_s / wall_time_s``.
         reason: ``"success"`` or every failed check, ``"; "``-separated, readable.
         recording: sampled states when asked for (``record=True``), else None.
+        lifted: the object rose more than ``lift_success_m`` by the end of lift.
+        held_after_lift: at the end of lift the object's centre was near the palm.
+        dropped_phase: the phase at whose end the object was first found out of the hand after
+            being held: ``"lift"`` (it rose but was not held at the end of lift), ``"transfer"``
+            or ``"descend"``; None when it never left the hand (or was never lifted).
+        on_target: the final position and yaw are within their tolerances.
+        upright: the final tilt is within its tolerance.
+        T_world_others_start: per other object id, its ``(4, 4)`` true pose when the motion
+            started (after settling).
     """
 
     grasp_success: bool
@@ -295,6 +307,12 @@ class ExecutionOutcome:
     real_time_factor: float = 0.0
     reason: str = ""
     recording: ExecutionRecording | None = field(default=None, repr=False)
+    lifted: bool = False
+    held_after_lift: bool = False
+    dropped_phase: str | None = None
+    on_target: bool = False
+    upright: bool = False
+    T_world_others_start: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
 
     @property
     def success(self) -> bool:
@@ -310,6 +328,11 @@ class ExecutionOutcome:
     def collisions(self) -> list[ExecutionContact]:
         """The contacts that fail the execution."""
         return [c for c in self.contacts if c.collision]
+
+    @property
+    def first_collision(self) -> ExecutionContact | None:
+        """The colliding contact seen first (the earliest ``t_first``), or None."""
+        return min(self.collisions, key=lambda c: c.t_first, default=None)
 
 
 # --------------------------------------------------------------------------------------------
@@ -715,19 +738,27 @@ def execute_motion(
     max_disp = max(disp.values(), default=0.0)
 
     contact_list = [
-        ExecutionContact(phase, link, body, float(v[0]), float(v[1] - t_sim0), bool(v[2]))
+        ExecutionContact(
+            phase,
+            link,
+            body,
+            float(v[0]),
+            float(v[1] - t_sim0),
+            bool(v[2]),
+            "held_object" if link == pick_id else "robot",
+        )
         for (phase, link, body), v in contacts.items()
     ]
     contact_list.sort(key=lambda x: (x.t_first, x.link, x.body))
     collisions = [x for x in contact_list if x.collision]
 
-    grasp_ok = lift_m > c.lift_success_m and held_after_lift
-    place_ok = (
-        grasp_ok
-        and position_error <= c.place_position_tol_m
-        and abs(yaw_error) <= c.place_yaw_tol_deg
-        and tilt <= c.place_tilt_tol_deg
-    )
+    lifted = lift_m > c.lift_success_m
+    grasp_ok = lifted and held_after_lift
+    on_target = position_error <= c.place_position_tol_m and abs(yaw_error) <= c.place_yaw_tol_deg
+    upright = tilt <= c.place_tilt_tol_deg
+    place_ok = grasp_ok and on_target and upright
+    if lifted and not held_after_lift:
+        dropped_in = "lift"
     others_ok = max_disp <= c.other_displacement_tol_m
 
     reasons: list[str] = []
@@ -801,4 +832,10 @@ def execute_motion(
         real_time_factor=float(sim_time / wall) if wall > 0 else 0.0,
         reason="; ".join(reasons) if reasons else "success",
         recording=recording,
+        lifted=bool(lifted),
+        held_after_lift=bool(held_after_lift),
+        dropped_phase=dropped_in,
+        on_target=bool(on_target),
+        upright=bool(upright),
+        T_world_others_start=T_others0,
     )

@@ -13,6 +13,7 @@ import math
 import numpy as np
 import pytest
 
+from app.bench.failures import classify_failure
 from app.errors import InputError
 from app.robot import model as m
 from app.scenes.spec import SceneSpec, scene_from_dict
@@ -221,6 +222,13 @@ def test_known_good_plan_grasps_and_places(good_outcome: ExecutionOutcome) -> No
     assert abs(out.yaw_error_deg) < 3.0
     assert out.tilt_deg < 3.0
     assert out.max_other_displacement_m < 0.005
+    # the typed facts the failure kind is made of
+    assert out.lifted and out.held_after_lift and out.dropped_phase is None
+    assert out.on_target and out.upright and out.first_collision is None
+    assert classify_failure(out) == "none"
+    assert set(out.T_world_others_start) == {"tower"}
+    # the tower's settled pose where the motion began: on the table where the scene puts it
+    assert np.allclose(out.T_world_others_start["tower"][:3, 3], [0.48, 0.17, 0.0], atol=0.005)
     # the box really moved 18 cm sideways and rests on the table
     d = out.T_world_obj_final[:3, 3] - out.T_world_obj_pick[:3, 3]
     assert d[1] == pytest.approx(-0.18, abs=0.01) and abs(d[2]) < 0.005
@@ -292,6 +300,9 @@ def test_hand_through_a_neighbour_during_transfer_fails_naming_the_contact(scene
     # and the tower was shoved out of place
     assert out.other_displacements_m["tower"] > 0.02 and not out.others_undisturbed
     assert "tower was moved" in out.reason
+    assert out.first_collision is not None and out.first_collision.kind == "robot"
+    assert out.first_collision.phase == "transfer"
+    assert classify_failure(out) == "arm_collision"
 
 
 def test_closing_above_the_object_is_a_failed_grasp(scene) -> None:
@@ -301,6 +312,8 @@ def test_closing_above_the_object_is_a_failed_grasp(scene) -> None:
     assert not out.grasp_success and not out.place_success and not out.success
     assert abs(out.lift_m) < 0.01
     assert "grasp failed: box rose" in out.reason and "needs > 5.0 cm" in out.reason
+    assert not out.lifted and out.dropped_phase is None
+    assert classify_failure(out) == "not_lifted"
 
 
 def test_wrong_planned_yaw_fails_the_place(scene, good_plan) -> None:
@@ -312,6 +325,8 @@ def test_wrong_planned_yaw_fails_the_place(scene, good_plan) -> None:
     assert out.yaw_error_deg == pytest.approx(-30.0, abs=3.0)
     assert out.position_error_m < 0.01  # turned about its centre: the position still agrees
     assert "yaw off by" in out.reason
+    assert out.lifted and out.held_after_lift and out.upright and not out.on_target
+    assert classify_failure(out) == "placed_off_target"
 
 
 def test_object_motion_helpers() -> None:
