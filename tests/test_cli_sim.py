@@ -167,6 +167,8 @@ def test_known_good_plan_simulates_and_records(files, capsys) -> None:
     ):
         assert k in d, k
     assert d["grasp_success"] and d["place_success"], d["reason"]
+    assert (d["failure"] == "none") == d["success"]
+    assert d["lifted"] and d["held_after_lift"] and d["dropped_phase"] is None
     assert d["position_error_m"] < 0.03 and d["sim_time_s"] > 8.0
     for c in d["contacts"]:
         assert set(c) >= {"phase", "link", "body", "impulse"}

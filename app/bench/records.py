@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from app.bench.failures import classify_failure
 from app.sim.executor import ExecutionOutcome, ExecutionRecording
 
 __all__ = ["RECORDING_FORMAT", "outcome_summary", "recording_to_dict", "write_json_atomic"]
@@ -29,19 +30,28 @@ def _f(x: float) -> float | None:
 def outcome_summary(outcome: ExecutionOutcome) -> dict[str, Any]:
     """The outcome as a flat JSON object (the ``--json`` of ``pnp simulate``).
 
-    Fields: grasp_success, place_success, success, collision_free, others_undisturbed, lift_m,
-    position_error_m, yaw_error_deg, tilt_deg, max_other_displacement_m, other_displacements_m,
-    contacts (list of {phase, link, body, impulse, t_first, collision}), phases (list of
-    {phase, sim_start_s, sim_end_s, wall_s}), reason, sim_time_s, wall_time_s,
-    real_time_factor, T_world_obj_pick/predicted/final (4x4 nested lists).
+    Fields: grasp_success, place_success, success, failure (:func:`app.bench.failures.
+    classify_failure`), collision_free, others_undisturbed, lift_m,
+    lifted, held_after_lift, dropped_phase, on_target, upright, position_error_m, yaw_error_deg,
+    tilt_deg, max_other_displacement_m, other_displacements_m, contacts (list of {phase, link,
+    body, impulse, t_first, collision, kind}), phases (list of {phase, sim_start_s, sim_end_s,
+    wall_s}), reason, sim_time_s, wall_time_s, real_time_factor, T_world_obj_pick/predicted/final
+    (4x4 nested lists), T_world_others_start ({id: 4x4}, the other objects when the motion
+    started).
     """
     return {
         "grasp_success": bool(outcome.grasp_success),
         "place_success": bool(outcome.place_success),
         "success": bool(outcome.success),
+        "failure": classify_failure(outcome),
         "collision_free": bool(outcome.collision_free),
         "others_undisturbed": bool(outcome.others_undisturbed),
         "lift_m": _f(outcome.lift_m),
+        "lifted": bool(outcome.lifted),
+        "held_after_lift": bool(outcome.held_after_lift),
+        "dropped_phase": outcome.dropped_phase,
+        "on_target": bool(outcome.on_target),
+        "upright": bool(outcome.upright),
         "position_error_m": _f(outcome.position_error_m),
         "yaw_error_deg": _f(outcome.yaw_error_deg),
         "tilt_deg": _f(outcome.tilt_deg),
@@ -55,6 +65,7 @@ def outcome_summary(outcome: ExecutionOutcome) -> dict[str, Any]:
                 "impulse": _f(c.impulse),
                 "t_first": _f(c.t_first),
                 "collision": bool(c.collision),
+                "kind": c.kind,
             }
             for c in outcome.contacts
         ],
@@ -74,6 +85,9 @@ def outcome_summary(outcome: ExecutionOutcome) -> dict[str, Any]:
         "T_world_obj_pick": np.asarray(outcome.T_world_obj_pick).tolist(),
         "T_world_obj_predicted": np.asarray(outcome.T_world_obj_predicted).tolist(),
         "T_world_obj_final": np.asarray(outcome.T_world_obj_final).tolist(),
+        "T_world_others_start": {
+            k: np.asarray(v).tolist() for k, v in outcome.T_world_others_start.items()
+        },
     }
 
 
