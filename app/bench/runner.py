@@ -13,7 +13,11 @@ A run whose plan is infeasible, whose motion cannot be built, or whose scene can
 counts as a failure of both the grasp and the place.
 
 Outputs in ``OUT``: ``scenes/*.yaml`` (generated scenes), ``runs/*.json``, ``summary.json``,
-``results.md`` and the plots ``success_rates.png`` (paper Fig. 6) and ``p_place.png`` (Fig. 7).
+``results.md`` and the plots ``success_rates.png`` (paper Fig. 6), ``p_place.png`` (Fig. 7) and
+``reliability.png`` (predicted F against executed grasp success). Every run has one failure kind
+(:mod:`app.bench.failures`); the summary adds per method the failure counts, Wilson intervals of
+the grasp and place rates, joint's paired sign test against each baseline, and the ROC-AUC and
+calibration error of predicted F against the executed grasps (:mod:`app.bench.stats`).
 """
 
 from __future__ import annotations
@@ -32,6 +36,16 @@ from typing import Any
 
 import yaml
 
+from app.bench.failures import FAILURE_KINDS, run_failure
+from app.bench.stats import (
+    CalibrationBin,
+    PairedComparison,
+    calibration_bins,
+    expected_calibration_error,
+    paired_comparison,
+    roc_auc,
+    wilson_interval,
+)
 from app.errors import CaptureError, InputError, PerceptionError, PnpError
 from app.planning.motion import MotionConfig
 from app.planning.planner import METHODS, NoFeasiblePlan, PlannerConfig
@@ -42,6 +56,7 @@ __all__ = [
     "RUN_FORMAT",
     "BenchConfig",
     "BenchSummary",
+    "GraspCalibration",
     "MethodSummary",
     "default_weights_path",
     "load_scene_dir",
@@ -52,7 +67,7 @@ __all__ = [
 ]
 
 #: ``format`` field of a run file.
-RUN_FORMAT = "pnp-bench-run/1"
+RUN_FORMAT = "pnp-bench-run/2"
 RUNS_DIR = "runs"
 SCENES_DIR = "scenes"
 
@@ -118,6 +133,14 @@ class MethodSummary:
         mean_p_place_success: mean over all runs of ``p_place`` for placed runs, 0 otherwise
             (the quantity of the paper's Fig. 7).
         median_plan_time_s: median planning time over the runs that planned (None without one).
+        failures: runs per failure kind (:data:`app.bench.failures.FAILURE_KINDS`, every kind,
+            zeros included; ``none`` counts the successes).
+        grasp_success_ci95, place_success_ci95: Wilson 95 % intervals ``(lo, hi)`` of the rates.
+        grasp_auc, grasp_ece: ROC-AUC and expected calibration error of the plan's predicted
+            grasp probability ``p_grasp`` (F) against the executed grasp's success, over the
+            executed runs (None when undefined); n_grasp_scored: those runs.
+        paired: for ``joint`` (when it ran), against each other method: place success on the
+            same scenes (:class:`app.bench.stats.PairedComparison`); empty for the others.
     """
 
     runs: int
@@ -131,11 +154,63 @@ class MethodSummary:
     mean_p_place: float | None
     mean_p_place_success: float
     median_plan_time_s: float | None
+    failures: dict[str, int] = field(default_factory=dict)
+    grasp_success_ci95: tuple[float, float] = (0.0, 1.0)
+    place_success_ci95: tuple[float, float] = (0.0, 1.0)
+    grasp_auc: float | None = None
+    grasp_ece: float | None = None
+    n_grasp_scored: int = 0
+    paired: dict[str, PairedComparison] = field(default_factory=dict)
+
+
+#: Below this ROC-AUC of predicted F against executed grasp success, the grasp trials must see
+#: clutter (issue 10's domain check).
+DOMAIN_AUC_MIN = 0.80
+
+
+@dataclass(frozen=True)
+class GraspCalibration:
+    """Predicted F (the plan's ``p_grasp``) against executed grasp success, all methods' executed
+    runs together.
+
+    Attributes:
+        n: executed runs with a prediction; n_success: of them, grasped.
+        auc: ROC-AUC (None without both outcomes); ece: expected calibration error over
+            ``bins`` (None without runs).
+        bins: the reliability diagram's bins (10, equal width).
+    """
+
+    n: int
+    n_success: int
+    auc: float | None
+    ece: float | None
+    bins: list[CalibrationBin]
+
+    @property
+    def needs_clutter(self) -> bool | None:
+        """The domain check: AUC below :data:`DOMAIN_AUC_MIN` (None when the AUC is unknown)."""
+        return None if self.auc is None else self.auc < DOMAIN_AUC_MIN
+
+
+def grasp_calibration(records: Sequence[dict[str, Any]]) -> GraspCalibration:
+    """:class:`GraspCalibration` of the executed runs among ``records``."""
+    rs = [r for r in records if r["status"] == "executed" and r["p_grasp"] is not None]
+    scores = [float(r["p_grasp"]) for r in rs]
+    labels = [bool(r["grasp_success"]) for r in rs]
+    bins = calibration_bins(scores, labels)
+    return GraspCalibration(
+        n=len(rs),
+        n_success=sum(labels),
+        auc=roc_auc(scores, labels),
+        ece=expected_calibration_error(bins),
+        bins=bins,
+    )
 
 
 @dataclass
 class BenchSummary:
-    """The benchmark's result (``summary.json``)."""
+    """The benchmark's result (``summary.json``); ``grasp_calibration`` pools every method's
+    executed runs (with ``needs_clutter``, the domain check)."""
 
     methods: dict[str, MethodSummary]
     n_scenes: int
@@ -148,10 +223,15 @@ class BenchSummary:
     wall_s: float
     mean_run_wall_s: float | None
     files: dict[str, str]
+    grasp_calibration: GraspCalibration | None = None
 
     def to_dict(self) -> dict[str, Any]:
+        cal = self.grasp_calibration
         return {
             "methods": {m: asdict(s) for m, s in self.methods.items()},
+            "grasp_calibration": None
+            if cal is None
+            else {**asdict(cal), "needs_clutter": cal.needs_clutter},
             "n_scenes": self.n_scenes,
             "seed": self.seed,
             "alpha": self.alpha,
@@ -250,8 +330,9 @@ def run_one(scene_path: Path, method: str, config: BenchConfig) -> dict[str, Any
     place_success, success, p_place, p_grasp, plan_time_s, plan (the plan's summary, or None when
     no start could be made), reason (why it failed, or the executor's verdict),
     motion ({ok, reason, failed_phase, duration_s, timings} or None), outcome (the execution's
-    summary, :func:`app.bench.records.outcome_summary`, or None), error, timings
-    (render_perceive, perceive, plan, motion, simulate, total: seconds).
+    summary, :func:`app.bench.records.outcome_summary`, or None), failure (one of
+    :data:`app.bench.failures.FAILURE_KINDS`, :func:`app.bench.failures.run_failure`), error,
+    timings (render_perceive, perceive, plan, motion, simulate, total: seconds).
     """
     import torch
 
@@ -290,6 +371,7 @@ def run_one(scene_path: Path, method: str, config: BenchConfig) -> dict[str, Any
         "timings": timings,
     }
     stage = "perceive"
+    outcome = None
     try:
         t = time.perf_counter()
         try:
@@ -369,6 +451,8 @@ def run_one(scene_path: Path, method: str, config: BenchConfig) -> dict[str, Any
         return rec
     finally:
         timings["total"] = time.perf_counter() - t0
+        executed = outcome if rec["status"] == "executed" else None
+        rec["failure"] = run_failure(rec["status"], executed, stage)
 
 
 def _run_and_store(job: tuple[str, str, str, BenchConfig]) -> dict[str, Any]:
@@ -396,6 +480,10 @@ def summarize(
 ) -> dict[str, MethodSummary]:
     """Per-method aggregates of run records (see :class:`MethodSummary`)."""
     out: dict[str, MethodSummary] = {}
+    placed = {
+        m: {r["scene"]: bool(r["place_success"]) for r in records if r["method"] == m}
+        for m in methods
+    }
     for m in methods:
         rs = [r for r in records if r["method"] == m]
         n = len(rs)
@@ -404,18 +492,36 @@ def summarize(
         placed_p = [
             (r["p_place"] or 0.0) if r["place_success"] else 0.0 for r in rs
         ]  # Fig. 7: failures at 0
+        failures = dict.fromkeys(FAILURE_KINDS, 0)
+        for r in rs:
+            failures[r["failure"]] += 1
+        n_grasped = sum(bool(r["grasp_success"]) for r in rs)
+        n_placed = sum(bool(r["place_success"]) for r in rs)
+        cal = grasp_calibration(rs)
+        paired = (
+            {b: paired_comparison(placed[m], placed[b]) for b in methods if b != m}
+            if m == "joint"
+            else {}
+        )
         out[m] = MethodSummary(
             runs=n,
             n_feasible=len(feasible),
             n_motion=sum(1 for r in rs if r["motion"] is not None and r["motion"]["ok"]),
             n_executed=sum(1 for r in rs if r["status"] == "executed"),
             n_errors=sum(1 for r in rs if r["status"] == "error"),
-            grasp_success_rate=sum(r["grasp_success"] for r in rs) / n if n else 0.0,
-            place_success_rate=sum(r["place_success"] for r in rs) / n if n else 0.0,
+            grasp_success_rate=n_grasped / n if n else 0.0,
+            place_success_rate=n_placed / n if n else 0.0,
             success_rate=sum(r["success"] for r in rs) / n if n else 0.0,
             mean_p_place=(statistics.fmean(r["p_place"] for r in feasible) if feasible else None),
             mean_p_place_success=statistics.fmean(placed_p) if placed_p else 0.0,
             median_plan_time_s=statistics.median(times) if times else None,
+            failures=failures,
+            grasp_success_ci95=wilson_interval(n_grasped, n),
+            place_success_ci95=wilson_interval(n_placed, n),
+            grasp_auc=cal.auc,
+            grasp_ece=cal.ece,
+            n_grasp_scored=cal.n,
+            paired=paired,
         )
     return out
 
@@ -424,22 +530,29 @@ def _fmt(v: float | None, spec: str) -> str:
     return "-" if v is None else format(v, spec)
 
 
+def _pct_ci(rate: float, ci: Sequence[float]) -> str:
+    return f"{100 * rate:.0f} % [{100 * ci[0]:.0f}, {100 * ci[1]:.0f}]"
+
+
 def results_markdown(summary: BenchSummary, records: Sequence[dict[str, Any]]) -> str:
-    """The ``results.md`` text: the per-method table and how to read it."""
+    """The ``results.md`` text: the per-method table with Wilson intervals, the failure counts,
+    joint's paired comparison with each baseline, the calibration of predicted F, how to read
+    them."""
     lines = [
         "# Benchmark: joint vs sequential vs sampling",
         "",
         f"{summary.n_scenes} scenes, seed {summary.seed}, alpha {summary.alpha:g}, "
         f"{summary.runs_total} runs.",
         "",
-        "| method | runs | grasp success | place success | full success | feasible plans "
-        "| mean predicted p_place | median plan time (s) |",
+        "| method | runs | grasp success [95 % CI] | place success [95 % CI] | full success "
+        "| feasible plans | mean predicted p_place | median plan time (s) |",
         "|---|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for m, s in summary.methods.items():
         lines.append(
-            f"| {m} | {s.runs} | {100 * s.grasp_success_rate:.0f} % | "
-            f"{100 * s.place_success_rate:.0f} % | {100 * s.success_rate:.0f} % | "
+            f"| {m} | {s.runs} | {_pct_ci(s.grasp_success_rate, s.grasp_success_ci95)} | "
+            f"{_pct_ci(s.place_success_rate, s.place_success_ci95)} | "
+            f"{100 * s.success_rate:.0f} % | "
             f"{s.n_feasible} | {_fmt(s.mean_p_place, '.3f')} | "
             f"{_fmt(s.median_plan_time_s, '.2f')} |"
         )
@@ -449,13 +562,13 @@ def results_markdown(summary: BenchSummary, records: Sequence[dict[str, Any]]) -
         statuses[r["method"]][r["status"]] += 1
     lines += [
         "",
-        "Rates are over all runs. A run whose plan is infeasible, whose motion could not be "
-        "built, or whose scene could not be perceived counts as a failure of both the grasp and "
-        "the place. Place success needs the grasp and the final pose within the executor's "
-        "tolerances (position, yaw, tilt); full success also needs no collision and no other "
-        "object moved. Mean predicted p_place is over the feasible plans; the plot "
-        "`p_place.png` shows it per run for placed runs, with failures at 0 (paper Fig. 7); "
-        "`success_rates.png` is the paper's Fig. 6.",
+        "Rates are over all runs; the brackets are Wilson 95 % score intervals. A run whose plan "
+        "is infeasible, whose motion could not be built, or whose scene could not be perceived "
+        "counts as a failure of both the grasp and the place. Place success needs the grasp and "
+        "the final pose within the executor's tolerances (position, yaw, tilt); full success also "
+        "needs no collision and no other object moved. Mean predicted p_place is over the "
+        "feasible plans; the plot `p_place.png` shows it per run for placed runs, with failures "
+        "at 0 (paper Fig. 7); `success_rates.png` is the paper's Fig. 6.",
         "",
         "Run outcomes per method: "
         + "; ".join(
@@ -463,14 +576,81 @@ def results_markdown(summary: BenchSummary, records: Sequence[dict[str, Any]]) -
             for m, st in statuses.items()
         ),
         "",
+        "## Failures",
+        "",
+        "| method | " + " | ".join(FAILURE_KINDS) + " |",
+        "|---|" + "---:|" * len(FAILURE_KINDS),
     ]
+    for m, s in summary.methods.items():
+        lines.append(
+            f"| {m} | " + " | ".join(str(s.failures.get(k, 0)) for k in FAILURE_KINDS) + " |"
+        )
+    lines += [
+        "",
+        "One kind per run, the first thing that went wrong in time (`app/bench/failures.py`): "
+        "a collision (arm or hand link; the carried object) when it came before the grasp "
+        "verdict at the end of the lift; `not_lifted` (rose less than the lift threshold), "
+        "`dropped_in_lift` (rose but not held at the end of the lift), `dropped_in_transfer` "
+        "(out of the hand at the end of the transfer or the descent); at the end `toppled`, then "
+        "`placed_off_target`, then `other_object_moved`. `none` is a full success.",
+        "",
+    ]
+    paired = {m: s.paired for m, s in summary.methods.items() if s.paired}
+    if paired:
+        lines += [
+            "## Paired comparison (place success, same scenes)",
+            "",
+            "| | wins | losses | ties | sign test p |",
+            "|---|---:|---:|---:|---:|",
+        ]
+        for m, comps in paired.items():
+            for b, c in comps.items():
+                lines.append(f"| {m} vs {b} | {c.wins} | {c.losses} | {c.ties} | {c.p_value:.3g} |")
+        lines += [
+            "",
+            "A win is a scene the first method placed and the other did not. p is the exact "
+            "two-sided sign test on the untied scenes (ties left out).",
+            "",
+        ]
+    cal = summary.grasp_calibration
+    if cal is not None:
+        lines += [
+            "## Predicted F against executed grasps",
+            "",
+            "| method | executed runs | ROC-AUC | ECE |",
+            "|---|---:|---:|---:|",
+        ]
+        for m, s in summary.methods.items():
+            lines.append(
+                f"| {m} | {s.n_grasp_scored} | {_fmt(s.grasp_auc, '.3f')} | "
+                f"{_fmt(s.grasp_ece, '.3f')} |"
+            )
+        lines.append(f"| all | {cal.n} | {_fmt(cal.auc, '.3f')} | {_fmt(cal.ece, '.3f')} |")
+        if cal.needs_clutter is None:
+            check = "undefined (the executed grasps need both successes and failures)"
+        elif cal.needs_clutter:
+            check = (
+                f"AUC {cal.auc:.3f} < {DOMAIN_AUC_MIN:.2f}: F does not rank the executed grasps "
+                "well enough; the grasp trials must see clutter"
+            )
+        else:
+            check = f"AUC {cal.auc:.3f} >= {DOMAIN_AUC_MIN:.2f}: passed"
+        lines += [
+            "",
+            "F is the plan's predicted grasp probability `p_grasp`; the label is the executed "
+            "grasp's success (lifted and held at the end of the lift). ECE over 10 equal-width "
+            "bins; `reliability.png` is the reliability diagram (counts per bin). "
+            f"Domain check: {check}.",
+            "",
+        ]
     return "\n".join(lines)
 
 
 def write_plots(
     summary: BenchSummary, records: Sequence[dict[str, Any]], out: Path
 ) -> dict[str, str]:
-    """``success_rates.png`` (Fig. 6) and ``p_place.png`` (Fig. 7) in ``out``."""
+    """``success_rates.png`` (Fig. 6), ``p_place.png`` (Fig. 7) and ``reliability.png``
+    (predicted F against executed grasp success, binned, with counts) in ``out``."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -518,7 +698,59 @@ def write_plots(
     fig.savefig(path, dpi=120)
     plt.close(fig)
     files["p_place_png"] = str(path)
+
+    cal = summary.grasp_calibration or grasp_calibration(records)
+    fig, (ax, axn) = plt.subplots(
+        2, 1, figsize=(6, 6), sharex=True, gridspec_kw={"height_ratios": [3, 1]}
+    )
+    ax.plot([0, 1], [0, 1], color="0.6", linestyle="--", label="perfect calibration")
+    for k, m in enumerate(methods):
+        bins = calibration_bins(
+            [float(r["p_grasp"]) for r in records if _scored(r, m)],
+            [bool(r["grasp_success"]) for r in records if _scored(r, m)],
+        )
+        xs = [b.mean_predicted for b in bins if b.n]
+        ys = [b.observed_rate for b in bins if b.n]
+        ax.plot(xs, ys, marker="os^"[k % 3], linestyle=":", alpha=0.6, label=m)
+    full = [b for b in cal.bins if b.n]
+    ax.plot(
+        [b.mean_predicted for b in full],
+        [b.observed_rate for b in full],
+        marker="D",
+        color="k",
+        label=f"all (AUC {_fmt(cal.auc, '.2f')}, ECE {_fmt(cal.ece, '.2f')})",
+    )
+    for b in full:
+        ax.annotate(
+            str(b.n),
+            (b.mean_predicted, b.observed_rate),
+            textcoords="offset points",
+            xytext=(4, 4),
+            fontsize=8,
+        )
+    ax.set_xlim(0, 1)
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_ylabel("executed grasp success rate")
+    ax.set_title(f"Predicted F vs executed grasp success ({cal.n} executed runs)")
+    ax.legend(loc="upper left", fontsize=8)
+    axn.bar(
+        [0.5 * (b.lo + b.hi) for b in cal.bins],
+        [b.n for b in cal.bins],
+        width=0.9 / len(cal.bins),
+        color="0.5",
+    )
+    axn.set_xlabel("predicted grasp probability F (p_grasp of the plan)")
+    axn.set_ylabel("runs")
+    fig.tight_layout()
+    path = out / "reliability.png"
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    files["reliability_png"] = str(path)
     return files
+
+
+def _scored(r: dict[str, Any], method: str) -> bool:
+    return r["method"] == method and r["status"] == "executed" and r["p_grasp"] is not None
 
 
 # --------------------------------------------------------------------------------------------
@@ -625,6 +857,7 @@ def run_benchmark(
         wall_s=time.perf_counter() - t_start,
         mean_run_wall_s=statistics.fmean(run_walls) if run_walls else None,
         files={},
+        grasp_calibration=grasp_calibration(ordered),
     )
     files = write_plots(summary, ordered, out)
     md = out / "results.md"
