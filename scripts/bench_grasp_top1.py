@@ -74,6 +74,8 @@ def main() -> int:
                 config.trial,
                 object_friction=view["friction"],
                 object_density=view["model"].density,
+                carry_heading=float(rng.uniform(0.0, 2.0 * np.pi)),
+                carry_turn_sign=float(rng.choice((-1.0, 1.0))),
             )
             results[name].append(bool(trial.success))
             predicted[name].append(float(p[best]))
@@ -81,10 +83,13 @@ def main() -> int:
                 f"{name}: {len(results[name])}/{args.poses} success={trial.success}",
                 file=sys.stderr,
             )
+    from app.bench.stats import wilson_interval
+
     per = {
         n: {
             "trials": len(v),
             "success_rate": float(np.mean(v)),
+            "success_ci95": list(wilson_interval(int(np.sum(v)), len(v))),
             "mean_predicted": float(np.mean(predicted[n])),
         }
         for n, v in results.items()
@@ -93,6 +98,7 @@ def main() -> int:
     out = {
         "objects": per,
         "overall_success_rate": float(np.mean(allv)),
+        "overall_success_ci95": list(wilson_interval(int(np.sum(allv)), len(allv))),
         "trials": len(allv),
         "candidates": args.candidates,
         "prior_samples": args.prior_samples,
@@ -101,11 +107,21 @@ def main() -> int:
     if args.json:
         print(json.dumps(out))
         return 0
-    print("| held-out object | top-1 trials | re-simulated success | mean predicted F |")
+
+    def ci(c) -> str:
+        return f"[{c[0]:.0%}, {c[1]:.0%}]"
+
+    print("| held-out object | top-1 trials | re-simulated success (95 % CI) | mean predicted F |")
     print("|---|---|---|---|")
     for n, d in per.items():
-        print(f"| {n} | {d['trials']} | {d['success_rate']:.0%} | {d['mean_predicted']:.2f} |")
-    print(f"| all | {out['trials']} | {out['overall_success_rate']:.0%} | |")
+        print(
+            f"| {n} | {d['trials']} | {d['success_rate']:.0%} {ci(d['success_ci95'])} "
+            f"| {d['mean_predicted']:.2f} |"
+        )
+    print(
+        f"| all | {out['trials']} | {out['overall_success_rate']:.0%} "
+        f"{ci(out['overall_success_ci95'])} | |"
+    )
     return 0
 
 
