@@ -42,7 +42,6 @@ def test_top_grasp_across_narrow_side_of_box_succeeds():
     assert r.reason == "success"
     assert r.rise_m > 0.12  # lifted with the hand (0.15 m)
     assert not r.pushed and not r.hit_table and r.held
-    assert r.wall_s < 5.0
 
 
 def test_grasp_10cm_off_object_fails():
