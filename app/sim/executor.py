@@ -110,11 +110,9 @@ REQUIRED_PHASES: tuple[str, ...] = ("close", "lift", "open")
 
 def _default_world() -> WorldConfig:
     # The robot's links take the world's default material: the hand's friction, as in the
-    # grasp trials; the objects get their own, ordinary friction.
+    # grasp trials; the objects and the table get their own (WorldConfig's, the trials').
     f = HAND_DRIVES.link_friction
-    return WorldConfig(
-        physx=PhysxConfig(static_friction=f, dynamic_friction=f), friction=(0.8, 0.7)
-    )
+    return WorldConfig(physx=PhysxConfig(static_friction=f, dynamic_friction=f))
 
 
 @dataclass(frozen=True)

@@ -54,6 +54,7 @@ from app.sim.grasp_hand import (
     write_floating_hand_urdf,
 )
 from app.sim.physx import PhysxConfig, PhysxWorld
+from app.sim.world import OBJECT_FRICTION, TABLE_FRICTION
 
 __all__ = [
     "REASONS",
@@ -124,8 +125,8 @@ class TrialConfig:
     chain_force_limit: float = 1e3
     drives: HandDrives = HAND_DRIVES
     carry: CarryLimits = CARRY_LIMITS
-    object_friction: tuple[float, float] = (0.8, 0.7)
-    table_friction: tuple[float, float] = (0.6, 0.5)
+    object_friction: tuple[float, float] = OBJECT_FRICTION
+    table_friction: tuple[float, float] = TABLE_FRICTION
     object_density: float = 400.0
     table_half_size: tuple[float, float, float] = (0.6, 0.6, 0.02)
     table_height: float = 0.0

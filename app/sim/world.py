@@ -24,6 +24,12 @@ from app.types import se2_to_matrix
 __all__ = ["SceneWorld", "SettleResult", "SettledObject", "WorldConfig", "build_world"]
 
 
+#: (static, dynamic) friction of the table top and of the objects, in every simulation of a
+#: scene (rendering, execution) and in the grasp trials (whose objects draw theirs per view).
+TABLE_FRICTION: tuple[float, float] = (0.6, 0.5)
+OBJECT_FRICTION: tuple[float, float] = (0.8, 0.7)
+
+
 @dataclass(frozen=True)
 class WorldConfig:
     """How a scene is built and judged after settling.
@@ -33,7 +39,8 @@ class WorldConfig:
         drop_height: gap (m) between an object's bottom and the table top before settling.
         table_thickness: thickness (m) of the table box below its top face.
         floor_depth: the floor is this far (m) below the table top.
-        friction: ``(static, dynamic)`` of the objects, or None for the physics default.
+        friction: ``(static, dynamic)`` of the objects.
+        table_friction: ``(static, dynamic)`` of the table top.
         settle_seconds: default simulated time of :meth:`SceneWorld.settle`.
         topple_tilt_rad: an object whose z axis ends up tilted more than this from world z has
             toppled (the scene file places objects upright).
@@ -45,7 +52,8 @@ class WorldConfig:
     drop_height: float = 0.002
     table_thickness: float = 0.05
     floor_depth: float = 0.75
-    friction: tuple[float, float] | None = None
+    friction: tuple[float, float] | None = OBJECT_FRICTION
+    table_friction: tuple[float, float] = TABLE_FRICTION
     settle_seconds: float = 1.0
     topple_tilt_rad: float = math.radians(20.0)
     fall_margin: float = 0.02
@@ -188,7 +196,10 @@ def build_world(spec: SceneSpec, config: WorldConfig | None = None) -> SceneWorl
     T_world_table = np.eye(4)
     T_world_table[:3, 3] = [t.center[0], t.center[1], t.height - config.table_thickness / 2]
     table = physx.add_static_box(
-        "table", (t.size[0] / 2, t.size[1] / 2, config.table_thickness / 2), T_world_table
+        "table",
+        (t.size[0] / 2, t.size[1] / 2, config.table_thickness / 2),
+        T_world_table,
+        friction=config.table_friction,
     )
     base_dir: Path | None = None if spec.source is None else spec.source.parent
     bodies: dict[str, Body] = {}
