@@ -587,12 +587,13 @@ def results_markdown(summary: BenchSummary, records: Sequence[dict[str, Any]]) -
         )
     lines += [
         "",
-        "One kind per run, the first thing that went wrong in time (`app/bench/failures.py`): "
-        "a collision (arm or hand link; the carried object) when it came before the grasp "
-        "verdict at the end of the lift; `not_lifted` (rose less than the lift threshold), "
-        "`dropped_in_lift` (rose but not held at the end of the lift), `dropped_in_transfer` "
-        "(out of the hand at the end of the transfer or the descent); at the end `toppled`, then "
-        "`placed_off_target`, then `other_object_moved`. `none` is a full success.",
+        "One kind per run (`app/bench/failures.py`): `none` is a full success; `infeasible` "
+        "and `no_motion` did not execute; an executed failure is the first thing that went "
+        "wrong in time: the first collision (`arm_collision`: an arm or hand link; "
+        "`held_object_collision`: the carried object) at the time it was seen; `not_lifted` "
+        "(rose less than the lift threshold) or `dropped_in_lift` (rose, not held) at the end "
+        "of the lift; `dropped_in_transfer` (out of the hand) at the end of the transfer or the "
+        "descent; then, judged at the end, `toppled`, `placed_off_target`, `other_object_moved`.",
         "",
     ]
     paired = {m: s.paired for m, s in summary.methods.items() if s.paired}
@@ -728,8 +729,8 @@ def write_plots(
             xytext=(4, 4),
             fontsize=8,
         )
-    ax.set_xlim(0, 1)
-    ax.set_ylim(-0.02, 1.02)
+    ax.set_xlim(0, 1.04)
+    ax.set_ylim(-0.02, 1.08)
     ax.set_ylabel("executed grasp success rate")
     ax.set_title(f"Predicted F vs executed grasp success ({cal.n} executed runs)")
     ax.legend(loc="upper left", fontsize=8)

@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 import torch
 
+from app.bench.failures import FAILURE_KINDS
 from app.bench.runner import (
     RUN_FORMAT,
     BenchConfig,
@@ -23,6 +24,7 @@ from app.errors import InputError, PnpError
 from app.planning.grasp_model import GraspModel
 from app.planning.optim import ALConfig, LBFGSConfig
 from app.planning.planner import PlannerConfig
+from app.sim.grasp_trials import REASONS
 
 METHODS = ("joint", "sequential", "sampling")
 SUMMARY_FIELDS = {
@@ -37,6 +39,13 @@ SUMMARY_FIELDS = {
     "n_motion",
     "n_executed",
     "n_errors",
+    "failures",
+    "grasp_success_ci95",
+    "place_success_ci95",
+    "grasp_auc",
+    "grasp_ece",
+    "n_grasp_scored",
+    "paired",
 }
 RUN_FIELDS = {
     "format",
@@ -60,6 +69,7 @@ RUN_FIELDS = {
     "reason",
     "error",
     "timings",
+    "failure",
 }
 
 
@@ -107,6 +117,12 @@ def test_every_run_is_stored_with_every_field(bench) -> None:
         assert rec["status"] in ("executed", "infeasible", "no_motion", "perception_failed")
         assert rec["error"] is None or rec["status"] == "perception_failed", rec["error"]
         assert rec["timings"]["total"] > 0
+        assert rec["failure"] in FAILURE_KINDS
+        assert (rec["failure"] == "none") == rec["success"], (rec["failure"], rec["reason"])
+        if rec["status"] == "infeasible":
+            assert rec["failure"] == "infeasible"
+        if rec["status"] == "no_motion":
+            assert rec["failure"] == "no_motion"
         if rec["status"] != "perception_failed":
             assert rec["plan_time_s"] > 0
         if rec["plan"] is not None:
@@ -133,6 +149,17 @@ def test_every_run_is_stored_with_every_field(bench) -> None:
             ):
                 assert k in o
             assert rec["grasp_success"] == o["grasp_success"]
+            assert rec["failure"] not in ("infeasible", "no_motion")
+            assert rec["grasp_success"] == (o["lifted"] and o["held_after_lift"])
+            if not o["lifted"]:
+                assert rec["failure"] in ("not_lifted", "arm_collision")
+            # what the grasp replay needs: the planned palm pose and preshape, the true poses
+            assert len(rec["plan"]["grasp"]["T_world_palm"]) == 4
+            assert 0.0 <= rec["plan"]["grasp"]["preshape"] <= 1.5708
+            assert len(o["T_world_obj_pick"]) == 4
+            assert set(o["T_world_others_start"]) == set(o["other_displacements_m"])
+            assert rec["pick"] not in o["T_world_others_start"]
+            assert all(c["kind"] in ("robot", "held_object") for c in o["contacts"])
         else:
             # Not executed: a failure of both grasp and place.
             assert not rec["grasp_success"] and not rec["place_success"]
@@ -146,12 +173,42 @@ def test_summary_json_and_report(bench) -> None:
         assert SUMMARY_FIELDS <= set(s)
         assert s["runs"] == 3
         assert 0.0 <= s["place_success_rate"] <= s["grasp_success_rate"] <= 1.0
-        n_grasped = sum(r["grasp_success"] for r in seen if r["method"] == m)
+        mine = [r for r in seen if r["method"] == m]
+        n_grasped = sum(r["grasp_success"] for r in mine)
         assert s["grasp_success_rate"] == pytest.approx(n_grasped / 3)
+        # every kind counted, zeros included, the runs' own kinds
+        assert list(s["failures"]) == list(FAILURE_KINDS) and sum(s["failures"].values()) == 3
+        for k in FAILURE_KINDS:
+            assert s["failures"][k] == sum(r["failure"] == k for r in mine)
+        for rate, ci in (
+            ("grasp_success_rate", "grasp_success_ci95"),
+            ("place_success_rate", "place_success_ci95"),
+        ):
+            lo, hi = s[ci]
+            assert 0.0 <= lo <= s[rate] <= hi <= 1.0 and hi - lo > 0.2  # 3 runs: wide
+        assert s["n_grasp_scored"] == sum(r["status"] == "executed" for r in mine)
+    paired = d["methods"]["joint"]["paired"]
+    assert set(paired) == {"sequential", "sampling"}
+    for b, c in paired.items():
+        assert set(c) == {"wins", "losses", "ties", "p_value"}
+        assert c["wins"] + c["losses"] + c["ties"] == 3
+        placed = {r["scene"]: r["place_success"] for r in seen if r["method"] == "joint"}
+        other = {r["scene"]: r["place_success"] for r in seen if r["method"] == b}
+        assert c["wins"] == sum(placed[s] and not other[s] for s in placed)
+        assert c["losses"] == sum(other[s] and not placed[s] for s in placed)
+        assert 0.0 < c["p_value"] <= 1.0
+    assert d["methods"]["sequential"]["paired"] == {}
+    cal = d["grasp_calibration"]
+    assert cal["n"] == sum(r["status"] == "executed" for r in seen)
+    assert len(cal["bins"]) == 10 and sum(b["n"] for b in cal["bins"]) == cal["n"]
+    assert cal["needs_clutter"] is None or cal["needs_clutter"] == (cal["auc"] < 0.80)
     md = (out / "results.md").read_text()
     assert "| joint | 3 |" in md and "| sampling | 3 |" in md
     assert "infeasible" in md and "failure of both the grasp and the place" in md
-    for name in ("success_rates.png", "p_place.png"):
+    assert "## Failures" in md and "| method | none | infeasible |" in md
+    assert "| joint vs sequential |" in md and "| joint vs sampling |" in md
+    assert "Domain check:" in md and "Wilson 95 %" in md
+    for name in ("success_rates.png", "p_place.png", "reliability.png"):
         assert (out / name).stat().st_size > 1000
         assert (out / name).read_bytes()[:4] == b"\x89PNG"
 
@@ -170,8 +227,11 @@ def test_resume_skips_stored_runs_and_reruns_missing_ones(bench) -> None:
 
 
 def test_summarize_counts_unexecuted_runs_as_failures() -> None:
-    def rec(method, status, grasp, place, p):
+    def rec(method, status, grasp, place, p, scene="s", failure=None):
         return {
+            "scene": scene,
+            "failure": failure or ("none" if place else status),
+            "p_grasp": p,
             "method": method,
             "status": status,
             "grasp_success": grasp,
@@ -185,10 +245,10 @@ def test_summarize_counts_unexecuted_runs_as_failures() -> None:
 
     s = summarize(
         [
-            rec("joint", "executed", True, True, 0.8),
-            rec("joint", "executed", True, False, 0.6),
-            rec("joint", "infeasible", False, False, 0.1),
-            rec("joint", "no_motion", False, False, 0.4),
+            rec("joint", "executed", True, True, 0.8, "a"),
+            rec("joint", "executed", True, False, 0.6, "b", "toppled"),
+            rec("joint", "infeasible", False, False, 0.1, "c"),
+            rec("joint", "no_motion", False, False, 0.4, "d"),
         ],
         ["joint"],
     )["joint"]
@@ -196,6 +256,44 @@ def test_summarize_counts_unexecuted_runs_as_failures() -> None:
     assert s.grasp_success_rate == 0.5 and s.place_success_rate == 0.25
     assert s.mean_p_place == pytest.approx((0.8 + 0.6 + 0.4) / 3)
     assert s.mean_p_place_success == pytest.approx(0.8 / 4)
+    assert s.failures == {
+        **dict.fromkeys(FAILURE_KINDS, 0),
+        "none": 1,
+        "toppled": 1,
+        "infeasible": 1,
+        "no_motion": 1,
+    }
+    assert s.place_success_ci95 == pytest.approx((0.0456, 0.6994), abs=1e-4)  # 1 of 4
+    assert s.paired == {} and s.n_grasp_scored == 2 and s.grasp_auc is None  # both grasped
+
+
+def test_summarize_pairs_joint_with_each_baseline_on_the_same_scenes() -> None:
+    def rec(method, scene, placed, p_grasp=0.5, grasped=None):
+        grasped = placed if grasped is None else grasped
+        return {
+            "scene": scene,
+            "method": method,
+            "status": "executed",
+            "failure": "none" if placed else "placed_off_target",
+            "grasp_success": grasped,
+            "place_success": placed,
+            "success": placed,
+            "p_place": 0.5,
+            "p_grasp": p_grasp,
+            "plan_time_s": 1.0,
+            "plan": {"feasible": True},
+            "motion": {"ok": True},
+        }
+
+    joint = [rec("joint", f"s{i}", i < 9, p_grasp=0.9 if i < 9 else 0.2) for i in range(10)]
+    seq = [rec("sequential", f"s{i}", i in (0, 9), p_grasp=0.3) for i in range(10)]
+    out = summarize([*joint, *seq], ["joint", "sequential"])
+    c = out["joint"].paired["sequential"]
+    # joint placed s0..s8, sequential s0 and s9: 8 wins (s1..s8), 1 loss (s9), 1 tie (s0)
+    assert (c.wins, c.losses, c.ties) == (8, 1, 1)
+    assert c.p_value == pytest.approx(2 * 10 / 512)
+    assert out["sequential"].paired == {}
+    assert out["joint"].grasp_auc == 1.0  # F ranks joint's grasps perfectly
 
 
 def test_bad_settings_and_inputs(tmp_path, weights) -> None:
@@ -236,5 +334,34 @@ def test_cli_bench_json_resumes_the_stored_runs(bench, capsys) -> None:
             "place_success_rate",
             "mean_p_place",
             "median_plan_time_s",
+            "failures",
+            "grasp_success_ci95",
+            "place_success_ci95",
+            "paired",
         ):
             assert k in s
+    assert set(d["methods"]["joint"]["paired"]) == {"sequential", "sampling"}
+    assert "auc" in d["grasp_calibration"] and "ece" in d["grasp_calibration"]
+
+
+def test_replay_runs_the_executed_grasps_as_floating_hand_trials(bench) -> None:
+    from app.bench.replay import neighbours_supported, replay_cases, replay_one, summarize_replay
+
+    out, _paths, _config, _summary, seen = bench
+    executed = {r["scene"] + r["method"]: r for r in seen if r["status"] == "executed"}
+    cases = replay_cases(out)
+    assert {c.scene + c.method for c in cases} == set(executed)
+    assert [c.method for c in replay_cases(out, ["joint"])] == ["joint"] * sum(
+        r["method"] == "joint" for r in executed.values()
+    )
+    assert cases, "the 3-scene benchmark executed no run"
+    case = cases[0]
+    rec = executed[case.scene + case.method]
+    assert case.arm_grasp_success == rec["grasp_success"] and case.arm_failure == rec["failure"]
+    assert set(case.neighbours) == {o for o in rec["outcome"]["other_displacements_m"]}
+    result = replay_one(case)
+    assert result.alone.reason in REASONS
+    assert result.alone.success == (result.alone.reason == "success")
+    assert (result.in_scene is None) == (not neighbours_supported())
+    s = summarize_replay([result])
+    assert s["all"]["alone"]["n"] == 1 and s["all"]["arm"]["successes"] == int(result.arm)
