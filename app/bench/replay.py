@@ -1,0 +1,346 @@
+"""Where the grasp gap opens: a benchmark's executed grasps replayed as floating-hand trials.
+
+For every executed run of a benchmark folder (``OUT/runs/*.json``) the planned palm pose and
+preshape (the record's ``plan.grasp``) are run again
+
+* (a) ``alone``: as a floating-hand grasp trial (:func:`app.sim.grasp_trials.run_trial`) on the
+  pick object alone, at its true pose when the arm's motion began (``outcome.T_world_obj_pick``);
+* (b) ``in_scene``: the same trial with the other objects of the scene at their true poses
+  (``outcome.T_world_others_start``), when ``run_trial`` takes neighbours (its ``neighbours``
+  keyword, a list of ``(convex_pieces, T_world_obj)``); otherwise (b) is reported as not run;
+
+and (c) ``arm`` is the run's own executed grasp (``grasp_success``, lifted and held at the end of
+the lift). :func:`summarize_replay` gives each one's success rate with its Wilson interval and the
+cross-tabs; the script ``scripts/replay_grasps.py`` runs it all on a benchmark folder.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import inspect
+import json
+from collections.abc import Iterable, Sequence
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from app.bench.stats import wilson_interval
+
+__all__ = [
+    "ReplayCase",
+    "ReplayResult",
+    "TrialSummary",
+    "neighbours_supported",
+    "replay_cases",
+    "replay_markdown",
+    "replay_one",
+    "summarize_replay",
+]
+
+#: The keyword of ``run_trial`` that takes the neighbour objects.
+NEIGHBOURS_KEYWORD = "neighbours"
+
+
+@dataclass(frozen=True)
+class ReplayCase:
+    """One executed run's grasp, as the replay needs it.
+
+    Attributes:
+        run: the run file's name; scene, method, pick: the record's.
+        scene_file: the scene file the run was made from.
+        T_world_palm: ``(4, 4)`` the planned palm pose of the grasp; preshape: its spread (rad).
+        T_world_obj: ``(4, 4)`` the pick object's true pose when the arm's motion began.
+        neighbours: the other objects' true poses then (id -> ``(4, 4)``).
+        arm_grasp_success: the executed grasp (c); arm_failure: the run's failure kind.
+        p_grasp: the plan's predicted grasp probability F.
+    """
+
+    run: str
+    scene: str
+    method: str
+    pick: str
+    scene_file: Path
+    T_world_palm: np.ndarray = field(repr=False)
+    preshape: float
+    T_world_obj: np.ndarray = field(repr=False)
+    neighbours: dict[str, np.ndarray] = field(repr=False)
+    arm_grasp_success: bool
+    arm_failure: str
+    p_grasp: float | None
+
+
+@dataclass(frozen=True)
+class TrialSummary:
+    """What a floating-hand trial said: success, its reason (``grasp_trials.REASONS``), the
+    object's rise (m)."""
+
+    success: bool
+    reason: str
+    rise_m: float
+
+
+@dataclass(frozen=True)
+class ReplayResult:
+    """(a), (b) and (c) of one run; ``in_scene`` is None when the trial takes no neighbours."""
+
+    run: str
+    scene: str
+    method: str
+    alone: TrialSummary
+    in_scene: TrialSummary | None
+    arm: bool
+    arm_failure: str
+    p_grasp: float | None
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @staticmethod
+    def from_dict(d: dict[str, Any]) -> ReplayResult:
+        b = d.get("in_scene")
+        return ReplayResult(
+            run=d["run"],
+            scene=d["scene"],
+            method=d["method"],
+            alone=TrialSummary(**d["alone"]),
+            in_scene=None if b is None else TrialSummary(**b),
+            arm=bool(d["arm"]),
+            arm_failure=d["arm_failure"],
+            p_grasp=d.get("p_grasp"),
+        )
+
+
+def _scene_file(out: Path, rec: dict[str, Any]) -> Path:
+    """The run's scene file: as recorded, else ``OUT/scenes/<scene>.yaml`` (a moved folder)."""
+    p = Path(rec["scene_file"])
+    if p.is_file():
+        return p
+    q = out / "scenes" / f"{rec['scene']}.yaml"
+    if q.is_file():
+        return q
+    raise FileNotFoundError(f"{rec['scene']}: neither {p} nor {q} exists")
+
+
+def replay_cases(out: Path, methods: Sequence[str] | None = None) -> list[ReplayCase]:
+    """The executed runs of the benchmark folder ``out`` (sorted by run file), optionally of
+    ``methods`` only. Runs of another record format are skipped."""
+    from app.bench.runner import RUN_FORMAT, RUNS_DIR
+
+    out = Path(out)
+    cases = []
+    for f in sorted((out / RUNS_DIR).glob("*.json")):
+        rec = json.loads(f.read_text(encoding="utf-8"))
+        if rec.get("format") != RUN_FORMAT or rec.get("status") != "executed":
+            continue
+        if methods is not None and rec["method"] not in methods:
+            continue
+        o, g = rec["outcome"], rec["plan"]["grasp"]
+        cases.append(
+            ReplayCase(
+                run=f.name,
+                scene=rec["scene"],
+                method=rec["method"],
+                pick=rec["pick"],
+                scene_file=_scene_file(out, rec),
+                T_world_palm=np.asarray(g["T_world_palm"], dtype=np.float64),
+                preshape=float(g["preshape"]),
+                T_world_obj=np.asarray(o["T_world_obj_pick"], dtype=np.float64),
+                neighbours={
+                    k: np.asarray(v, dtype=np.float64) for k, v in o["T_world_others_start"].items()
+                },
+                arm_grasp_success=bool(rec["grasp_success"]),
+                arm_failure=rec["failure"],
+                p_grasp=rec["p_grasp"],
+            )
+        )
+    return cases
+
+
+def neighbours_supported() -> bool:
+    """Whether :func:`app.sim.grasp_trials.run_trial` takes neighbour objects."""
+    from app.sim.grasp_trials import run_trial
+
+    return NEIGHBOURS_KEYWORD in inspect.signature(run_trial).parameters
+
+
+def trial_config_for(case: ReplayCase, base=None):
+    """The trial settings of a case: ``base`` (default ``TrialConfig()``) on the scene's table
+    height."""
+    from app.scenes.spec import load_scene
+    from app.sim.grasp_trials import TrialConfig
+
+    spec = load_scene(case.scene_file)
+    return replace(base or TrialConfig(), table_height=float(spec.table.height))
+
+
+def case_key(case: ReplayCase, config) -> str:
+    """A digest of what a case's trials depend on (its inputs and the trial settings), for the
+    per-run cache."""
+    h = hashlib.sha256()
+    h.update(case.run.encode())
+    for a in (case.T_world_palm, case.T_world_obj, *case.neighbours.values()):
+        h.update(np.ascontiguousarray(a, dtype=np.float64).tobytes())
+    h.update(repr((case.preshape, sorted(case.neighbours), config)).encode())
+    return h.hexdigest()[:16]
+
+
+def replay_one(case: ReplayCase, config=None, in_scene: bool | None = None) -> ReplayResult:
+    """Run (a) and, when ``run_trial`` takes neighbours (or ``in_scene`` says so), (b) of
+    ``case``; (c) is the record's.
+
+    The objects are the scene file's library objects (their convex pieces and density, as the
+    executor builds them).
+    """
+    from app.objects.library import build_object
+    from app.scenes.spec import load_scene
+    from app.sim.grasp_trials import run_trial
+
+    spec = load_scene(case.scene_file)
+    c = config or trial_config_for(case)
+    base_dir = None if spec.source is None else spec.source.parent
+    models = {o.id: build_object(o.spec, base_dir=base_dir) for o in spec.objects}
+    pick = models[case.pick]
+
+    def trial(**neighbours: Any) -> TrialSummary:
+        t = run_trial(
+            pick.collision,
+            case.T_world_obj,
+            case.T_world_palm,
+            case.preshape,
+            c,
+            object_density=pick.density,
+            **neighbours,
+        )
+        return TrialSummary(bool(t.success), str(t.reason), float(t.rise_m))
+
+    alone = trial()
+    b = None
+    if neighbours_supported() if in_scene is None else in_scene:
+        others = [(models[k].collision, T) for k, T in sorted(case.neighbours.items())]
+        b = trial(**{NEIGHBOURS_KEYWORD: others})
+    return ReplayResult(
+        run=case.run,
+        scene=case.scene,
+        method=case.method,
+        alone=alone,
+        in_scene=b,
+        arm=case.arm_grasp_success,
+        arm_failure=case.arm_failure,
+        p_grasp=case.p_grasp,
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# Summary
+# --------------------------------------------------------------------------------------------
+
+
+def _rate(xs: Sequence[bool]) -> dict[str, Any]:
+    k, n = sum(bool(x) for x in xs), len(xs)
+    return {"n": n, "successes": k, "rate": k / n if n else None, "ci95": wilson_interval(k, n)}
+
+
+def _crosstab(xs: Sequence[bool], ys: Sequence[bool]) -> dict[str, dict[str, int]]:
+    """``{x: {y: count}}`` with keys ``success`` / ``failure``."""
+    out = {a: {b: 0 for b in ("success", "failure")} for a in ("success", "failure")}
+    for x, y in zip(xs, ys, strict=True):
+        out["success" if x else "failure"]["success" if y else "failure"] += 1
+    return out
+
+
+def _group(results: Sequence[ReplayResult]) -> dict[str, Any]:
+    a = [r.alone.success for r in results]
+    c = [r.arm for r in results]
+    with_b = [r for r in results if r.in_scene is not None]
+    d: dict[str, Any] = {
+        "runs": len(results),
+        "alone": _rate(a),
+        "in_scene": _rate([r.in_scene.success for r in with_b]) if with_b else None,
+        "arm": _rate(c),
+        "alone_x_arm": _crosstab(a, c),
+    }
+    if with_b:
+        b = [r.in_scene.success for r in with_b]
+        d["in_scene_x_arm"] = _crosstab(b, [r.arm for r in with_b])
+        d["alone_x_in_scene"] = _crosstab([r.alone.success for r in with_b], b)
+    # the executed failures: what the lone hand said about each
+    fails: dict[str, dict[str, int]] = {}
+    for r in results:
+        if not r.arm:
+            row = fails.setdefault(r.arm_failure, {})
+            row[r.alone.reason] = row.get(r.alone.reason, 0) + 1
+    d["arm_failure_x_alone_reason"] = fails
+    return d
+
+
+def summarize_replay(results: Iterable[ReplayResult]) -> dict[str, Any]:
+    """Per method and for all runs: the success rates of (a) ``alone``, (b) ``in_scene`` (None
+    when not run) and (c) ``arm`` (``{n, successes, rate, ci95}``), the cross-tabs ``alone_x_arm``,
+    ``in_scene_x_arm``, ``alone_x_in_scene`` (``{row: {column: count}}``, rows the first), and
+    for the executed grasp failures their failure kind against the lone trial's reason."""
+    results = list(results)
+    methods = sorted({r.method for r in results})
+    return {
+        "all": _group(results),
+        "methods": {m: _group([r for r in results if r.method == m]) for m in methods},
+    }
+
+
+def _fmt_rate(d: dict[str, Any] | None) -> str:
+    if d is None:
+        return "not run"
+    if not d["n"]:
+        return "-"
+    lo, hi = d["ci95"]
+    return f"{d['successes']}/{d['n']} = {100 * d['rate']:.0f} % [{100 * lo:.0f}, {100 * hi:.0f}]"
+
+
+def _fmt_tab(name_x: str, name_y: str, t: dict[str, dict[str, int]]) -> list[str]:
+    return [
+        f"| {name_x} \\ {name_y} | success | failure |",
+        "|---|---:|---:|",
+        f"| success | {t['success']['success']} | {t['success']['failure']} |",
+        f"| failure | {t['failure']['success']} | {t['failure']['failure']} |",
+        "",
+    ]
+
+
+def replay_markdown(summary: dict[str, Any]) -> str:
+    """The replay's report: the rates table with Wilson 95 % intervals and the cross-tabs."""
+    lines = [
+        "# Executed grasps replayed as floating-hand trials",
+        "",
+        "(a) the same palm pose and preshape as a floating-hand trial on the object alone, "
+        "(b) the same in its scene (neighbours at their true poses), (c) executed by the arm "
+        "(lifted and held at the end of the lift). Brackets: Wilson 95 % intervals.",
+        "",
+        "| runs | (a) alone | (b) in scene | (c) arm |",
+        "|---|---:|---:|---:|",
+    ]
+    groups = {"all": summary["all"], **summary["methods"]}
+    for name, g in groups.items():
+        lines.append(
+            f"| {name} ({g['runs']}) | {_fmt_rate(g['alone'])} | {_fmt_rate(g['in_scene'])} | "
+            f"{_fmt_rate(g['arm'])} |"
+        )
+    g = summary["all"]
+    lines += ["", "## Cross-tabs (all runs; rows the first, columns the second)", ""]
+    lines += _fmt_tab("(a) alone", "(c) arm", g["alone_x_arm"])
+    if "in_scene_x_arm" in g:
+        lines += _fmt_tab("(b) in scene", "(c) arm", g["in_scene_x_arm"])
+        lines += _fmt_tab("(a) alone", "(b) in scene", g["alone_x_in_scene"])
+    fails = g["arm_failure_x_alone_reason"]
+    if fails:
+        reasons = sorted({k for row in fails.values() for k in row})
+        lines += [
+            "## Executed grasp failures: the run's failure kind against the lone trial's reason",
+            "",
+            "| failure kind | " + " | ".join(reasons) + " |",
+            "|---|" + "---:|" * len(reasons),
+        ]
+        for kind, row in sorted(fails.items()):
+            lines.append(f"| {kind} | " + " | ".join(str(row.get(k, 0)) for k in reasons) + " |")
+        lines.append("")
+    return "\n".join(lines)
