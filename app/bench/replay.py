@@ -10,8 +10,12 @@ preshape (the record's ``plan.grasp``) are run again
   keyword, a list of ``(convex_pieces, T_world_obj)``); otherwise (b) is reported as not run;
 
 and (c) ``arm`` is the run's own executed grasp (``grasp_success``, lifted and held at the end of
-the lift). :func:`summarize_replay` gives each one's success rate with its Wilson interval and the
-cross-tabs; the script ``scripts/replay_grasps.py`` runs it all on a benchmark folder.
+the lift); ``arm_carried`` also needs the object still in the hand after the transfer and the
+descent (what a trial's success, held through its carry, corresponds to). The trials carry in the
+direction of the run's planned transfer (from the grasp's palm position toward the place's) and
+turn the way it turns. :func:`summarize_replay` gives each one's success rate with its Wilson
+interval and the cross-tabs; the script ``scripts/replay_grasps.py`` runs it all on a benchmark
+folder. Keywords that :func:`~app.sim.grasp_trials.run_trial` does not take are not passed.
 """
 
 from __future__ import annotations
@@ -19,6 +23,7 @@ from __future__ import annotations
 import hashlib
 import inspect
 import json
+import math
 from collections.abc import Iterable, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -53,8 +58,12 @@ class ReplayCase:
         T_world_palm: ``(4, 4)`` the planned palm pose of the grasp; preshape: its spread (rad).
         T_world_obj: ``(4, 4)`` the pick object's true pose when the arm's motion began.
         neighbours: the other objects' true poses then (id -> ``(4, 4)``).
-        arm_grasp_success: the executed grasp (c); arm_failure: the run's failure kind.
+        arm_grasp_success: the executed grasp (c); arm_carried: grasped and still in the hand
+            after the transfer and the descent; arm_failure: the run's failure kind.
         p_grasp: the plan's predicted grasp probability F.
+        carry_heading: direction (rad, about world z) of the planned transfer, grasp palm to
+            place palm; carry_turn_sign: +1 when the palm turns counter-clockwise (from above)
+            on the way, -1 clockwise.
     """
 
     run: str
@@ -67,18 +76,24 @@ class ReplayCase:
     T_world_obj: np.ndarray = field(repr=False)
     neighbours: dict[str, np.ndarray] = field(repr=False)
     arm_grasp_success: bool
+    arm_carried: bool
     arm_failure: str
     p_grasp: float | None
+    carry_heading: float = 0.0
+    carry_turn_sign: float = 1.0
 
 
 @dataclass(frozen=True)
 class TrialSummary:
     """What a floating-hand trial said: success, its reason (``grasp_trials.REASONS``), the
-    object's rise (m)."""
+    object's rise (m), and the slip in the hand over the carry (m, deg; None when the trial
+    reports none)."""
 
     success: bool
     reason: str
     rise_m: float
+    slip_m: float | None = None
+    slip_deg: float | None = None
 
 
 @dataclass(frozen=True)
@@ -91,6 +106,7 @@ class ReplayResult:
     alone: TrialSummary
     in_scene: TrialSummary | None
     arm: bool
+    arm_carried: bool
     arm_failure: str
     p_grasp: float | None
 
@@ -107,6 +123,7 @@ class ReplayResult:
             alone=TrialSummary(**d["alone"]),
             in_scene=None if b is None else TrialSummary(**b),
             arm=bool(d["arm"]),
+            arm_carried=bool(d["arm_carried"]),
             arm_failure=d["arm_failure"],
             p_grasp=d.get("p_grasp"),
         )
@@ -136,7 +153,11 @@ def replay_cases(out: Path, methods: Sequence[str] | None = None) -> list[Replay
             continue
         if methods is not None and rec["method"] not in methods:
             continue
-        o, g = rec["outcome"], rec["plan"]["grasp"]
+        o, g, pl = rec["outcome"], rec["plan"]["grasp"], rec["plan"]["place"]
+        heading, turn = _carry_direction(
+            np.asarray(g["T_world_palm"], dtype=np.float64),
+            np.asarray(pl["T_world_palm"], dtype=np.float64),
+        )
         cases.append(
             ReplayCase(
                 run=f.name,
@@ -151,18 +172,35 @@ def replay_cases(out: Path, methods: Sequence[str] | None = None) -> list[Replay
                     k: np.asarray(v, dtype=np.float64) for k, v in o["T_world_others_start"].items()
                 },
                 arm_grasp_success=bool(rec["grasp_success"]),
+                arm_carried=bool(rec["grasp_success"])
+                and o["dropped_phase"] not in ("transfer", "descend"),
                 arm_failure=rec["failure"],
                 p_grasp=rec["p_grasp"],
+                carry_heading=heading,
+                carry_turn_sign=turn,
             )
         )
     return cases
 
 
-def neighbours_supported() -> bool:
-    """Whether :func:`app.sim.grasp_trials.run_trial` takes neighbour objects."""
+def _carry_direction(T_grasp: np.ndarray, T_place: np.ndarray) -> tuple[float, float]:
+    """Heading of the palm's horizontal move and the sign of its turn about world z."""
+    d = T_place[:2, 3] - T_grasp[:2, 3]
+    heading = math.atan2(float(d[1]), float(d[0])) if np.hypot(*d) > 1e-6 else 0.0
+    R = T_place[:3, :3] @ T_grasp[:3, :3].T  # the world-frame rotation of the palm
+    turn = math.atan2(float(R[1, 0]), float(R[0, 0]))
+    return heading, -1.0 if turn < 0.0 else 1.0
+
+
+def _trial_keywords() -> set[str]:
     from app.sim.grasp_trials import run_trial
 
-    return NEIGHBOURS_KEYWORD in inspect.signature(run_trial).parameters
+    return set(inspect.signature(run_trial).parameters)
+
+
+def neighbours_supported() -> bool:
+    """Whether :func:`app.sim.grasp_trials.run_trial` takes neighbour objects."""
+    return NEIGHBOURS_KEYWORD in _trial_keywords()
 
 
 def trial_config_for(case: ReplayCase, base=None):
@@ -182,7 +220,12 @@ def case_key(case: ReplayCase, config) -> str:
     h.update(case.run.encode())
     for a in (case.T_world_palm, case.T_world_obj, *case.neighbours.values()):
         h.update(np.ascontiguousarray(a, dtype=np.float64).tobytes())
-    h.update(repr((case.preshape, sorted(case.neighbours), config)).encode())
+    h.update(
+        repr(
+            (case.preshape, case.carry_heading, case.carry_turn_sign, sorted(case.neighbours))
+        ).encode()
+    )
+    h.update(repr(config).encode())
     return h.hexdigest()[:16]
 
 
@@ -202,6 +245,13 @@ def replay_one(case: ReplayCase, config=None, in_scene: bool | None = None) -> R
     base_dir = None if spec.source is None else spec.source.parent
     models = {o.id: build_object(o.spec, base_dir=base_dir) for o in spec.objects}
     pick = models[case.pick]
+    takes = _trial_keywords()
+    wanted = {
+        "object_density": pick.density,
+        "carry_heading": case.carry_heading,
+        "carry_turn_sign": case.carry_turn_sign,
+    }
+    common = {k: v for k, v in wanted.items() if k in takes}
 
     def trial(**neighbours: Any) -> TrialSummary:
         t = run_trial(
@@ -210,10 +260,17 @@ def replay_one(case: ReplayCase, config=None, in_scene: bool | None = None) -> R
             case.T_world_palm,
             case.preshape,
             c,
-            object_density=pick.density,
+            **common,
             **neighbours,
         )
-        return TrialSummary(bool(t.success), str(t.reason), float(t.rise_m))
+        slip_m, slip_deg = getattr(t, "slip_m", None), getattr(t, "slip_deg", None)
+        return TrialSummary(
+            bool(t.success),
+            str(t.reason),
+            float(t.rise_m),
+            None if slip_m is None else float(slip_m),
+            None if slip_deg is None else float(slip_deg),
+        )
 
     alone = trial()
     b = None
@@ -227,6 +284,7 @@ def replay_one(case: ReplayCase, config=None, in_scene: bool | None = None) -> R
         alone=alone,
         in_scene=b,
         arm=case.arm_grasp_success,
+        arm_carried=case.arm_carried,
         arm_failure=case.arm_failure,
         p_grasp=case.p_grasp,
     )
@@ -259,7 +317,9 @@ def _group(results: Sequence[ReplayResult]) -> dict[str, Any]:
         "alone": _rate(a),
         "in_scene": _rate([r.in_scene.success for r in with_b]) if with_b else None,
         "arm": _rate(c),
+        "arm_carried": _rate([r.arm_carried for r in results]),
         "alone_x_arm": _crosstab(a, c),
+        "alone_x_arm_carried": _crosstab(a, [r.arm_carried for r in results]),
     }
     if with_b:
         b = [r.in_scene.success for r in with_b]
@@ -277,9 +337,10 @@ def _group(results: Sequence[ReplayResult]) -> dict[str, Any]:
 
 def summarize_replay(results: Iterable[ReplayResult]) -> dict[str, Any]:
     """Per method and for all runs: the success rates of (a) ``alone``, (b) ``in_scene`` (None
-    when not run) and (c) ``arm`` (``{n, successes, rate, ci95}``), the cross-tabs ``alone_x_arm``,
-    ``in_scene_x_arm``, ``alone_x_in_scene`` (``{row: {column: count}}``, rows the first), and
-    for the executed grasp failures their failure kind against the lone trial's reason."""
+    when not run), (c) ``arm`` and ``arm_carried`` (``{n, successes, rate, ci95}``), the
+    cross-tabs ``alone_x_arm``, ``alone_x_arm_carried``, ``in_scene_x_arm``,
+    ``alone_x_in_scene`` (``{row: {column: count}}``, rows the first), and for the executed
+    grasp failures their failure kind against the lone trial's reason."""
     results = list(results)
     methods = sorted({r.method for r in results})
     return {
@@ -314,20 +375,23 @@ def replay_markdown(summary: dict[str, Any]) -> str:
         "",
         "(a) the same palm pose and preshape as a floating-hand trial on the object alone, "
         "(b) the same in its scene (neighbours at their true poses), (c) executed by the arm "
-        "(lifted and held at the end of the lift). Brackets: Wilson 95 % intervals.",
+        "(lifted and held at the end of the lift), (c') the arm's grasp still in the hand after "
+        "the transfer and the descent. A trial's success is held through its carry. "
+        "Brackets: Wilson 95 % intervals.",
         "",
-        "| runs | (a) alone | (b) in scene | (c) arm |",
-        "|---|---:|---:|---:|",
+        "| runs | (a) alone | (b) in scene | (c) arm | (c') arm, carried |",
+        "|---|---:|---:|---:|---:|",
     ]
     groups = {"all": summary["all"], **summary["methods"]}
     for name, g in groups.items():
         lines.append(
             f"| {name} ({g['runs']}) | {_fmt_rate(g['alone'])} | {_fmt_rate(g['in_scene'])} | "
-            f"{_fmt_rate(g['arm'])} |"
+            f"{_fmt_rate(g['arm'])} | {_fmt_rate(g['arm_carried'])} |"
         )
     g = summary["all"]
     lines += ["", "## Cross-tabs (all runs; rows the first, columns the second)", ""]
     lines += _fmt_tab("(a) alone", "(c) arm", g["alone_x_arm"])
+    lines += _fmt_tab("(a) alone", "(c') arm, carried", g["alone_x_arm_carried"])
     if "in_scene_x_arm" in g:
         lines += _fmt_tab("(b) in scene", "(c) arm", g["in_scene_x_arm"])
         lines += _fmt_tab("(a) alone", "(b) in scene", g["alone_x_in_scene"])

@@ -10,16 +10,19 @@ from app.bench.stats import wilson_interval
 
 
 def _r(
-    method: str, a: bool, b: bool | None, c: bool, kind: str = "none", why: str = ""
+    method: str, a: bool, b: bool | None, c: bool, kind: str = "none", carried: bool | None = None
 ) -> ReplayResult:
-    alone = TrialSummary(a, "success" if a else (why or "not_lifted"), 0.15 if a else 0.01)
-    in_scene = None if b is None else TrialSummary(b, "success" if b else "pushed", 0.0)
-    return ReplayResult(f"{method}-{id(alone)}", "s", method, alone, in_scene, c, kind, 0.7)
+    alone = TrialSummary(a, "success" if a else "not_lifted", 0.15 if a else 0.01, 0.0, 0.0)
+    in_scene = None if b is None else TrialSummary(b, "success" if b else "hit_neighbour", 0.0)
+    carried = c if carried is None else carried
+    return ReplayResult(
+        f"{method}-{id(alone)}", "s", method, alone, in_scene, c, carried, kind, 0.7
+    )
 
 
 def test_rates_cross_tabs_and_failure_breakdown() -> None:
     rs = [
-        _r("joint", True, True, True),
+        _r("joint", True, True, True, carried=False),
         _r("joint", True, True, False, "not_lifted"),
         _r("joint", True, False, False, "dropped_in_lift"),
         _r("joint", False, False, False, "not_lifted"),
@@ -31,6 +34,8 @@ def test_rates_cross_tabs_and_failure_breakdown() -> None:
     assert g["runs"] == 6
     assert g["alone"] == {"n": 6, "successes": 4, "rate": 4 / 6, "ci95": wilson_interval(4, 6)}
     assert g["in_scene"]["successes"] == 4 and g["arm"]["successes"] == 2
+    assert g["arm_carried"]["successes"] == 1  # one arm grasp dropped in the transfer
+    assert g["alone_x_arm_carried"]["success"] == {"success": 0, "failure": 4}
     assert g["alone_x_arm"] == {
         "success": {"success": 1, "failure": 3},
         "failure": {"success": 1, "failure": 1},
