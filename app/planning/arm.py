@@ -342,6 +342,9 @@ class IKConfig:
         position_tol, rotation_tol: success thresholds (m, rad).
         max_step: largest joint step per iteration (rad).
         seed: RNG seed for restarts.
+        stop_tol: stop iterating once every row's pose error is below this in every component
+            (m and rad); 0 always runs ``iterations`` (the random restarts of a solve rarely
+            all converge, so this is for seeded solves).
     """
 
     iterations: int = 60
@@ -352,6 +355,7 @@ class IKConfig:
     rotation_tol: float = 1e-2
     max_step: float = 0.4
     seed: int = 0
+    stop_tol: float = 0.0
 
 
 @dataclass
@@ -406,6 +410,8 @@ def solve_ik(
         for _ in range(config.iterations):
             T, J = arm.jacobian_palm(q)
             e = pose_error(T, target)
+            if config.stop_tol > 0.0 and float(e.abs().amax()) < config.stop_tol:
+                break
             JJt = J @ J.transpose(1, 2) + lam2 * eye
             dq = (J.transpose(1, 2) @ torch.linalg.solve(JJt, e[..., None]))[..., 0]
             dq = dq.clamp(-config.max_step, config.max_step)

@@ -6,36 +6,46 @@
 =========== ======= ===================================================================
 phase       gripper how the arm moves
 =========== ======= ===================================================================
-pre_grasp   open    OMPL RRTConnect path from ``q_home`` to the pre-grasp configuration
+pre_grasp   open    joint path from ``q_home`` to the pre-grasp configuration
 approach    open    straight palm line, ``pregrasp_standoff`` along the approach (palm +z)
 close       close   hold at the grasp
 lift        hold    straight palm line up by ``lift_height``
-transfer    hold    OMPL RRTConnect path from the lifted grasp to the pre-place configuration
+transfer    hold    joint path from the lifted grasp to the pre-place configuration
 descend     hold    straight palm line down to the placement
 open        open    hold at the placement
 retreat     open    straight palm line back along -approach by ``retreat_distance``
 =========== ======= ===================================================================
 
-Straight-line phases are solved by IK per waypoint (``cartesian_step`` apart), each seeded by
-its neighbour, starting from the exact grasp / place configuration (so the approach ends exactly
-at ``q_g`` and the descent exactly at ``q_p``); a joint step larger than ``max_joint_step``
-between waypoints is a failure (a singularity or a joint limit on the way), not a jump.
+Straight-line phases are solved by IK per waypoint (``cartesian_step`` apart), each predicted
+from its neighbour and then all solved in one batch, starting from the exact grasp / place
+configuration (so the approach ends exactly at ``q_g`` and the descent exactly at ``q_p``); a
+joint step larger than ``max_joint_step`` between waypoints is a failure (a singularity or a
+joint limit on the way), not a jump.
+
+Joint paths (pre_grasp, transfer; :func:`app.planning.transfer.plan_joint_path`), cheapest
+first: the straight joint segment, then a few via paths (:func:`_via_paths`: the palm over the
+middle at ``via_heights`` above the higher end, straight up over the start and the goal, the
+ready pose), then OMPL RRTConnect with a batched motion validator and a batched shortcut.
+:attr:`MotionResult.path_methods` says which found each path. Every check is batched
+(:class:`PhaseChecker`: all the states of an edge, a line or a path in one call), and the
+returned path is re-checked densely (``transfer.recheck_resolution``) in one call.
 
 Validity (what counts as a collision):
 
+* every phase: the joints within ``limit_fraction`` of their ranges;
 * free-space phases (pre_grasp, transfer): the arm spheres (every link but the base and link 1,
   plus the rigid hand base) clear of the table by ``table_margin`` and of the environment's
   occupied voxels (the SDF's occupancy: observed points, shadows, columns) by ``arm_margin``.
   The sphere clearance is the exact distance from the centre to the nearest occupied voxel
-  (a KD-tree over ``sdf.occupied_points()``, minus half a voxel, as the SDF's zero level) minus
-  the radius: ``sdf.query`` is truncated at ``truncation_outside`` (0.10 m), below the largest
-  arm sphere radii (up to 0.108 m), so it cannot tell a large sphere in free space from one
-  touching an object. The hand's
-  surface points clear of the SDF and the table by ``hand_margin``; in transfer, the held
-  object's points (``Z_O`` moved with the palm: ``T_world_palm @ inv(T_world_palm_grasp)``)
-  clear of the SDF and the table by ``object_margin``;
+  minus half a voxel (the SDF's zero level) minus the radius (:class:`OccupiedClearance`: the
+  grid's exact node distances bound it, a KD-tree over ``sdf.occupied_points()`` settles the
+  spheres within about a voxel of their margin): ``sdf.query`` is interpolated and truncated
+  at ``truncation_outside``, so it cannot tell a large sphere in free space from one touching
+  an object. The hand's surface points clear of the SDF and the table by ``hand_margin``; in
+  transfer, the held object's points (``Z_O`` moved with the palm: ``T_world_palm @
+  inv(T_world_palm_grasp)``) clear of the SDF and the table by ``object_margin``;
 * before the grasp the pick object is an obstacle for the arm: pre_grasp and approach check the
-  arm against an SDF that also holds ``Z_O`` (a rebuilt copy of the scene SDF with
+  arm against an SDF that also holds ``Z_O`` (a copy of the scene SDF with
   :meth:`~app.planning.sdf.SceneSDF.add_object`); the hand, which must reach around the object,
   is checked against the environment without it;
 * contact phases (approach, lift, descend, retreat) move the hand and the object next to the
@@ -64,12 +74,13 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import torch
 from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation, Slerp
 
-from app.planning.arm import ArmKinematics, IKConfig, hand_points_palm, solve_ik
+from app.planning.arm import ArmKinematics, IKConfig, hand_points_palm, pose_error, solve_ik
 from app.planning.planner import PlanningScene, PlanResult, StraightLines
 from app.planning.sdf import SceneSDF
 from app.planning.timing import line_trajectory, palm_rates
-from app.planning.transfer import TransferConfig, plan_joint_path, time_parameterize
+from app.planning.transfer import PathMethod, TransferConfig, plan_joint_path, time_parameterize
 from app.robot.model import (
     ARM_ACC_LIMITS,
     ARM_HOME_Q,
@@ -81,7 +92,14 @@ from app.robot.model import (
 )
 from app.types import JointTrajectory, MotionSegment, PickPlaceMotion
 
-__all__ = ["MotionConfig", "MotionResult", "build_motion"]
+__all__ = [
+    "MotionConfig",
+    "MotionResult",
+    "OccupiedClearance",
+    "PhaseChecker",
+    "build_motion",
+    "phase_checkers",
+]
 
 _EXCLUDED_SPHERE_LINKS = ("lbr_iiwa_link_0", "lbr_iiwa_link_1")
 _HAND_RIGID_LINKS = ("reflex_base", "reflex_palm")
@@ -118,8 +136,12 @@ class MotionConfig:
             (the grasp trials lift with the same), and the transfer, where the hand holds the
             object, is slowed down where the palm would exceed its carrying limits.
         dt: sample period of every trajectory.
-        ik: IK settings of the straight-line waypoints (seeded, so few iterations).
-        transfer: OMPL settings of the pre_grasp and transfer paths.
+        ik: IK settings of the straight-line waypoints and the via poses (seeded, so few
+            iterations: they stop once converged).
+        via_heights: the joint paths' via poses put the palm this far above the higher of the
+            path's two ends (:func:`_via_paths`), tried when the straight joint segment is
+            blocked and before any sampling.
+        transfer: settings of the pre_grasp and transfer paths (direct, via, RRTConnect).
         seed: seeds the object-point subsample.
     """
 
@@ -143,8 +165,11 @@ class MotionConfig:
     carry: CarryLimits = CARRY_LIMITS
     dt: float = 0.02
     ik: IKConfig = field(
-        default_factory=lambda: IKConfig(iterations=100, restarts=0, position_tol=1e-3)
+        default_factory=lambda: IKConfig(
+            iterations=100, restarts=0, position_tol=1e-3, stop_tol=1e-7
+        )
     )
+    via_heights: tuple[float, ...] = (0.10, 0.25)
     transfer: TransferConfig = field(default_factory=TransferConfig)
     seed: int = 0
 
@@ -158,8 +183,16 @@ class MotionResult:
         motion: the motion (None unless ``success``).
         reason: for people, why it failed (names the phase); "" on success.
         failed_phase: the phase that failed, or "".
-        timings: seconds per phase and ``total``.
+        timings: seconds per step, which add up to ``total``: ``setup`` (the phases' checks:
+            the SDF with the pick object, the hand and object points), the straight lines
+            ``approach``, ``lift``, ``descend``, ``retreat`` (IK and check of each), the joint
+            paths ``pre_grasp``, ``transfer``, ``time_parameterize`` (every phase), ``other``
+            (the rest); on failure the steps that ran.
         validity_checks: configurations checked for collisions, all phases together.
+        path_methods: how each joint path was found (``pre_grasp``, ``transfer``):
+            ``direct``, ``via`` or ``rrtconnect``.
+        path_timings: per joint path the seconds of its steps
+            (:attr:`app.planning.transfer.JointPathResult.timings`).
     """
 
     success: bool
@@ -168,6 +201,8 @@ class MotionResult:
     failed_phase: str = ""
     timings: dict[str, float] = field(default_factory=dict)
     validity_checks: int = 0
+    path_methods: dict[str, PathMethod] = field(default_factory=dict)
+    path_timings: dict[str, dict[str, float]] = field(default_factory=dict)
 
 
 class _PhaseFailed(Exception):
@@ -176,29 +211,86 @@ class _PhaseFailed(Exception):
         self.phase = phase
 
 
-class _Occupied:
-    """Exact distances to the occupied voxels of an SDF (no truncation)."""
+class OccupiedClearance:
+    """Clearance of spheres to the occupied voxels of an SDF, batched and exact in sign.
+
+    The reference is the exact distance from a centre to the nearest occupied voxel centre
+    minus half a voxel (the SDF's zero level; :meth:`exact`, a KD-tree over
+    ``sdf.occupied_points()``): ``sdf.query`` is truncated at ``truncation_outside`` and
+    interpolated, so it cannot serve large arm spheres exactly. :meth:`clearance` screens every
+    sphere at once with the grid's exact node distances ``D(v)`` (``sdf.outside_distance``) and
+    the distance's 1-Lipschitz bounds ``D(v) - |p - v| <= d(p) <= D(v) + |p - v|`` at the node
+    ``v`` nearest to ``p`` (points outside the grid box are first projected onto it, which
+    brings them no closer to any voxel). Only spheres whose bounds straddle their needed
+    clearance (the surface within about a voxel of the margin) go to the KD-tree, with a
+    search radius bounded by that need. So the sign of every value, what the checks use, is the
+    reference's; the value itself is exact only near zero.
+    """
 
     def __init__(self, sdf: SceneSDF) -> None:
-        pts = sdf.occupied_points(min_height=0.0)
+        self.sdf = sdf
         self.half = 0.5 * sdf.voxel_size
-        self.tree = cKDTree(pts) if len(pts) else None
+        self.vs = sdf.voxel_size
+        self.trunc = float(sdf.config.truncation_outside)
+        self.d = sdf.outside_distance.reshape(-1)
+        _, Y, Z = sdf.shape
+        self.strides = torch.tensor([Y * Z, Z, 1], dtype=torch.long)
+        self.lo = torch.as_tensor(sdf.origin, dtype=torch.float64).clone()
+        self.hi = self.lo + (torch.tensor(sdf.shape, dtype=torch.float64) - 1.0) * self.vs
+        self._tree: cKDTree | None = None
+        self._empty: bool | None = None
+        self.exact_queries = 0
 
-    def distance(self, points: torch.Tensor) -> torch.Tensor:
-        """``points (B, S, 3)`` -> ``(B, S)`` distance to the nearest occupied voxel's faces
-        (capped at 1 m; 1 m with nothing occupied)."""
-        if self.tree is None:
-            return torch.ones(points.shape[:-1], dtype=torch.float64)
-        d, _ = self.tree.query(points.reshape(-1, 3).numpy(), distance_upper_bound=1.0)
-        d = np.minimum(d, 1.0) - self.half
-        return torch.as_tensor(d, dtype=torch.float64).reshape(points.shape[:-1])
+    def _kdtree(self) -> cKDTree | None:
+        if self._empty is None:
+            pts = self.sdf.occupied_points(min_height=0.0)
+            self._empty = len(pts) == 0
+            self._tree = None if self._empty else cKDTree(pts)
+        return self._tree
+
+    def exact(self, points: torch.Tensor, bound: float = 1.0) -> torch.Tensor:
+        """``points (..., 3)`` -> ``(...)`` the exact distance to the nearest occupied voxel's
+        faces (capped at ``bound``; ``bound`` with nothing occupied)."""
+        tree = self._kdtree()
+        shape = points.shape[:-1]
+        if tree is None:
+            return torch.full(shape, bound, dtype=torch.float64)
+        flat = points.reshape(-1, 3).numpy()
+        self.exact_queries += len(flat)
+        d, _ = tree.query(flat, distance_upper_bound=bound + self.half)
+        d = np.minimum(d - self.half, bound)
+        return torch.as_tensor(d, dtype=torch.float64).reshape(shape)
+
+    def clearance(self, points: torch.Tensor, need: torch.Tensor) -> torch.Tensor:
+        """``points (B, S, 3)``, ``need (S,)`` -> ``(B, S)``: distance to the occupied voxels'
+        faces minus ``need``, with the sign of the exact value (see the class docstring)."""
+        shape = points.shape[:-1]
+        p = points.reshape(-1, 3)
+        nd = need.to(torch.float64).expand(shape).reshape(-1)
+        pc = torch.minimum(torch.maximum(p, self.lo), self.hi)
+        box = torch.linalg.vector_norm(p - pc, dim=-1)
+        ijk = torch.round((pc - self.lo) / self.vs).long()
+        delta = torch.linalg.vector_norm(pc - (self.lo + ijk * self.vs), dim=-1)
+        D = self.d[ijk @ self.strides]
+        lower = torch.maximum(D - delta, box) - self.half - nd
+        upper = torch.where(D < self.trunc, D + delta + box, torch.inf) - self.half - nd
+        out = torch.where(lower >= 0.0, lower, upper)
+        amb = torch.nonzero((lower < 0.0) & (upper >= 0.0)).squeeze(-1)
+        if amb.numel():
+            bound = float(nd[amb].max()) + self.vs
+            out[amb] = self.exact(p[amb], bound) - nd[amb]
+        return out.reshape(shape)
 
 
-class _Checker:
-    """Batched collision checks of arm configurations ``q (B, 7)`` for one phase.
+class PhaseChecker:
+    """Batched validity of arm configurations ``q (B, 7)`` in one phase of the motion.
 
-    Each term is a clearance minus its margin (>= 0 is valid); :meth:`ok` says whether all hold,
-    :meth:`describe` names the worst one for people.
+    Each term is a clearance minus its margin (>= 0 is valid): the joint limits
+    (``limit_fraction`` of each range), the arm spheres above the table and clear of the
+    occupied voxels (:class:`OccupiedClearance`), the hand points (and the held object's) clear
+    of the SDF. :meth:`check` is the batched check (one FK, one SDF lookup and one screen for
+    the whole batch); :meth:`check_one` the reference check of one configuration with exact
+    sphere distances (the two agree); :meth:`describe` names the worst term for people.
     """
 
     def __init__(
@@ -206,8 +298,9 @@ class _Checker:
         arm: ArmKinematics,
         sphere_idx: torch.Tensor,
         table_height: float,
-        sdf_arm: _Occupied,
+        sdf_arm: OccupiedClearance,
         sdf_hand: SceneSDF,
+        q_limits: tuple[np.ndarray, np.ndarray],
         *,
         arm_margin: float,
         table_margin: float,
@@ -224,6 +317,8 @@ class _Checker:
         self.links = [arm.sphere_links[i] for i in sphere_idx.tolist()]
         self.h = table_height
         self.sdf_arm, self.sdf_hand = sdf_arm, sdf_hand
+        self.q_lo = torch.as_tensor(q_limits[0], dtype=torch.float64)
+        self.q_hi = torch.as_tensor(q_limits[1], dtype=torch.float64)
         self.arm_margin, self.table_margin = arm_margin, table_margin
         self.hand = hand_points
         self.hand_margin, self.hand_table = hand_margin, hand_table
@@ -231,16 +326,22 @@ class _Checker:
         self.object_margin, self.object_table = object_margin, object_table
         self.calls = 0
 
-    def terms(self, q: torch.Tensor) -> dict[str, torch.Tensor]:
-        """Per term ``(B, K)`` clearance minus margin."""
+    def terms(self, q: torch.Tensor, exact: bool = False) -> dict[str, torch.Tensor]:
+        """Per term ``(B, K)`` clearance minus margin (``exact``: exact sphere distances)."""
         with torch.no_grad():
             self.calls += q.shape[0]
             frames = self.arm.link_frames(q)
             T_palm = frames[:, -1]
-            centres = self.arm.spheres(q)[:, self.idx]
+            centres = self.arm.spheres_from_frames(frames)[:, self.idx]
+            need = self.r + self.arm_margin
+            if exact:
+                objects = self.sdf_arm.exact(centres) - need
+            else:
+                objects = self.sdf_arm.clearance(centres, need)
             out = {
+                "limits": torch.cat([q - self.q_lo, self.q_hi - q], 1),
                 "table": centres[..., 2] - self.r - self.h - self.table_margin,
-                "objects": self.sdf_arm.distance(centres) - self.r - self.arm_margin,
+                "objects": objects,
             }
             R, p = T_palm[:, :3, :3], T_palm[:, None, :3, 3]
             if self.hand is not None:
@@ -260,14 +361,26 @@ class _Checker:
         t = self.terms(q)
         return torch.stack([v.amin(1) for v in t.values()], 1).amin(1) >= 0.0
 
-    def is_valid(self, q: np.ndarray) -> bool:
-        return bool(self.ok(torch.as_tensor(q, dtype=torch.float64).reshape(1, 7))[0])
+    def check(self, q: np.ndarray) -> np.ndarray:
+        """``q (B, 7)`` -> ``(B,)`` bool, the batched check (the joint paths' validity)."""
+        return self.ok(torch.as_tensor(np.asarray(q, dtype=np.float64).reshape(-1, 7))).numpy()
+
+    def check_one(self, q: np.ndarray) -> bool:
+        """The reference: one configuration ``(7,)``, exact sphere distances."""
+        t = self.terms(torch.as_tensor(np.asarray(q, dtype=np.float64).reshape(1, 7)), exact=True)
+        return all(bool(v.min() >= 0.0) for v in t.values())
 
     def describe(self, q: np.ndarray) -> str:
-        t = self.terms(torch.as_tensor(q, dtype=torch.float64).reshape(1, 7))
+        t = self.terms(torch.as_tensor(q, dtype=torch.float64).reshape(1, 7), exact=True)
         name, vals = min(t.items(), key=lambda kv: float(kv[1].min()))
         k = int(torch.argmin(vals[0]))
         v = float(vals[0, k])
+        if name == "limits":
+            j = k % 7
+            return (
+                f"joint {ARM_JOINT_NAMES[j]} at {float(q[j]):.3f} rad is outside its range "
+                f"[{float(self.q_lo[j]):.3f}, {float(self.q_hi[j]):.3f}]"
+            )
         if name == "table":
             return (
                 f"arm link {self.links[k]} is {v + self.table_margin:.3f} m from the table "
@@ -303,36 +416,102 @@ def _cartesian_line(
     phase: str,
 ) -> np.ndarray:
     """``(K, 7)`` joint waypoints moving the palm from ``FK(q_start)`` by ``d_world (3,)``
-    (orientation kept), starting exactly at ``q_start``."""
+    (orientation kept), starting exactly at ``q_start``.
+
+    Each waypoint is predicted from its neighbour by one damped least-squares step (so the
+    joint path follows the line continuously), then every waypoint is solved at once (batched
+    IK seeded by the predictions, stopping when all have converged)."""
     q0 = torch.as_tensor(q_start, dtype=torch.float64).reshape(1, 7)
     T0 = arm.fk_palm(q0)[0].numpy()
     dist = float(np.linalg.norm(d_world))
     n = max(1, math.ceil(dist / config.cartesian_step))
-    path = [np.asarray(q_start, dtype=np.float64)]
-    q = q0
     ik_config = replace(config.ik, limit_fraction=config.limit_fraction)
-    for k in range(1, n + 1):
-        T = torch.as_tensor(_translate(T0, d_world * (k / n)), dtype=torch.float64)[None]
-        ik = solve_ik(arm, T, q_seed=q, config=ik_config)
-        if not bool(ik.success[0]):
-            raise _PhaseFailed(
-                phase,
-                f"no inverse kinematics for waypoint {k} of {n} of the straight palm line "
-                f"(position error {1000 * float(ik.position_error[0]):.1f} mm, rotation error "
-                f"{float(ik.rotation_error[0]):.3f} rad): the line leaves the arm's reach",
-            )
-        step = np.abs(ik.q[0].numpy() - path[-1])
-        j = int(np.argmax(step))
-        if step[j] > config.max_joint_step:
-            raise _PhaseFailed(
-                phase,
-                f"joint {ARM_JOINT_NAMES[j]} jumps {step[j]:.3f} rad between waypoints {k - 1} "
-                f"and {k} of the straight palm line (limit {config.max_joint_step:.3f} rad): "
-                "the arm passes a singularity or a joint limit",
-            )
-        q = ik.q
-        path.append(q[0].numpy().copy())
-    return np.asarray(path)
+    targets = torch.as_tensor(
+        np.stack([_translate(T0, d_world * (k / n)) for k in range(1, n + 1)]), dtype=torch.float64
+    )
+    mid = 0.5 * (arm.q_min + arm.q_max)
+    half = 0.5 * (arm.q_max - arm.q_min) * ik_config.limit_fraction
+    lo, hi = mid - half, mid + half
+    eye = torch.eye(6, dtype=torch.float64)
+    lam2 = ik_config.damping**2
+    q = q0
+    seeds = []
+    with torch.no_grad():
+        for k in range(n):
+            T, J = arm.jacobian_palm(q)
+            e = pose_error(T, targets[k : k + 1])
+            JJt = J @ J.transpose(1, 2) + lam2 * eye
+            dq = (J.transpose(1, 2) @ torch.linalg.solve(JJt, e[..., None]))[..., 0]
+            q = (q + dq.clamp(-ik_config.max_step, ik_config.max_step)).clamp(lo, hi)
+            seeds.append(q)
+    ik = solve_ik(arm, targets, q_seed=torch.cat(seeds, 0), config=ik_config)
+    bad = torch.nonzero(~ik.success).squeeze(-1)
+    if bad.numel():
+        i = int(bad[0])
+        raise _PhaseFailed(
+            phase,
+            f"no inverse kinematics for waypoint {i + 1} of {n} of the straight palm line "
+            f"(position error {1000 * float(ik.position_error[i]):.1f} mm, rotation error "
+            f"{float(ik.rotation_error[i]):.3f} rad): the line leaves the arm's reach",
+        )
+    path = np.vstack([np.asarray(q_start, dtype=np.float64)[None], ik.q.numpy()])
+    steps = np.abs(np.diff(path, axis=0))
+    over = np.flatnonzero(steps.max(axis=1) > config.max_joint_step)
+    if len(over):
+        k = int(over[0]) + 1
+        j = int(np.argmax(steps[k - 1]))
+        raise _PhaseFailed(
+            phase,
+            f"joint {ARM_JOINT_NAMES[j]} jumps {steps[k - 1, j]:.3f} rad between waypoints "
+            f"{k - 1} and {k} of the straight palm line (limit {config.max_joint_step:.3f} rad): "
+            "the arm passes a singularity or a joint limit",
+        )
+    return path
+
+
+def _via_paths(
+    arm: ArmKinematics, q_a: np.ndarray, q_b: np.ndarray, config: MotionConfig
+) -> list[np.ndarray]:
+    """Candidate via paths ``(M, 7)`` between two free-space configurations, in order of
+    preference: the palm over the middle of its two ends, ``via_heights`` above the higher
+    end (orientation halfway between the ends'); the palm straight up over the start and over
+    the goal at those heights; the ready pose ``q_home``. Poses whose IK (one batched solve)
+    fails are left out."""
+    T = arm.fk_palm(torch.as_tensor(np.stack([q_a, q_b]))).numpy()
+    z_top = max(T[0, 2, 3], T[1, 2, 3])
+    R_mid = Slerp([0.0, 1.0], Rotation.from_matrix(T[:, :3, :3]))(0.5).as_matrix()
+    poses, seeds, groups = [], [], []
+    q_mid = 0.5 * (q_a + q_b)
+    for dz in config.via_heights:
+        T_mid = np.eye(4)
+        T_mid[:3, :3] = R_mid
+        T_mid[:2, 3] = 0.5 * (T[0, :2, 3] + T[1, :2, 3])
+        T_mid[2, 3] = z_top + dz
+        groups.append([len(poses)])
+        poses.append(T_mid)
+        seeds.append(q_mid)
+    for dz in config.via_heights:
+        ends = []
+        for T_end, q_end in ((T[0], q_a), (T[1], q_b)):
+            T_up = T_end.copy()
+            T_up[2, 3] = z_top + dz
+            ends.append(len(poses))
+            poses.append(T_up)
+            seeds.append(q_end)
+        groups.append(ends)
+    ik_config = replace(config.ik, limit_fraction=config.limit_fraction)
+    ik = solve_ik(
+        arm,
+        torch.as_tensor(np.stack(poses)),
+        q_seed=torch.as_tensor(np.stack(seeds)),
+        config=ik_config,
+    )
+    q, ok = ik.q.numpy(), ik.success.numpy()
+    out = [q[g] for g in groups if ok[g].all()]
+    q_home = np.asarray(config.q_home, dtype=np.float64)
+    if not (np.allclose(q_home, q_a) or np.allclose(q_home, q_b)):
+        out.append(q_home[None])
+    return out
 
 
 def build_motion(
@@ -358,18 +537,133 @@ def build_motion(
     if scene.sdf is None:
         raise ValueError("scene.sdf is not built: use PlanningScene.build")
     arm = ArmKinematics()
-    checkers: list[_Checker] = []
+    out = MotionResult(False, None, "", "", timings)
     try:
-        segments = _build(result, scene, config, arm, timings, checkers)
+        segments = _build(result, scene, config, arm, out)
+        out.success, out.motion = True, PickPlaceMotion(segments)
     except _PhaseFailed as exc:
-        timings["total"] = time.perf_counter() - t_start
-        return MotionResult(
-            False, None, str(exc), exc.phase, timings, sum(c.calls for c in checkers)
-        )
-    timings["total"] = time.perf_counter() - t_start
-    return MotionResult(
-        True, PickPlaceMotion(segments), "", "", timings, sum(c.calls for c in checkers)
+        out.reason, out.failed_phase = str(exc), exc.phase
+    total = time.perf_counter() - t_start
+    timings["other"] = max(0.0, total - sum(timings.values()))
+    timings["total"] = sum(timings.values())
+    return out
+
+
+@dataclass
+class _Geometry:
+    """What the phase checks share: sphere subsets, hand and object points, the SDFs."""
+
+    idx_all: torch.Tensor
+    idx_arm: torch.Tensor
+    hand_open: torch.Tensor
+    hand_closed: torch.Tensor
+    obj_palm: torch.Tensor
+    occ_env: OccupiedClearance
+    occ_with_obj: OccupiedClearance
+    sdf_env: SceneSDF
+
+
+def phase_checkers(
+    result: PlanResult,
+    scene: PlanningScene,
+    config: MotionConfig | None = None,
+    arm: ArmKinematics | None = None,
+) -> dict[str, PhaseChecker]:
+    """The validity check of each moving phase of the motion of ``result`` (see the module
+    docstring): ``pre_grasp``, ``approach``, ``lift``, ``transfer``, ``descend``, ``retreat``
+    (lift and descend share one)."""
+    c = config or MotionConfig()
+    arm = arm or ArmKinematics()
+    if scene.sdf is None:
+        raise ValueError("scene.sdf is not built: use PlanningScene.build")
+    s = float(result.grasp.preshape)
+    q_g = np.asarray(result.grasp.q, dtype=np.float64)
+    mid = 0.5 * (arm.q_min + arm.q_max).numpy()
+    half = 0.5 * (arm.q_max - arm.q_min).numpy() * c.limit_fraction
+    limits = (mid - half, mid + half)
+    h = float(scene.table_height)
+    sdf_env = scene.sdf
+    all_idx = [i for i, n in enumerate(arm.sphere_links) if n not in _EXCLUDED_SPHERE_LINKS]
+    arm_only = [i for i in all_idx if arm.sphere_links[i] not in _HAND_RIGID_LINKS]
+    pre = torch.tensor([s], dtype=torch.float64)
+    ppl = c.hand_points_per_link
+    Z_O = np.asarray(scene.Z_O, dtype=np.float64)
+    rng = np.random.default_rng(c.seed)
+    n_obj = min(c.n_object_points, Z_O.shape[0])
+    obj_world = Z_O[rng.choice(Z_O.shape[0], n_obj, replace=False)]
+    T_g = arm.fk_palm(torch.as_tensor(q_g)[None])[0].numpy()
+    T_palm_world_g = np.linalg.inv(T_g)
+    # The pick object is an obstacle for the arm before the grasp.
+    sdf_with_obj = sdf_env.copy()
+    sdf_with_obj.add_object(Z_O)
+    g = _Geometry(
+        idx_all=torch.tensor(all_idx, dtype=torch.long),
+        idx_arm=torch.tensor(arm_only, dtype=torch.long),
+        hand_open=hand_points_palm(pre, proximal=0.0, distal=0.0, points_per_link=ppl)[0],
+        hand_closed=hand_points_palm(pre, points_per_link=ppl)[0],
+        obj_palm=torch.as_tensor(obj_world @ T_palm_world_g[:3, :3].T + T_palm_world_g[:3, 3]),
+        occ_env=OccupiedClearance(sdf_env),
+        occ_with_obj=OccupiedClearance(sdf_with_obj),
+        sdf_env=sdf_env,
     )
+
+    def checker(**kw) -> PhaseChecker:
+        base = {
+            "arm_margin": c.arm_margin,
+            "table_margin": c.table_margin,
+            "hand_margin": c.hand_margin,
+            "sdf_hand": g.sdf_env,
+        }
+        base.update(kw)
+        return PhaseChecker(arm, table_height=h, q_limits=limits, **base)
+
+    free_pre = checker(
+        sphere_idx=g.idx_all, sdf_arm=g.occ_with_obj, hand_points=g.hand_open, hand_table=True
+    )
+    contact_pre = checker(
+        sphere_idx=g.idx_arm,
+        sdf_arm=g.occ_with_obj,
+        hand_points=g.hand_open,
+        hand_margin=0.0,
+        hand_table=False,
+        table_margin=0.0,
+    )
+    contact_held = checker(
+        sphere_idx=g.idx_arm,
+        sdf_arm=g.occ_env,
+        hand_points=g.hand_closed,
+        hand_margin=0.0,
+        hand_table=False,
+        table_margin=0.0,
+        object_points_palm=g.obj_palm,
+        object_margin=0.0,
+        object_table=False,
+    )
+    free_held = checker(
+        sphere_idx=g.idx_all,
+        sdf_arm=g.occ_env,
+        hand_points=g.hand_closed,
+        hand_table=True,
+        object_points_palm=g.obj_palm,
+        object_margin=c.object_margin,
+        object_table=True,
+    )
+    contact_post = checker(
+        sphere_idx=g.idx_arm,
+        sdf_arm=g.occ_env,
+        hand_points=g.hand_open,
+        hand_margin=0.0,
+        hand_table=False,
+        table_margin=0.0,
+    )
+    return {
+        "pre_grasp": free_pre,
+        "approach": contact_pre,
+        "lift": contact_held,
+        "transfer": free_held,
+        "descend": contact_held,
+        "retreat": contact_post,
+    }
 
 
 def _build(
@@ -377,119 +671,54 @@ def _build(
     scene: PlanningScene,
     c: MotionConfig,
     arm: ArmKinematics,
-    timings: dict[str, float],
-    checkers: list[_Checker],
+    out: MotionResult,
 ) -> list[MotionSegment]:
+    timings = out.timings
     q_g = np.asarray(result.grasp.q, dtype=np.float64)
     q_p = np.asarray(result.place.q, dtype=np.float64)
     s = float(result.grasp.preshape)
     q_home = np.asarray(c.q_home, dtype=np.float64)
     if q_home.shape != (7,):
         raise ValueError(f"q_home must have 7 joints, got {q_home.shape}")
-    mid = 0.5 * (arm.q_min + arm.q_max).numpy()
-    half = 0.5 * (arm.q_max - arm.q_min).numpy() * c.limit_fraction
-    q_lo, q_hi = mid - half, mid + half
     vel, acc = np.asarray(ARM_VEL_LIMITS), np.asarray(ARM_ACC_LIMITS)
     vs = c.cartesian_velocity_scale
-    h = float(scene.table_height)
-    sdf_env = scene.sdf
-    assert sdf_env is not None
-
-    # Geometry shared by the checks.
-    all_idx = [i for i, n in enumerate(arm.sphere_links) if n not in _EXCLUDED_SPHERE_LINKS]
-    arm_only = [i for i in all_idx if arm.sphere_links[i] not in _HAND_RIGID_LINKS]
-    idx_all = torch.tensor(all_idx, dtype=torch.long)
-    idx_arm = torch.tensor(arm_only, dtype=torch.long)
-    pre = torch.tensor([s], dtype=torch.float64)
-    ppl = c.hand_points_per_link
-    hand_open = hand_points_palm(pre, proximal=0.0, distal=0.0, points_per_link=ppl)[0]
-    hand_closed = hand_points_palm(pre, points_per_link=ppl)[0]
-    Z_O = np.asarray(scene.Z_O, dtype=np.float64)
-    rng = np.random.default_rng(c.seed)
-    n_obj = min(c.n_object_points, Z_O.shape[0])
-    obj_world = Z_O[rng.choice(Z_O.shape[0], n_obj, replace=False)]
     T_g = arm.fk_palm(torch.as_tensor(q_g)[None])[0].numpy()
     T_p = arm.fk_palm(torch.as_tensor(q_p)[None])[0].numpy()
-    T_palm_world_g = np.linalg.inv(T_g)
-    obj_palm = torch.as_tensor(obj_world @ T_palm_world_g[:3, :3].T + T_palm_world_g[:3, 3])
 
-    # The pick object is an obstacle for the arm before the grasp.
-    ts = time.perf_counter()
-    sdf_with_obj = sdf_env.rebuilt()
-    sdf_with_obj.add_object(Z_O)
-    occ_env, occ_with_obj = _Occupied(sdf_env), _Occupied(sdf_with_obj)
-    timings["sdf_with_object"] = time.perf_counter() - ts
+    def timed(name: str, fn):
+        ts = time.perf_counter()
+        try:
+            return fn()
+        finally:
+            timings[name] = time.perf_counter() - ts
 
-    def checker(**kw) -> _Checker:
-        base = {
-            "arm_margin": c.arm_margin,
-            "table_margin": c.table_margin,
-            "hand_margin": c.hand_margin,
-        }
-        base.update(kw)
-        ch = _Checker(arm, table_height=h, **base)
-        checkers.append(ch)
-        return ch
+    checkers = timed("setup", lambda: phase_checkers(result, scene, c, arm))
+    q_lo = checkers["transfer"].q_lo.numpy()
+    q_hi = checkers["transfer"].q_hi.numpy()
 
-    free_pre = checker(
-        sphere_idx=idx_all,
-        sdf_arm=occ_with_obj,
-        sdf_hand=sdf_env,
-        hand_points=hand_open,
-        hand_table=True,
-    )
-    contact_pre = checker(
-        sphere_idx=idx_arm,
-        sdf_arm=occ_with_obj,
-        sdf_hand=sdf_env,
-        hand_points=hand_open,
-        hand_margin=0.0,
-        hand_table=False,
-        table_margin=0.0,
-    )
-    contact_held = checker(
-        sphere_idx=idx_arm,
-        sdf_arm=occ_env,
-        sdf_hand=sdf_env,
-        hand_points=hand_closed,
-        hand_margin=0.0,
-        hand_table=False,
-        table_margin=0.0,
-        object_points_palm=obj_palm,
-        object_margin=0.0,
-        object_table=False,
-    )
-    free_held = checker(
-        sphere_idx=idx_all,
-        sdf_arm=occ_env,
-        sdf_hand=sdf_env,
-        hand_points=hand_closed,
-        hand_table=True,
-        object_points_palm=obj_palm,
-        object_margin=c.object_margin,
-        object_table=True,
-    )
-    contact_post = checker(
-        sphere_idx=idx_arm,
-        sdf_arm=occ_env,
-        sdf_hand=sdf_env,
-        hand_points=hand_open,
-        hand_margin=0.0,
-        hand_table=False,
-        table_margin=0.0,
-    )
+    def count() -> None:
+        out.validity_checks = sum(ch.calls for ch in {id(v): v for v in checkers.values()}.values())
 
-    def check_line(phase: str, path: np.ndarray, ch: _Checker, skip: tuple[int, ...]) -> None:
-        """Every waypoint of a straight-line phase is valid (``skip``: indices the planner
-        already checked, e.g. the grasp itself, where the hand touches the object)."""
-        ok = ch.ok(torch.as_tensor(path)).numpy()
-        for k in skip:
-            ok[k] = True
+    def line_phase(
+        phase: str, q_from: np.ndarray, d_world: np.ndarray, reverse: bool, skip: int
+    ) -> np.ndarray:
+        """A straight-line phase: IK waypoints from ``q_from``, reversed so that it ends there
+        when ``reverse``, every waypoint checked in one batch (``skip``: the index the planner
+        already checked, the grasp or the placement, where the hand touches the object)."""
+        path = _cartesian_line(arm, q_from, d_world, c, phase)
+        if reverse:
+            path = path[::-1].copy()
+        ch = checkers[phase]
+        ok = ch.check(path)
+        ok[skip] = True
+        count()
         if not ok.all():
             k = int(np.argmin(ok))
             raise _PhaseFailed(phase, f"waypoint {k} of {len(path) - 1}: {ch.describe(path[k])}")
+        return path
 
-    def joint_path(phase: str, q_a: np.ndarray, q_b: np.ndarray, ch: _Checker) -> np.ndarray:
+    def joint_path(phase: str, q_a: np.ndarray, q_b: np.ndarray) -> np.ndarray:
+        ch = checkers[phase]
         for label, q in (("start", q_a), ("goal", q_b)):
             if np.any(q < q_lo - 1e-9) or np.any(q > q_hi + 1e-9):
                 j = int(np.argmax(np.maximum(q_lo - q, q - q_hi)))
@@ -498,47 +727,42 @@ def _build(
                     f"the {label} configuration has joint {ARM_JOINT_NAMES[j]} at {q[j]:.3f} rad, "
                     f"outside {c.limit_fraction:.0%} of its range [{q_lo[j]:.3f}, {q_hi[j]:.3f}]",
                 )
-            if not ch.is_valid(q):
+        ends = ch.check(np.stack([q_a, q_b]))
+        for label, q, ok in (("start", q_a, ends[0]), ("goal", q_b, ends[1])):
+            if not ok:
                 raise _PhaseFailed(phase, f"the {label} configuration: {ch.describe(q)}")
-        res = plan_joint_path(q_a, q_b, ch.is_valid, q_lo, q_hi, c.transfer)
+        res = plan_joint_path(
+            q_a, q_b, ch.check, q_lo, q_hi, c.transfer, vias=lambda: _via_paths(arm, q_a, q_b, c)
+        )
+        count()
+        out.path_timings[phase] = dict(res.timings)
         if not res.success:
             raise _PhaseFailed(phase, res.reason)
+        assert res.method is not None
+        out.path_methods[phase] = res.method
         return res.path
-
-    def timed(name: str, fn):
-        ts = time.perf_counter()
-        out = fn()
-        timings[name] = time.perf_counter() - ts
-        return out
 
     approach = T_g[:3, 2]
     up = np.array([0.0, 0.0, 1.0])
     # Straight lines, each starting from the exact grasp / place configuration.
     approach_path = timed(
         "approach",
-        lambda: _cartesian_line(arm, q_g, -c.pregrasp_standoff * approach, c, "approach")[
-            ::-1
-        ].copy(),
+        lambda: line_phase("approach", q_g, -c.pregrasp_standoff * approach, True, -1),
     )
-    check_line("approach", approach_path, contact_pre, skip=(len(approach_path) - 1,))
     q_pre_grasp = approach_path[0]
-    lift_path = timed("lift", lambda: _cartesian_line(arm, q_g, c.lift_height * up, c, "lift"))
-    check_line("lift", lift_path, contact_held, skip=(0,))
+    lift_path = timed("lift", lambda: line_phase("lift", q_g, c.lift_height * up, False, 0))
     descend_path = timed(
-        "descend", lambda: _cartesian_line(arm, q_p, c.lift_height * up, c, "descend")[::-1].copy()
+        "descend", lambda: line_phase("descend", q_p, c.lift_height * up, True, -1)
     )
-    check_line("descend", descend_path, contact_held, skip=(len(descend_path) - 1,))
     retreat_dir = -T_p[:3, 2]
     retreat_path = timed(
-        "retreat", lambda: _cartesian_line(arm, q_p, c.retreat_distance * retreat_dir, c, "retreat")
+        "retreat",
+        lambda: line_phase("retreat", q_p, c.retreat_distance * retreat_dir, False, 0),
     )
-    check_line("retreat", retreat_path, contact_post, skip=(0,))
     # Free-space joint paths.
-    pre_grasp_path = timed(
-        "pre_grasp", lambda: joint_path("pre_grasp", q_home, q_pre_grasp, free_pre)
-    )
+    pre_grasp_path = timed("pre_grasp", lambda: joint_path("pre_grasp", q_home, q_pre_grasp))
     transfer_path = timed(
-        "transfer", lambda: joint_path("transfer", lift_path[-1], descend_path[0], free_held)
+        "transfer", lambda: joint_path("transfer", lift_path[-1], descend_path[0])
     )
 
     def param(path: np.ndarray, scale: float) -> JointTrajectory:

@@ -221,6 +221,20 @@ class SceneSDF:
         """A new SDF with every distance recomputed from this grid's current occupancy."""
         return SceneSDF(self._occ, self.origin, self.table_height, self.config)
 
+    def copy(self) -> SceneSDF:
+        """An independent copy (the arrays copied, nothing recomputed): equal to :meth:`rebuilt`
+        and much cheaper; :meth:`add_object` on the copy leaves this SDF as it is."""
+        out = object.__new__(SceneSDF)
+        out.__dict__.update(self.__dict__)
+        out.origin = self.origin.copy()
+        out._occ = self._occ.copy()
+        out._d_out = self._d_out.copy()
+        out._d_in = self._d_in.copy()
+        out._sdf = self._sdf.copy()
+        out._sdf_t = torch.from_numpy(out._sdf)
+        out._vol = out._sdf_t.permute(2, 1, 0)[None, None]
+        return out
+
     # ----------------------------------------------------------------------------------------
     # Accessors
     # ----------------------------------------------------------------------------------------
@@ -229,6 +243,13 @@ class SceneSDF:
     def grid(self) -> torch.Tensor:
         """``(X, Y, Z)`` float64 signed distances at the voxel centres (shares memory)."""
         return self._sdf_t
+
+    @property
+    def outside_distance(self) -> torch.Tensor:
+        """``(X, Y, Z)`` float64: the distance of each voxel centre to the nearest occupied voxel
+        centre (0 at occupied voxels; the table is not a voxel), exact up to
+        ``config.truncation_outside``, which caps it (shares memory)."""
+        return torch.from_numpy(self._d_out)
 
     @property
     def occupancy(self) -> np.ndarray:

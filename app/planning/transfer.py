@@ -1,23 +1,33 @@
-"""Transfer motion (paper Eq. 4g): a collision-free joint-space path, then time parameterisation.
+"""Free-space joint paths (paper Eq. 4g): cheap paths first, OMPL RRTConnect when they fail.
 
 This is the only module of the project that imports OMPL. OMPL objects live inside functions only
 (module-level ones make nanobind report leaks at exit), and OMPL's console log is silenced.
 
-* :func:`plan_joint_path`: RRTConnect from ``q_start`` to ``q_goal`` in the 7-D joint box, with a
-  caller-supplied state validity function, then OMPL's path simplification. The returned path is
-  re-checked densely by our own code (``check_resolution`` rad between checks), independent of
-  OMPL's motion validator.
+* :func:`plan_joint_path`: a path from ``q_start`` to ``q_goal`` in the joint box, checked by a
+  caller-supplied *batched* validity function ``check (N, n) -> (N,) bool`` (one call checks every
+  interpolated state of a motion). In order, the first that is valid:
+
+  1. ``direct``: the straight joint-space segment;
+  2. ``via``: the caller's via paths (start -> via waypoints -> goal, e.g. over the table at a
+     safe height), every candidate checked in one call, the first valid one in the caller's order;
+  3. ``rrtconnect``: OMPL RRTConnect, whose motion validator checks all the interpolated states of
+     an edge in one call (``check_resolution`` apart), then a batched greedy shortcut (from each
+     waypoint, the farthest later waypoint it reaches directly, every candidate in one call).
+
+  The returned path is re-checked densely (``recheck_resolution`` rad apart, max-norm) in one call,
+  independent of how it was found; the direct and via candidates are checked at that resolution in
+  the first place.
 * :func:`time_parameterize`: a piecewise-linear joint path is densified and time-parameterised
   with TOPP-RA within the velocity and acceleration limits, sampled at ``dt``.
 """
 
 from __future__ import annotations
 
-import itertools
 import math
 import time
-from collections.abc import Callable
-from dataclasses import dataclass
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 
@@ -25,24 +35,34 @@ from app.types import JointTrajectory
 
 __all__ = [
     "JointPathResult",
+    "PathMethod",
     "TransferConfig",
     "densify",
     "plan_joint_path",
     "time_parameterize",
 ]
 
+#: How a joint path was found: the straight segment, a via path, or OMPL RRTConnect.
+PathMethod = Literal["direct", "via", "rrtconnect"]
+
+#: ``check (N, n) -> (N,) bool``: True where a configuration is valid (limits, collisions).
+BatchCheck = Callable[[np.ndarray], np.ndarray]
+
 
 @dataclass(frozen=True)
 class TransferConfig:
-    """Settings of the transfer motion planner.
+    """Settings of the joint-path planner.
 
     Attributes:
-        planning_time: seconds RRTConnect may search.
+        planning_time: seconds RRTConnect may search (per attempt).
         range: RRTConnect's maximum extension (rad); 0 lets OMPL choose.
-        check_resolution: rad between validity checks along motions, used both for OMPL's motion
-            validator and for our own dense re-check of the final path.
-        attempts: planning attempts (fresh seeds) when a path fails the re-check.
-        simplify_time: seconds for OMPL's shortcutting.
+        check_resolution: rad (max-norm) between the checked states of an RRTConnect edge and of
+            a shortcut.
+        recheck_resolution: rad (max-norm) between the checked states of the returned path (and
+            of the direct and via candidates).
+        attempts: RRTConnect attempts (fresh seeds) when a path fails the dense re-check.
+        direct: try the straight segment first.
+        vias: try the caller's via paths before sampling.
         dt: sample period of the time-parameterised trajectory (s).
         seed: OMPL's RNG seed (plans are reproducible for a seed).
     """
@@ -50,8 +70,10 @@ class TransferConfig:
     planning_time: float = 2.0
     range: float = 0.0
     check_resolution: float = 0.02
+    recheck_resolution: float = 0.01
     attempts: int = 3
-    simplify_time: float = 0.3
+    direct: bool = True
+    vias: bool = True
     dt: float = 0.02
     seed: int = 0
 
@@ -62,10 +84,14 @@ class JointPathResult:
 
     Attributes:
         success: a path was found and passed the dense re-check.
-        path: ``(K, 7)`` waypoints from start to goal (empty when unsuccessful).
+        path: ``(K, n)`` waypoints from start to goal (empty when unsuccessful).
         reason: why planning failed, for people; empty on success.
+        method: how the path was found (None when unsuccessful).
         planning_time_s: wall time.
-        validity_checks: number of validity function calls.
+        validity_checks: configurations checked, all calls together.
+        check_calls: calls of the batched check.
+        timings: seconds per step (``direct``, ``via``, ``sampling``, ``shortcut``,
+            ``recheck``; the steps that ran).
     """
 
     success: bool
@@ -73,55 +99,169 @@ class JointPathResult:
     reason: str
     planning_time_s: float
     validity_checks: int
+    method: PathMethod | None = None
+    check_calls: int = 0
+    timings: dict[str, float] = field(default_factory=dict)
 
 
 def densify(path: np.ndarray, resolution: float) -> np.ndarray:
     """Linearly interpolate ``path (K, n)`` so consecutive points are at most ``resolution``
     apart (max-norm). Returns ``(K', n)``, containing the original waypoints."""
     path = np.asarray(path, dtype=np.float64)
+    if len(path) < 2:
+        return path.copy()
+    a, b = path[:-1], path[1:]
+    steps = np.maximum(1, np.ceil(np.max(np.abs(b - a), axis=1) / resolution).astype(np.int64))
+    seg = np.repeat(np.arange(len(a)), steps)
+    # k / n for k = 1..n of every segment.
+    first = np.cumsum(steps) - steps
+    frac = (np.arange(int(steps.sum())) - np.repeat(first, steps) + 1) / np.repeat(steps, steps)
+    pts = a[seg] + (b - a)[seg] * frac[:, None]
+    return np.vstack([path[:1], pts])
+
+
+def _segment_states(a: np.ndarray, b: np.ndarray, resolution: float) -> np.ndarray:
+    """``(N, n)`` states from ``a`` to ``b`` (both included), at most ``resolution`` apart."""
+    return densify(np.stack([a, b]), resolution)
+
+
+class _Counter:
+    """A batched check that counts its calls and configurations."""
+
+    def __init__(self, check: BatchCheck, n: int) -> None:
+        self.check, self.n = check, n
+        self.calls = 0
+        self.states = 0
+
+    def __call__(self, q: np.ndarray) -> np.ndarray:
+        q = np.ascontiguousarray(q, dtype=np.float64).reshape(-1, self.n)
+        self.calls += 1
+        self.states += len(q)
+        ok = np.asarray(self.check(q), dtype=bool).reshape(-1)
+        if ok.shape != (len(q),):
+            raise ValueError(f"the check returned {ok.shape} for {len(q)} configurations")
+        return ok
+
+
+def _paths_ok(paths: Sequence[np.ndarray], check: _Counter, resolution: float) -> np.ndarray:
+    """``(len(paths),)`` bool: every densified state of each path valid, all in one call."""
+    dense = [densify(p, resolution) for p in paths]
+    ok = check(np.concatenate(dense, 0))
+    ends = np.cumsum([len(d) for d in dense])
+    return np.array([bool(ok[e - len(d) : e].all()) for d, e in zip(dense, ends, strict=True)])
+
+
+def _shortcut(path: np.ndarray, check: _Counter, resolution: float) -> np.ndarray:
+    """Greedy batched shortcut: from each kept waypoint, jump to the farthest later waypoint
+    whose straight segment is valid (every candidate segment of a waypoint in one call)."""
     out = [path[0]]
-    for a, b in itertools.pairwise(path):
-        n = max(1, int(np.ceil(np.max(np.abs(b - a)) / resolution)))
-        for k in range(1, n + 1):
-            out.append(a + (b - a) * (k / n))
+    i, K = 0, len(path)
+    while i < K - 1:
+        cands = list(range(K - 1, i + 1, -1))  # farthest first; i + 1 is a checked edge
+        nxt = i + 1
+        if cands:
+            ok = _paths_ok([np.stack([path[i], path[j]]) for j in cands], check, resolution)
+            hit = np.flatnonzero(ok)
+            if len(hit):
+                nxt = cands[int(hit[0])]
+        out.append(path[nxt])
+        i = nxt
     return np.asarray(out)
 
 
 def plan_joint_path(
     q_start: np.ndarray,
     q_goal: np.ndarray,
-    is_valid: Callable[[np.ndarray], bool],
+    check: BatchCheck,
     q_min: np.ndarray,
     q_max: np.ndarray,
     config: TransferConfig = TransferConfig(),
+    vias: Sequence[np.ndarray] | Callable[[], Sequence[np.ndarray]] = (),
 ) -> JointPathResult:
-    """Plan a collision-free joint path with OMPL RRTConnect.
+    """A valid joint path from ``q_start`` to ``q_goal``: direct, via, or RRTConnect.
 
     Args:
         q_start, q_goal: ``(n,)`` joint vectors inside ``[q_min, q_max]``.
-        is_valid: ``q (n,) -> bool``, True where the robot (and what it holds) is collision-free.
+        check: ``q (N, n) -> (N,) bool``, True where the robot (and what it holds) is valid; it is
+            called with many configurations at once.
         q_min, q_max: ``(n,)`` joint bounds of the search.
+        config: settings.
+        vias: candidate via paths, each ``(M, n)`` waypoints between start and goal (in order of
+            preference), or a function that makes them (called only when the direct segment
+            is blocked); those outside the bounds are skipped.
     """
+    t0 = time.perf_counter()
+    q_start = np.asarray(q_start, dtype=np.float64)
+    q_goal = np.asarray(q_goal, dtype=np.float64)
+    q_min = np.asarray(q_min, dtype=np.float64)
+    q_max = np.asarray(q_max, dtype=np.float64)
+    n = q_start.shape[0]
+    counter = _Counter(check, n)
+    timings: dict[str, float] = {}
+
+    def result(path: np.ndarray | None, method: PathMethod | None, reason: str = ""):
+        ok = path is not None
+        return JointPathResult(
+            ok,
+            path if ok else np.zeros((0, n)),
+            reason,
+            time.perf_counter() - t0,
+            counter.states,
+            method if ok else None,
+            counter.calls,
+            timings,
+        )
+
+    for label, q in (("start", q_start), ("goal", q_goal)):
+        if np.any(q < q_min - 1e-9) or np.any(q > q_max + 1e-9):
+            return result(None, None, f"transfer {label} configuration is outside the joint limits")
+    ends_ok = counter(np.stack([q_start, q_goal]))
+    for label, ok in zip(("start", "goal"), ends_ok, strict=True):
+        if not ok:
+            return result(None, None, f"transfer {label} configuration is in collision")
+
+    res = config.recheck_resolution
+    if config.direct:
+        ts = time.perf_counter()
+        ok = _paths_ok([np.stack([q_start, q_goal])], counter, res)[0]
+        timings["direct"] = time.perf_counter() - ts
+        if ok:
+            return result(np.stack([q_start, q_goal]), "direct")
+    if config.vias:
+        cands = []
+        ts = time.perf_counter()
+        for v in vias() if callable(vias) else vias:
+            v = np.asarray(v, dtype=np.float64).reshape(-1, n)
+            if len(v) and np.all(v >= q_min - 1e-9) and np.all(v <= q_max + 1e-9):
+                cands.append(np.vstack([q_start, v, q_goal]))
+        if cands:
+            ok = _paths_ok(cands, counter, res)
+            timings["via"] = time.perf_counter() - ts
+            if ok.any():
+                return result(cands[int(np.argmax(ok))], "via")
+
+    path, reason = _rrtconnect(q_start, q_goal, counter, q_min, q_max, config, timings)
+    if path is None:
+        return result(None, None, reason)
+    return result(path, "rrtconnect")
+
+
+def _rrtconnect(
+    q_start: np.ndarray,
+    q_goal: np.ndarray,
+    check: _Counter,
+    q_min: np.ndarray,
+    q_max: np.ndarray,
+    config: TransferConfig,
+    timings: dict[str, float],
+) -> tuple[np.ndarray | None, str]:
+    """OMPL RRTConnect with a batched motion validator, the batched shortcut and the dense
+    re-check: ``(path (K, n), "")`` or ``(None, reason)``."""
     from ompl import base as ob
     from ompl import geometric as og
     from ompl import util as ou
 
-    t0 = time.perf_counter()
-    q_start = np.asarray(q_start, dtype=np.float64)
-    q_goal = np.asarray(q_goal, dtype=np.float64)
     n = q_start.shape[0]
-    calls = [0]
-
-    def fail(reason: str) -> JointPathResult:
-        return JointPathResult(False, np.zeros((0, n)), reason, time.perf_counter() - t0, calls[0])
-
-    for label, q in (("start", q_start), ("goal", q_goal)):
-        if np.any(q < q_min - 1e-9) or np.any(q > q_max + 1e-9):
-            return fail(f"transfer {label} configuration is outside the joint limits")
-        calls[0] += 1
-        if not is_valid(q):
-            return fail(f"transfer {label} configuration is in collision")
-
     ou.setLogLevel(ou.LogLevel.LOG_NONE)
     ou.RNG.setSeed(int(config.seed) + 1)  # OMPL refuses seed 0
     space = ob.RealVectorStateSpace(n)
@@ -131,16 +271,25 @@ def plan_joint_path(
         bounds.setHigh(i, float(q_max[i]))
     space.setBounds(bounds)
     setup = og.SimpleSetup(space)
+    si = setup.getSpaceInformation()
+
+    def as_array(state) -> np.ndarray:
+        return np.fromiter((state[i] for i in range(n)), np.float64, n)
 
     def validity(state) -> bool:
-        calls[0] += 1
-        return bool(is_valid(np.fromiter((state[i] for i in range(n)), np.float64, n)))
+        return bool(check(as_array(state)[None])[0])
+
+    class BatchMotionValidator(ob.MotionValidator):
+        """Every interpolated state of an edge (``check_resolution`` apart) in one call; the
+        end state included, the start state (already in the tree) not."""
+
+        def checkMotion(self, s1, s2) -> bool:
+            states = _segment_states(as_array(s1), as_array(s2), config.check_resolution)
+            return bool(check(states[1:]).all())
 
     setup.setStateValidityChecker(validity)
-    si = setup.getSpaceInformation()
-    si.setStateValidityCheckingResolution(
-        min(1.0, 0.5 * config.check_resolution / space.getMaximumExtent())
-    )
+    validator = BatchMotionValidator(si)
+    si.setMotionValidator(validator)
     start, goal = space.allocState(), space.allocState()
     for i in range(n):
         start[i] = float(q_start[i])
@@ -150,20 +299,29 @@ def plan_joint_path(
     if config.range > 0:
         planner.setRange(config.range)
     setup.setPlanner(planner)
+    for k in ("sampling", "shortcut", "recheck"):
+        timings.setdefault(k, 0.0)
     for _ in range(max(1, config.attempts)):
+        ts = time.perf_counter()
         setup.clear()
         setup.solve(config.planning_time)
-        if not setup.haveExactSolutionPath():
-            return fail(f"no collision-free transfer path found in {config.planning_time:.1f} s")
-        setup.simplifySolution(config.simplify_time)
-        states = setup.getSolutionPath().getStates()
-        path = np.array([[s[i] for i in range(n)] for s in states], dtype=np.float64)
-        # Our own dense re-check, independent of OMPL's discrete motion validation.
-        dense = densify(path, 0.5 * config.check_resolution)
-        calls[0] += len(dense)
-        if all(is_valid(q) for q in dense):
-            return JointPathResult(True, path, "", time.perf_counter() - t0, calls[0])
-    return fail("every transfer path found fails the dense collision re-check")
+        found = setup.haveExactSolutionPath()
+        states = setup.getSolutionPath().getStates() if found else []
+        path = np.array([as_array(s) for s in states], dtype=np.float64).reshape(-1, n)
+        timings["sampling"] += time.perf_counter() - ts
+        if not found:
+            return None, f"no collision-free transfer path found in {config.planning_time:.1f} s"
+        ts = time.perf_counter()
+        path = _shortcut(path, check, config.check_resolution)
+        timings["shortcut"] += time.perf_counter() - ts
+        # Our own dense re-check, finer than the edges' checks.
+        ts = time.perf_counter()
+        ok = _paths_ok([path], check, config.recheck_resolution)[0]
+        timings["recheck"] += time.perf_counter() - ts
+        if ok:
+            path[0], path[-1] = q_start, q_goal
+            return path, ""
+    return None, "every transfer path found fails the dense collision re-check"
 
 
 def time_parameterize(

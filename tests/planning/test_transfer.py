@@ -8,9 +8,9 @@ VEL = np.deg2rad([85.0, 85.0, 100.0, 75.0, 130.0, 135.0, 135.0])
 ACC = 3.0 * VEL
 
 
-def _wall(q: np.ndarray) -> bool:
-    """A wall in joint space: joints 1 and 2 may not both be near zero."""
-    return not (abs(q[0]) < 0.3 and abs(q[1]) < 1.2)
+def _wall(q: np.ndarray) -> np.ndarray:
+    """``q (N, 7) -> (N,)``: a wall in joint space, joints 1 and 2 may not both be near zero."""
+    return ~((np.abs(q[:, 0]) < 0.3) & (np.abs(q[:, 1]) < 1.2))
 
 
 def test_rrtconnect_path_avoids_the_obstacle_and_connects_start_to_goal():
@@ -18,12 +18,50 @@ def test_rrtconnect_path_avoids_the_obstacle_and_connects_start_to_goal():
     start[0] = -1.0
     goal = np.zeros(7)
     goal[0] = 1.0
-    config = TransferConfig(seed=3, check_resolution=0.005)
+    config = TransferConfig(seed=3, check_resolution=0.005, recheck_resolution=0.005)
     result = plan_joint_path(start, goal, _wall, -Q_MAX, Q_MAX, config)
     assert result.success, result.reason
     assert np.allclose(result.path[0], start) and np.allclose(result.path[-1], goal)
-    assert all(_wall(q) for q in densify(result.path, 0.005))
+    assert _wall(densify(result.path, 0.005)).all()
+    assert result.method == "rrtconnect"
     assert result.validity_checks > 0
+
+
+def test_a_free_straight_segment_is_returned_without_sampling():
+    start, goal = np.full(7, 0.4), np.full(7, 0.9)  # q0 >= 0.4: clear of the wall
+    result = plan_joint_path(start, goal, _wall, -Q_MAX, Q_MAX, TransferConfig())
+    assert result.success and result.method == "direct"
+    assert np.array_equal(result.path, np.stack([start, goal]))
+    assert "sampling" not in result.timings
+    # One call for the two ends, one for the whole densified segment.
+    assert result.check_calls == 2
+    assert result.validity_checks == 2 + len(densify(result.path, 0.01))
+
+
+def test_a_via_path_is_taken_before_sampling_when_the_segment_is_blocked():
+    start, goal = np.zeros(7), np.zeros(7)
+    start[0], goal[0] = -1.0, 1.0
+    over = np.zeros(7)
+    over[1] = 1.5  # joint 2 past the wall
+    blocked = np.zeros(7)  # inside the wall: skipped
+    outside = np.full(7, 10.0)  # outside the bounds: skipped
+    vias = [blocked[None], outside[None], np.stack([start + over, goal + over])]
+    result = plan_joint_path(start, goal, _wall, -Q_MAX, Q_MAX, TransferConfig(), vias=vias)
+    assert result.success and result.method == "via"
+    assert np.array_equal(result.path, np.vstack([start, vias[2], goal]))
+    assert _wall(densify(result.path, 0.01)).all()
+    assert "sampling" not in result.timings
+
+
+def test_densify_keeps_the_waypoints_and_the_spacing():
+    rng = np.random.default_rng(1)
+    path = rng.uniform(-1, 1, (5, 7))
+    path[2] = path[1]  # a repeated waypoint
+    dense = densify(path, 0.05)
+    assert np.abs(np.diff(dense, axis=0)).max() <= 0.05 + 1e-12
+    for q in path:
+        assert np.abs(dense - q).max(axis=1).min() == 0.0
+    assert np.array_equal(dense[0], path[0]) and np.array_equal(dense[-1], path[-1])
 
 
 def test_same_seed_gives_the_same_path():
@@ -51,8 +89,8 @@ def test_invalid_endpoints_are_reported(which: str):
 def test_unreachable_goal_fails_with_a_reason():
     # The goal is enclosed: every state with q0 > 0.5 is invalid except the goal region, which is
     # cut off by an invalid shell.
-    def enclosed(q: np.ndarray) -> bool:
-        return not (0.5 < q[0] < 0.9)
+    def enclosed(q: np.ndarray) -> np.ndarray:
+        return ~((q[:, 0] > 0.5) & (q[:, 0] < 0.9))
 
     start, goal = np.zeros(7), np.zeros(7)
     goal[0] = 1.2
