@@ -9,7 +9,10 @@ Without ``--target`` the scene's own target is used. The readable output is a ta
 F * H, feasibility, iterations and time, then the motion's phases; a progress line goes to
 stderr while the solver iterates. ``--json`` prints one object (``feasible``, ``method``,
 ``p_grasp``, ``p_place``, ``p_joint``, ``iterations``, ``time_s``, ``violations``, ``reason``,
-..., plus ``motion_ok``, ``motion_reason``, ``out``).
+..., plus ``motion_ok``, ``motion_reason``, ``motion_time_s`` (seconds to build the whole
+motion: lines, joint paths, time parameterisation; null when no motion was attempted),
+``motion_timings`` (seconds per step, adding up to ``motion_time_s``), ``motion_methods`` (how
+each joint path was found: ``direct``, ``via``, ``rrtconnect``) and ``out``).
 
 Exit codes:
 
@@ -146,6 +149,15 @@ def _cmd_plan(args: argparse.Namespace) -> int:
             "motion_duration_s": (
                 motion_result.motion.duration if motion_ok and motion_result else None
             ),
+            "motion_time_s": (
+                float(motion_result.timings["total"]) if motion_result is not None else None
+            ),
+            "motion_timings": (
+                {k: float(v) for k, v in motion_result.timings.items() if k != "total"}
+                if motion_result is not None
+                else {}
+            ),
+            "motion_methods": dict(motion_result.path_methods) if motion_result else {},
             "out": out,
         }
     )
@@ -172,6 +184,10 @@ def _print_table(s: dict, motion_result) -> None:
         ("time", f"{s['time_s']:.2f} s"),
         ("starts", f"{s['n_feasible_starts']}/{s['n_starts']} feasible"),
         ("motion", "ok" if s["motion_ok"] else f"none: {s['motion_reason']}"),
+        (
+            "motion time",
+            "-" if s["motion_time_s"] is None else f"{s['motion_time_s']:.2f} s to build",
+        ),
         ("plan file", s["out"] or "(not written)"),
     ]
     width = max(len(k) for k, _ in rows)

@@ -47,9 +47,22 @@ def test_json_run_plans_builds_the_motion_and_writes_the_plan_file(tmp_path, wei
         "reason",
         "motion_ok",
         "motion_reason",
+        "motion_time_s",
+        "motion_timings",
+        "motion_methods",
         "out",
     ):
         assert key in doc, key
+    if doc["feasible"]:
+        # The motion was attempted: its steps add up to its time.
+        assert doc["motion_time_s"] > 0.0
+        assert sum(doc["motion_timings"].values()) == pytest.approx(doc["motion_time_s"])
+        assert {"setup", "approach", "other"} <= set(doc["motion_timings"])
+    else:
+        assert doc["motion_time_s"] is None and doc["motion_timings"] == {}
+    if doc["motion_ok"]:
+        assert set(doc["motion_methods"]) == {"pre_grasp", "transfer"}
+        assert "time_parameterize" in doc["motion_timings"]
     assert doc["method"] == "joint" and doc["alpha"] == 2.0 and doc["n_starts"] == 2
     assert doc["p_joint"] == pytest.approx(doc["p_grasp"] * doc["p_place"])
     assert "iteration" in cap.err  # the progress line

@@ -141,6 +141,8 @@ class MotionConfig:
         via_heights: the joint paths' via poses put the palm this far above the higher of the
             path's two ends (:func:`_via_paths`), tried when the straight joint segment is
             blocked and before any sampling.
+        via_ik_iterations: IK iterations of the via poses (one batched solve; a pose out of
+            reach does not stop the others early).
         transfer: settings of the pre_grasp and transfer paths (direct, via, RRTConnect).
         seed: seeds the object-point subsample.
     """
@@ -170,6 +172,7 @@ class MotionConfig:
         )
     )
     via_heights: tuple[float, ...] = (0.10, 0.25)
+    via_ik_iterations: int = 30
     transfer: TransferConfig = field(default_factory=TransferConfig)
     seed: int = 0
 
@@ -269,8 +272,9 @@ class OccupiedClearance:
         nd = need.to(torch.float64).expand(shape).reshape(-1)
         pc = torch.minimum(torch.maximum(p, self.lo), self.hi)
         box = torch.linalg.vector_norm(p - pc, dim=-1)
-        ijk = torch.round((pc - self.lo) / self.vs).long()
-        delta = torch.linalg.vector_norm(pc - (self.lo + ijk * self.vs), dim=-1)
+        node = torch.round((pc - self.lo) / self.vs)
+        delta = torch.linalg.vector_norm(pc - (self.lo + node * self.vs), dim=-1)
+        ijk = node.long()
         D = self.d[ijk @ self.strides]
         lower = torch.maximum(D - delta, box) - self.half - nd
         upper = torch.where(D < self.trunc, D + delta + box, torch.inf) - self.half - nd
@@ -499,7 +503,9 @@ def _via_paths(
             poses.append(T_up)
             seeds.append(q_end)
         groups.append(ends)
-    ik_config = replace(config.ik, limit_fraction=config.limit_fraction)
+    ik_config = replace(
+        config.ik, limit_fraction=config.limit_fraction, iterations=config.via_ik_iterations
+    )
     ik = solve_ik(
         arm,
         torch.as_tensor(np.stack(poses)),

@@ -9,14 +9,16 @@ This is the only module of the project that imports OMPL. OMPL objects live insi
 
   1. ``direct``: the straight joint-space segment;
   2. ``via``: the caller's via paths (start -> via waypoints -> goal, e.g. over the table at a
-     safe height), every candidate checked in one call, the first valid one in the caller's order;
+     safe height), all candidates checked together, the first valid one in the caller's order;
   3. ``rrtconnect``: OMPL RRTConnect, whose motion validator checks all the interpolated states of
-     an edge in one call (``check_resolution`` apart), then a batched greedy shortcut (from each
-     waypoint, the farthest later waypoint it reaches directly, every candidate in one call).
+     an edge together (``check_resolution`` apart), then a batched greedy shortcut (from each
+     waypoint, the farthest later waypoint it reaches directly, every candidate together).
 
-  The returned path is re-checked densely (``recheck_resolution`` rad apart, max-norm) in one call,
-  independent of how it was found; the direct and via candidates are checked at that resolution in
-  the first place.
+  Every check of motions is coarse to fine: every ``coarse``-th state of every candidate in one
+  call, then the remaining states of the first candidates that passed (one call each), so a
+  blocked motion usually costs one small call. The returned path is re-checked densely
+  (``recheck_resolution`` rad apart, max-norm), independent of how it was found; the direct and
+  via candidates are checked at that resolution in the first place.
 * :func:`time_parameterize`: a piecewise-linear joint path is densified and time-parameterised
   with TOPP-RA within the velocity and acceleration limits, sampled at ``dt``.
 """
@@ -60,6 +62,8 @@ class TransferConfig:
             a shortcut.
         recheck_resolution: rad (max-norm) between the checked states of the returned path (and
             of the direct and via candidates).
+        coarse: every check of a motion looks at every ``coarse``-th state first (all the
+            candidates together), then at the rest: a blocked motion usually fails early.
         attempts: RRTConnect attempts (fresh seeds) when a path fails the dense re-check.
         direct: try the straight segment first.
         vias: try the caller's via paths before sampling.
@@ -71,6 +75,7 @@ class TransferConfig:
     range: float = 0.0
     check_resolution: float = 0.02
     recheck_resolution: float = 0.01
+    coarse: int = 8
     attempts: int = 3
     direct: bool = True
     vias: bool = True
@@ -120,11 +125,6 @@ def densify(path: np.ndarray, resolution: float) -> np.ndarray:
     return np.vstack([path[:1], pts])
 
 
-def _segment_states(a: np.ndarray, b: np.ndarray, resolution: float) -> np.ndarray:
-    """``(N, n)`` states from ``a`` to ``b`` (both included), at most ``resolution`` apart."""
-    return densify(np.stack([a, b]), resolution)
-
-
 class _Counter:
     """A batched check that counts its calls and configurations."""
 
@@ -143,27 +143,44 @@ class _Counter:
         return ok
 
 
-def _paths_ok(paths: Sequence[np.ndarray], check: _Counter, resolution: float) -> np.ndarray:
-    """``(len(paths),)`` bool: every densified state of each path valid, all in one call."""
+def _first_valid(
+    paths: Sequence[np.ndarray], check: _Counter, resolution: float, coarse: int
+) -> int | None:
+    """The index of the first path (in order) whose every densified state (``resolution``
+    apart) is valid, or None. Coarse to fine: every ``coarse``-th state of every path (and its
+    last) in one call, then the remaining states of the candidates that passed, one call each
+    until one passes: a blocked path usually fails in the first call."""
     dense = [densify(p, resolution) for p in paths]
-    ok = check(np.concatenate(dense, 0))
-    ends = np.cumsum([len(d) for d in dense])
-    return np.array([bool(ok[e - len(d) : e].all()) for d, e in zip(dense, ends, strict=True)])
+    picks = []
+    for d in dense:
+        first = np.zeros(len(d), dtype=bool)
+        first[:: max(1, coarse)] = True
+        first[-1] = True
+        picks.append(first)
+    ok = check(np.concatenate([d[f] for d, f in zip(dense, picks, strict=True)], 0))
+    ends = np.cumsum([int(f.sum()) for f in picks])
+    for i, (d, f, e) in enumerate(zip(dense, picks, ends, strict=True)):
+        if not ok[e - int(f.sum()) : e].all():
+            continue
+        if f.all() or check(d[~f]).all():
+            return i
+    return None
 
 
-def _shortcut(path: np.ndarray, check: _Counter, resolution: float) -> np.ndarray:
+def _shortcut(path: np.ndarray, check: _Counter, resolution: float, coarse: int) -> np.ndarray:
     """Greedy batched shortcut: from each kept waypoint, jump to the farthest later waypoint
-    whose straight segment is valid (every candidate segment of a waypoint in one call)."""
+    whose straight segment is valid (every candidate segment of a waypoint checked together)."""
     out = [path[0]]
     i, K = 0, len(path)
     while i < K - 1:
         cands = list(range(K - 1, i + 1, -1))  # farthest first; i + 1 is a checked edge
         nxt = i + 1
         if cands:
-            ok = _paths_ok([np.stack([path[i], path[j]]) for j in cands], check, resolution)
-            hit = np.flatnonzero(ok)
-            if len(hit):
-                nxt = cands[int(hit[0])]
+            hit = _first_valid(
+                [np.stack([path[i], path[j]]) for j in cands], check, resolution, coarse
+            )
+            if hit is not None:
+                nxt = cands[hit]
         out.append(path[nxt])
         i = nxt
     return np.asarray(out)
@@ -223,7 +240,7 @@ def plan_joint_path(
     res = config.recheck_resolution
     if config.direct:
         ts = time.perf_counter()
-        ok = _paths_ok([np.stack([q_start, q_goal])], counter, res)[0]
+        ok = _first_valid([np.stack([q_start, q_goal])], counter, res, config.coarse) == 0
         timings["direct"] = time.perf_counter() - ts
         if ok:
             return result(np.stack([q_start, q_goal]), "direct")
@@ -235,10 +252,10 @@ def plan_joint_path(
             if len(v) and np.all(v >= q_min - 1e-9) and np.all(v <= q_max + 1e-9):
                 cands.append(np.vstack([q_start, v, q_goal]))
         if cands:
-            ok = _paths_ok(cands, counter, res)
+            hit = _first_valid(cands, counter, res, config.coarse)
             timings["via"] = time.perf_counter() - ts
-            if ok.any():
-                return result(cands[int(np.argmax(ok))], "via")
+            if hit is not None:
+                return result(cands[hit], "via")
 
     path, reason = _rrtconnect(q_start, q_goal, counter, q_min, q_max, config, timings)
     if path is None:
@@ -279,13 +296,15 @@ def _rrtconnect(
     def validity(state) -> bool:
         return bool(check(as_array(state)[None])[0])
 
+    coarse = config.coarse
+
     class BatchMotionValidator(ob.MotionValidator):
-        """Every interpolated state of an edge (``check_resolution`` apart) in one call; the
-        end state included, the start state (already in the tree) not."""
+        """Every interpolated state of an edge (``check_resolution`` apart), coarse to fine,
+        each pass in one call."""
 
         def checkMotion(self, s1, s2) -> bool:
-            states = _segment_states(as_array(s1), as_array(s2), config.check_resolution)
-            return bool(check(states[1:]).all())
+            a, b = as_array(s1), as_array(s2)
+            return _first_valid([np.stack([a, b])], check, config.check_resolution, coarse) == 0
 
     setup.setStateValidityChecker(validity)
     validator = BatchMotionValidator(si)
@@ -312,11 +331,11 @@ def _rrtconnect(
         if not found:
             return None, f"no collision-free transfer path found in {config.planning_time:.1f} s"
         ts = time.perf_counter()
-        path = _shortcut(path, check, config.check_resolution)
+        path = _shortcut(path, check, config.check_resolution, config.coarse)
         timings["shortcut"] += time.perf_counter() - ts
         # Our own dense re-check, finer than the edges' checks.
         ts = time.perf_counter()
-        ok = _paths_ok([path], check, config.recheck_resolution)[0]
+        ok = _first_valid([path], check, config.recheck_resolution, config.coarse) == 0
         timings["recheck"] += time.perf_counter() - ts
         if ok:
             path[0], path[-1] = q_start, q_goal
@@ -372,15 +391,47 @@ def time_parameterize(
     traj = instance.compute_trajectory(0.0, 0.0)
     if traj is None:
         raise RuntimeError("TOPP-RA found no feasible time parameterisation")
+    timing = _ConstAccel(spline, instance.problem_data.gridpoints, instance.problem_data.sd_vec)
     # Where the spline still overshoots a limit between grid points, slow the whole motion
     # down uniformly (time scaled by k: velocities / k, accelerations / k^2).
-    probe = np.linspace(0.0, traj.duration, max(50, int(np.ceil(traj.duration / 0.002))))
-    ratio_v = np.max(np.abs(traj(probe, 1)) / np.asarray(vel_limits))
-    ratio_a = np.max(np.abs(traj(probe, 2)) / np.asarray(acc_limits))
+    probe = np.linspace(0.0, timing.duration, max(50, int(np.ceil(timing.duration / 0.002))))
+    _, qd_p, qdd_p = timing(probe)
+    ratio_v = np.max(np.abs(qd_p) / np.asarray(vel_limits))
+    ratio_a = np.max(np.abs(qdd_p) / np.asarray(acc_limits))
     k = max(1.0, ratio_v, math.sqrt(ratio_a)) * (1.0 + 1e-3)
-    duration = traj.duration * k
+    duration = timing.duration * k
     n = max(2, int(np.ceil(duration / dt)) + 1)
     t = np.linspace(0.0, duration, n)
-    q = traj(t / k)
+    q, qd, qdd = timing(t / k)
     q[0], q[-1] = path[0], path[-1]
-    return JointTrajectory(t=t, q=q, qd=traj(t / k, 1) / k, qdd=traj(t / k, 2) / k**2)
+    return JointTrajectory(t=t, q=q, qd=qd / k, qdd=qdd / k**2)
+
+
+class _ConstAccel:
+    """TOPP-RA's constant-acceleration timing of a path (``ParametrizeConstAccel``: the path
+    parameter accelerates uniformly between grid points), evaluated for many times at once.
+
+    Args:
+        path: the geometric path ``s -> q`` (``toppra.SplineInterpolator``).
+        gridpoints: ``(N,)`` path parameters of the grid.
+        sd: ``(N,)`` path velocity at the grid points (TOPP-RA's ``sd_vec``).
+    """
+
+    def __init__(self, path, gridpoints: np.ndarray, sd: np.ndarray) -> None:
+        self.path = path
+        self.ss = np.asarray(gridpoints, dtype=np.float64)
+        self.v = np.asarray(sd, dtype=np.float64)
+        ds = np.diff(self.ss)
+        self.u = 0.5 * np.diff(self.v**2) / ds
+        self.ts = np.r_[0.0, np.cumsum(2.0 * ds / (self.v[:-1] + self.v[1:]))]
+        self.duration = float(self.ts[-1])
+
+    def __call__(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``t (T,)`` -> ``(q, qd, qdd)``, each ``(T, n)``."""
+        i = np.clip(np.searchsorted(self.ts, t, side="right") - 1, 0, len(self.u) - 1)
+        dt = t - self.ts[i]
+        u = self.u[i]
+        sd = self.v[i] + dt * u
+        s = self.ss[i] + dt * self.v[i] + 0.5 * dt**2 * u
+        d1 = self.path(s, 1)
+        return self.path(s), d1 * sd[:, None], self.path(s, 2) * sd[:, None] ** 2 + d1 * u[:, None]

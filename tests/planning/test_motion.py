@@ -38,8 +38,11 @@ def _box(lo, hi, n=800, seed=1):
     return np.random.default_rng(seed).uniform(lo, hi, (n, 3))
 
 
-def _plan(Z_E: np.ndarray) -> tuple[PlanResult, PlanningScene]:
-    """A top-down grasp of a soup can and its placement 0.30 m further in +y, solved by IK."""
+def _plan(
+    Z_E: np.ndarray, shift: np.ndarray = SHIFT, restarts: int = 8
+) -> tuple[PlanResult, PlanningScene]:
+    """A top-down grasp of a soup can and its placement ``shift`` away (default 0.30 m further
+    in +y), solved by IK (``restarts`` random seeds besides one near the ready pose)."""
     Z_O = _cylinder(CAN, 0.033, 0.10)
     scene = PlanningScene.build(Z_O, Z_E, 0.0, PlaceRegion((0.40, -0.05), (0.75, 0.30)))
     arm = ArmKinematics()
@@ -47,17 +50,17 @@ def _plan(Z_E: np.ndarray) -> tuple[PlanResult, PlanningScene]:
     T_g[:3, :3] = [[1, 0, 0], [0, -1, 0], [0, 0, -1]]  # palm z (approach) pointing down
     T_g[:3, 3] = [CAN[0], CAN[1], 0.11]
     T_move = np.eye(4)
-    T_move[:3, 3] = SHIFT
+    T_move[:3, 3] = shift
     T_p = T_move @ T_g
     seed = torch.tensor([[0.0, 0.3, 0.0, -1.7, 0.0, 1.1, 0.0]], dtype=torch.float64)
-    cfg = IKConfig(iterations=200, restarts=8)
+    cfg = IKConfig(iterations=200, restarts=restarts)
     ik_g = solve_ik(arm, torch.as_tensor(T_g)[None], q_seed=seed, config=cfg)
     ik_p = solve_ik(arm, torch.as_tensor(T_p)[None], q_seed=ik_g.q, config=cfg)
     assert bool(ik_g.success[0]) and bool(ik_p.success[0])
     q_g, q_p = ik_g.q[0].numpy(), ik_p.q[0].numpy()
     T_g = arm.fk_palm(ik_g.q)[0].numpy()
     T_p = arm.fk_palm(ik_p.q)[0].numpy()
-    centroid = Z_O.mean(0) + SHIFT
+    centroid = Z_O.mean(0) + shift
     result = PlanResult(
         method="joint",
         feasible=True,
@@ -193,3 +196,109 @@ def test_a_jump_between_waypoints_is_refused(planned):
     out = build_motion(result, scene, MotionConfig(max_joint_step=1e-4))
     assert not out.success and out.failed_phase == "approach"
     assert "jumps" in out.reason and "rad" in out.reason
+
+
+def test_a_free_direct_path_is_taken_without_sampling_and_the_timings_add_up(planned):
+    _, _, out = planned
+    assert out.success
+    assert out.path_methods == {"pre_grasp": "direct", "transfer": "direct"}
+    for phase in ("pre_grasp", "transfer"):
+        assert "sampling" not in out.path_timings[phase]
+    steps = {k: v for k, v in out.timings.items() if k != "total"}
+    assert set(steps) >= {
+        "setup",
+        "approach",
+        "lift",
+        "descend",
+        "retreat",
+        "pre_grasp",
+        "transfer",
+        "time_parameterize",
+        "other",
+    }
+    assert all(v >= 0.0 for v in steps.values())
+    assert sum(steps.values()) == pytest.approx(out.timings["total"], rel=1e-9)
+
+
+def _post_scene():
+    """A post 0.25 m high halfway between the can and its placement 0.40 m further in +y: the
+    held can (lifted to 0.15 m) hits it on the direct joint segment, and so does the open hand
+    on the way from the ready pose to the pre-grasp. IK from the ready pose only, so that the
+    direct segments stay short and low."""
+    Z_E = _box([0.53, -0.02, 0.0], [0.57, 0.02, 0.25], n=3000, seed=2)
+    return _plan(Z_E, np.array([0.0, 0.40, 0.005]), restarts=0)
+
+
+def _dense_valid(checker, path: np.ndarray) -> bool:
+    from app.planning.transfer import densify
+
+    return all(checker.check_one(q) for q in densify(path, 0.02))
+
+
+@pytest.mark.parametrize("vias", [True, False])
+def test_a_blocked_direct_path_goes_over_the_post_via_or_through_rrtconnect(vias):
+    from app.planning.motion import phase_checkers
+    from app.planning.transfer import TransferConfig
+
+    result, scene = _post_scene()
+    config = MotionConfig(transfer=TransferConfig(vias=vias))
+    out = build_motion(result, scene, config)
+    assert out.success, out.reason
+    checkers = phase_checkers(result, scene, config)
+    for phase in ("pre_grasp", "transfer"):
+        assert out.path_methods[phase] == ("via" if vias else "rrtconnect"), phase
+        assert "direct" in out.path_timings[phase]  # tried first
+        assert ("sampling" in out.path_timings[phase]) == (not vias)
+        q = out.motion.phase(phase).trajectory.q
+        # The direct segment is blocked (by the one-configuration reference check) ...
+        assert not _dense_valid(checkers[phase], np.stack([q[0], q[-1]])), phase
+        # ... and the trajectory, which interpolates the checked path, is clear of the post.
+        assert _dense_valid(checkers[phase], q), phase
+
+
+def test_batched_validity_agrees_with_the_one_configuration_check():
+    from app.planning.motion import phase_checkers
+
+    result, scene = _post_scene()
+    checkers = phase_checkers(result, scene)
+    rng = np.random.default_rng(0)
+    q_g, q_p = np.asarray(result.grasp.q), np.asarray(result.place.q)
+    # Around the grasp, the placement and the line between: many in contact with the can, the
+    # wall or the table, some free.
+    base = q_g + rng.uniform(0, 1, (300, 1)) * (q_p - q_g)
+    Q = base + rng.normal(0.0, 0.25, base.shape)
+    for name in ("pre_grasp", "approach", "transfer", "retreat"):
+        ch = checkers[name]
+        batched = ch.check(Q)
+        single = np.array([ch.check_one(q) for q in Q])
+        assert np.array_equal(batched, single), name
+        assert 0.1 < single.mean() < 0.9, (name, single.mean())
+
+
+def test_sphere_clearance_has_the_sign_of_the_exact_distance():
+    from app.planning.motion import OccupiedClearance
+
+    _, scene = _post_scene()
+    occ = OccupiedClearance(scene.sdf)
+    rng = np.random.default_rng(1)
+    # Points near the wall and the can (where the screen is ambiguous), and far ones, some
+    # outside the grid box.
+    pts = np.vstack(
+        [
+            rng.uniform([0.40, -0.10, 0.0], [0.70, 0.10, 0.40], (3000, 3)),
+            rng.uniform([0.45, -0.30, 0.0], [0.65, -0.10, 0.20], (2000, 3)),
+            rng.uniform([-0.5, -1.0, -0.1], [1.5, 1.0, 1.0], (2000, 3)),
+        ]
+    )
+    need = torch.as_tensor(rng.uniform(0.0, 0.12, 1))
+    fast = occ.clearance(torch.as_tensor(pts)[None], need)[0]
+    settled = occ.exact_queries  # the points the screen could not decide
+    exact = occ.exact(torch.as_tensor(pts)) - need
+    free = exact >= 0
+    assert torch.equal(fast >= 0, free)
+    assert 0.2 < float(free.double().mean()) < 0.9
+    assert 0 < settled < len(pts) // 4
+    # A bound on the same side of zero, never beyond the exact value.
+    tol = 1e-12
+    assert bool((fast[free] <= exact[free] + tol).all())
+    assert bool((fast[~free] >= exact[~free] - tol).all())

@@ -33,8 +33,8 @@ def test_a_free_straight_segment_is_returned_without_sampling():
     assert result.success and result.method == "direct"
     assert np.array_equal(result.path, np.stack([start, goal]))
     assert "sampling" not in result.timings
-    # One call for the two ends, one for the whole densified segment.
-    assert result.check_calls == 2
+    # One call for the two ends, one for every 8th state of the segment, one for the rest.
+    assert result.check_calls == 3
     assert result.validity_checks == 2 + len(densify(result.path, 0.01))
 
 
@@ -124,3 +124,30 @@ def test_random_paths_pass_the_driver_limit_guard():
         path = rng.uniform(-0.8, 0.8, size=(4, 7)) * Q_MAX
         traj = time_parameterize(path, VEL, ACC)
         guard.check(traj, q_current=path[0])
+
+
+def test_time_parameterisation_samples_toppras_constant_acceleration_timing():
+    """The batched evaluation of the timing equals TOPP-RA's own (ParametrizeConstAccel)."""
+    import toppra
+    import toppra.algorithm as algo
+    import toppra.constraint as constraint
+
+    from app.planning.transfer import _ConstAccel
+
+    path = densify(np.array([np.zeros(7), np.full(7, 0.6), np.r_[1.2, np.zeros(6)]]), 0.05)
+    s = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=1))]
+    spline = toppra.SplineInterpolator(s / s[-1], path, bc_type="clamped")
+    instance = algo.TOPPRA(
+        [constraint.JointVelocityConstraint(VEL), constraint.JointAccelerationConstraint(ACC)],
+        spline,
+        gridpoints=np.linspace(0.0, 1.0, 4 * len(path)),
+        parametrizer="ParametrizeConstAccel",
+    )
+    traj = instance.compute_trajectory(0.0, 0.0)
+    ours = _ConstAccel(spline, instance.problem_data.gridpoints, instance.problem_data.sd_vec)
+    assert ours.duration == pytest.approx(traj.duration, rel=1e-12)
+    t = np.linspace(0.0, traj.duration, 301)
+    q, qd, qdd = ours(t)
+    assert np.allclose(q, traj(t), atol=1e-12)
+    assert np.allclose(qd, traj(t, 1), atol=1e-10)
+    assert np.allclose(qdd, traj(t, 2), atol=1e-8)
