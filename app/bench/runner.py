@@ -329,7 +329,8 @@ def run_one(scene_path: Path, method: str, config: BenchConfig) -> dict[str, Any
     ``infeasible``, ``no_motion``, ``perception_failed``, ``error``), grasp_success,
     place_success, success, p_place, p_grasp, plan_time_s, plan (the plan's summary, or None when
     no start could be made), reason (why it failed, or the executor's verdict),
-    motion ({ok, reason, failed_phase, duration_s, timings} or None), outcome (the execution's
+    motion ({ok, reason, failed_phase, duration_s, timings, time_s, methods} or None: ``time_s``
+    the seconds to build it, ``timings`` its steps, which add up to it), outcome (the execution's
     summary, :func:`app.bench.records.outcome_summary`, or None), failure (one of
     :data:`app.bench.failures.FAILURE_KINDS`, :func:`app.bench.failures.run_failure`), error,
     timings (render_perceive, perceive, plan, motion, simulate, total: seconds).
@@ -416,6 +417,8 @@ def run_one(scene_path: Path, method: str, config: BenchConfig) -> dict[str, Any
             "failed_phase": motion.failed_phase,
             "duration_s": float(motion.motion.duration) if motion.motion is not None else None,
             "timings": {k: float(v) for k, v in motion.timings.items()},
+            "time_s": float(motion.timings.get("total", timings["motion"])),
+            "methods": dict(motion.path_methods),
         }
         if not motion.success or motion.motion is None:
             rec["status"] = "no_motion"

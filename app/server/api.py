@@ -6,8 +6,10 @@ Endpoints (all JSON; errors answer ``{"detail": "<what to do>"}`` with a 4xx sta
   ``PUT /api/session/target {"x", "y", "yaw", "alpha"?}``
 * ``POST /api/plans {"method", "alpha"?, "target"?}`` -> 202 ``{"id"}``;
   ``GET /api/plans/{id}``; ``GET /api/plans/{id}/events`` (Server-Sent Events: ``iterate`` per
-  solver iterate, then ``result``, ``cancelled`` or ``error``); ``POST /api/plans/{id}/cancel``;
-  ``POST /api/plans/{id}/simulate``; ``POST /api/plans/{id}/commit``
+  solver iterate, ``motion`` when a feasible plan's motion is being built and when it is done,
+  with its time and per-step timings, then ``result``, ``cancelled`` or ``error``);
+  ``POST /api/plans/{id}/cancel``; ``POST /api/plans/{id}/simulate``;
+  ``POST /api/plans/{id}/commit``
 * ``GET /api/driver``; ``POST /api/driver/stop``; ``GET /api/history``
 
 Pydantic models live here only, at the edge; the :class:`app.server.session.Session` behind

@@ -193,6 +193,19 @@ def iterate_event(item: Any) -> dict[str, Any]:
     }
 
 
+def motion_info(mr: Any) -> dict[str, Any]:
+    """What the page shows of a :class:`app.planning.motion.MotionResult`: whether it was
+    built, the seconds it took (``time_s``, and per step ``timings``, which add up to it) and
+    how each joint path was found (``methods``)."""
+    return {
+        "ok": bool(mr.success),
+        "time_s": float(mr.timings.get("total", 0.0)),
+        "timings": {k: float(v) for k, v in mr.timings.items() if k != "total"},
+        "methods": dict(mr.path_methods),
+        "failed_phase": mr.failed_phase,
+    }
+
+
 class PlanJob:
     """One plan request: its events (iterates, then the result), result, motion and digest.
 
@@ -210,6 +223,7 @@ class PlanJob:
         self.result: Any = None
         self.motion: Any = None
         self.motion_reason = ""
+        self.motion_info: dict[str, Any] | None = None
         self.digest: str | None = None
         self.plan_doc: dict[str, Any] | None = None
         self.simulation: SimulationRun | None = None
@@ -274,6 +288,7 @@ class PlanJob:
                 "available": self.motion is not None,
                 "reason": self.motion_reason,
                 "duration_s": None if self.motion is None else float(self.motion.duration),
+                **(self.motion_info or {}),
             },
             "digest": self.digest,
             "simulation": None if self.simulation is None else self.simulation.to_dict(),
@@ -703,7 +718,11 @@ class Session:
             if job.cancel_requested.is_set():
                 self._end(job, "cancelled", "cancelled", {"reason": "cancelled at the end"})
                 return
+            if job.result.feasible:
+                job.add_event("motion", {"status": "building"})
             self._build_motion(job, scene)
+            if job.motion_info is not None:
+                job.add_event("motion", {"status": "done", **job.motion_info})
             job.plan_doc = plan_document(job, scene)
             job.digest = str(job.plan_doc["content_hash"])
             self._end(job, "done", "result", job.to_dict())
@@ -727,6 +746,7 @@ class Session:
             if st.connected and not st.busy:
                 config = replace(config, q_home=tuple(float(v) for v in st.q))
         mr = build_motion(job.result, scene.inputs.planning_scene, config)
+        job.motion_info = motion_info(mr)
         if mr.success:
             job.motion = mr.motion
         else:

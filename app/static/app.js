@@ -141,10 +141,22 @@ function showResult(p) {
     "placement x " + fmt(r.x_p[0]) + ", y " + fmt(r.x_p[1]) + ", yaw " +
     fmt((r.x_p[2] * 180) / Math.PI, 1) + " deg" + (r.reason ? "<br>" + r.reason : "") +
     (p.motion && !p.motion.available ? "<br>" + p.motion.reason : "") +
+    (p.motion && p.motion.time_s !== undefined ? "<br>" + motionText(p.motion) : "") +
     (p.digest ? '<br><span class="muted">content sha256 ' + p.digest.slice(0, 16) + "</span>" : "");
   div.className = "";
   $("simulate").disabled = !(p.motion && p.motion.available);
   showSimulation(p);
+}
+
+function motionText(m) {
+  const how = Object.entries(m.methods || {}).map(([k, v]) => k + " " + v).join(", ");
+  return "motion built in " + fmt(m.time_s, 2) + " s" + (how ? " (" + how + ")" : "") +
+    (m.duration_s ? ", " + fmt(m.duration_s, 1) + " s long" : "");
+}
+
+function showMotion(ev) {
+  if (ev.status === "building") $("result").textContent = "building the motion ...";
+  else $("result").textContent = ev.ok ? motionText(ev) : "no motion (" + ev.failed_phase + ")";
 }
 
 function showSimulation(p) {
@@ -185,6 +197,7 @@ function followPlan(id) {
     refreshHistory();
   };
   src.addEventListener("iterate", (m) => showIterate(id, JSON.parse(m.data)));
+  src.addEventListener("motion", (m) => showMotion(JSON.parse(m.data)));
   src.addEventListener("result", end);
   src.addEventListener("cancelled", end);
   src.addEventListener("error", (m) => {

@@ -117,6 +117,9 @@ def test_every_run_is_stored_with_every_field(bench) -> None:
             assert rec["motion"] is None and rec["reason"].startswith("plan: ")
         if rec["status"] == "no_motion":
             assert rec["plan"]["feasible"] and not rec["motion"]["ok"] and rec["motion"]["reason"]
+        if rec["motion"] is not None:  # the seconds it took to build, step by step
+            steps = {k: v for k, v in rec["motion"]["timings"].items() if k != "total"}
+            assert sum(steps.values()) == pytest.approx(rec["motion"]["time_s"])
         if rec["status"] == "executed":
             o = rec["outcome"]
             for k in (

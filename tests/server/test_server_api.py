@@ -116,7 +116,14 @@ def _plan_stream_simulate_commit(client):
     events = read_sse(client, pid)
     kinds = [e for e, _ in events]
     assert kinds.count("iterate") >= 1 and kinds[-1] == "result", kinds
-    assert all(k == "iterate" for k in kinds[:-1])
+    # The motion stage: one event when it starts, one with its time when it is built.
+    assert kinds[-3:-1] == ["motion", "motion"], kinds
+    assert all(k == "iterate" for k in kinds[:-3])
+    building, built = [d for e, d in events if e == "motion"]
+    assert building == {"status": "building"}
+    assert built["status"] == "done" and built["ok"] and built["time_s"] > 0
+    assert sum(built["timings"].values()) == pytest.approx(built["time_s"])
+    assert set(built["methods"]) == {"pre_grasp", "transfer"}
     its = [d["iteration"] for e, d in events if e == "iterate"]
     assert its == sorted(its)
     first, last = events[0][1], [d for e, d in events if e == "iterate"][-1]
@@ -125,6 +132,7 @@ def _plan_stream_simulate_commit(client):
     assert last["stage"] == "joint" and last["n_starts"] == 8
     plan = client.get(f"/api/plans/{pid}").json()
     assert plan["status"] == "done" and plan["n_iterates"] == len(its)
+    assert plan["motion"]["available"] and plan["motion"]["time_s"] == built["time_s"]
     assert plan["result"]["iterations"] == its[-1]
     assert len(plan["digest"]) == 64
     doc = client.get(f"/api/plans/{pid}/file").json()
