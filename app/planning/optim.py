@@ -65,6 +65,10 @@ class LBFGSConfig:
             iteration (so one slow start does not make every start pay for its backtracking).
         grad_tol: a start stops once its projected gradient norm is below this.
         initial_step: the first trial step of an iteration with curvature history.
+        first_step: the length (in the variables' units) of the first trial step of an
+            iteration without history (a steepest-descent step), at most the gradient's own
+            length: 1 for a solve from far away, small for one that starts close to its answer
+            (the planner's restoration step).
     """
 
     history: int = 8
@@ -74,6 +78,7 @@ class LBFGSConfig:
     trials_per_iteration: int = 2
     grad_tol: float = 1e-6
     initial_step: float = 1.0
+    first_step: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -207,7 +212,7 @@ def _lbfgs(
         # pending one goes on from its halved step.
         first = torch.where(
             count == 0,
-            torch.clamp(1.0 / (gnorm + eps), max=1.0),
+            torch.clamp(config.first_step / (gnorm + eps), max=1.0),
             torch.full_like(step, config.initial_step),
         )
         step = torch.where(pending, step, first)

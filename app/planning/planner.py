@@ -73,6 +73,7 @@ __all__ = [
     "PlannerConfig",
     "PlanningScene",
     "StraightLines",
+    "objective_scale",
 ]
 
 Method = Literal["joint", "sequential", "sampling"]
@@ -213,6 +214,41 @@ def _solver_budget(outer_iterations: int) -> ALConfig:
     )
 
 
+def _restore_budget() -> ALConfig:
+    """The restoration step's settings: 3 outer steps of 12 L-BFGS iterations from a penalty
+    ten times the main solve's, growing to 1e8; first steps of 1 cm / 0.01 rad (a near miss is
+    within a few mm of its answer)."""
+    return ALConfig(
+        outer_iterations=3,
+        inner=LBFGSConfig(max_iterations=12, trials_per_iteration=1, first_step=0.01),
+        mu_initial=1e4,
+        mu_growth=10.0,
+        mu_max=1e8,
+        tolerance=1e-3,
+    )
+
+
+def objective_scale(alpha: float, alpha_ref: float, placement_only: torch.Tensor) -> torch.Tensor:
+    """``(B,)`` factor of each start's objective in the solver, so that its scale against the
+    augmented-Lagrangian penalty (tuned at ``alpha_ref``) does not grow with ``alpha``.
+
+    ``-log H`` is ``alpha / 2 * ||e||^2``: at a large alpha its gradient outweighs the penalty
+    of every constraint, the solver ends far from feasibility or at the first feasible point
+    it meets, and raising alpha moves the plan away from the target. A positive factor does
+    not change a problem's minimisers, only its conditioning: a start whose objective is
+    ``-log H`` alone (its grasp fixed, ``placement_only (B,)``) is scaled by ``alpha_ref /
+    alpha`` (the same problem at every alpha, as it should be: its minimiser does not depend
+    on alpha); a start with the grasp terms too by ``alpha_ref / max(alpha, alpha_ref)``
+    (unchanged up to ``alpha_ref``, where the grasp terms set the scale)."""
+    full = alpha_ref / max(alpha, alpha_ref)
+    only = alpha_ref / alpha
+    return torch.where(
+        placement_only,
+        torch.full(placement_only.shape, only, dtype=torch.float64),
+        torch.full(placement_only.shape, full, dtype=torch.float64),
+    )
+
+
 @dataclass(frozen=True)
 class PlannerConfig:
     """Settings of :class:`JointPlanner`.
@@ -244,6 +280,15 @@ class PlannerConfig:
             problem; grasp_al: those of the grasp problem (the grasp stage every method but
             sampling starts with); ik: the IK settings; place: the place starts.
         feasibility_tol: a plan is feasible when its worst violation is below this (m / rad).
+        objective_alpha: the alpha at which the solver's penalty settings hold; above it the
+            objective is normalised (:func:`objective_scale`: divided by ``alpha /
+            objective_alpha``, which changes no minimiser) so a large alpha is not
+            ill-conditioned.
+        restore_length, restore_angle: a start that ends infeasible but within these of
+            feasibility (m on every length constraint, rad on upright and the joint limits) is
+            a near miss: the restoration step projects it onto the constraints (the nearest
+            feasible point in joint space, solved with ``restore_al``) before the plan is
+            reported infeasible.
         seed: seeds the MDN samples, IK restarts and k-means.
     """
 
@@ -274,6 +319,10 @@ class PlannerConfig:
     )
     lines: StraightLines = field(default_factory=StraightLines)
     feasibility_tol: float = 2e-3
+    objective_alpha: float = 10.0
+    restore_length: float = 0.005
+    restore_angle: float = 0.05
+    restore_al: ALConfig = field(default_factory=_restore_budget)
     seed: int = 0
 
     @property
@@ -349,6 +398,9 @@ class PlanResult:
         T_move: ``(4, 4)`` the rigid motion applied to the object.
         start_feasible: ``(B,)`` per-start feasibility at the end.
         n_starts: starts solved.
+        target, alpha: the request's.
+        restored: the chosen start was a near miss that the restoration step made feasible.
+        n_restored: starts the restoration step made feasible.
     """
 
     method: str
@@ -368,6 +420,8 @@ class PlanResult:
     n_starts: int
     target: SE2 = field(default_factory=lambda: SE2(0.0, 0.0, 0.0))
     alpha: float = 0.0
+    restored: bool = False
+    n_restored: int = 0
 
     def summary(self) -> dict:
         """JSON-ready summary (the CLI's ``--json`` fields)."""
@@ -396,7 +450,35 @@ class PlanResult:
             },
             "n_starts": int(self.n_starts),
             "n_feasible_starts": int(np.sum(self.start_feasible)),
+            "restored": bool(self.restored),
+            "n_restored": int(self.n_restored),
         }
+
+
+@dataclass
+class _Solved:
+    """The end of a method's solve: ``x (B, 15)`` and which starts the restoration step made
+    feasible ``restored (B,)``."""
+
+    x: torch.Tensor
+    restored: torch.Tensor
+
+
+#: Constraints measured in radians (the others in metres).
+ANGULAR: tuple[str, ...] = ("upright", "joint_limits")
+
+
+def near_misses(
+    violations: dict[str, torch.Tensor], tol: float, length: float, angle: float
+) -> torch.Tensor:
+    """``(B,)`` starts that are infeasible (a violation above ``tol``) but within ``length``
+    (m) of every length constraint and ``angle`` (rad) of every angular one (:data:`ANGULAR`);
+    ``violations``: per constraint ``(B,)``, as :meth:`_Problem.violations` gives them."""
+    worst = torch.stack(list(violations.values()), 1).amax(1)
+    close = torch.ones_like(worst, dtype=torch.bool)
+    for k, v in violations.items():
+        close = close & (v <= (angle if k in ANGULAR else length))
+    return (worst > tol) & close
 
 
 # --------------------------------------------------------------------------------------------
@@ -418,6 +500,9 @@ class _Problem:
         self.scene = scene
         self.scorer = scorer
         self.likelihood = likelihood
+        #: The placement likelihood's alpha: scales the objective in the solver
+        #: (:func:`objective_scale`; a likelihood without one is not scaled).
+        self.alpha = float(getattr(likelihood, "alpha", config.objective_alpha))
         self.arm = arm
         self.config = config
         dt = torch.float64
@@ -593,6 +678,14 @@ class _Problem:
         c = self.config
         grasp_terms = stage in ("joint", "grasp", "refine")
         place_terms = stage in ("joint", "place", "refine")
+        B = lo.shape[0] if lo.ndim == 2 else 1
+        if stage in ("joint", "place"):
+            only_h = torch.ones(B, dtype=torch.bool) if stage == "place" else grasp_fixed
+            if only_h is None:
+                only_h = torch.zeros(B, dtype=torch.bool)
+            scale = objective_scale(self.alpha, c.objective_alpha, only_h)
+        else:
+            scale = torch.ones(B, dtype=torch.float64)
 
         def evaluate(x: torch.Tensor) -> tuple[torch.Tensor, ...]:
             t = self.terms(x, place=place_terms)
@@ -609,6 +702,7 @@ class _Problem:
                     f = f - grasp_cost
                 if place_terms:
                     f = f - c.w_place * t["log_H"]
+                f = f * scale
             if place_terms:
                 eq = torch.cat([t["upright"], t["height"]], 1)
             else:
@@ -723,7 +817,7 @@ class JointPlanner:
             gen = self._sequential(prob, t0, timings)
         else:
             gen = self._sampling(prob, t0, timings)
-        x_final = None
+        solved = None
         iterations = 0
         for item in gen:
             if isinstance(item, PlanIterate):
@@ -731,10 +825,10 @@ class JointPlanner:
                 timings.setdefault("first_iterate", item.elapsed_s)
                 yield item
             else:
-                x_final = item
-        assert x_final is not None
+                solved = item
+        assert isinstance(solved, _Solved)
         timings["total"] = time.perf_counter() - t0
-        yield self._result(prob, request, x_final, iterations, timings)
+        yield self._result(prob, request, solved, iterations, timings)
 
     # -------------------------------------------------------------- starts
 
@@ -943,8 +1037,10 @@ class JointPlanner:
             cost = it.objective
             if stage == "joint":
                 # The joint objective of every start (the solver leaves out the constant grasp
-                # terms of the starts whose grasp is fixed).
+                # terms of the starts whose grasp is fixed, and scales the objective).
                 cost = -c.w_grasp * log_F - c.w_prior * log_prior - c.w_place * log_H
+            elif stage == "place":
+                cost = -c.w_place * log_H
             key = torch.where(it.feasible, cost, torch.full_like(cost, torch.inf))
             b = int(torch.argmin(key)) if bool(it.feasible.any()) else int(it.best_index)
             F = torch.exp(log_F).numpy()
@@ -966,6 +1062,111 @@ class JointPlanner:
             )
         assert last is not None
         yield last.x
+
+    def _solve(
+        self,
+        prob: _Problem,
+        problem: ConstrainedProblem,
+        x0: torch.Tensor,
+        stage: str,
+        t0: float,
+        it_offset: int,
+        bounds: tuple[torch.Tensor, torch.Tensor, torch.Tensor | None],
+    ) -> Iterator[PlanIterate | _Solved]:
+        """:meth:`_run`, then :meth:`_restore` on its near misses; ``bounds`` = ``(lo, hi,
+        grasp_fixed)`` of the problem. Yields the iterates of both, then the :class:`_Solved`
+        batch."""
+        last, x = None, None
+        for item in self._run(prob, problem, x0, stage, t0, it_offset):
+            if isinstance(item, PlanIterate):
+                last = item
+                yield item
+            else:
+                x = item
+        assert x is not None and last is not None
+        yield from self._restore(prob, x, stage, bounds, last, t0)
+
+    def _restore(
+        self,
+        prob: _Problem,
+        x: torch.Tensor,
+        stage: str,
+        bounds: tuple[torch.Tensor, torch.Tensor, torch.Tensor | None],
+        last: PlanIterate,
+        t0: float,
+    ) -> Iterator[PlanIterate | _Solved]:
+        """The restoration step: every start ``x (B, 15)`` that ends within ``restore_length``
+        / ``restore_angle`` of feasibility (:func:`near_misses`) is projected onto the
+        constraints: the nearest point in joint space that satisfies them (the objective
+        ``||x - x_end||^2`` of the ``refine`` stage, every constraint of the stage, the same
+        pinned grasp), solved with :attr:`PlannerConfig.restore_al`, a higher penalty and more
+        outer iterations than the main solve. A start keeps its restored point where that
+        violates less. Each start's restoration depends on that start alone (the batch
+        independence the joint and sequential methods rely on). Streams iterates of stage
+        ``"restore"`` (the whole batch: the other starts as ``last`` left them), then the
+        :class:`_Solved` batch."""
+        c = self.config
+        lo, hi, fixed = bounds
+        before = prob.violations(x)
+        rows = near_misses(before, c.feasibility_tol, c.restore_length, c.restore_angle)
+        if not bool(rows.any()):
+            yield _Solved(x, torch.zeros(x.shape[0], dtype=torch.bool))
+            return
+        idx = torch.nonzero(rows).squeeze(1)
+        B = x.shape[0]
+        xs = x[idx].clone()
+        lo_s = lo.expand(B, x.shape[1])[idx]
+        hi_s = hi.expand(B, x.shape[1])[idx]
+        pinned = None if fixed is None else fixed[idx]
+        problem = prob.problem("refine", lo_s, hi_s, x_ref=xs.clone(), grasp_fixed=pinned)
+        cost = last.cost.copy()
+        F, H = last.F.copy(), last.H.copy()
+        violation, feasible = last.violation.copy(), last.feasible.copy()
+        ix = idx.numpy()
+        final = None
+        for it in solve_augmented_lagrangian(problem, xs, c.restore_al):
+            final = it
+            if it.done:
+                break
+            log_F, log_H, log_prior = it.report[:, 0], it.report[:, 1], it.report[:, 2]
+            if stage == "joint":
+                cs = -c.w_grasp * log_F - c.w_prior * log_prior - c.w_place * log_H
+            elif stage == "place":
+                cs = -c.w_place * log_H
+            else:
+                cs = it.objective
+            cost[ix] = cs.numpy()
+            F[ix], H[ix] = torch.exp(log_F).numpy(), torch.exp(log_H).numpy()
+            violation[ix] = it.max_violation.numpy()
+            feasible[ix] = it.feasible.numpy()
+            key = np.where(feasible, cost, np.inf)
+            b = int(np.argmin(key)) if bool(feasible.any()) else int(np.argmin(violation))
+            xb = it.x[int(np.searchsorted(ix, b))] if rows[b] else x[b]
+            yield PlanIterate(
+                stage="restore",
+                iteration=last.iteration + it.iteration,
+                cost=cost.copy(),
+                F=F.copy(),
+                H=H.copy(),
+                violation=violation.copy(),
+                feasible=feasible.copy(),
+                best=b,
+                best_cost=float(cost[b]),
+                best_F=float(F[b]),
+                best_H=float(H[b]),
+                best_x=xb.numpy().copy(),
+                elapsed_s=time.perf_counter() - t0,
+            )
+        assert final is not None
+        after = prob.violations(final.x)
+        worst_before = torch.stack(list(before.values()), 1).amax(1)[idx]
+        worst_after = torch.stack(list(after.values()), 1).amax(1)
+        better = worst_after < worst_before
+        x = x.clone()
+        x[idx[better]] = final.x[better]
+        restored = torch.zeros(B, dtype=torch.bool)
+        restored[idx[better]] = worst_after[better] <= c.feasibility_tol
+        yield _Solved(x, restored)
 
     def _stage_one(
         self, prob: _Problem, t0: float, timings: dict
@@ -1009,7 +1210,7 @@ class JointPlanner:
         ts = time.perf_counter()
         lo, hi = self._pin_grasp(prob, x0, fixed)
         problem = prob.problem("joint", lo, hi, grasp_fixed=fixed)
-        yield from self._run(prob, problem, x0, "joint", t0, n_it)
+        yield from self._solve(prob, problem, x0, "joint", t0, n_it, (lo, hi, fixed))
         timings["solve"] = time.perf_counter() - ts
 
     def _sequential(self, prob: _Problem, t0: float, timings: dict) -> Iterator:
@@ -1020,7 +1221,9 @@ class JointPlanner:
         timings["starts"] = time.perf_counter() - ts
         ts = time.perf_counter()
         lo, hi = self._pin_grasp(prob, x1, torch.ones(x1.shape[0], dtype=torch.bool))
-        yield from self._run(prob, prob.problem("place", lo, hi), x1, "place", t0, n_it)
+        fixed = torch.ones(x1.shape[0], dtype=torch.bool)
+        problem = prob.problem("place", lo, hi)
+        yield from self._solve(prob, problem, x1, "place", t0, n_it, (lo, hi, fixed))
         timings["solve"] = time.perf_counter() - ts
 
     def _sampling(self, prob: _Problem, t0: float, timings: dict) -> Iterator:
@@ -1039,7 +1242,7 @@ class JointPlanner:
         timings["starts"] = time.perf_counter() - ts
         ts = time.perf_counter()
         problem = prob.problem("refine", prob.lo, prob.hi, x_ref=x0.clone())
-        yield from self._run(prob, problem, x0, "refine", t0)
+        yield from self._solve(prob, problem, x0, "refine", t0, 0, (prob.lo, prob.hi, None))
         timings["solve"] = time.perf_counter() - ts
 
     # -------------------------------------------------------------- the result
@@ -1048,11 +1251,12 @@ class JointPlanner:
         self,
         prob: _Problem,
         request: PlanRequest,
-        x: torch.Tensor,
+        solved: _Solved,
         iterations: int,
         timings: dict[str, float],
     ) -> PlanResult:
         c = self.config
+        x = solved.x
         viol = prob.violations(x)
         worst = torch.stack(list(viol.values()), 1).amax(1)
         feasible = worst <= c.feasibility_tol
@@ -1096,6 +1300,8 @@ class JointPlanner:
             T_move=t["T_move"][b].numpy().copy(),
             start_feasible=feasible.numpy().copy(),
             n_starts=int(x.shape[0]),
+            restored=bool(solved.restored[b]),
+            n_restored=int(solved.restored.sum()),
             target=request.target,
             alpha=float(request.alpha),
         )

@@ -119,7 +119,10 @@ def test_joint_plan_streams_iterates_then_a_result_that_honours_the_constraints(
     assert [i.iteration for i in iterates] == sorted(i.iteration for i in iterates)
     # The grasp stage streams its candidates and iterates, then the joint solve its starts.
     stages = [i.stage for i in iterates]
-    assert stages[0] == "starts" and "grasp" in stages and stages[-1] == "joint"
+    assert stages[0] == "starts" and "grasp" in stages and "joint" in stages
+    # The joint solve last, or its restoration step after it.
+    assert stages[-1] in ("joint", "restore")
+    assert all(s == "restore" for s in stages[stages.index("joint") :] if s != "joint")
     joint = [i for i in iterates if i.stage == "joint"]
     assert joint and all(i.cost.shape == (SMALL.n_starts,) for i in joint)
     assert all(i.F.shape == i.H.shape == i.cost.shape for i in iterates)

@@ -120,9 +120,10 @@ def _plan_stream_simulate_commit(client):
     its = [d["iteration"] for e, d in events if e == "iterate"]
     assert its == sorted(its)
     first, last = events[0][1], [d for e, d in events if e == "iterate"][-1]
-    # The stream starts with the grasp stage's candidates; the joint solve has the 8 starts.
+    # The stream starts with the grasp stage's candidates; the joint solve (and its
+    # restoration step, where a start ended a near miss) has the 8 starts.
     assert first["stage"] == "starts" and len(first["best_x"]) == 15
-    assert last["stage"] == "joint" and last["n_starts"] == 8
+    assert last["stage"] in ("joint", "restore") and last["n_starts"] == 8
     plan = client.get(f"/api/plans/{pid}").json()
     assert plan["status"] == "done" and plan["n_iterates"] == len(its)
     assert plan["result"]["iterations"] == its[-1]
