@@ -9,7 +9,10 @@ Without ``--target`` the scene's own target is used. The readable output is a ta
 F * H, feasibility, iterations and time, then the motion's phases; a progress line goes to
 stderr while the solver iterates. ``--json`` prints one object (``feasible``, ``method``,
 ``p_grasp``, ``p_place``, ``p_joint``, ``iterations``, ``time_s``, ``violations``, ``reason``,
-..., plus ``motion_ok``, ``motion_reason``, ``out``).
+``infeasibility`` (null for a feasible plan, else the binding constraint of the best start:
+``constraint``, ``value``, ``unit``, ``at``, ``remedies``, ``message``), ``restored``, ...,
+plus ``motion_ok``, ``motion_reason``, ``out``). Without a plan the table's ``why`` row names
+the binding constraint, its value and what to change.
 
 Exit codes:
 
@@ -166,7 +169,16 @@ def _print_table(s: dict, motion_result) -> None:
         ("F (grasp)", f"{s['p_grasp']:.4f}"),
         ("H (place)", f"{s['p_place']:.4f}"),
         ("F * H", f"{s['p_joint']:.4f}"),
-        ("feasible", "yes" if s["feasible"] else f"no: {s['reason']}"),
+        ("feasible", "yes" if s["feasible"] else "no"),
+    ]
+    why = s.get("infeasibility")
+    if why:
+        rows.append(("why", why["message"]))
+    elif not s["feasible"]:
+        rows.append(("why", s["reason"]))
+    if s.get("restored"):
+        rows.append(("restored", "a near miss, restored to a feasible plan"))
+    rows += [
         ("x_p", ", ".join(f"{v:.3f}" for v in s["x_p"])),
         ("iterations", str(s["iterations"])),
         ("time", f"{s['time_s']:.2f} s"),

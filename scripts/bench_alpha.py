@@ -35,7 +35,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from app.planning.planner import (  # noqa: E402
+from app.planning.planner import (
     METHODS,
     JointPlanner,
     PlannerConfig,
@@ -43,7 +43,7 @@ from app.planning.planner import (  # noqa: E402
     PlanRequest,
     PlanResult,
 )
-from app.types import SE2  # noqa: E402
+from app.types import SE2
 
 ANGULAR = ("upright", "joint_limits")
 
@@ -90,9 +90,60 @@ def near_miss(result: PlanResult, length: float, angle: float) -> bool:
     """An infeasible result whose every violation is within ``length`` (m) / ``angle`` (rad)."""
     if result.feasible:
         return False
-    return all(
-        v <= (angle if k in ANGULAR else length) for k, v in result.violations.items()
+    return all(v <= (angle if k in ANGULAR else length) for k, v in result.violations.items())
+
+
+def dense_nearest(
+    planner: JointPlanner,
+    scene: PlanningScene,
+    target: SE2,
+    grasps: list[PlanResult],
+    limit: float | None = None,
+) -> float:
+    """Distance (m) to the target of the nearest feasible placement among a dense sampling:
+    x, y on a 5 mm grid within ``limit`` (default 0.2 m) of the target, yaws at the target yaw
+    and +-0.03 rad, the grasps of ``grasps``, the arm at the placement by IK; feasible by the
+    planner's own check. ``inf`` when none is that near."""
+    from app.planning.placement import GaussianTargetLikelihood
+    from app.planning.planner import _Problem
+
+    c = planner.config
+    prob = _Problem(
+        scene,
+        planner.model.for_object(scene.Z_O),
+        GaussianTargetLikelihood(target, 1.0),
+        planner.arm,
+        c,
     )
+    step = 0.005
+    a = np.arange(-0.2, 0.2 + 1e-9, step)
+    gx, gy = np.meshgrid(a, a, indexing="ij")
+    xy = np.column_stack([gx.ravel() + target.x, gy.ravel() + target.y])
+    lo, hi = scene.place_region.min, scene.place_region.max
+    xy = xy[np.all((xy >= lo) & (xy <= hi), axis=1)]
+    d = np.hypot(xy[:, 0] - target.x, xy[:, 1] - target.y)
+    keep = d <= (0.2 if limit is None else limit)
+    xy, d = xy[keep], d[keep]
+    # Nearest first, all grasps and yaws of a distance together: the first feasible is the one.
+    rows = [
+        (dk, xk, yaw, g)
+        for g in grasps
+        for yaw in (0.0, -0.03, 0.03)
+        for dk, xk in zip(d, xy, strict=True)
+    ]
+    rows.sort(key=lambda r: r[0])
+    for i in range(0, len(rows), 512):
+        chunk = rows[i : i + 512]
+        xyyaw = torch.tensor([[r[1][0], r[1][1], target.yaw + r[2]] for r in chunk])
+        q_g = torch.as_tensor(np.stack([r[3].grasp.q for r in chunk]), dtype=torch.float64)
+        s = torch.tensor([[r[3].grasp.preshape] for r in chunk], dtype=torch.float64)
+        q_p, ok = planner._place_ik(prob, q_g, xyyaw.to(torch.float64))
+        x = torch.cat([q_g, s, q_p], 1)
+        worst = torch.stack(list(prob.violations(x).values()), 1).amax(1)
+        feas = (ok & (worst <= c.feasibility_tol)).numpy()
+        if feas.any():
+            return float(min(r[0] for r, f in zip(chunk, feas, strict=True) if f))
+    return math.inf
 
 
 def distance(result: PlanResult, target: SE2) -> float:
@@ -114,6 +165,9 @@ def main() -> int:
     parser.add_argument("--near-angle", type=float, default=0.05)
     parser.add_argument("--grow-tol", type=float, default=0.005)
     parser.add_argument("--perceive-only", action="store_true", help="fill the cache and stop")
+    parser.add_argument(
+        "--dense", action="store_true", help="the dense-sampling reference on the shipped scenes"
+    )
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
     torch.set_num_threads(1)
@@ -143,7 +197,7 @@ def main() -> int:
         for m in methods:
             r = planner.plan(scene, PlanRequest(target, args.alpha, m))
             near[m]["infeasible"] += int(not r.feasible)
-            near[m]["restored"] += int(r.feasible and r.restored)
+            near[m]["restored"] += int(r.feasible and getattr(r, "restored", False))
             if near_miss(r, args.near_length, args.near_angle):
                 worst = max(r.violations, key=r.violations.get)
                 near[m][group].append(f"{name} ({worst} {r.violations[worst]:.4f})")
@@ -160,6 +214,7 @@ def main() -> int:
             row = {"scene": name, "method": m, "feasible": [], "distance": [], "yaw": []}
             for a in alphas:
                 r = planner.plan(scene, PlanRequest(target, a, m))
+                last = r
                 row["feasible"].append(bool(r.feasible))
                 row["distance"].append(distance(r, target))
                 dyaw = math.remainder(float(r.place.x_p[2]) - target.yaw, 2 * math.pi)
@@ -175,6 +230,12 @@ def main() -> int:
                 ):
                     farther += 1
             row["lost"], row["farther"] = lost, farther
+            row["dense"] = None
+            if args.dense and sweep_names.index(name) < n_shipped:
+                seq = planner.plan(scene, PlanRequest(target, alphas[-1], "sequential"))
+                # Only what could be nearer than the plan: the sampling stops at the first.
+                near = row["distance"][-1] + 1e-6
+                row["dense"] = dense_nearest(planner, scene, target, [last, seq], limit=near)
             sweep.append(row)
     elapsed = time.perf_counter() - t0
 
@@ -208,24 +269,28 @@ def main() -> int:
     for m, v in near.items():
         for s in v["shipped"] + v["generated"]:
             print(f"- {m}: {s}")
-    print(f"\nAlpha sweep ({' -> '.join(f'{a:g}' for a in alphas)}), distance of x_p to the target (m)")
-    print("and |yaw error| (rad); x: no feasible plan:\n")
+    steps = " -> ".join(f"{a:g}" for a in alphas)
+    print(f"\nAlpha sweep ({steps}), joint: distance of x_p to the target (m) / |yaw error|")
+    print("(rad); x: no feasible plan; dense: the nearest feasible placement of a dense sampling")
+    print("(5 mm grid, 3 yaws, the last plan's grasp and the sequential plan's):\n")
     head = " | ".join(f"alpha {a:g}" for a in alphas)
-    print(f"| scene | method | {head} | lost | farther |")
-    print("|---|---|" + "---|" * len(alphas) + "---:|---:|")
+    print(f"| scene | method | {head} | lost | farther | dense |")
+    print("|---|---|" + "---|" * len(alphas) + "---:|---:|---:|")
     for r in sweep:
         cells = " | ".join(
             (f"{d:.3f} / {y:.3f}" if f else f"x ({d:.3f})")
             for f, d, y in zip(r["feasible"], r["distance"], r["yaw"], strict=True)
         )
-        print(f"| {r['scene']} | {r['method']} | {cells} | {r['lost']} | {r['farther']} |")
+        dense = "" if r.get("dense") is None else f"{r['dense']:.3f}"
+        print(
+            f"| {r['scene']} | {r['method']} | {cells} | {r['lost']} | {r['farther']} | {dense} |"
+        )
     lost = sum(r["lost"] for r in sweep)
     farther = sum(r["farther"] for r in sweep)
     print(
         f"\n{len(sweep)} sweeps: {lost} plans lost as alpha rose, {farther} steps farther than "
         f"{args.grow_tol * 1000:g} mm; {elapsed:.0f} s of planning."
     )
-    _ = np  # numpy is imported for the pickled scenes
     return 0
 
 

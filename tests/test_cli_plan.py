@@ -58,6 +58,11 @@ def test_json_run_plans_builds_the_motion_and_writes_the_plan_file(tmp_path, wei
     assert rc == expected
     if not doc["feasible"]:
         assert doc["reason"].startswith("no feasible plan")
+        why = doc["infeasibility"]
+        assert why["value"] == pytest.approx(doc["violations"][why["constraint"]])
+        assert why["remedies"] and why["message"]
+    else:
+        assert doc["infeasibility"] is None
     pf = read_plan(doc["out"])
     assert pf.scene == "bricks-5-a" and pf.scene_kind == "simulated" and pf.alpha == 2.0
     assert pf.result["feasible"] == doc["feasible"]
@@ -75,6 +80,8 @@ def test_table_run_prints_f_h_and_their_product(tmp_path, weights, capsys):
     assert rc in (0, EXIT_NO_PLAN, EXIT_MOTION_FAILED)
     for label in ("F (grasp)", "H (place)", "F * H", "feasible", "iterations", "time"):
         assert label in text
+    if rc == EXIT_NO_PLAN:
+        assert "why" in text and "violated by" in text
     assert "joint" in text and "0.620, 0.200, 0.500" in text
     pf = read_plan(out)
     assert pf.method == "joint" and pf.target.yaw == 0.5

@@ -64,6 +64,7 @@ from app.types import SE2, PlaceRegion
 __all__ = [
     "METHODS",
     "GraspSolution",
+    "Infeasibility",
     "JointPlanner",
     "NoFeasiblePlan",
     "PlaceSolution",
@@ -352,6 +353,63 @@ class PlaceSolution:
     T_world_palm: np.ndarray  # (4, 4)
 
 
+#: What the operator can change when there is no plan (:attr:`Infeasibility.remedies`).
+Remedy = Literal["lower_alpha", "target_elsewhere", "another_pick"]
+REMEDY_TEXT: dict[str, str] = {
+    "lower_alpha": "a lower alpha (the placement may then move away from the target)",
+    "target_elsewhere": "a target elsewhere (where there is room for the object and the hand)",
+    "another_pick": "another pick (this object cannot be grasped clear of its surroundings)",
+}
+
+
+@dataclass(frozen=True)
+class Infeasibility:
+    """Why there is no plan: the binding constraint of the best start (the least violating).
+
+    Attributes:
+        constraint: the constraint it violates most (a name of :data:`CONSTRAINTS`).
+        value: by how much (``unit``); ``threshold``: what it may be (the feasibility
+            tolerance).
+        unit: ``"m"`` or ``"rad"``.
+        at: ``"grasp"`` or ``"placement"``: the configuration where it binds.
+        near_miss: within the restoration step's reach (it was tried and did not make it
+            feasible).
+        remedies: what the operator can change, most promising first.
+        violations: every violated constraint of that start (value > ``threshold``).
+    """
+
+    constraint: str
+    value: float
+    threshold: float
+    unit: str
+    at: Literal["grasp", "placement"]
+    near_miss: bool
+    remedies: tuple[Remedy, ...]
+    violations: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def message(self) -> str:
+        """For people: the binding constraint, its value, and what to change."""
+        v = f"{self.value * 1000:.1f} mm" if self.unit == "m" else f"{self.value:.3f} rad"
+        text = f"{self.constraint} violated by {v} at the {self.at}"
+        if self.remedies:
+            text += "; try " + ", or ".join(REMEDY_TEXT[r] for r in self.remedies)
+        return text
+
+    def to_dict(self) -> dict:
+        return {
+            "constraint": self.constraint,
+            "value": float(self.value),
+            "threshold": float(self.threshold),
+            "unit": self.unit,
+            "at": self.at,
+            "near_miss": bool(self.near_miss),
+            "remedies": list(self.remedies),
+            "violations": {k: float(v) for k, v in self.violations.items()},
+            "message": self.message,
+        }
+
+
 @dataclass
 class PlanIterate:
     """One solver iteration, for streaming.
@@ -401,6 +459,8 @@ class PlanResult:
         target, alpha: the request's.
         restored: the chosen start was a near miss that the restoration step made feasible.
         n_restored: starts the restoration step made feasible.
+        infeasibility: when no start is feasible, why (the binding constraint of the returned
+            start, its value and what the operator can change); None for a feasible plan.
     """
 
     method: str
@@ -422,6 +482,7 @@ class PlanResult:
     alpha: float = 0.0
     restored: bool = False
     n_restored: int = 0
+    infeasibility: Infeasibility | None = None
 
     def summary(self) -> dict:
         """JSON-ready summary (the CLI's ``--json`` fields)."""
@@ -452,6 +513,7 @@ class PlanResult:
             "n_feasible_starts": int(np.sum(self.start_feasible)),
             "restored": bool(self.restored),
             "n_restored": int(self.n_restored),
+            "infeasibility": None if self.infeasibility is None else self.infeasibility.to_dict(),
         }
 
 
@@ -479,6 +541,34 @@ def near_misses(
     for k, v in violations.items():
         close = close & (v <= (angle if k in ANGULAR else length))
     return (worst > tol) & close
+
+
+#: Constraints of the grasp alone, and those of the placement alone; the others (arm above
+#: the table, arm clearance, reach, line clearance, joint limits) hold at both.
+_GRASP_ONLY = ("grasp_clearance",)
+_PLACE_ONLY = ("upright", "height", "place_region", "object_clearance", "gripper_clearance")
+_SIDES = {
+    "arm_above_table": ("arm_above_table_g", "arm_above_table_p"),
+    "arm_clearance": ("arm_clearance_g", "arm_clearance_p"),
+    "reach": ("reach_g", "reach_p"),
+    "line_clearance": ("approach_clearance", "retreat_clearance"),
+}
+
+
+def _binding_side(prob: _Problem, x: torch.Tensor, name: str) -> Literal["grasp", "placement"]:
+    """Where constraint ``name`` binds for the start ``x (1, 15)``: at the grasp or at the
+    placement (the larger violation of its two halves)."""
+    if name in _GRASP_ONLY:
+        return "grasp"
+    if name in _PLACE_ONLY:
+        return "placement"
+    if name == "joint_limits":
+        gap = torch.maximum(prob.lo - x, x - prob.hi)[0]
+        return "grasp" if float(gap[:8].max()) >= float(gap[8:].max()) else "placement"
+    with torch.no_grad():
+        t = prob.terms(x)
+    g, p = (float(torch.clamp(-t[k], min=0.0).max()) for k in _SIDES[name])
+    return "grasp" if g >= p else "placement"
 
 
 # --------------------------------------------------------------------------------------------
@@ -1247,6 +1337,38 @@ class JointPlanner:
 
     # -------------------------------------------------------------- the result
 
+    def _infeasibility(
+        self, prob: _Problem, request: PlanRequest, x: torch.Tensor, per: dict[str, float]
+    ) -> Infeasibility:
+        """The :class:`Infeasibility` of the start ``x (1, 15)`` whose violations are ``per``."""
+        c = self.config
+        name = max(per, key=per.get)
+        at = _binding_side(prob, x, name)
+        if at == "grasp":
+            remedies: tuple[Remedy, ...] = ("another_pick",)
+        elif request.alpha > 1.0 and request.method == "joint":
+            # Only the joint method's solve sees alpha (the sequential placement and the
+            # sampling refinement do not depend on it).
+            remedies = ("target_elsewhere", "lower_alpha")
+        else:
+            remedies = ("target_elsewhere",)
+        near = near_misses(
+            {k: torch.tensor([v]) for k, v in per.items()},
+            c.feasibility_tol,
+            c.restore_length,
+            c.restore_angle,
+        )
+        return Infeasibility(
+            constraint=name,
+            value=float(per[name]),
+            threshold=c.feasibility_tol,
+            unit="rad" if name in ANGULAR else "m",
+            at=at,
+            near_miss=bool(near[0]),
+            remedies=remedies,
+            violations={k: v for k, v in per.items() if v > c.feasibility_tol},
+        )
+
     def _result(
         self,
         prob: _Problem,
@@ -1274,10 +1396,14 @@ class JointPlanner:
         ok = {k: v <= c.feasibility_tol for k, v in per.items()}
         is_feasible = bool(feasible[b])
         reason = ""
+        why = None
         if not is_feasible:
+            why = self._infeasibility(prob, request, x[b : b + 1], per)
             failed = [k for k, v in ok.items() if not v]
-            reason = "no feasible plan: " + "; ".join(
-                f"{k} violated by {per[k]:.4f}" for k in failed
+            reason = (
+                "no feasible plan: "
+                + "; ".join(f"{k} violated by {per[k]:.4f}" for k in failed)
+                + f" (binding: {why.message})"
             )
         F = float(torch.exp(t["log_F"][b]))
         H = float(torch.exp(t["log_H"][b]))
@@ -1302,6 +1428,7 @@ class JointPlanner:
             n_starts=int(x.shape[0]),
             restored=bool(solved.restored[b]),
             n_restored=int(solved.restored.sum()),
+            infeasibility=why,
             target=request.target,
             alpha=float(request.alpha),
         )

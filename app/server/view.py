@@ -428,7 +428,7 @@ class SessionView:
                 f"{r.iterations} iterates, {r.timings.get('total', 0):.1f} s  \n"
                 f"x_p = ({r.place.x_p[0]:.3f}, {r.place.x_p[1]:.3f}, "
                 f"{math.degrees(r.place.x_p[2]):.1f} deg)  \n"
-                + (r.reason or "")
+                + (f"why: {r.infeasibility.message}" if r.infeasibility else (r.reason or ""))
                 + ("" if job.motion is not None else f"  \n{job.motion_reason}")
             )
             self.gui_simulate.disabled = job.motion is None or not self.session.scene.simulated

@@ -126,6 +126,22 @@ function drawPlot() {
   g.fillStyle = "#2ca02c"; g.fillText("H", 2, 40);
 }
 
+// Why there is no plan: the binding constraint of the best start, its value and what the
+// operator can change (the result's typed infeasibility field); a restored near miss says so.
+function whyText(r) {
+  const why = r.infeasibility;
+  if (why) {
+    const value = why.unit === "m" ? fmt(why.value * 1000, 1) + " mm" : fmt(why.value) + " rad";
+    const remedies = { lower_alpha: "a lower alpha", target_elsewhere: "a target elsewhere",
+      another_pick: "another pick" };
+    return '<br><span class="bad">why:</span> <b>' + why.constraint + "</b> violated by " + value +
+      " at the " + why.at + (why.remedies.length ? "; try " +
+      why.remedies.map((k) => remedies[k] || k).join(", or ") : "");
+  }
+  if (r.restored) return '<br><span class="muted">a near miss, restored to a feasible plan</span>';
+  return r.reason ? "<br>" + r.reason : "";
+}
+
 function showResult(p) {
   const div = $("result");
   if (!p) { div.textContent = "no plan yet"; return; }
@@ -139,7 +155,7 @@ function showResult(p) {
   div.innerHTML = "plan " + p.id + ": " + verdict + " (" + r.method + "), F " + fmt(r.p_grasp) +
     ", H " + fmt(r.p_place) + ", " + r.iterations + " iterates, " + fmt(r.time_s, 1) + " s<br>" +
     "placement x " + fmt(r.x_p[0]) + ", y " + fmt(r.x_p[1]) + ", yaw " +
-    fmt((r.x_p[2] * 180) / Math.PI, 1) + " deg" + (r.reason ? "<br>" + r.reason : "") +
+    fmt((r.x_p[2] * 180) / Math.PI, 1) + " deg" + whyText(r) +
     (p.motion && !p.motion.available ? "<br>" + p.motion.reason : "") +
     (p.digest ? '<br><span class="muted">content sha256 ' + p.digest.slice(0, 16) + "</span>" : "");
   div.className = "";

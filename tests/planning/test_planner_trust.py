@@ -1,0 +1,210 @@
+"""What the operator relies on: near misses are restored, not refused; raising alpha never loses
+the plan nor moves it away from the target; a refusal says why."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import pytest
+import torch
+
+from app.planning.grasp_model import GraspModel
+from app.planning.placement import GaussianTargetLikelihood
+from app.planning.planner import (
+    JointPlanner,
+    PlannerConfig,
+    PlanningScene,
+    PlanRequest,
+    _Problem,
+    near_misses,
+    objective_scale,
+)
+from app.planning.verify import verify_plan
+from app.types import SE2, PlaceRegion
+
+#: Shipped scenes of the alpha sweep: the issue's clutter-6-a, and two that behaved.
+SWEEP_SCENES = ("clutter-6-a", "clutter-4-a", "clutter-7-a")
+ALPHAS = (1.0, 10.0, 100.0, 1000.0)
+
+
+def _planning_scene(name: str) -> tuple[PlanningScene, SE2]:
+    from app.perception import perceive
+    from app.scenes.catalog import load_capture, resolve_scene
+
+    capture = load_capture(resolve_scene(name))
+    result = perceive(capture)
+    task = capture.task
+    scene = PlanningScene.build(
+        result.Z_O,
+        result.Z_E,
+        result.table.height,
+        task.place_region,
+        capture.T_world_camera[:3, 3],
+    )
+    return scene, task.target
+
+
+@pytest.fixture(scope="module")
+def model() -> GraspModel:
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[2] / "app" / "planning" / "weights" / "grasp_model.pt"
+    if path.exists():
+        return GraspModel.load(path)
+    torch.manual_seed(0)
+    return GraspModel()
+
+
+@pytest.fixture(scope="module")
+def clutter_6a():
+    return _planning_scene("clutter-6-a")
+
+
+def _x(result) -> torch.Tensor:
+    """The decision variables ``(1, 15)`` of a result."""
+    x = np.concatenate([result.grasp.q, [result.grasp.preshape], result.place.q])
+    return torch.as_tensor(x, dtype=torch.float64)[None]
+
+
+def test_objective_scale_keeps_the_solver_problem_of_alpha_10_and_makes_h_alone_alpha_free():
+    only = torch.tensor([True, False])
+    assert objective_scale(10.0, 10.0, only).tolist() == [1.0, 1.0]
+    assert objective_scale(1.0, 10.0, only).tolist() == [10.0, 1.0]  # -log H alone: x 10 / 1
+    assert objective_scale(1000.0, 10.0, only).tolist() == pytest.approx([0.01, 0.01])
+    # alpha * scale of a placement-only start is the same at every alpha: the same problem.
+    for a in (0.5, 3.0, 10.0, 250.0):
+        assert a * float(objective_scale(a, 10.0, only)[0]) == pytest.approx(10.0)
+
+
+def test_a_nearly_feasible_solve_is_restored_to_a_plan_that_verify_accepts(clutter_6a, model):
+    """A feasible plan, pushed a few mm / mrad off its constraints (the placement's wrist
+    turned, so the object tilts and sinks), is a near miss; the restoration step brings it
+    back to a feasible plan, and the independent re-check agrees."""
+    scene, target = clutter_6a
+    planner = JointPlanner(model)
+    request = PlanRequest(target, 10.0, "joint")
+    plan = planner.plan(scene, request)
+    assert plan.feasible, plan.reason
+    prob = _Problem(
+        scene,
+        model.for_object(scene.Z_O),
+        GaussianTargetLikelihood(target, 10.0),
+        planner.arm,
+        planner.config,
+    )
+    x = _x(plan)
+    x[0, 13] += 0.004  # joint 6 at the placement
+    x[0, 12] -= 0.003
+    c = planner.config
+    before = prob.violations(x)
+    worst = max(float(v[0]) for v in before.values())
+    assert bool(near_misses(before, c.feasibility_tol, c.restore_length, c.restore_angle)[0]), {
+        k: float(v[0]) for k, v in before.items()
+    }
+    assert worst > c.feasibility_tol
+    t0 = time.perf_counter()
+    last = planner._snapshot(prob, x, "joint", 0, t0)
+    bounds = (prob.lo, prob.hi, torch.zeros(1, dtype=torch.bool))
+    items = list(planner._restore(prob, x, "joint", bounds, last, t0))
+    iterates, solved = items[:-1], items[-1]
+    assert iterates and all(i.stage == "restore" for i in iterates)
+    assert bool(solved.restored[0])
+    result = planner._result(prob, request, solved, iterates[-1].iteration, {})
+    assert result.feasible and result.restored and result.infeasibility is None
+    # A projection: it stays where it was, up to the few mm it had to move.
+    assert float((solved.x - x).abs().max()) < 0.05
+    assert np.linalg.norm(result.place.x_p[:2] - plan.place.x_p[:2]) < 0.01
+    report = verify_plan(result, scene, c)
+    assert report.ok, report.failed
+
+
+def test_a_start_far_from_feasibility_is_not_a_near_miss():
+    tol, length, angle = 2e-3, 5e-3, 0.05
+    v = {
+        "upright": torch.tensor([0.0, 0.04, 0.06, 0.0, 0.0]),
+        "height": torch.tensor([0.001, 0.004, 0.0, 0.0, 0.006]),
+        "object_clearance": torch.tensor([0.0, 0.0, 0.0, 0.003, 0.0]),
+    }
+    # feasible; near; upright too far; near; height too far
+    assert near_misses(v, tol, length, angle).tolist() == [False, True, False, True, False]
+
+
+@pytest.fixture(scope="module")
+def sweeps(model, clutter_6a):
+    planner = JointPlanner(model)
+    out = {}
+    for name in SWEEP_SCENES:
+        scene, target = clutter_6a if name == "clutter-6-a" else _planning_scene(name)
+        out[name] = (target, [planner.plan(scene, PlanRequest(target, a, "joint")) for a in ALPHAS])
+    return out
+
+
+@pytest.mark.parametrize("name", SWEEP_SCENES)
+def test_raising_alpha_keeps_the_plan_and_never_moves_it_away_from_the_target(sweeps, name):
+    """alpha 1 -> 10 -> 100 -> 1000 on shipped scenes: a feasible plan stays feasible, and its
+    placement never gets farther from the target (5 mm: the solver's own tolerances)."""
+    target, results = sweeps[name]
+    dist = [math.hypot(r.place.x_p[0] - target.x, r.place.x_p[1] - target.y) for r in results]
+    feasible = [r.feasible for r in results]
+    assert feasible[0], results[0].reason
+    for k in range(1, len(ALPHAS)):
+        assert feasible[k], (ALPHAS[k], results[k].reason)
+        assert dist[k] <= dist[k - 1] + 0.005, (ALPHAS[k], dist)
+    # And H does what alpha says: the placement error is nonincreasing overall.
+    assert dist[-1] <= dist[0] + 0.005
+
+
+def test_the_sequential_placement_does_not_depend_on_alpha(clutter_6a, model):
+    """The sequential baseline's placement problem is -log H alone for a fixed grasp: its
+    minimiser does not depend on alpha, and (normalised) neither does the solve."""
+    scene, target = clutter_6a
+    planner = JointPlanner(model)
+    a, b = (planner.plan(scene, PlanRequest(target, al, "sequential")) for al in (1.0, 1000.0))
+    assert a.feasible == b.feasible
+    assert np.allclose(a.place.x_p, b.place.x_p, atol=1e-6)
+
+
+def test_an_infeasible_request_names_its_binding_constraint_and_value(model):
+    """A place region packed with obstacles: the result's typed ``infeasibility`` names the
+    binding constraint of the best start, its value (the largest violation), where it binds
+    and what the operator can change; the JSON summary carries it."""
+    rng = np.random.default_rng(0)
+    obj = np.column_stack(
+        [rng.uniform(0.50, 0.56, 400), rng.uniform(-0.33, -0.27, 400), rng.uniform(0.0, 0.12, 400)]
+    )
+    gx, gy, gz = np.meshgrid(
+        np.arange(0.45, 0.80, 0.01), np.arange(0.05, 0.45, 0.01), np.arange(0.01, 0.2, 0.02)
+    )
+    wall = np.column_stack([gx.ravel(), gy.ravel(), gz.ravel()])
+    scene = PlanningScene.build(obj, wall, 0.0, PlaceRegion((0.5, 0.1), (0.75, 0.4)))
+    cfg = PlannerConfig(n_starts=8, n_grasp_samples=256, n_place_grasps=2)
+    result = JointPlanner(model, cfg).plan(scene, PlanRequest(SE2(0.6, 0.25, 0.0), 10.0, "joint"))
+    assert not result.feasible
+    why = result.infeasibility
+    assert why is not None
+    assert why.constraint == max(result.violations, key=result.violations.get)
+    assert why.value == pytest.approx(result.violations[why.constraint])
+    assert why.value > why.threshold == cfg.feasibility_tol
+    # Pushed out of the obstacles or out of the region: a placement constraint either way.
+    placement = ("place_region", "object_clearance", "gripper_clearance", "line_clearance")
+    assert why.constraint in placement
+    assert why.at == "placement" and why.unit == "m" and not why.near_miss
+    assert why.remedies == ("target_elsewhere", "lower_alpha")
+    assert why.constraint in why.message and "target elsewhere" in why.message
+    assert why.constraint in result.reason
+    s = result.summary()["infeasibility"]
+    assert s["constraint"] == why.constraint and s["value"] == pytest.approx(why.value)
+    assert s["remedies"] == ["target_elsewhere", "lower_alpha"]
+    # A feasible plan has none.
+    assert JointPlanner(model, cfg).plan(*_feasible_request()).infeasibility is None
+
+
+def _feasible_request():
+    rng = np.random.default_rng(1)
+    obj = np.column_stack(
+        [rng.uniform(0.50, 0.56, 400), rng.uniform(-0.33, -0.27, 400), rng.uniform(0.0, 0.12, 400)]
+    )
+    scene = PlanningScene.build(obj, np.zeros((0, 3)), 0.0, PlaceRegion((0.5, 0.1), (0.75, 0.4)))
+    return scene, PlanRequest(SE2(0.6, 0.25, 0.0), 10.0, "joint")
