@@ -64,6 +64,7 @@ from app.types import SE2, PlaceRegion
 __all__ = [
     "METHODS",
     "GraspSolution",
+    "Infeasibility",
     "JointPlanner",
     "NoFeasiblePlan",
     "PlaceSolution",
@@ -73,6 +74,7 @@ __all__ = [
     "PlannerConfig",
     "PlanningScene",
     "StraightLines",
+    "objective_scale",
 ]
 
 Method = Literal["joint", "sequential", "sampling"]
@@ -213,6 +215,42 @@ def _solver_budget(outer_iterations: int) -> ALConfig:
     )
 
 
+def _restore_budget() -> ALConfig:
+    """The restoration step's settings: 2 outer steps of 12 L-BFGS iterations from a penalty
+    ten times the main solve's, growing to 1e8; first steps of 1 cm / 0.01 rad (a near miss is
+    within a few mm of its answer). On the shipped scenes 3 outer steps restore the same starts
+    to the same plans."""
+    return ALConfig(
+        outer_iterations=2,
+        inner=LBFGSConfig(max_iterations=12, trials_per_iteration=1, first_step=0.01),
+        mu_initial=1e4,
+        mu_growth=10.0,
+        mu_max=1e8,
+        tolerance=1e-3,
+    )
+
+
+def objective_scale(alpha: float, alpha_ref: float, placement_only: torch.Tensor) -> torch.Tensor:
+    """``(B,)`` factor of each start's objective in the solver, so that its scale against the
+    augmented-Lagrangian penalty (tuned at ``alpha_ref``) does not grow with ``alpha``.
+
+    ``-log H`` is ``alpha / 2 * ||e||^2``: at a large alpha its gradient outweighs the penalty
+    of every constraint, the solver ends far from feasibility or at the first feasible point
+    it meets, and raising alpha moves the plan away from the target. A positive factor does
+    not change a problem's minimisers, only its conditioning: a start whose objective is
+    ``-log H`` alone (its grasp fixed, ``placement_only (B,)``) is scaled by ``alpha_ref /
+    alpha`` (the same problem at every alpha, as it should be: its minimiser does not depend
+    on alpha); a start with the grasp terms too by ``alpha_ref / max(alpha, alpha_ref)``
+    (unchanged up to ``alpha_ref``, where the grasp terms set the scale)."""
+    full = alpha_ref / max(alpha, alpha_ref)
+    only = alpha_ref / alpha
+    return torch.where(
+        placement_only,
+        torch.full(placement_only.shape, only, dtype=torch.float64),
+        torch.full(placement_only.shape, full, dtype=torch.float64),
+    )
+
+
 @dataclass(frozen=True)
 class PlannerConfig:
     """Settings of :class:`JointPlanner`.
@@ -244,6 +282,15 @@ class PlannerConfig:
             problem; grasp_al: those of the grasp problem (the grasp stage every method but
             sampling starts with); ik: the IK settings; place: the place starts.
         feasibility_tol: a plan is feasible when its worst violation is below this (m / rad).
+        objective_alpha: the alpha at which the solver's penalty settings hold; above it the
+            objective is normalised (:func:`objective_scale`: divided by ``alpha /
+            objective_alpha``, which changes no minimiser) so a large alpha is not
+            ill-conditioned.
+        restore_length, restore_angle: a start that ends infeasible but within these of
+            feasibility (m on every length constraint, rad on upright and the joint limits) is
+            a near miss: the restoration step projects it onto the constraints (the nearest
+            feasible point in joint space, solved with ``restore_al``) before the plan is
+            reported infeasible.
         seed: seeds the MDN samples, IK restarts and k-means.
     """
 
@@ -274,6 +321,10 @@ class PlannerConfig:
     )
     lines: StraightLines = field(default_factory=StraightLines)
     feasibility_tol: float = 2e-3
+    objective_alpha: float = 10.0
+    restore_length: float = 0.005
+    restore_angle: float = 0.05
+    restore_al: ALConfig = field(default_factory=_restore_budget)
     seed: int = 0
 
     @property
@@ -301,6 +352,63 @@ class PlaceSolution:
     q: np.ndarray  # (7,)
     x_p: np.ndarray  # (3,) x, y, yaw
     T_world_palm: np.ndarray  # (4, 4)
+
+
+#: What the operator can change when there is no plan (:attr:`Infeasibility.remedies`).
+Remedy = Literal["lower_alpha", "target_elsewhere", "another_pick"]
+REMEDY_TEXT: dict[str, str] = {
+    "lower_alpha": "a lower alpha (the placement may then move away from the target)",
+    "target_elsewhere": "a target elsewhere (where there is room for the object and the hand)",
+    "another_pick": "another pick (this object cannot be grasped clear of its surroundings)",
+}
+
+
+@dataclass(frozen=True)
+class Infeasibility:
+    """Why there is no plan: the binding constraint of the best start (the least violating).
+
+    Attributes:
+        constraint: the constraint it violates most (a name of :data:`CONSTRAINTS`).
+        value: by how much (``unit``); ``threshold``: what it may be (the feasibility
+            tolerance).
+        unit: ``"m"`` or ``"rad"``.
+        at: ``"grasp"`` or ``"placement"``: the configuration where it binds.
+        near_miss: within the restoration step's reach (it was tried and did not make it
+            feasible).
+        remedies: what the operator can change, most promising first.
+        violations: every violated constraint of that start (value > ``threshold``).
+    """
+
+    constraint: str
+    value: float
+    threshold: float
+    unit: str
+    at: Literal["grasp", "placement"]
+    near_miss: bool
+    remedies: tuple[Remedy, ...]
+    violations: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def message(self) -> str:
+        """For people: the binding constraint, its value, and what to change."""
+        v = f"{self.value * 1000:.1f} mm" if self.unit == "m" else f"{self.value:.3f} rad"
+        text = f"{self.constraint} violated by {v} at the {self.at}"
+        if self.remedies:
+            text += "; try " + ", or ".join(REMEDY_TEXT[r] for r in self.remedies)
+        return text
+
+    def to_dict(self) -> dict:
+        return {
+            "constraint": self.constraint,
+            "value": float(self.value),
+            "threshold": float(self.threshold),
+            "unit": self.unit,
+            "at": self.at,
+            "near_miss": bool(self.near_miss),
+            "remedies": list(self.remedies),
+            "violations": {k: float(v) for k, v in self.violations.items()},
+            "message": self.message,
+        }
 
 
 @dataclass
@@ -349,6 +457,11 @@ class PlanResult:
         T_move: ``(4, 4)`` the rigid motion applied to the object.
         start_feasible: ``(B,)`` per-start feasibility at the end.
         n_starts: starts solved.
+        target, alpha: the request's.
+        restored: the chosen start was a near miss that the restoration step made feasible.
+        n_restored: starts the restoration step made feasible.
+        infeasibility: when no start is feasible, why (the binding constraint of the returned
+            start, its value and what the operator can change); None for a feasible plan.
     """
 
     method: str
@@ -368,6 +481,9 @@ class PlanResult:
     n_starts: int
     target: SE2 = field(default_factory=lambda: SE2(0.0, 0.0, 0.0))
     alpha: float = 0.0
+    restored: bool = False
+    n_restored: int = 0
+    infeasibility: Infeasibility | None = None
 
     def summary(self) -> dict:
         """JSON-ready summary (the CLI's ``--json`` fields)."""
@@ -396,7 +512,64 @@ class PlanResult:
             },
             "n_starts": int(self.n_starts),
             "n_feasible_starts": int(np.sum(self.start_feasible)),
+            "restored": bool(self.restored),
+            "n_restored": int(self.n_restored),
+            "infeasibility": None if self.infeasibility is None else self.infeasibility.to_dict(),
         }
+
+
+@dataclass
+class _Solved:
+    """The end of a method's solve: ``x (B, 15)`` and which starts the restoration step made
+    feasible ``restored (B,)``."""
+
+    x: torch.Tensor
+    restored: torch.Tensor
+
+
+#: Constraints measured in radians (the others in metres).
+ANGULAR: tuple[str, ...] = ("upright", "joint_limits")
+
+
+def near_misses(
+    violations: dict[str, torch.Tensor], tol: float, length: float, angle: float
+) -> torch.Tensor:
+    """``(B,)`` starts that are infeasible (a violation above ``tol``) but within ``length``
+    (m) of every length constraint and ``angle`` (rad) of every angular one (:data:`ANGULAR`);
+    ``violations``: per constraint ``(B,)``, as :meth:`_Problem.violations` gives them."""
+    worst = torch.stack(list(violations.values()), 1).amax(1)
+    close = torch.ones_like(worst, dtype=torch.bool)
+    for k, v in violations.items():
+        close = close & (v <= (angle if k in ANGULAR else length))
+    return (worst > tol) & close
+
+
+#: Constraints of the grasp alone, and those of the placement alone; the others (arm above
+#: the table, arm clearance, reach, line clearance, joint limits) hold at both.
+_GRASP_ONLY = ("grasp_clearance",)
+_PLACE_ONLY = ("upright", "height", "place_region", "object_clearance", "gripper_clearance")
+_SIDES = {
+    "arm_above_table": ("arm_above_table_g", "arm_above_table_p"),
+    "arm_clearance": ("arm_clearance_g", "arm_clearance_p"),
+    "reach": ("reach_g", "reach_p"),
+    "line_clearance": ("approach_clearance", "retreat_clearance"),
+}
+
+
+def _binding_side(prob: _Problem, x: torch.Tensor, name: str) -> Literal["grasp", "placement"]:
+    """Where constraint ``name`` binds for the start ``x (1, 15)``: at the grasp or at the
+    placement (the larger violation of its two halves)."""
+    if name in _GRASP_ONLY:
+        return "grasp"
+    if name in _PLACE_ONLY:
+        return "placement"
+    if name == "joint_limits":
+        gap = torch.maximum(prob.lo - x, x - prob.hi)[0]
+        return "grasp" if float(gap[:8].max()) >= float(gap[8:].max()) else "placement"
+    with torch.no_grad():
+        t = prob.terms(x)
+    g, p = (float(torch.clamp(-t[k], min=0.0).max()) for k in _SIDES[name])
+    return "grasp" if g >= p else "placement"
 
 
 # --------------------------------------------------------------------------------------------
@@ -418,6 +591,9 @@ class _Problem:
         self.scene = scene
         self.scorer = scorer
         self.likelihood = likelihood
+        #: The placement likelihood's alpha: scales the objective in the solver
+        #: (:func:`objective_scale`; a likelihood without one is not scaled).
+        self.alpha = float(getattr(likelihood, "alpha", config.objective_alpha))
         self.arm = arm
         self.config = config
         dt = torch.float64
@@ -593,6 +769,14 @@ class _Problem:
         c = self.config
         grasp_terms = stage in ("joint", "grasp", "refine")
         place_terms = stage in ("joint", "place", "refine")
+        B = lo.shape[0] if lo.ndim == 2 else 1
+        if stage in ("joint", "place"):
+            only_h = torch.ones(B, dtype=torch.bool) if stage == "place" else grasp_fixed
+            if only_h is None:
+                only_h = torch.zeros(B, dtype=torch.bool)
+            scale = objective_scale(self.alpha, c.objective_alpha, only_h)
+        else:
+            scale = torch.ones(B, dtype=torch.float64)
 
         def evaluate(x: torch.Tensor) -> tuple[torch.Tensor, ...]:
             t = self.terms(x, place=place_terms)
@@ -609,6 +793,7 @@ class _Problem:
                     f = f - grasp_cost
                 if place_terms:
                     f = f - c.w_place * t["log_H"]
+                f = f * scale
             if place_terms:
                 eq = torch.cat([t["upright"], t["height"]], 1)
             else:
@@ -723,7 +908,7 @@ class JointPlanner:
             gen = self._sequential(prob, t0, timings)
         else:
             gen = self._sampling(prob, t0, timings)
-        x_final = None
+        solved = None
         iterations = 0
         for item in gen:
             if isinstance(item, PlanIterate):
@@ -731,10 +916,10 @@ class JointPlanner:
                 timings.setdefault("first_iterate", item.elapsed_s)
                 yield item
             else:
-                x_final = item
-        assert x_final is not None
+                solved = item
+        assert isinstance(solved, _Solved)
         timings["total"] = time.perf_counter() - t0
-        yield self._result(prob, request, x_final, iterations, timings)
+        yield self._result(prob, request, solved, iterations, timings)
 
     # -------------------------------------------------------------- starts
 
@@ -943,8 +1128,10 @@ class JointPlanner:
             cost = it.objective
             if stage == "joint":
                 # The joint objective of every start (the solver leaves out the constant grasp
-                # terms of the starts whose grasp is fixed).
+                # terms of the starts whose grasp is fixed, and scales the objective).
                 cost = -c.w_grasp * log_F - c.w_prior * log_prior - c.w_place * log_H
+            elif stage == "place":
+                cost = -c.w_place * log_H
             key = torch.where(it.feasible, cost, torch.full_like(cost, torch.inf))
             b = int(torch.argmin(key)) if bool(it.feasible.any()) else int(it.best_index)
             F = torch.exp(log_F).numpy()
@@ -966,6 +1153,111 @@ class JointPlanner:
             )
         assert last is not None
         yield last.x
+
+    def _solve(
+        self,
+        prob: _Problem,
+        problem: ConstrainedProblem,
+        x0: torch.Tensor,
+        stage: str,
+        t0: float,
+        it_offset: int,
+        bounds: tuple[torch.Tensor, torch.Tensor, torch.Tensor | None],
+    ) -> Iterator[PlanIterate | _Solved]:
+        """:meth:`_run`, then :meth:`_restore` on its near misses; ``bounds`` = ``(lo, hi,
+        grasp_fixed)`` of the problem. Yields the iterates of both, then the :class:`_Solved`
+        batch."""
+        last, x = None, None
+        for item in self._run(prob, problem, x0, stage, t0, it_offset):
+            if isinstance(item, PlanIterate):
+                last = item
+                yield item
+            else:
+                x = item
+        assert x is not None and last is not None
+        yield from self._restore(prob, x, stage, bounds, last, t0)
+
+    def _restore(
+        self,
+        prob: _Problem,
+        x: torch.Tensor,
+        stage: str,
+        bounds: tuple[torch.Tensor, torch.Tensor, torch.Tensor | None],
+        last: PlanIterate,
+        t0: float,
+    ) -> Iterator[PlanIterate | _Solved]:
+        """The restoration step: every start ``x (B, 15)`` that ends within ``restore_length``
+        / ``restore_angle`` of feasibility (:func:`near_misses`) is projected onto the
+        constraints: the nearest point in joint space that satisfies them (the objective
+        ``||x - x_end||^2`` of the ``refine`` stage, every constraint of the stage, the same
+        pinned grasp), solved with :attr:`PlannerConfig.restore_al`, a higher penalty and more
+        outer iterations than the main solve. A start keeps its restored point where that
+        violates less. Each start's restoration depends on that start alone (the batch
+        independence the joint and sequential methods rely on). Streams iterates of stage
+        ``"restore"`` (the whole batch: the other starts as ``last`` left them), then the
+        :class:`_Solved` batch."""
+        c = self.config
+        lo, hi, fixed = bounds
+        before = prob.violations(x)
+        rows = near_misses(before, c.feasibility_tol, c.restore_length, c.restore_angle)
+        if not bool(rows.any()):
+            yield _Solved(x, torch.zeros(x.shape[0], dtype=torch.bool))
+            return
+        idx = torch.nonzero(rows).squeeze(1)
+        B = x.shape[0]
+        xs = x[idx].clone()
+        lo_s = lo.expand(B, x.shape[1])[idx]
+        hi_s = hi.expand(B, x.shape[1])[idx]
+        pinned = None if fixed is None else fixed[idx]
+        problem = prob.problem("refine", lo_s, hi_s, x_ref=xs.clone(), grasp_fixed=pinned)
+        cost = last.cost.copy()
+        F, H = last.F.copy(), last.H.copy()
+        violation, feasible = last.violation.copy(), last.feasible.copy()
+        ix = idx.numpy()
+        final = None
+        for it in solve_augmented_lagrangian(problem, xs, c.restore_al):
+            final = it
+            if it.done:
+                break
+            log_F, log_H, log_prior = it.report[:, 0], it.report[:, 1], it.report[:, 2]
+            if stage == "joint":
+                cs = -c.w_grasp * log_F - c.w_prior * log_prior - c.w_place * log_H
+            elif stage == "place":
+                cs = -c.w_place * log_H
+            else:
+                cs = it.objective
+            cost[ix] = cs.numpy()
+            F[ix], H[ix] = torch.exp(log_F).numpy(), torch.exp(log_H).numpy()
+            violation[ix] = it.max_violation.numpy()
+            feasible[ix] = it.feasible.numpy()
+            key = np.where(feasible, cost, np.inf)
+            b = int(np.argmin(key)) if bool(feasible.any()) else int(np.argmin(violation))
+            xb = it.x[int(np.searchsorted(ix, b))] if rows[b] else x[b]
+            yield PlanIterate(
+                stage="restore",
+                iteration=last.iteration + it.iteration,
+                cost=cost.copy(),
+                F=F.copy(),
+                H=H.copy(),
+                violation=violation.copy(),
+                feasible=feasible.copy(),
+                best=b,
+                best_cost=float(cost[b]),
+                best_F=float(F[b]),
+                best_H=float(H[b]),
+                best_x=xb.numpy().copy(),
+                elapsed_s=time.perf_counter() - t0,
+            )
+        assert final is not None
+        after = prob.violations(final.x)
+        worst_before = torch.stack(list(before.values()), 1).amax(1)[idx]
+        worst_after = torch.stack(list(after.values()), 1).amax(1)
+        better = worst_after < worst_before
+        x = x.clone()
+        x[idx[better]] = final.x[better]
+        restored = torch.zeros(B, dtype=torch.bool)
+        restored[idx[better]] = worst_after[better] <= c.feasibility_tol
+        yield _Solved(x, restored)
 
     def _stage_one(
         self, prob: _Problem, t0: float, timings: dict
@@ -1009,7 +1301,7 @@ class JointPlanner:
         ts = time.perf_counter()
         lo, hi = self._pin_grasp(prob, x0, fixed)
         problem = prob.problem("joint", lo, hi, grasp_fixed=fixed)
-        yield from self._run(prob, problem, x0, "joint", t0, n_it)
+        yield from self._solve(prob, problem, x0, "joint", t0, n_it, (lo, hi, fixed))
         timings["solve"] = time.perf_counter() - ts
 
     def _sequential(self, prob: _Problem, t0: float, timings: dict) -> Iterator:
@@ -1020,7 +1312,9 @@ class JointPlanner:
         timings["starts"] = time.perf_counter() - ts
         ts = time.perf_counter()
         lo, hi = self._pin_grasp(prob, x1, torch.ones(x1.shape[0], dtype=torch.bool))
-        yield from self._run(prob, prob.problem("place", lo, hi), x1, "place", t0, n_it)
+        fixed = torch.ones(x1.shape[0], dtype=torch.bool)
+        problem = prob.problem("place", lo, hi)
+        yield from self._solve(prob, problem, x1, "place", t0, n_it, (lo, hi, fixed))
         timings["solve"] = time.perf_counter() - ts
 
     def _sampling(self, prob: _Problem, t0: float, timings: dict) -> Iterator:
@@ -1039,20 +1333,53 @@ class JointPlanner:
         timings["starts"] = time.perf_counter() - ts
         ts = time.perf_counter()
         problem = prob.problem("refine", prob.lo, prob.hi, x_ref=x0.clone())
-        yield from self._run(prob, problem, x0, "refine", t0)
+        yield from self._solve(prob, problem, x0, "refine", t0, 0, (prob.lo, prob.hi, None))
         timings["solve"] = time.perf_counter() - ts
 
     # -------------------------------------------------------------- the result
+
+    def _infeasibility(
+        self, prob: _Problem, request: PlanRequest, x: torch.Tensor, per: dict[str, float]
+    ) -> Infeasibility:
+        """The :class:`Infeasibility` of the start ``x (1, 15)`` whose violations are ``per``."""
+        c = self.config
+        name = max(per, key=per.get)
+        at = _binding_side(prob, x, name)
+        if at == "grasp":
+            remedies: tuple[Remedy, ...] = ("another_pick",)
+        elif request.alpha > 1.0 and request.method == "joint":
+            # Only the joint method's solve sees alpha (the sequential placement and the
+            # sampling refinement do not depend on it).
+            remedies = ("target_elsewhere", "lower_alpha")
+        else:
+            remedies = ("target_elsewhere",)
+        near = near_misses(
+            {k: torch.tensor([v]) for k, v in per.items()},
+            c.feasibility_tol,
+            c.restore_length,
+            c.restore_angle,
+        )
+        return Infeasibility(
+            constraint=name,
+            value=float(per[name]),
+            threshold=c.feasibility_tol,
+            unit="rad" if name in ANGULAR else "m",
+            at=at,
+            near_miss=bool(near[0]),
+            remedies=remedies,
+            violations={k: v for k, v in per.items() if v > c.feasibility_tol},
+        )
 
     def _result(
         self,
         prob: _Problem,
         request: PlanRequest,
-        x: torch.Tensor,
+        solved: _Solved,
         iterations: int,
         timings: dict[str, float],
     ) -> PlanResult:
         c = self.config
+        x = solved.x
         viol = prob.violations(x)
         worst = torch.stack(list(viol.values()), 1).amax(1)
         feasible = worst <= c.feasibility_tol
@@ -1070,10 +1397,14 @@ class JointPlanner:
         ok = {k: v <= c.feasibility_tol for k, v in per.items()}
         is_feasible = bool(feasible[b])
         reason = ""
+        why = None
         if not is_feasible:
+            why = self._infeasibility(prob, request, x[b : b + 1], per)
             failed = [k for k, v in ok.items() if not v]
-            reason = "no feasible plan: " + "; ".join(
-                f"{k} violated by {per[k]:.4f}" for k in failed
+            reason = (
+                "no feasible plan: "
+                + "; ".join(f"{k} violated by {per[k]:.4f}" for k in failed)
+                + f" (binding: {why.message})"
             )
         F = float(torch.exp(t["log_F"][b]))
         H = float(torch.exp(t["log_H"][b]))
@@ -1096,6 +1427,9 @@ class JointPlanner:
             T_move=t["T_move"][b].numpy().copy(),
             start_feasible=feasible.numpy().copy(),
             n_starts=int(x.shape[0]),
+            restored=bool(solved.restored[b]),
+            n_restored=int(solved.restored.sum()),
+            infeasibility=why,
             target=request.target,
             alpha=float(request.alpha),
         )
