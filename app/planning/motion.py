@@ -79,7 +79,7 @@ from scipy.spatial.transform import Rotation, Slerp
 from app.planning.arm import ArmKinematics, IKConfig, hand_points_palm, pose_error, solve_ik
 from app.planning.planner import PlanningScene, PlanResult, StraightLines
 from app.planning.sdf import SceneSDF
-from app.planning.timing import line_trajectory, palm_rates
+from app.planning.timing import line_trajectory, palm_rates, slowed_down
 from app.planning.transfer import PathMethod, TransferConfig, plan_joint_path, time_parameterize
 from app.robot.model import (
     ARM_ACC_LIMITS,
@@ -789,8 +789,7 @@ def _build(
         k = palm_rates(T, tr.t).slowdown(c.carry)
         if k <= 1.0:
             return tr
-        k *= 1.0 + 1e-3
-        return time_parameterize(path, vel / k, acc / k**2, dt=c.dt)
+        return slowed_down(tr, k * (1.0 + 1e-3), dt=c.dt)
 
     ts = time.perf_counter()
     segments = [

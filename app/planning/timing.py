@@ -20,6 +20,7 @@ __all__ = [
     "PalmRates",
     "line_trajectory",
     "palm_rates",
+    "slowed_down",
     "trapezoid_profile",
 ]
 
@@ -188,3 +189,30 @@ def palm_rates(T_world_palm: np.ndarray, t: np.ndarray) -> PalmRates:
         angular_speed=float(np.linalg.norm(w, axis=1).max()),
         angular_accel=float(np.linalg.norm(al, axis=1).max()),
     )
+
+
+def slowed_down(trajectory: JointTrajectory, k: float, dt: float = 0.02) -> JointTrajectory:
+    """``trajectory`` run ``k >= 1`` times slower: ``q'(t) = q(t / k)``, velocities / k,
+    accelerations / k^2 (what a time-optimal timing gives under limits scaled by 1/k and 1/k^2),
+    resampled every ``dt`` by cubic Hermite interpolation of the samples' positions and
+    velocities."""
+    from scipy.interpolate import CubicHermiteSpline
+
+    if k < 1.0:
+        raise ValueError(f"the slow-down factor must be >= 1, got {k}")
+    t = np.asarray(trajectory.t, dtype=np.float64)
+    q = np.asarray(trajectory.q, dtype=np.float64)
+    if k == 1.0 or len(t) < 2:
+        return trajectory
+    spline = CubicHermiteSpline(t, q, np.asarray(trajectory.qd, dtype=np.float64), axis=0)
+    duration = float(t[-1]) * k
+    n = max(2, math.ceil(duration / dt - 1e-9) + 1)
+    tn = np.linspace(0.0, duration, n)
+    tau = np.minimum(tn / k, t[-1])
+    qn = spline(tau)
+    qn[0], qn[-1] = q[0], q[-1]
+    qdd = np.asarray(trajectory.qdd, dtype=np.float64)
+    qdd_n = np.stack([np.interp(tau, t, qdd[:, j]) for j in range(q.shape[1])], axis=1)
+    qd_n = spline(tau, 1) / k
+    qd_n[0] = qd_n[-1] = 0.0
+    return JointTrajectory(t=tn, q=qn, qd=qd_n, qdd=qdd_n / k**2)

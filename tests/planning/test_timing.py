@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from app.planning.timing import line_trajectory, palm_rates, trapezoid_profile
+from app.planning.timing import line_trajectory, palm_rates, slowed_down, trapezoid_profile
 from app.robot.model import CARRY_LIMITS, CarryLimits
 
 
@@ -63,3 +63,20 @@ def test_palm_rates_of_a_known_motion():
     lim = CarryLimits(speed=0.5, accel=10.0, angular_speed=10.0, angular_accel=10.0)
     assert r.slowdown(lim) == pytest.approx(2.0, rel=1e-2)
     assert r.slowdown(CARRY_LIMITS) >= 1.0
+
+
+def test_a_slowed_down_trajectory_is_the_same_path_k_times_slower():
+    from app.types import JointTrajectory
+
+    t = np.linspace(0.0, 1.0, 51)
+    q = np.stack([np.sin(t), t**2, *([np.zeros_like(t)] * 5)], axis=1)
+    qd = np.stack([np.cos(t), 2 * t, *([np.zeros_like(t)] * 5)], axis=1)
+    qdd = np.stack([-np.sin(t), np.full_like(t, 2.0), *([np.zeros_like(t)] * 5)], axis=1)
+    slow = slowed_down(JointTrajectory(t=t, q=q, qd=qd, qdd=qdd), 2.0, dt=0.02)
+    assert slow.duration == pytest.approx(2.0)
+    assert np.array_equal(slow.q[0], q[0]) and np.array_equal(slow.q[-1], q[-1])
+    mid = slice(1, -1)
+    tau = slow.t[mid] / 2.0
+    assert np.allclose(slow.q[mid, 0], np.sin(tau), atol=1e-6)
+    assert np.allclose(slow.qd[mid, 1], 2 * tau / 2.0, atol=1e-4)
+    assert np.allclose(slow.qdd[mid, 1], 2.0 / 4.0, atol=1e-6)
