@@ -78,6 +78,7 @@ from app.robot.urdf import default_urdf_path
 from app.scenes.spec import SceneSpec
 from app.sim.grasp_hand import (
     DISTAL_JOINTS,
+    HELD_MARGIN_M,
     PRESHAPE_JOINTS,
     PROXIMAL_JOINTS,
     finger_targets,
@@ -129,7 +130,7 @@ class ExecutorConfig:
         settle_after_release_s: still time after the last segment before judging.
         lift_success_m: the object must rise more than this by the end of ``"lift"``.
         held_margin_m: a held object's centre is within (half its largest extent + this) of
-            the palm origin.
+            the palm origin (``HELD_MARGIN_M``, the grasp trials' criterion).
         place_position_tol_m, place_yaw_tol_deg, place_tilt_tol_deg: placement tolerances.
         other_displacement_tol_m: largest allowed motion of any other object (3-D, its origin).
         contact_impulse_min: a contact counts when its impulse over a step exceeds this (N s);
@@ -148,13 +149,16 @@ class ExecutorConfig:
 
     world: WorldConfig = field(default_factory=_default_world)
     settle_before_s: float = 0.25
-    arm_stiffness: tuple[float, ...] = (2e4, 2e4, 1e4, 1e4, 5e3, 2e3, 2e3)
-    arm_damping: tuple[float, ...] = (800.0, 800.0, 400.0, 400.0, 150.0, 60.0, 60.0)
+    # Stiff enough that the closing fingers do not push the palm off the grasp (the grasp
+    # trials' hand rides on a 1e5 chain): with 1/5 of these gains 3 of 10 replayed grasps that
+    # held as floating-hand trials were not lifted by the arm.
+    arm_stiffness: tuple[float, ...] = (1e5, 1e5, 5e4, 5e4, 2.5e4, 1e4, 1e4)
+    arm_damping: tuple[float, ...] = (1760.0, 1760.0, 880.0, 880.0, 330.0, 132.0, 132.0)
     arm_force_limits: tuple[float, ...] = tuple(float(x) for x in ARM_EFFORT_LIMITS)
     hand: HandDrives = HAND_DRIVES
     settle_after_release_s: float = 0.5
     lift_success_m: float = 0.05
-    held_margin_m: float = 0.08
+    held_margin_m: float = HELD_MARGIN_M
     place_position_tol_m: float = 0.03
     place_yaw_tol_deg: float = 15.0
     place_tilt_tol_deg: float = 15.0

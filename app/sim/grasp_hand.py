@@ -36,6 +36,7 @@ __all__ = [
     "DISTAL_JOINTS",
     "FINGER_JOINTS",
     "HAND_JOINTS",
+    "HELD_MARGIN_M",
     "PALM_LINK",
     "PRESHAPE_JOINTS",
     "PROXIMAL_JOINTS",
@@ -61,6 +62,9 @@ PROXIMAL_JOINTS: tuple[str, ...] = m.HAND_JOINT_NAMES[2:5]
 DISTAL_JOINTS: tuple[str, ...] = m.HAND_JOINT_NAMES[5:8]
 FINGER_JOINTS: tuple[str, ...] = PROXIMAL_JOINTS + DISTAL_JOINTS
 HAND_JOINTS: tuple[str, ...] = m.HAND_JOINT_NAMES
+#: An object is in the hand while its centre is within half its largest extent plus this of the
+#: palm origin (the fingers' reach): the grasp trials' and the executor's one criterion.
+HELD_MARGIN_M = 0.15
 #: The chain's last link: its frame is the palm frame.
 _CHAIN_END = "float_palm"
 

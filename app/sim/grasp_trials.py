@@ -44,6 +44,7 @@ from app.robot.model import CARRY_LIMITS, HAND_DRIVES, CarryLimits, HandDrives
 from app.sim.grasp_hand import (
     CHAIN_JOINTS,
     DISTAL_JOINTS,
+    HELD_MARGIN_M,
     PALM_LINK,
     PRESHAPE_JOINTS,
     PROXIMAL_JOINTS,
@@ -131,7 +132,7 @@ class TrialConfig:
     table_half_size: tuple[float, float, float] = (0.6, 0.6, 0.02)
     table_height: float = 0.0
     success_rise_m: float = 0.05
-    held_margin_m: float = 0.15
+    held_margin_m: float = HELD_MARGIN_M
     slip_tol_m: float = 0.01
     slip_tol_deg: float = 5.0
     push_limit_m: float = 0.02
