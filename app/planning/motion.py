@@ -46,8 +46,10 @@ Validity (what counts as a collision):
   inv(T_world_palm_grasp)``) clear of the SDF and the table by ``object_margin``;
 * before the grasp the pick object is an obstacle for the arm: pre_grasp and approach check the
   arm against an SDF that also holds ``Z_O`` (a copy of the scene SDF with
-  :meth:`~app.planning.sdf.SceneSDF.add_object`); the hand, which must reach around the object,
-  is checked against the environment without it;
+  :meth:`~app.planning.sdf.SceneSDF.add_object`); so is the open hand in pre_grasp (the
+  standoff keeps its fingertips clear of the object at the pre-grasp pose), while in the
+  approach the hand, which must reach around the object, is checked against the environment
+  without it;
 * contact phases (approach, lift, descend, retreat) move the hand and the object next to the
   table and the object's support: there the arm links (without the hand) are checked as above,
   while the hand and the held object are checked against the other objects only
@@ -623,8 +625,14 @@ def phase_checkers(
         base.update(kw)
         return PhaseChecker(arm, table_height=h, q_limits=limits, **base)
 
+    # The standoff keeps the open fingertips clear of the pick object at the pre-grasp pose: the
+    # free-space path there keeps the whole hand off it too (it must not brush it on the way).
     free_pre = checker(
-        sphere_idx=g.idx_all, sdf_arm=g.occ_with_obj, hand_points=g.hand_open, hand_table=True
+        sphere_idx=g.idx_all,
+        sdf_arm=g.occ_with_obj,
+        hand_points=g.hand_open,
+        hand_table=True,
+        sdf_hand=sdf_with_obj,
     )
     contact_pre = checker(
         sphere_idx=g.idx_arm,

@@ -194,7 +194,10 @@ class StraightLines:
     along the approach, and at the placement (where the retreat starts), where the motion moves
     the hand open; :class:`app.planning.motion.MotionConfig` builds the same lines."""
 
-    standoff: float = 0.10
+    # The open fingertips reach 0.126 m in front of the palm: from 0.15 m back they are clear of
+    # the object, so the free-space path to the pre-grasp pose can keep the whole open hand off
+    # the pick object (a shorter standoff leaves them straddling it, swept in from the side).
+    standoff: float = 0.15
     lift: float = 0.15
     retreat: float = 0.10
     reach_margin: float = 0.02

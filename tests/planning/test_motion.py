@@ -124,8 +124,9 @@ def test_straight_line_phases_move_the_palm_as_specified(planned):
         return arm.fk_palm(torch.as_tensor(q))[:, :3, 3].numpy()
 
     approach = palm(out.motion.phase("approach").trajectory.q)
-    # Along the approach axis (down): starts 0.10 m above the grasp, stays on the line.
-    assert approach[0] - approach[-1] == pytest.approx([0, 0, 0.10], abs=2e-3)
+    # Along the approach axis (down): starts the standoff above the grasp, stays on the line.
+    standoff = MotionConfig().pregrasp_standoff
+    assert approach[0] - approach[-1] == pytest.approx([0, 0, standoff], abs=2e-3)
     assert np.abs(approach[:, :2] - approach[-1, :2]).max() < 3e-3
     lift = palm(out.motion.phase("lift").trajectory.q)
     assert lift[-1] - lift[0] == pytest.approx([0, 0, 0.15], abs=2e-3)
