@@ -203,6 +203,28 @@ def test_add_object_equals_full_rebuild(second) -> None:
         )
 
 
+def test_a_copy_is_independent_and_adds_objects_like_a_rebuild() -> None:
+    base = SceneSDF.build(box_surface(BOX_C, BOX_S), 0.0, camera_origin=CAMERA, config=CFG)
+    before = base.grid.clone()
+    dup = base.copy()
+    assert torch.equal(dup.grid, base.grid)
+    assert torch.equal(dup.outside_distance, base.outside_distance)
+    dup.add_object(box_surface((0.6, 0.25, 0.05), (0.06, 0.06, 0.1)))
+    assert torch.equal(base.grid, before)  # the original is untouched
+    ref = base.rebuilt()
+    ref.add_object(box_surface((0.6, 0.25, 0.05), (0.06, 0.06, 0.1)))
+    np.testing.assert_allclose(dup.grid.numpy(), ref.grid.numpy(), atol=1e-12)
+    # The outside distance is the exact distance between voxel centres (0 where occupied).
+    occ = dup.occupancy
+    d = dup.outside_distance.numpy()
+    assert np.all(d[occ] == 0.0) and np.all(d[~occ] >= VS - 1e-12)
+    centres = dup.occupied_points()
+    i, j, k = 20, 30, 12
+    p = dup.origin + np.array([i, j, k]) * VS
+    exact = np.min(np.linalg.norm(centres - p, axis=1))
+    assert d[i, j, k] == pytest.approx(min(exact, CFG.truncation_outside), abs=1e-12)
+
+
 def test_add_object_without_new_voxels_is_a_no_op(box_scene: SceneSDF) -> None:
     sdf = SceneSDF.build(box_surface(BOX_C, BOX_S), 0.0, config=CFG)
     before = sdf.grid.clone()
