@@ -431,6 +431,15 @@ class Session:
             planner.plan(scene.inputs.planning_scene, PlanRequest(self.target, self.alpha))
         except PnpError as exc:  # a scene without a reachable grasp still warms the model up
             log.info("warm-up plan found nothing: %s", exc)
+        # The motion's time parameterisation: its first call imports TOPP-RA (which imports
+        # matplotlib, about half a second), paid here rather than in the first plan's motion.
+        from app.planning.transfer import time_parameterize
+        from app.robot.model import ARM_ACC_LIMITS, ARM_HOME_Q, ARM_VEL_LIMITS
+
+        q0 = np.asarray(ARM_HOME_Q, dtype=np.float64)
+        time_parameterize(
+            np.stack([q0, q0 + 0.1]), np.asarray(ARM_VEL_LIMITS), np.asarray(ARM_ACC_LIMITS)
+        )
         self.warmup_s = time.perf_counter() - t0
         return self.warmup_s
 
