@@ -430,6 +430,11 @@ class SessionView:
                 f"{math.degrees(r.place.x_p[2]):.1f} deg)  \n"
                 + (f"why: {r.infeasibility.message}" if r.infeasibility else (r.reason or ""))
                 + ("" if job.motion is not None else f"  \n{job.motion_reason}")
+                + (
+                    f"  \nmotion built in {job.motion_info['time_s']:.2f} s"
+                    if job.motion_info is not None
+                    else ""
+                )
             )
             self.gui_simulate.disabled = job.motion is None or not self.session.scene.simulated
         else:
