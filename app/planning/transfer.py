@@ -58,10 +58,9 @@ class TransferConfig:
     Attributes:
         planning_time: seconds RRTConnect may search (per attempt).
         range: RRTConnect's maximum extension (rad); 0 lets OMPL choose.
-        check_resolution: rad (max-norm) between the checked states of an RRTConnect edge and of
-            a shortcut.
+        check_resolution: rad (max-norm) between the checked states of an RRTConnect edge.
         recheck_resolution: rad (max-norm) between the checked states of the returned path (and
-            of the direct and via candidates).
+            of the direct and via candidates and the shortcuts).
         coarse: every check of a motion looks at every ``coarse``-th state first (all the
             candidates together), then at the rest: a blocked motion usually fails early.
         attempts: RRTConnect attempts (fresh seeds) when a path fails the dense re-check.
@@ -251,11 +250,10 @@ def plan_joint_path(
             v = np.asarray(v, dtype=np.float64).reshape(-1, n)
             if len(v) and np.all(v >= q_min - 1e-9) and np.all(v <= q_max + 1e-9):
                 cands.append(np.vstack([q_start, v, q_goal]))
-        if cands:
-            hit = _first_valid(cands, counter, res, config.coarse)
-            timings["via"] = time.perf_counter() - ts
-            if hit is not None:
-                return result(cands[hit], "via")
+        hit = _first_valid(cands, counter, res, config.coarse) if cands else None
+        timings["via"] = time.perf_counter() - ts
+        if hit is not None:
+            return result(cands[hit], "via")
 
     path, reason = _rrtconnect(q_start, q_goal, counter, q_min, q_max, config, timings)
     if path is None:
@@ -331,7 +329,8 @@ def _rrtconnect(
         if not found:
             return None, f"no collision-free transfer path found in {config.planning_time:.1f} s"
         ts = time.perf_counter()
-        path = _shortcut(path, check, config.check_resolution, config.coarse)
+        # Shortcuts become edges of the returned path: checked at its re-check resolution.
+        path = _shortcut(path, check, config.recheck_resolution, config.coarse)
         timings["shortcut"] += time.perf_counter() - ts
         # Our own dense re-check, finer than the edges' checks.
         ts = time.perf_counter()
