@@ -34,6 +34,12 @@ Methods (the first two share their first stage):
 * ``sampling``: many high-F grasps and collision-free placements paired at random, refined only
   for feasibility, the best feasible pair by ``F * H`` kept.
 
+Every method's last solve ends with a restoration step: the starts that ended within
+``restore_length`` / ``restore_angle`` of feasibility are projected onto the constraints before
+the plan is reported infeasible. Above ``objective_alpha`` the solver sees the objective
+rescaled (:func:`objective_scale`), so a large alpha is not ill-conditioned. A plan with no
+feasible start says why (:class:`Infeasibility`).
+
 :meth:`JointPlanner.iterate` yields a :class:`PlanIterate` for the candidates of each start
 generation and for every solver iteration (stream and cancel by stopping the iteration), and
 finally the :class:`PlanResult`.
@@ -417,7 +423,8 @@ class PlanIterate:
 
     Attributes:
         stage: ``"starts"`` (candidates while the starts are generated, before the solver),
-            ``"joint"``, ``"grasp"`` / ``"place"`` (sequential) or ``"refine"`` (sampling).
+            ``"joint"``, ``"grasp"`` / ``"place"`` (sequential) or ``"refine"`` (sampling), then
+            ``"restore"`` (the restoration step of the near misses, where there are any).
         iteration: solver iteration (counted over stages; 0 for ``"starts"``).
         cost: ``(B,)`` objective per start; ``F``, ``H``: ``(B,)``; ``violation``: ``(B,)``.
         best: index of the best start so far; ``best_F``, ``best_H``, ``best_cost`` its values.
