@@ -222,12 +222,12 @@ def _solver_budget(outer_iterations: int) -> ALConfig:
 
 
 def _restore_budget() -> ALConfig:
-    """The restoration step's settings: 2 outer steps of 12 L-BFGS iterations from a penalty
-    ten times the main solve's, growing to 1e8; first steps of 1 cm / 0.01 rad (a near miss is
-    within a few mm of its answer). On the shipped scenes 3 outer steps restore the same starts
-    to the same plans."""
+    """The restoration step's settings: one outer step of 12 L-BFGS iterations at a penalty
+    ten times the main solve's first; first steps of 1 cm / 0.01 rad (a near miss is within a
+    few mm of its answer). On the shipped scenes and the first five generated ones, 2 or 3 outer
+    steps gave the same plans (to 5 mm and 0.005 in F * H) at twice or three times the cost."""
     return ALConfig(
-        outer_iterations=2,
+        outer_iterations=1,
         inner=LBFGSConfig(max_iterations=12, trials_per_iteration=1, first_step=0.01),
         mu_initial=1e4,
         mu_growth=10.0,
