@@ -34,6 +34,12 @@ Methods (the first two share their first stage):
 * ``sampling``: many high-F grasps and collision-free placements paired at random, refined only
   for feasibility, the best feasible pair by ``F * H`` kept.
 
+Every method's last solve ends with a restoration step: the starts that ended within
+``restore_length`` / ``restore_angle`` of feasibility are projected onto the constraints before
+the plan is reported infeasible. Above ``objective_alpha`` the solver sees the objective
+rescaled (:func:`objective_scale`), so a large alpha is not ill-conditioned. A plan with no
+feasible start says why (:class:`Infeasibility`).
+
 :meth:`JointPlanner.iterate` yields a :class:`PlanIterate` for the candidates of each start
 generation and for every solver iteration (stream and cancel by stopping the iteration), and
 finally the :class:`PlanResult`.
@@ -219,12 +225,12 @@ def _solver_budget(outer_iterations: int) -> ALConfig:
 
 
 def _restore_budget() -> ALConfig:
-    """The restoration step's settings: 2 outer steps of 12 L-BFGS iterations from a penalty
-    ten times the main solve's, growing to 1e8; first steps of 1 cm / 0.01 rad (a near miss is
-    within a few mm of its answer). On the shipped scenes 3 outer steps restore the same starts
-    to the same plans."""
+    """The restoration step's settings: one outer step of 12 L-BFGS iterations at a penalty
+    ten times the main solve's first; first steps of 1 cm / 0.01 rad (a near miss is within a
+    few mm of its answer). On the shipped scenes and the first five generated ones, 2 or 3 outer
+    steps gave the same plans (to 5 mm and 0.005 in F * H) at twice or three times the cost."""
     return ALConfig(
-        outer_iterations=2,
+        outer_iterations=1,
         inner=LBFGSConfig(max_iterations=12, trials_per_iteration=1, first_step=0.01),
         mu_initial=1e4,
         mu_growth=10.0,
@@ -420,7 +426,8 @@ class PlanIterate:
 
     Attributes:
         stage: ``"starts"`` (candidates while the starts are generated, before the solver),
-            ``"joint"``, ``"grasp"`` / ``"place"`` (sequential) or ``"refine"`` (sampling).
+            ``"joint"``, ``"grasp"`` / ``"place"`` (sequential) or ``"refine"`` (sampling), then
+            ``"restore"`` (the restoration step of the near misses, where there are any).
         iteration: solver iteration (counted over stages; 0 for ``"starts"``).
         cost: ``(B,)`` objective per start; ``F``, ``H``: ``(B,)``; ``violation``: ``(B,)``.
         best: index of the best start so far; ``best_F``, ``best_H``, ``best_cost`` its values.
