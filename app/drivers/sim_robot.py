@@ -32,6 +32,8 @@ from app.drivers.base import (
 from app.drivers.guard import GuardConfig, LimitGuard
 from app.errors import InputError
 from app.robot.model import (
+    ARM_DRIVE_DAMPING,
+    ARM_DRIVE_STIFFNESS,
     ARM_EFFORT_LIMITS,
     ARM_JOINT_NAMES,
     HAND_DRIVES,
@@ -66,7 +68,8 @@ class SimRobotConfig:
         real_time_factor: simulated seconds per wall-clock second (1 = real time, 5 = five times
             faster); None runs as fast as the CPU allows.
         physx: the physics world's settings.
-        arm_stiffness, arm_damping: PD gains of the arm drives (N m / rad, N m s / rad).
+        arm_stiffness, arm_damping: PD gains of the arm drives (N m / rad, N m s / rad; the
+            robot model's, as in the executor).
         arm_force_scale: drive torque limits as a multiple of ``ARM_EFFORT_LIMITS`` (gravity is
             compensated separately, so the drives only track).
         hand: the hand's drives and gripper ramps (the robot's, as in the grasp trials and the
@@ -83,8 +86,8 @@ class SimRobotConfig:
     initial_preshape: float = 0.0
     real_time_factor: float | None = 1.0
     physx: PhysxConfig = field(default_factory=PhysxConfig)
-    arm_stiffness: float = 1e4
-    arm_damping: float = 2e2
+    arm_stiffness: tuple[float, ...] = ARM_DRIVE_STIFFNESS
+    arm_damping: tuple[float, ...] = ARM_DRIVE_DAMPING
     arm_force_scale: float = 1.0
     hand: HandDrives = HAND_DRIVES
     settle_s: float = 0.1

@@ -47,6 +47,8 @@ import numpy as np
 __all__ = [
     "ALL_JOINT_NAMES",
     "ARM_ACC_LIMITS",
+    "ARM_DRIVE_DAMPING",
+    "ARM_DRIVE_STIFFNESS",
     "ARM_EFFORT_LIMITS",
     "ARM_HOME_Q",
     "ARM_JOINTS",
@@ -151,6 +153,14 @@ ARM_VEL_LIMITS: np.ndarray = np.array([85.0, 85.0, 100.0, 75.0, 130.0, 135.0, 13
 ARM_ACC_LIMITS: np.ndarray = 3.0 * ARM_VEL_LIMITS
 #: (7,) torque limits (N m).
 ARM_EFFORT_LIMITS: np.ndarray = np.array([320.0, 320.0, 176.0, 176.0, 110.0, 40.0, 40.0])
+
+#: (7,) PD gains of the arm's joint drives in simulation (N m/rad, N m s/rad; gravity is
+#: compensated separately, velocity targets are fed forward): stiff enough that the closing
+#: fingers do not push the palm off the grasp (the grasp trials' hand rides on a 1e5 chain; with
+#: a fifth of these gains 3 of 10 replayed grasps that held as floating-hand trials were not
+#: lifted by the arm). The executor and the simulated driver use them.
+ARM_DRIVE_STIFFNESS: tuple[float, ...] = (1e5, 1e5, 5e4, 5e4, 2.5e4, 1e4, 1e4)
+ARM_DRIVE_DAMPING: tuple[float, ...] = (1760.0, 1760.0, 880.0, 880.0, 330.0, 132.0, 132.0)
 
 # Joint origins (parent link frame -> child link frame at q = 0), as in pybullet's model.
 _ARM_ORIGINS: tuple[tuple[tuple[float, float, float], tuple[float, float, float]], ...] = (

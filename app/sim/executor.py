@@ -65,6 +65,8 @@ import numpy as np
 
 from app.errors import InputError
 from app.robot.model import (
+    ARM_DRIVE_DAMPING,
+    ARM_DRIVE_STIFFNESS,
     ARM_EFFORT_LIMITS,
     ARM_JOINT_NAMES,
     ARM_Q_MAX,
@@ -149,11 +151,8 @@ class ExecutorConfig:
 
     world: WorldConfig = field(default_factory=_default_world)
     settle_before_s: float = 0.25
-    # Stiff enough that the closing fingers do not push the palm off the grasp (the grasp
-    # trials' hand rides on a 1e5 chain): with 1/5 of these gains 3 of 10 replayed grasps that
-    # held as floating-hand trials were not lifted by the arm.
-    arm_stiffness: tuple[float, ...] = (1e5, 1e5, 5e4, 5e4, 2.5e4, 1e4, 1e4)
-    arm_damping: tuple[float, ...] = (1760.0, 1760.0, 880.0, 880.0, 330.0, 132.0, 132.0)
+    arm_stiffness: tuple[float, ...] = ARM_DRIVE_STIFFNESS
+    arm_damping: tuple[float, ...] = ARM_DRIVE_DAMPING
     arm_force_limits: tuple[float, ...] = tuple(float(x) for x in ARM_EFFORT_LIMITS)
     hand: HandDrives = HAND_DRIVES
     settle_after_release_s: float = 0.5
