@@ -27,7 +27,6 @@ from app.bench.replay import (
     ReplayCase,
     ReplayResult,
     case_key,
-    neighbours_supported,
     replay_cases,
     replay_markdown,
     replay_one,
@@ -76,8 +75,7 @@ def main() -> int:
                 continue
         todo.append((case, key))
     print(
-        f"{len(cases)} executed runs: {len(results)} cached, {len(todo)} to replay; "
-        f"in-scene trials (b): {'yes' if neighbours_supported() else 'not supported by run_trial'}",
+        f"{len(cases)} executed runs: {len(results)} cached, {len(todo)} to replay",
         file=sys.stderr,
     )
 

@@ -6,8 +6,8 @@ preshape (the record's ``plan.grasp``) are run again
 * (a) ``alone``: as a floating-hand grasp trial (:func:`app.sim.grasp_trials.run_trial`) on the
   pick object alone, at its true pose when the arm's motion began (``outcome.T_world_obj_pick``);
 * (b) ``in_scene``: the same trial with the other objects of the scene at their true poses
-  (``outcome.T_world_others_start``), when ``run_trial`` takes neighbours (its ``neighbours``
-  keyword, a list of ``(convex_pieces, T_world_obj)``); otherwise (b) is reported as not run;
+  (``outcome.T_world_others_start``: ``run_trial``'s ``neighbours``, a list of
+  ``(convex_pieces, T_world_obj)``);
 
 and (c) ``arm`` is the run's own executed grasp (``grasp_success``, lifted and held at the end of
 the lift); ``arm_carried`` also needs the object still in the hand after the transfer and the
@@ -15,13 +15,12 @@ descent (what a trial's success, held through its carry, corresponds to). The tr
 direction of the run's planned transfer (from the grasp's palm position toward the place's) and
 turn the way it turns. :func:`summarize_replay` gives each one's success rate with its Wilson
 interval and the cross-tabs; the script ``scripts/replay_grasps.py`` runs it all on a benchmark
-folder. Keywords that :func:`~app.sim.grasp_trials.run_trial` does not take are not passed.
+folder.
 """
 
 from __future__ import annotations
 
 import hashlib
-import inspect
 import json
 import math
 from collections.abc import Iterable, Sequence
@@ -37,15 +36,11 @@ __all__ = [
     "ReplayCase",
     "ReplayResult",
     "TrialSummary",
-    "neighbours_supported",
     "replay_cases",
     "replay_markdown",
     "replay_one",
     "summarize_replay",
 ]
-
-#: The keyword of ``run_trial`` that takes the neighbour objects.
-NEIGHBOURS_KEYWORD = "neighbours"
 
 
 @dataclass(frozen=True)
@@ -192,17 +187,6 @@ def _carry_direction(T_grasp: np.ndarray, T_place: np.ndarray) -> tuple[float, f
     return heading, -1.0 if turn < 0.0 else 1.0
 
 
-def _trial_keywords() -> set[str]:
-    from app.sim.grasp_trials import run_trial
-
-    return set(inspect.signature(run_trial).parameters)
-
-
-def neighbours_supported() -> bool:
-    """Whether :func:`app.sim.grasp_trials.run_trial` takes neighbour objects."""
-    return NEIGHBOURS_KEYWORD in _trial_keywords()
-
-
 def trial_config_for(case: ReplayCase, base=None):
     """The trial settings of a case: ``base`` (default ``TrialConfig()``) on the scene's table
     height."""
@@ -229,9 +213,8 @@ def case_key(case: ReplayCase, config) -> str:
     return h.hexdigest()[:16]
 
 
-def replay_one(case: ReplayCase, config=None, in_scene: bool | None = None) -> ReplayResult:
-    """Run (a) and, when ``run_trial`` takes neighbours (or ``in_scene`` says so), (b) of
-    ``case``; (c) is the record's.
+def replay_one(case: ReplayCase, config=None, in_scene: bool = True) -> ReplayResult:
+    """Run (a) and, unless ``in_scene`` is False, (b) of ``case``; (c) is the record's.
 
     The objects are the scene file's library objects (their convex pieces and density, as the
     executor builds them).
@@ -245,38 +228,27 @@ def replay_one(case: ReplayCase, config=None, in_scene: bool | None = None) -> R
     base_dir = None if spec.source is None else spec.source.parent
     models = {o.id: build_object(o.spec, base_dir=base_dir) for o in spec.objects}
     pick = models[case.pick]
-    takes = _trial_keywords()
-    wanted = {
-        "object_density": pick.density,
-        "carry_heading": case.carry_heading,
-        "carry_turn_sign": case.carry_turn_sign,
-    }
-    common = {k: v for k, v in wanted.items() if k in takes}
 
-    def trial(**neighbours: Any) -> TrialSummary:
+    def trial(neighbours=()) -> TrialSummary:
         t = run_trial(
             pick.collision,
             case.T_world_obj,
             case.T_world_palm,
             case.preshape,
             c,
-            **common,
-            **neighbours,
+            object_density=pick.density,
+            carry_heading=case.carry_heading,
+            carry_turn_sign=case.carry_turn_sign,
+            neighbours=neighbours,
         )
-        slip_m, slip_deg = getattr(t, "slip_m", None), getattr(t, "slip_deg", None)
         return TrialSummary(
-            bool(t.success),
-            str(t.reason),
-            float(t.rise_m),
-            None if slip_m is None else float(slip_m),
-            None if slip_deg is None else float(slip_deg),
+            bool(t.success), str(t.reason), float(t.rise_m), float(t.slip_m), float(t.slip_deg)
         )
 
     alone = trial()
     b = None
-    if neighbours_supported() if in_scene is None else in_scene:
-        others = [(models[k].collision, T) for k, T in sorted(case.neighbours.items())]
-        b = trial(**{NEIGHBOURS_KEYWORD: others})
+    if in_scene:
+        b = trial([(models[k].collision, T) for k, T in sorted(case.neighbours.items())])
     return ReplayResult(
         run=case.run,
         scene=case.scene,

@@ -348,7 +348,7 @@ def test_cli_bench_json_resumes_the_stored_runs(bench, capsys) -> None:
 
 
 def test_replay_runs_the_executed_grasps_as_floating_hand_trials(bench) -> None:
-    from app.bench.replay import neighbours_supported, replay_cases, replay_one, summarize_replay
+    from app.bench.replay import replay_cases, replay_one, summarize_replay
 
     out, _paths, _config, _summary, seen = bench
     executed = {r["scene"] + r["method"]: r for r in seen if r["status"] == "executed"}
@@ -365,6 +365,6 @@ def test_replay_runs_the_executed_grasps_as_floating_hand_trials(bench) -> None:
     result = replay_one(case)
     assert result.alone.reason in REASONS
     assert result.alone.success == (result.alone.reason == "success")
-    assert (result.in_scene is None) == (not neighbours_supported())
+    assert result.in_scene is not None  # the in-scene trial ran
     s = summarize_replay([result])
     assert s["all"]["alone"]["n"] == 1 and s["all"]["arm"]["successes"] == int(result.arm)
