@@ -88,7 +88,8 @@ def _object_summary(obj: Any) -> dict[str, Any]:
 def scene_summary(name: str | None, seed: int = 0) -> dict[str, Any]:
     """Load (render or read) a scene, perceive it, and summarise what was found."""
     from app.perception import perceive
-    from app.scenes.catalog import DEFAULT_SCENE, load_capture, resolve_scene
+    from app.pipeline import load_capture
+    from app.scenes.catalog import DEFAULT_SCENE, resolve_scene
 
     entry = resolve_scene(name or DEFAULT_SCENE)
     capture = load_capture(entry, seed=seed)
@@ -141,8 +142,9 @@ def _cmd_scenes_show(args: argparse.Namespace) -> int:
 
 
 def _cmd_scenes_render(args: argparse.Namespace) -> int:
+    from app.pipeline import load_capture
     from app.scenes.capture_io import write_capture
-    from app.scenes.catalog import load_capture, resolve_scene
+    from app.scenes.catalog import resolve_scene
 
     entry = resolve_scene(args.name)
     capture = load_capture(entry, seed=args.seed)
@@ -155,7 +157,8 @@ def _cmd_scenes_render(args: argparse.Namespace) -> int:
 
 
 def _cmd_scenes_record(args: argparse.Namespace) -> int:
-    from app.scenes.catalog import load_capture, resolve_scene
+    from app.pipeline import load_capture
+    from app.scenes.catalog import resolve_scene
     from app.scenes.realsense import record_db3
 
     out = Path(args.out)

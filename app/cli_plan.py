@@ -1,9 +1,12 @@
-"""``pnp plan``: plan a grasp and a placement for a scene, build the motion, write the plan file.
+"""``pnp plan``: plan a grasp and a placement for a scene, build the motion, write the plan file
+when ``--out`` is given.
 
 ::
 
     pnp plan --scene NAME [--target X,Y,YAW] [--alpha A] [--method joint|sequential|sampling]
-             [--json] [--out plan.json] [--seed S] [--starts N] [--weights PATH]
+             [--json] [--out PLAN.json] [--seed S] [--starts N] [--weights PATH]
+
+Nothing is written without ``--out`` (the working directory is left as it was).
 
 Without ``--target`` the scene's own target is used. The readable output is a table of F, H,
 F * H, feasibility, iterations and time, then the motion's phases; a progress line goes to
@@ -13,12 +16,14 @@ stderr while the solver iterates. ``--json`` prints one object (``feasible``, ``
 
 Exit codes:
 
-* 0: a feasible plan and its motion, plan file written;
+* 0: a feasible plan and its motion (plan file written with ``--out``);
 * 2: bad input (unknown scene or method, malformed ``--target``, target outside the place
   region, ``alpha <= 0``, missing weights): one line ``error: FIELD: ...`` on stderr;
 * 3: an internal error (``app.cli``);
-* 4: no feasible plan (the plan file is still written, with ``motion: null`` and the reason);
-* 5: a feasible plan whose motion could not be built (plan file written, ``motion: null``).
+* 4: no feasible plan (with ``--out`` the plan file is still written, with ``motion: null`` and
+  the reason);
+* 5: a feasible plan whose motion could not be built (with ``--out`` the plan file is written,
+  ``motion: null``).
 """
 
 from __future__ import annotations
@@ -191,14 +196,16 @@ def register(subparsers, parser_class=argparse.ArgumentParser) -> None:
     """Add ``pnp plan`` to the top-level parser's ``subparsers``."""
     p = subparsers.add_parser(
         "plan",
-        help="plan a grasp and a placement, build the motion, write the plan file",
+        help="plan a grasp and a placement, build the motion, write the plan file (--out)",
         description=__doc__.split("\n\n")[0],
     )
     p.add_argument("--scene", required=True, help="a shipped scene name or a scene/capture path")
     p.add_argument("--target", default=None, help="X,Y,YAW placement target (default: the scene's)")
     p.add_argument("--alpha", type=float, default=1.0, help="weight of the target (> 0)")
     p.add_argument("--method", default="joint", help="joint | sequential | sampling")
-    p.add_argument("--out", default="plan.json", help="plan file to write (default plan.json)")
+    p.add_argument(
+        "--out", default=None, help="plan file to write (default: none; nothing is written)"
+    )
     p.add_argument("--seed", type=int, default=0, help="render and planner seed")
     p.add_argument("--starts", type=int, default=None, help="solver starts (default 32)")
     p.add_argument("--weights", default=None, help="grasp model weights (default: shipped)")

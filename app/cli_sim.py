@@ -85,9 +85,9 @@ def simulate_plan(
             scene or capture (the capture digests differ).
     """
     from app.bench.records import outcome_summary
-    from app.pipeline import capture_digest
+    from app.pipeline import capture_digest, load_capture
     from app.plan_file import read_plan
-    from app.scenes.catalog import load_capture, resolve_scene
+    from app.scenes.catalog import resolve_scene
     from app.scenes.spec import load_scene
     from app.sim.executor import execute_motion
 

@@ -26,6 +26,7 @@ __all__ = [
     "PlanningInputs",
     "capture_digest",
     "default_grasp_model_path",
+    "load_capture",
     "load_grasp_model",
     "load_planning_inputs",
     "load_scene_task",
@@ -56,6 +57,29 @@ class PlanningInputs:
     spec: object | None
 
 
+def load_capture(entry, seed: int = 0) -> Capture:
+    """The capture of catalogue ``entry`` (:class:`app.scenes.catalog.SceneEntry`): a simulated
+    scene file rendered by the simulated camera (deterministic for ``seed``), or a recorded
+    capture read from its folder.
+
+    The scene catalogue only names and resolves scenes; turning a scene file into sensor data
+    needs the simulator, so it happens here, in the pipeline, which sits above both.
+
+    Raises:
+        InputError / CaptureError: from the scene file or the capture folder.
+    """
+    from app.scenes.capture_io import read_capture
+
+    if entry.kind == "simulated":
+        from app.scenes.spec import load_scene
+        from app.sim.render import render_scene
+
+        return render_scene(load_scene(entry.path), seed=seed)
+    if entry.kind == "recorded":
+        return read_capture(entry.path)
+    raise InputError("scene", f"unknown scene kind {entry.kind!r}")
+
+
 def load_scene_task(scene_name_or_path: str, *, allow_paths: bool = True):
     """``(entry, spec or None, task or None)`` without rendering: cheap, for validating a request
     before the expensive steps. The task of a recorded capture is read with its capture."""
@@ -84,7 +108,6 @@ def load_planning_inputs(
     """
     from app.perception import perceive
     from app.planning.planner import PlanningScene
-    from app.scenes.catalog import load_capture
 
     entry, spec, _ = load_scene_task(scene_name_or_path, allow_paths=allow_paths)
     capture = load_capture(entry, seed=seed)

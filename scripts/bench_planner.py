@@ -24,8 +24,9 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from app.perception import perceive
+from app.pipeline import load_capture
 from app.planning.planner import JointPlanner, PlannerConfig, PlanningScene, PlanRequest
-from app.scenes.catalog import list_scenes, load_capture
+from app.scenes.catalog import list_scenes
 
 METHODS = ("joint", "sequential", "sampling")
 #: Float32 rounding of the classifier: equal plans compare equal within this.

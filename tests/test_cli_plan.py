@@ -80,6 +80,25 @@ def test_table_run_prints_f_h_and_their_product(tmp_path, weights, capsys):
     assert pf.method == "joint" and pf.target.yaw == 0.5
 
 
+def test_without_out_nothing_is_written(tmp_path, weights, capsys, monkeypatch):
+    work = tmp_path / "work"
+    work.mkdir()
+    monkeypatch.chdir(work)
+    argv = ["plan", "--scene", "bricks-5-a", "--starts", "2", "--json", "--no-progress"]
+    rc = main([*argv, "--weights", str(weights)])
+    doc = json.loads(capsys.readouterr().out)
+    assert rc in (0, EXIT_NO_PLAN, EXIT_MOTION_FAILED)
+    assert doc["out"] is None
+    assert list(work.iterdir()) == []
+
+
+def test_no_plan_file_at_the_repository_root():
+    tracked = subprocess.run(
+        ["git", "ls-files", "*.json"], cwd=REPO, capture_output=True, text=True, check=False
+    ).stdout.split()
+    assert "plan.json" not in tracked
+
+
 @pytest.mark.parametrize(
     ("extra", "words"),
     [

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -10,6 +12,7 @@ from app.errors import InputError, PnpError
 from app.pipeline import (
     capture_digest,
     default_grasp_model_path,
+    load_capture,
     load_grasp_model,
     load_planning_inputs,
     pick_id,
@@ -18,6 +21,7 @@ from app.pipeline import (
 from app.planning.grasp_model import GraspModel
 from app.planning.optim import ALConfig, LBFGSConfig
 from app.planning.planner import JointPlanner, PlannerConfig, PlanRequest
+from app.scenes.catalog import resolve_scene
 
 
 @pytest.fixture(scope="module")
@@ -85,3 +89,15 @@ def test_unknown_scene_is_an_input_error():
     with pytest.raises(InputError) as e:
         load_planning_inputs("no-such-scene")
     assert e.value.field == "scene"
+
+
+def test_load_capture_renders_and_reads(tmp_path: Path) -> None:
+    from app.scenes.capture_io import write_capture
+
+    cap = load_capture(resolve_scene("clutter-4-a"), seed=2)
+    assert cap.depth.shape == (480, 848) and cap.task is not None and cap.truth is not None
+    write_capture(cap, tmp_path / "rec")
+    entry = resolve_scene("rec", tmp_path)
+    assert entry.kind == "recorded"
+    back = load_capture(entry)
+    assert np.array_equal(back.depth, cap.depth)

@@ -17,16 +17,13 @@ from pathlib import Path
 from typing import Literal
 
 from app.errors import InputError
-from app.scenes.capture_io import CAMERA_FILE, read_capture
-from app.scenes.spec import load_scene
-from app.types import Capture
+from app.scenes.capture_io import CAMERA_FILE
 
 __all__ = [
     "DEFAULT_SCENE",
     "SCENES_DIR",
     "SceneEntry",
     "list_scenes",
-    "load_capture",
     "resolve_scene",
 ]
 
@@ -114,20 +111,3 @@ def resolve_scene(
         what = "no such scene file or capture folder" if allow_paths else "paths are not allowed"
         raise InputError("scene", f"{text!r}: {what}; shipped scenes: {available}")
     raise InputError("scene", f"unknown scene {text!r}; available: {available}")
-
-
-def load_capture(entry: SceneEntry, seed: int = 0) -> Capture:
-    """The capture of ``entry``: rendered (deterministic for ``seed``) or read from its folder.
-
-    Raises:
-        InputError / CaptureError: from the scene file or the capture folder.
-    """
-    if entry.kind == "simulated":
-        # Rendering needs the simulator; imported here so that the catalogue (listing and
-        # resolving) stays free of physics and raycasting.
-        from app.sim.render import render_scene
-
-        return render_scene(load_scene(entry.path), seed=seed)
-    if entry.kind == "recorded":
-        return read_capture(entry.path)
-    raise InputError("scene", f"unknown scene kind {entry.kind!r}")

@@ -7,9 +7,9 @@ the mean of the world points (back-projected with the capture's own depth, intri
 object (one cluster each, the right count) and put each cluster's centroid within 1 cm of that
 reference (it drops the bottom ``min_height`` of each object with the table, a few mm at most).
 
-The shipped scenes come from ``app.scenes.catalog`` (``list_scenes()``, ``load_capture(entry,
-seed=0)``); while that module does not exist those cases skip. One inline scene rendered through
-``app.sim.render`` runs regardless.
+The shipped scenes come from ``app.scenes.catalog`` (``list_scenes()``), rendered by
+``app.pipeline.load_capture(entry, seed=0)``; while the catalogue does not exist those cases
+skip. One inline scene rendered through ``app.sim.render`` runs regardless.
 """
 
 from __future__ import annotations
@@ -22,6 +22,7 @@ import pytest
 
 from app.perception import perceive
 from app.perception.cloud import backproject, transform_points
+from app.pipeline import load_capture
 from app.types import Capture
 
 CENTROID_TOLERANCE = 0.01
@@ -93,8 +94,7 @@ def check_capture(capture: Capture) -> None:
 @pytest.mark.skipif(SKIP_REASON is not None, reason=SKIP_REASON or "")
 @pytest.mark.parametrize("entry", ENTRIES, ids=[_entry_id(e) for e in ENTRIES])
 def test_shipped_scene(entry):
-    catalog = importlib.import_module("app.scenes.catalog")
-    check_capture(catalog.load_capture(entry, seed=0))
+    check_capture(load_capture(entry, seed=0))
 
 
 INLINE_SCENE = {

@@ -35,7 +35,8 @@ SMALL = PlannerConfig(
 @pytest.fixture(scope="module")
 def scene_and_task():
     from app.perception import perceive
-    from app.scenes.catalog import load_capture, resolve_scene
+    from app.pipeline import load_capture
+    from app.scenes.catalog import resolve_scene
 
     capture = load_capture(resolve_scene("clutter-5-a"))
     result = perceive(capture)

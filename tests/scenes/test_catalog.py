@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from app.errors import InputError
-from app.scenes.catalog import DEFAULT_SCENE, SCENES_DIR, list_scenes, load_capture, resolve_scene
+from app.scenes.catalog import DEFAULT_SCENE, SCENES_DIR, list_scenes, resolve_scene
 from app.scenes.spec import _polygon_gap, footprint_xy, load_scene
 
 SHIPPED = [e for e in list_scenes() if e.kind == "simulated"]
@@ -95,13 +95,20 @@ def test_custom_root_lists_yaml_and_capture_folders(tmp_path: Path) -> None:
     assert list_scenes(tmp_path / "missing") == []
 
 
-def test_load_capture_renders_and_reads(tmp_path: Path) -> None:
-    from app.scenes.capture_io import write_capture
+def test_the_catalogue_imports_nothing_above_it() -> None:
+    """The catalogue names and resolves scenes; rendering one is the pipeline's job, so no
+    import (module level or inside a function) reaches up into sim, server, drivers, planning
+    or the pipeline."""
+    import ast
 
-    cap = load_capture(resolve_scene("clutter-4-a"), seed=2)
-    assert cap.depth.shape == (480, 848) and cap.task is not None and cap.truth is not None
-    write_capture(cap, tmp_path / "rec")
-    entry = resolve_scene("rec", tmp_path)
-    assert entry.kind == "recorded"
-    back = load_capture(entry)
-    assert np.array_equal(back.depth, cap.depth)
+    import app.scenes.catalog as catalog
+
+    tree = ast.parse(Path(catalog.__file__).read_text())
+    imported = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom) and node.module:
+            imported.add(node.module)
+        elif isinstance(node, ast.Import):
+            imported.update(a.name for a in node.names)
+    above = ("app.sim", "app.server", "app.drivers", "app.pipeline", "app.planning")
+    assert not [m for m in imported if m.startswith(above)], sorted(imported)
