@@ -97,10 +97,12 @@ def scene_summary(name: str | None, seed: int = 0) -> dict[str, Any]:
     pick = None
     if result.pick_index is not None:
         pick = _object_summary(result.objects[result.pick_index])
+    corr = capture.pose_correction
     return {
         "scene": entry.name,
         "kind": entry.kind,
         "image": [int(capture.intrinsics.width), int(capture.intrinsics.height)],
+        "camera_pose_correction": None if corr is None else corr.to_dict(),
         "objects": [_object_summary(o) for o in result.objects],
         "pick": pick,
         "environment_points": len(result.Z_E),
@@ -120,6 +122,8 @@ def _cmd_scenes_show(args: argparse.Namespace) -> int:
         return 0
     t = summary["table"]
     print(f"scene {summary['scene']} ({summary['kind']}), image {summary['image']}")
+    if summary["camera_pose_correction"] is not None:
+        print("camera pose corrected: " + summary["camera_pose_correction"]["message"])
     print(
         f"table: height {_fmt(t['height'], 4)} m, normal {_fmt_vec(t['normal'])}, "
         f"RMS {1000 * t['inlier_rms']:.1f} mm over {t['n_inliers']} points"

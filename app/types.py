@@ -27,9 +27,12 @@ __all__ = [
     "PickPlaceMotion",
     "PickSelector",
     "PlaceRegion",
+    "PoseCorrection",
     "SceneTask",
     "matrix_from_pose",
     "matrix_from_quat_wxyz",
+    "nearest_rotation",
+    "orthonormality_error",
     "pose_from_matrix",
     "quat_wxyz_from_matrix",
     "se2_to_matrix",
@@ -68,6 +71,54 @@ def pose_from_matrix(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``(4, 4)`` transform to ``(position (3,), quaternion wxyz (4,))``."""
     T = np.asarray(T, dtype=np.float64)
     return T[:3, 3].copy(), quat_wxyz_from_matrix(T[:3, :3])
+
+
+def orthonormality_error(R: np.ndarray) -> float:
+    """``max |R^T R - I|`` of a ``(3, 3)`` matrix: 0 for an exact rotation (or reflection)."""
+    R = np.asarray(R, dtype=np.float64)
+    return float(np.abs(R.T @ R - np.eye(3)).max())
+
+
+def nearest_rotation(R: np.ndarray) -> np.ndarray:
+    """The rotation nearest to ``(3, 3)`` ``R`` in the Frobenius norm (``U diag(1, 1, d) V^T``
+    of its SVD, ``d = det(U V^T)``): the orthonormal polar factor of a nearly orthonormal R."""
+    U, _, Vt = np.linalg.svd(np.asarray(R, dtype=np.float64))
+    d = 1.0 if np.linalg.det(U @ Vt) > 0.0 else -1.0
+    return U @ np.diag([1.0, 1.0, d]) @ Vt
+
+
+@dataclass(frozen=True)
+class PoseCorrection:
+    """A nearly orthonormal rotation that was replaced by its nearest rotation.
+
+    Attributes:
+        field: where the pose came from (``camera.json.T_world_camera``).
+        orthonormality_error: ``max |R^T R - I|`` of the rotation as given.
+        max_change: the largest change of one rotation entry (``max |R' - R|``).
+        tolerance: the largest ``orthonormality_error`` that is corrected (beyond it the pose is
+            refused).
+    """
+
+    field: str
+    orthonormality_error: float
+    max_change: float
+    tolerance: float
+
+    def describe(self) -> str:
+        return (
+            f"{self.field}: the rotation was orthonormal only to {self.orthonormality_error:.2g} "
+            f"(max |R^T R - I|; corrected up to {self.tolerance:g}): replaced by the nearest "
+            f"rotation (largest entry change {self.max_change:.2g})"
+        )
+
+    def to_dict(self) -> dict[str, float | str]:
+        return {
+            "field": self.field,
+            "orthonormality_error": self.orthonormality_error,
+            "max_change": self.max_change,
+            "tolerance": self.tolerance,
+            "message": self.describe(),
+        }
 
 
 @dataclass(frozen=True)
@@ -165,6 +216,8 @@ class Capture:
             captures only, used by tests and the benchmark, never by the planner.
         truth: ground-truth metadata of simulated captures (object ids, poses), never read by the
             planner.
+        pose_correction: set when ``T_world_camera`` as read was only nearly orthonormal and
+            its rotation was replaced by the nearest rotation (what was measured and changed).
     """
 
     depth: np.ndarray
@@ -175,6 +228,7 @@ class Capture:
     task: SceneTask | None = None
     labels: np.ndarray | None = None
     truth: dict | None = field(default=None, repr=False)
+    pose_correction: PoseCorrection | None = None
 
 
 # --------------------------------------------------------------------------------------------

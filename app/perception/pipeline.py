@@ -200,10 +200,11 @@ def _check_pose(T: np.ndarray) -> np.ndarray:
             f"T_world_camera must be a finite 4x4 matrix, got shape {T.shape}: check camera.json"
         )
     R = T[:3, :3]
-    if not np.allclose(R.T @ R, np.eye(3), atol=1e-4) or np.linalg.det(R) < 0.0:
+    err = float(np.abs(R.T @ R - np.eye(3)).max())
+    if err > 1e-4 or np.linalg.det(R) < 0.0:
         raise CaptureError(
             "T_world_camera's rotation is not a proper rotation matrix (orthonormal, det +1): "
-            "check camera.json"
+            f"|R^T R - I| = {err:.3g}, det = {float(np.linalg.det(R)):.6g}; check camera.json"
         )
     return T
 

@@ -30,7 +30,17 @@ import numpy as np
 from PIL import Image
 
 from app.errors import CaptureError, InputError
-from app.types import SE2, CameraIntrinsics, Capture, PickSelector, PlaceRegion, SceneTask
+from app.types import (
+    SE2,
+    CameraIntrinsics,
+    Capture,
+    PickSelector,
+    PlaceRegion,
+    PoseCorrection,
+    SceneTask,
+    nearest_rotation,
+    orthonormality_error,
+)
 
 __all__ = [
     "CAMERA_FILE",
@@ -55,6 +65,8 @@ SCENE_FILE = "scene.json"
 PICK_MASK_FILE = "pick_mask.png"
 LABELS_FILE = "labels.png"
 TRUTH_FILE = "truth.json"
+#: The last row of T_world_camera must be [0, 0, 0, 1] within this.
+_LAST_ROW_TOL = 1e-5
 #: Recording file names, in the order they are looked for when there is no depth.png.
 RECORDING_FILES = ("recording.db3", "recording.bag")
 
@@ -64,15 +76,20 @@ class CaptureIOConfig:
     """Tolerances used when reading a capture folder.
 
     Attributes:
-        rigid_tol: max deviation of ``R^T R`` from identity (and of ``det R`` from 1) for
-            ``T_world_camera`` to count as a rigid transform.
+        rigid_tol: max deviation of ``R^T R`` from identity for ``T_world_camera``'s rotation
+            to be used as given (and of the last row from ``[0, 0, 0, 1]``).
+        reorthonormalize_tol: max deviation of ``R^T R`` from identity that is corrected: a
+            rotation orthonormal within it (a calibration stored with a few significant
+            digits) is replaced by the nearest rotation (SVD) and the correction is reported
+            in ``Capture.pose_correction``; beyond it the pose is refused with the value.
         intrinsics_tol_px: max difference (pixels) between camera.json's fx/fy/cx/cy and those
             of a recording in the same folder (RealSense stores them as float32).
         depth_scale_rtol: max relative difference between camera.json's depth_scale and a
             recording's depth units.
     """
 
-    rigid_tol: float = 1e-5
+    rigid_tol: float = 1e-9
+    reorthonormalize_tol: float = 1e-3
     intrinsics_tol_px: float = 1e-3
     depth_scale_rtol: float = 1e-5
 
@@ -238,7 +255,15 @@ def _integer(obj: dict, key: str, file: str) -> int:
     return v
 
 
-def _rigid_transform(value: Any, field: str, tol: float) -> np.ndarray:
+def _rigid_transform(
+    value: Any, field: str, config: CaptureIOConfig
+) -> tuple[np.ndarray, PoseCorrection | None]:
+    """A camera pose from JSON: ``(T (4, 4), correction or None)``.
+
+    A rotation orthonormal within ``config.rigid_tol`` is used as given; within
+    ``config.reorthonormalize_tol`` it is replaced by the nearest rotation and the correction
+    returned; beyond that, or a reflection, it is refused with the measured value.
+    """
     try:
         T = np.array(value, dtype=np.float64)
     except (TypeError, ValueError) as e:
@@ -247,26 +272,41 @@ def _rigid_transform(value: Any, field: str, tol: float) -> np.ndarray:
         raise InputError(field, f"must be a 4x4 nested list, got shape {T.shape}")
     if not np.all(np.isfinite(T)):
         raise InputError(field, "contains non-finite values")
-    if not np.allclose(T[3], [0.0, 0.0, 0.0, 1.0], atol=tol):
+    if not np.allclose(T[3], [0.0, 0.0, 0.0, 1.0], atol=_LAST_ROW_TOL):
         raise InputError(field, f"last row must be [0, 0, 0, 1], got {T[3].tolist()}")
+    T[3] = [0.0, 0.0, 0.0, 1.0]
     R = T[:3, :3]
-    ortho_err = float(np.abs(R.T @ R - np.eye(3)).max())
-    if ortho_err > tol or abs(float(np.linalg.det(R)) - 1.0) > tol:
+    ortho_err = orthonormality_error(R)
+    det = float(np.linalg.det(R))
+    if ortho_err > config.reorthonormalize_tol or det <= 0.0:
+        what = "not a rigid transform" + (" (a reflection: det < 0)" if det <= 0.0 else "")
         raise InputError(
             field,
             f"rotation part is not a proper rotation (|R^T R - I| = {ortho_err:.3g}, "
-            f"det = {float(np.linalg.det(R)):.6g}): not a rigid transform",
+            f"det = {det:.6g}; at most {config.reorthonormalize_tol:g} is corrected): {what}",
         )
-    return T
+    if ortho_err <= config.rigid_tol:
+        return T, None
+    R_fixed = nearest_rotation(R)
+    correction = PoseCorrection(
+        field=field,
+        orthonormality_error=ortho_err,
+        max_change=float(np.abs(R_fixed - R).max()),
+        tolerance=float(config.reorthonormalize_tol),
+    )
+    T[:3, :3] = R_fixed
+    return T, correction
 
 
 def read_camera_json(
     path: Path, *, require_intrinsics: bool = True, config: CaptureIOConfig | None = None
-) -> tuple[CameraIntrinsics | None, np.ndarray]:
-    """Read a camera.json file: ``(intrinsics or None, T_world_camera (4, 4))``.
+) -> tuple[CameraIntrinsics | None, np.ndarray, PoseCorrection | None]:
+    """Read a camera.json file: ``(intrinsics or None, T_world_camera (4, 4), correction)``.
 
     With ``require_intrinsics=False`` (a recording folder) the intrinsics fields may all be
-    absent (then None is returned); when any is present, all must be valid.
+    absent (then None is returned); when any is present, all must be valid. ``correction`` is
+    set when the pose's rotation was nearly orthonormal and was replaced by the nearest
+    rotation (:func:`_rigid_transform`).
     """
     config = config or CaptureIOConfig()
     path = Path(path)
@@ -276,12 +316,12 @@ def read_camera_json(
         raise InputError(file, f"{path}: must be a JSON object, got {type(obj).__name__}")
     if "T_world_camera" not in obj:
         raise InputError(f"{file}.T_world_camera", f"{path}: missing")
-    T = _rigid_transform(obj["T_world_camera"], f"{file}.T_world_camera", config.rigid_tol)
+    T, correction = _rigid_transform(obj["T_world_camera"], f"{file}.T_world_camera", config)
     if "model" in obj and not isinstance(obj["model"], str):
         raise InputError(f"{file}.model", f"must be a string, got {obj['model']!r}")
     keys = ("width", "height", "fx", "fy", "cx", "cy", "depth_scale")
     if not require_intrinsics and not any(k in obj for k in keys):
-        return None, T
+        return None, T, correction
     intr = CameraIntrinsics(
         width=_integer(obj, "width", file),
         height=_integer(obj, "height", file),
@@ -291,7 +331,7 @@ def read_camera_json(
         cy=_number(obj, "cy", file),
         depth_scale=_number(obj, "depth_scale", file, positive=True),
     )
-    return intr, T
+    return intr, T, correction
 
 
 def _read_png(path: Path) -> Image.Image:
@@ -472,7 +512,7 @@ def read_capture(path: Path, *, frame: int = -1, config: CaptureIOConfig | None 
     recording = next((folder / f for f in RECORDING_FILES if (folder / f).is_file()), None)
     color: np.ndarray | None = None
     if depth_path.is_file() or recording is None:
-        intr, T_world_camera = read_camera_json(cam_path, config=config)
+        intr, T_world_camera, correction = read_camera_json(cam_path, config=config)
         assert intr is not None
         if not depth_path.is_file():
             raise CaptureError(
@@ -483,7 +523,7 @@ def read_capture(path: Path, *, frame: int = -1, config: CaptureIOConfig | None 
     else:
         from app.scenes.realsense import capture_from_recording
 
-        cam_intr, T_world_camera = read_camera_json(
+        cam_intr, T_world_camera, correction = read_camera_json(
             cam_path, require_intrinsics=False, config=config
         )
         rec = capture_from_recording(recording, T_world_camera, frame=frame, name=folder.name)
@@ -524,4 +564,5 @@ def read_capture(path: Path, *, frame: int = -1, config: CaptureIOConfig | None 
         task=task,
         labels=labels,
         truth=truth,
+        pose_correction=correction,
     )

@@ -104,6 +104,7 @@ class SceneState:
     def to_dict(self) -> dict[str, Any]:
         r = self.region
         t = self.inputs.task.target
+        corr = getattr(self.inputs.capture, "pose_correction", None)
         return {
             "name": self.name,
             "kind": self.kind,
@@ -117,6 +118,7 @@ class SceneState:
             "default_target": {"x": t.x, "y": t.y, "yaw": t.yaw},
             "n_object_points": len(self.inputs.planning_scene.Z_O),
             "n_environment_points": len(self.inputs.planning_scene.Z_E),
+            "camera_pose_correction": None if corr is None else corr.to_dict(),
         }
 
 

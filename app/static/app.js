@@ -47,7 +47,9 @@ async function loadSession() {
     const r = s.scene.place_region;
     $("scene-info").textContent = s.scene.name + ": place region x " + fmt(r.min[0]) + ".." +
       fmt(r.max[0]) + ", y " + fmt(r.min[1]) + ".." + fmt(r.max[1]) + " m; " +
-      s.scene.n_object_points + " object points";
+      s.scene.n_object_points + " object points" +
+      (s.scene.camera_pose_correction ? "; camera pose corrected: " +
+        s.scene.camera_pose_correction.message : "");
   }
   setTargetFields(s.target);
   $("method").value = s.method;
