@@ -22,14 +22,14 @@ import logging
 import secrets
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
-from pathlib import Path
+from pathlib import Path as FilePath
 from typing import Annotated, Any, Literal
 
-from fastapi import FastAPI, Header, Query, Request
+from fastapi import FastAPI, Header, Path, Query, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, JSONResponse, RedirectResponse, StreamingResponse
 from fastapi.staticfiles import StaticFiles
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, create_model
 
 from app.drivers.base import DriverError
 from app.errors import InputError, PnpError
@@ -40,7 +40,7 @@ __all__ = ["STATIC_DIR", "create_app"]
 
 log = logging.getLogger(__name__)
 
-STATIC_DIR = Path(__file__).resolve().parents[1] / "static"
+STATIC_DIR = FilePath(__file__).resolve().parents[1] / "static"
 
 Method = Literal["joint", "sequential", "sampling"]
 
@@ -50,52 +50,144 @@ Method = Literal["joint", "sequential", "sampling"]
 # --------------------------------------------------------------------------------------------
 
 
+#: The half extent (m) of the workspace a target may lie in, about the robot base: beyond the
+#: arm's reach (0.82 m to the flange, about 1 m with the hand) nothing can be placed. The loaded
+#: scene's table and place region narrow it further (answered 409: they change with the scene).
+WORKSPACE_HALF_EXTENT = 1.5
+
+#: A plan id: 12 lowercase hex digits (``uuid4().hex[:12]``).
+PLAN_ID_PATTERN = "^[0-9a-f]{12}$"
+
+
+PlanId = Annotated[
+    str,
+    Path(
+        min_length=12,
+        max_length=12,
+        pattern=PLAN_ID_PATTERN,
+        description="a plan id (POST /api/plans answers it)",
+    ),
+]
+
+#: OpenAPI links from a started plan to the operations on it (the stateful tests follow them).
+PLAN_LINKS = {
+    name: {"operationId": op, "parameters": {"plan_id": "$response.body#/id"}}
+    for name, op in (
+        ("GetPlan", "get_plan"),
+        ("GetPlanEvents", "get_plan_events"),
+        ("GetPlanFile", "get_plan_file"),
+        ("CancelPlan", "cancel_plan"),
+        ("SimulatePlan", "simulate_plan"),
+        ("CommitPlan", "commit_plan"),
+    )
+}
+
+
 class ErrorOut(BaseModel):
-    detail: str
+    """Every 4xx answer: one readable sentence that names the field or says what to do."""
+
+    detail: str = Field(description="what is wrong (naming the field) and what to do")
 
 
-class SceneIn(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-    name: str = Field(description="a shipped scene name (GET /api/scenes); never a path")
+class _Strict(BaseModel):
+    # strict: a number is a JSON number (no "0.5" strings, no booleans), as the schema says.
+    model_config = ConfigDict(extra="forbid", strict=True)
 
 
-class TargetXY(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-    x: float = Field(description="world x of the placement (m)")
-    y: float = Field(description="world y of the placement (m)")
-    yaw: float = Field(0.0, description="yaw about world z (rad)")
+def _coordinate(axis: str) -> Any:
+    return Field(
+        ge=-WORKSPACE_HALF_EXTENT,
+        le=WORKSPACE_HALF_EXTENT,
+        allow_inf_nan=False,
+        description=f"world {axis} of the placement (m), within the robot's workspace; it must "
+        "also lie in the loaded scene's place region (409 otherwise)",
+    )
+
+
+class TargetXY(_Strict):
+    x: float = _coordinate("x")
+    y: float = _coordinate("y")
+    yaw: float = Field(
+        0.0, allow_inf_nan=False, description="yaw about world z (rad), wrapped to [-pi, pi)"
+    )
 
 
 class TargetIn(TargetXY):
     alpha: float | None = Field(
-        None, description="target weight alpha (> 0); unchanged if left out"
+        None,
+        gt=0.0,
+        allow_inf_nan=False,
+        description="target weight alpha (a finite number > 0); unchanged if left out",
     )
 
 
-class PlanIn(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-    method: Method = "joint"
-    alpha: float | None = Field(None, description="> 0; the session's alpha if left out")
+class PlanIn(_Strict):
+    method: Method = Field("joint", description="joint | sequential | sampling")
+    alpha: float | None = Field(
+        None,
+        gt=0.0,
+        allow_inf_nan=False,
+        description="target weight alpha (a finite number > 0); the session's if left out",
+    )
     target: TargetXY | None = Field(None, description="the session's target if left out")
 
 
 class PlanCreated(BaseModel):
-    id: str
-    status: str
-    events: str
+    id: str = Field(pattern=PLAN_ID_PATTERN, description="the plan's id")
+    status: str = Field(description="queued (the plan runs on the job thread)")
+    events: str = Field(description="where its Server-Sent Events stream is")
 
 
-_ERRORS: dict[int | str, dict[str, Any]] = {
-    400: {"model": ErrorOut, "description": "invalid input (the detail names the field)"},
-    401: {"model": ErrorOut, "description": "missing or wrong token"},
-    404: {"model": ErrorOut, "description": "no such plan"},
-    409: {"model": ErrorOut, "description": "not possible now (the detail says why)"},
-    422: {"model": ErrorOut, "description": "malformed request body"},
+def _scene_in(names: tuple[str, ...]) -> type[BaseModel]:
+    """The body of ``POST /api/session/scene``: ``name`` is one of the shipped scenes (an enum in
+    the OpenAPI), never a path."""
+    if names:
+        kind: Any = Literal[names]  # type: ignore[valid-type]
+        field = Field(description="a shipped scene name (GET /api/scenes); never a path")
+    else:  # an empty catalogue: nothing can be loaded, still a well-formed schema
+        kind = str
+        field = Field(min_length=1, max_length=128, description="a shipped scene name")
+    return create_model("SceneIn", __base__=_Strict, name=(kind, field))
+
+
+def _errors(*codes: int) -> dict[int | str, dict[str, Any]]:
+    """The declared 4xx answers of one operation, every one ``{"detail": string}``."""
+    return {c: {"model": ErrorOut, "description": _ERROR_TEXT[c]} for c in codes}
+
+
+_ERROR_TEXT = {
+    400: "the scene could not be loaded (its capture or perception failed; the detail says why)",
+    401: "missing or wrong token (a server that listens beyond localhost)",
+    404: "no such plan in this session",
+    409: "not possible now: the server is starting, a plan is running, the target is off the "
+    "loaded scene's table or place region, no passed simulation, the driver is busy (the "
+    "detail says why)",
+    422: "a request that does not match the schema (the detail names the field)",
 }
 
 
 def _loc(loc: tuple) -> str:
     return ".".join(str(p) for p in loc if p not in ("body",)) or "body"
+
+
+def _validation_detail(exc: RequestValidationError) -> str:
+    """One readable sentence for a request that does not match the schema, naming the field:
+    ``alpha: Input should be greater than 0`` (several joined with ``;``)."""
+    parts = []
+    for e in exc.errors():
+        if e.get("type") == "json_invalid":
+            ctx = e.get("ctx", {}).get("error", "")
+            return f"malformed JSON in the request body: {ctx}".strip(": ")
+        loc = tuple(e.get("loc", ()))
+        where = loc[0] if loc else "body"
+        name = _loc(loc) if where == "body" else ".".join(str(p) for p in loc[1:]) or where
+        if where in ("path", "query", "header"):
+            name = f"{name} ({where})"
+        msg = str(e.get("msg", "invalid"))
+        if e.get("type") == "missing" and where == "body" and len(loc) == 1:
+            msg = "a JSON object is required"
+        parts.append(f"{name}: {msg}")
+    return "; ".join(parts) or "invalid request"
 
 
 # --------------------------------------------------------------------------------------------
@@ -159,13 +251,7 @@ def create_app(
 
     @app.exception_handler(RequestValidationError)
     async def _validation(request: Request, exc: RequestValidationError) -> JSONResponse:
-        parts = []
-        for e in exc.errors():
-            if e.get("type") == "json_invalid":
-                ctx = e.get("ctx", {}).get("error", "")
-                return err(422, f"malformed JSON in the request body: {ctx}".strip(": "))
-            parts.append(f"{_loc(tuple(e.get('loc', ())))}: {e.get('msg', 'invalid')}")
-        return err(422, "; ".join(parts) or "invalid request")
+        return err(422, _validation_detail(exc))
 
     @app.exception_handler(InputError)
     async def _input(request: Request, exc: InputError) -> JSONResponse:
@@ -192,7 +278,7 @@ def create_app(
             return
         want = settings.token or ""
         given = x_pnp_token
-        if given is None and authorization and authorization.lower().startswith("bearer "):
+        if not given and authorization and authorization.lower().startswith("bearer "):
             given = authorization[7:].strip()
         if not given or not secrets.compare_digest(given.encode(), want.encode()):
             raise _Unauthorized(
@@ -218,11 +304,27 @@ def create_app(
 
     # ------------------------------------------------------------------ scenes and session
 
-    @app.get("/api/scenes", tags=["session"], summary="The shipped scenes")
+    from app.scenes.catalog import list_scenes
+
+    SceneIn = _scene_in(tuple(e.name for e in list_scenes()))
+
+    @app.get(
+        "/api/scenes",
+        tags=["session"],
+        summary="The shipped scenes",
+        operation_id="get_scenes",
+        responses=_errors(409),
+    )
     def get_scenes() -> dict[str, Any]:
         return {"scenes": sess().scenes()}
 
-    @app.get("/api/session", tags=["session"], summary="The shared session")
+    @app.get(
+        "/api/session",
+        tags=["session"],
+        summary="The shared session",
+        operation_id="get_session",
+        responses=_errors(409),
+    )
     def get_session() -> dict[str, Any]:
         s = sess()
         st = s.state()
@@ -233,17 +335,28 @@ def create_app(
         )
         return st
 
-    @app.post("/api/session/scene", tags=["session"], summary="Load a scene", responses=_ERRORS)
-    def post_scene(body: SceneIn) -> dict[str, Any]:
+    def post_scene(body: BaseModel) -> dict[str, Any]:
         s = sess()
-        s.load_scene(body.name)
+        s.load_scene(body.name)  # type: ignore[attr-defined]
         return s.state()
+
+    # The body model is made here (its enum is the catalogue's names): annotate it for real, not
+    # as the string that postponed annotations leave.
+    post_scene.__annotations__["body"] = SceneIn
+    app.post(
+        "/api/session/scene",
+        tags=["session"],
+        summary="Load a scene",
+        operation_id="load_scene",
+        responses=_errors(400, 409, 422),
+    )(post_scene)
 
     @app.put(
         "/api/session/target",
         tags=["session"],
         summary="Set the target placement (and alpha)",
-        responses=_ERRORS,
+        operation_id="set_target",
+        responses=_errors(409, 422),
     )
     def put_target(body: TargetIn) -> dict[str, Any]:
         return sess().set_target(body.x, body.y, body.yaw, body.alpha)
@@ -255,24 +368,32 @@ def create_app(
         status_code=202,
         tags=["plans"],
         summary="Start a plan",
-        responses=_ERRORS,
+        operation_id="start_plan",
+        responses={202: {"links": PLAN_LINKS}, **_errors(409, 422)},
     )
     def post_plan(body: PlanIn) -> PlanCreated:
         t = None if body.target is None else (body.target.x, body.target.y, body.target.yaw)
         job = sess().submit_plan(body.method, body.alpha, t)
         return PlanCreated(id=job.id, status=job.status, events=f"/api/plans/{job.id}/events")
 
-    @app.get("/api/plans/{plan_id}", tags=["plans"], summary="A plan", responses=_ERRORS)
-    def get_plan(plan_id: str) -> dict[str, Any]:
+    @app.get(
+        "/api/plans/{plan_id}",
+        tags=["plans"],
+        summary="A plan",
+        operation_id="get_plan",
+        responses=_errors(404, 409, 422),
+    )
+    def get_plan(plan_id: PlanId) -> dict[str, Any]:
         return sess().plan(plan_id).to_dict()
 
     @app.get(
         "/api/plans/{plan_id}/file",
         tags=["plans"],
         summary="The plan file (pnp-plan/1 JSON with its content hash)",
-        responses=_ERRORS,
+        operation_id="get_plan_file",
+        responses=_errors(404, 409, 422),
     )
-    def get_plan_file(plan_id: str) -> dict[str, Any]:
+    def get_plan_file(plan_id: PlanId) -> dict[str, Any]:
         job = sess().plan(plan_id)
         if job.plan_doc is None:
             raise ConflictError(f"plan {plan_id} is {job.status}: it has no plan file yet")
@@ -282,17 +403,18 @@ def create_app(
         "/api/plans/{plan_id}/events",
         tags=["plans"],
         summary="The plan's iterates and result as Server-Sent Events",
+        operation_id="get_plan_events",
         response_class=StreamingResponse,
-        responses={200: {"content": {"text/event-stream": {}}}, **_ERRORS},
+        responses={200: {"content": {"text/event-stream": {}}}, **_errors(404, 409, 422)},
     )
     def get_events(
-        plan_id: str,
+        plan_id: PlanId,
         since: Annotated[int, Query(ge=0, le=1_000_000)] = 0,
-        last_event_id: Annotated[str | None, Header()] = None,
+        last_event_id: Annotated[str, Header(max_length=32)] = "",
     ) -> StreamingResponse:
         job = sess().plan(plan_id)
         cursor = since
-        if last_event_id is not None and last_event_id.strip().isdigit():
+        if last_event_id.strip().isdigit():
             cursor = int(last_event_id.strip()) + 1
 
         async def stream() -> AsyncIterator[str]:
@@ -325,9 +447,13 @@ def create_app(
         )
 
     @app.post(
-        "/api/plans/{plan_id}/cancel", tags=["plans"], summary="Cancel a plan", responses=_ERRORS
+        "/api/plans/{plan_id}/cancel",
+        tags=["plans"],
+        summary="Cancel a plan",
+        operation_id="cancel_plan",
+        responses=_errors(404, 409, 422),
     )
-    def cancel_plan(plan_id: str) -> dict[str, Any]:
+    def cancel_plan(plan_id: PlanId) -> dict[str, Any]:
         return sess().cancel_plan(plan_id).to_dict()
 
     @app.post(
@@ -335,9 +461,10 @@ def create_app(
         status_code=202,
         tags=["plans"],
         summary="Run the plan in SAPIEN",
-        responses=_ERRORS,
+        operation_id="simulate_plan",
+        responses=_errors(404, 409, 422),
     )
-    def simulate(plan_id: str) -> dict[str, Any]:
+    def simulate(plan_id: PlanId) -> dict[str, Any]:
         run = sess().simulate(plan_id)
         return {"plan_id": plan_id, **run.to_dict()}
 
@@ -346,27 +473,56 @@ def create_app(
         status_code=202,
         tags=["plans"],
         summary="Send a simulated plan to the robot driver",
-        responses=_ERRORS,
+        operation_id="commit_plan",
+        responses=_errors(401, 404, 409, 422),
     )
     def commit(
-        plan_id: str,
-        authorization: Annotated[str | None, Header()] = None,
-        x_pnp_token: Annotated[str | None, Header()] = None,
+        plan_id: PlanId,
+        authorization: Annotated[str, Header(max_length=1024)] = "",
+        x_pnp_token: Annotated[str, Header(max_length=1024)] = "",
     ) -> dict[str, Any]:
         require_token(authorization, x_pnp_token)
         return sess().commit(plan_id).to_dict()
 
     # ------------------------------------------------------------------ driver and history
 
-    @app.get("/api/driver", tags=["driver"], summary="The robot driver's state")
+    @app.get(
+        "/api/driver",
+        tags=["driver"],
+        summary="The robot driver's state",
+        operation_id="get_driver",
+        responses=_errors(409),
+    )
     def get_driver() -> dict[str, Any]:
         return sess().driver_status()
 
-    @app.post("/api/driver/stop", tags=["driver"], summary="Stop the robot now")
+    @app.post(
+        "/api/driver/stop",
+        tags=["driver"],
+        summary="Stop the robot now",
+        operation_id="stop_driver",
+        responses=_errors(409),
+    )
     def stop_driver() -> dict[str, Any]:
         return sess().stop_driver()
 
-    @app.get("/api/history", tags=["history"], summary="Plans, simulations and commits")
+    @app.post(
+        "/api/driver/acknowledge",
+        tags=["driver"],
+        summary="Read and acknowledge the robot's state after an interrupted commit",
+        operation_id="acknowledge_driver",
+        responses=_errors(409),
+    )
+    def acknowledge_driver() -> dict[str, Any]:
+        return sess().acknowledge_driver()
+
+    @app.get(
+        "/api/history",
+        tags=["history"],
+        summary="Plans, simulations and commits",
+        operation_id="get_history",
+        responses=_errors(409, 422),
+    )
     def history(limit: Annotated[int, Query(ge=1, le=500)] = 50) -> dict[str, Any]:
         return sess().history.recent(limit)
 

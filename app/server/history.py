@@ -1,9 +1,18 @@
 """The workstation's history in SQLite (stdlib ``sqlite3``): plans, iterate summaries,
-simulation outcomes and commits. It survives restarts; every write is its own transaction.
+simulation outcomes and commits. It survives restarts and crashes: the database is in WAL mode
+and every write is its own transaction, so a process killed at any instant (SIGKILL) leaves every
+committed row and an intact file; at the next start :meth:`History.mark_interrupted` marks what
+was still ``running`` (plans, simulations, commits) as ``interrupted``, with the time.
 
 Tables: ``plans`` (one row per plan request, updated when it ends), ``iterates`` (one row per
 streamed solver iterate: best cost, F, H, violation), ``simulations`` (per run: the plan's content
-digest and the outcome), ``commits`` (per commit: driver, status, reason).
+digest, ``running`` until the outcome), ``commits`` (per commit: driver, status, reason; an
+interrupted commit keeps ``acknowledged`` and ``driver_state`` once the operator has read the
+robot's state).
+
+Statuses: plans ``running`` -> ``done`` | ``cancelled`` | ``failed`` | ``interrupted``;
+simulations ``running`` -> ``done`` | ``failed`` | ``interrupted``; commits ``running`` ->
+``completed`` | ``stopped`` | ``failed`` | ``interrupted``.
 """
 
 from __future__ import annotations
@@ -12,10 +21,11 @@ import json
 import sqlite3
 import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-__all__ = ["History"]
+__all__ = ["History", "Interrupted"]
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS plans (
@@ -55,7 +65,9 @@ CREATE TABLE IF NOT EXISTS simulations (
     digest TEXT NOT NULL,
     success INTEGER NOT NULL,
     reason TEXT,
-    outcome TEXT
+    outcome TEXT,
+    status TEXT NOT NULL DEFAULT 'done',
+    finished REAL
 );
 CREATE INDEX IF NOT EXISTS simulations_digest ON simulations(digest);
 CREATE TABLE IF NOT EXISTS commits (
@@ -66,9 +78,34 @@ CREATE TABLE IF NOT EXISTS commits (
     driver TEXT NOT NULL,
     status TEXT NOT NULL,
     reason TEXT,
-    finished REAL
+    finished REAL,
+    acknowledged REAL,
+    driver_state TEXT
 );
 """
+
+#: Columns added after the first release: (table, column, declaration), added to an older file.
+_ADDED_COLUMNS = (
+    ("simulations", "status", "TEXT NOT NULL DEFAULT 'done'"),
+    ("simulations", "finished", "REAL"),
+    ("commits", "acknowledged", "REAL"),
+    ("commits", "driver_state", "TEXT"),
+)
+
+#: The reason stored with what was running when the server stopped.
+INTERRUPTED_REASON = (
+    "interrupted: the server stopped while this was running (marked at the next start)"
+)
+
+
+@dataclass(frozen=True)
+class Interrupted:
+    """What :meth:`History.mark_interrupted` found running: ids per table, and the time."""
+
+    at: float
+    plans: tuple[str, ...]
+    simulations: tuple[int, ...]
+    commits: tuple[int, ...]
 
 
 def _finite(v: Any) -> Any:
@@ -90,7 +127,48 @@ class History:
         self._db.row_factory = sqlite3.Row
         with self._lock:
             self._db.execute("PRAGMA journal_mode=WAL")
+            # WAL + NORMAL: a committed transaction survives the process being killed; only a
+            # power cut may lose the last ones (never corrupting the file).
+            self._db.execute("PRAGMA synchronous=NORMAL")
+            self._db.execute("PRAGMA busy_timeout=5000")
             self._db.executescript(_SCHEMA)
+            for table, column, decl in _ADDED_COLUMNS:
+                have = {r[1] for r in self._db.execute(f"PRAGMA table_info({table})")}
+                if column not in have:
+                    self._db.execute(f"ALTER TABLE {table} ADD COLUMN {column} {decl}")
+
+    def mark_interrupted(self) -> Interrupted:
+        """Mark every plan, simulation and commit still ``running`` as ``interrupted`` (the
+        server stopped under them), with the time and :data:`INTERRUPTED_REASON`; one
+        transaction. Called once at start, before anything new runs."""
+        now = time.time()
+        with self._lock:
+            db = self._db
+            db.execute("BEGIN IMMEDIATE")
+            try:
+                plans = [r[0] for r in db.execute("SELECT id FROM plans WHERE status = 'running'")]
+                sims = [
+                    r[0] for r in db.execute("SELECT id FROM simulations WHERE status = 'running'")
+                ]
+                commits = [
+                    r[0] for r in db.execute("SELECT id FROM commits WHERE status = 'running'")
+                ]
+                for table in ("plans", "simulations", "commits"):
+                    db.execute(
+                        f"UPDATE {table} SET status = 'interrupted', reason = ?, finished = ? "
+                        "WHERE status = 'running'",
+                        (INTERRUPTED_REASON, now),
+                    )
+                db.execute("COMMIT")
+            except BaseException:
+                db.execute("ROLLBACK")
+                raise
+        return Interrupted(now, tuple(plans), tuple(sims), tuple(commits))
+
+    def integrity(self) -> str:
+        """SQLite's ``PRAGMA integrity_check``: ``"ok"`` for an intact file."""
+        with self._lock:
+            return str(self._db.execute("PRAGMA integrity_check").fetchone()[0])
 
     def close(self) -> None:
         with self._lock:
@@ -171,14 +249,31 @@ class History:
 
     # ------------------------------------------------------------------ simulations, commits
 
-    def simulation(
-        self, plan_id: str, digest: str, success: bool, reason: str, outcome: dict
+    def simulation_started(self, plan_id: str, digest: str) -> int:
+        """A simulation begins (``running``, not a success); returns its row id."""
+        cur = self._exec(
+            "INSERT INTO simulations (plan_id, created, digest, success, status) "
+            "VALUES (?, ?, ?, 0, 'running')",
+            (plan_id, time.time(), digest),
+        )
+        return int(cur.lastrowid)
+
+    def simulation_finished(
+        self, sim_id: int, status: str, success: bool, reason: str, outcome: dict
     ) -> None:
         self._exec(
-            "INSERT INTO simulations (plan_id, created, digest, success, reason, outcome) "
-            "VALUES (?, ?, ?, ?, ?, ?)",
-            (plan_id, time.time(), digest, int(bool(success)), reason, json.dumps(outcome)),
+            "UPDATE simulations SET status = ?, success = ?, reason = ?, outcome = ?, "
+            "finished = ? WHERE id = ?",
+            (status, int(bool(success)), reason, json.dumps(outcome), time.time(), sim_id),
         )
+
+    def simulation(
+        self, plan_id: str, digest: str, success: bool, reason: str, outcome: dict
+    ) -> int:
+        """A finished simulation in one row (started and finished at once); its id."""
+        sim_id = self.simulation_started(plan_id, digest)
+        self.simulation_finished(sim_id, "done", success, reason, outcome)
+        return sim_id
 
     def passed_simulation(self, digest: str) -> bool:
         """Whether a plan with exactly this content digest succeeded in simulation."""
@@ -201,6 +296,26 @@ class History:
             (status, reason, time.time(), commit_id),
         )
 
+    def unacknowledged_commits(self) -> list[dict[str, Any]]:
+        """Interrupted commits whose robot state the operator has not yet acknowledged, oldest
+        first: while there is one, nothing may be committed."""
+        return self._rows(
+            "SELECT id, plan_id, created, digest, driver, status, reason, finished FROM commits "
+            "WHERE status = 'interrupted' AND acknowledged IS NULL ORDER BY id"
+        )
+
+    def acknowledge_commits(self, driver_state: dict[str, Any]) -> list[int]:
+        """Record that the operator read the robot's state (``driver_state``, as the driver
+        reported it) after the interrupted commits; returns their ids."""
+        ids = [r["id"] for r in self.unacknowledged_commits()]
+        now = time.time()
+        for cid in ids:
+            self._exec(
+                "UPDATE commits SET acknowledged = ?, driver_state = ? WHERE id = ?",
+                (now, json.dumps(driver_state), cid),
+            )
+        return ids
+
     # ------------------------------------------------------------------ reading
 
     def recent(self, limit: int = 50) -> dict[str, list[dict[str, Any]]]:
@@ -215,17 +330,19 @@ class History:
         for p in plans:
             p["feasible"] = None if p["feasible"] is None else bool(p["feasible"])
         sims = self._rows(
-            "SELECT id, plan_id, created, digest, success, reason FROM simulations "
-            "ORDER BY id DESC LIMIT ?",
+            "SELECT id, plan_id, created, digest, status, success, reason, finished "
+            "FROM simulations ORDER BY id DESC LIMIT ?",
             (limit,),
         )
         for s in sims:
             s["success"] = bool(s["success"])
         commits = self._rows(
-            "SELECT id, plan_id, created, digest, driver, status, reason, finished FROM commits "
-            "ORDER BY id DESC LIMIT ?",
+            "SELECT id, plan_id, created, digest, driver, status, reason, finished, "
+            "acknowledged, driver_state FROM commits ORDER BY id DESC LIMIT ?",
             (limit,),
         )
+        for c in commits:
+            c["driver_state"] = None if c["driver_state"] is None else json.loads(c["driver_state"])
         return {"plans": plans, "simulations": sims, "commits": commits}
 
     def iterates(self, plan_id: str) -> list[dict[str, Any]]:

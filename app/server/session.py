@@ -35,6 +35,7 @@ __all__ = [
     "ConflictError",
     "NotFoundError",
     "PlanJob",
+    "SceneConflictError",
     "SceneState",
     "Session",
     "SimulationRun",
@@ -54,6 +55,12 @@ class NotFoundError(PnpError):
 
 class ConflictError(PnpError):
     """The request is valid but cannot be done now (a plan is running, no passed simulation)."""
+
+
+class SceneConflictError(ConflictError, InputError):
+    """A value that is valid in general but not with the scene loaded now: a target off its
+    table or outside its place region (``field`` names it; HTTP 409, since another scene may
+    take it)."""
 
 
 def _f(v: Any) -> float | None:
@@ -353,6 +360,8 @@ class Session:
         self._driver: Any = None
         self._commit: CommitRun | None = None
         self.warmup_s: float | None = None
+        #: What :meth:`start` found still running in the history and marked interrupted.
+        self.interrupted: Any = None
 
     # ------------------------------------------------------------------ life cycle
 
@@ -375,7 +384,17 @@ class Session:
         )
 
     def start(self) -> None:
-        """Load the grasp model and the planner, load the start-up scene, warm the planner up."""
+        """Mark what the last server left running as interrupted, load the grasp model and the
+        planner, load the start-up scene, warm the planner up."""
+        self.interrupted = self.history.mark_interrupted()
+        if self.interrupted.plans or self.interrupted.simulations or self.interrupted.commits:
+            log.warning(
+                "marked as interrupted (the server stopped under them): plans %s, "
+                "simulations %s, commits %s",
+                list(self.interrupted.plans),
+                list(self.interrupted.simulations),
+                list(self.interrupted.commits),
+            )
         if self.planner is None:
             self.planner = self._build_planner()
         self.load_scene(self.settings.scene)
@@ -444,7 +463,7 @@ class Session:
         """Call ``listener(kind, payload)`` on every change (from whatever thread made it).
 
         Kinds: ``scene``, ``target``, ``plan_started``, ``iterate``, ``plan_finished``,
-        ``simulation``, ``commit``.
+        ``simulation``, ``commit``, ``driver`` (the robot state acknowledged).
         """
         self._listeners.append(listener)
 
@@ -538,14 +557,14 @@ class Session:
         scene = self.scene
         (x0, y0), (x1, y1) = scene.table_min, scene.table_max
         if not (x0 <= x <= x1 and y0 <= y <= y1):
-            raise InputError(
+            raise SceneConflictError(
                 "target",
                 f"({x:.3f}, {y:.3f}) is off the table (x {x0:.3f}..{x1:.3f}, "
                 f"y {y0:.3f}..{y1:.3f}); put it inside the place region",
             )
         r = scene.region
         if not r.contains(x, y):
-            raise InputError(
+            raise SceneConflictError(
                 "target",
                 f"({x:.3f}, {y:.3f}) is outside the place region "
                 f"x {r.min[0]:.3f}..{r.max[0]:.3f}, y {r.min[1]:.3f}..{r.max[1]:.3f}",
@@ -628,7 +647,12 @@ class Session:
         a = self.alpha if alpha is None else self.check_alpha(alpha)
         t = self.target if target is None else self.check_target(*target)
         request = PlanRequest(target=t, alpha=a, method=m)
-        request.validate(scene.region)
+        try:
+            request.validate(scene.region)
+        except InputError as exc:
+            if exc.field != "target":
+                raise
+            raise SceneConflictError(exc.field, exc.message) from None
         with self._lock:
             busy = self._busy_plan()
             if busy is not None:
@@ -767,6 +791,7 @@ class Session:
         from app.sim.executor import execute_motion
 
         run.status = "running"
+        sim_id = self.history.simulation_started(job.id, run.digest)
         self._emit("simulation", job=job, run=run)
         try:
             capture = scene.inputs.capture
@@ -807,7 +832,9 @@ class Session:
             log.exception("simulation of plan %s failed", job.id)
             run.success, run.status = False, "failed"
             run.reason = f"internal error: {type(exc).__name__}: {exc}"
-        self.history.simulation(job.id, run.digest, bool(run.success), run.reason, run.outcome)
+        self.history.simulation_finished(
+            sim_id, run.status, bool(run.success), run.reason, run.outcome
+        )
         self._emit("simulation", job=job, run=run)
         run.done.set()
 
@@ -854,6 +881,15 @@ class Session:
             ConflictError: no passed simulation of this content, or the driver is busy.
         """
         job = self.plan(plan_id)
+        pending = self.history.unacknowledged_commits()
+        if pending:
+            c = pending[0]
+            raise ConflictError(
+                f"commit refused: commit {c['id']} (plan {c['plan_id']}) was interrupted when the "
+                "server stopped, so the robot's state is unknown: check the robot, then read and "
+                "acknowledge its state (POST /api/driver/acknowledge) before anything else is "
+                "committed"
+            )
         if not self.can_commit(plan_id):
             why = (
                 "it has no motion"
@@ -903,25 +939,57 @@ class Session:
         self._emit("commit", run=run)
         run.done.set()
 
+    def _driver_state(self) -> dict[str, Any] | None:
+        if self._driver is None:
+            return None
+        st = self._driver.state()
+        return {
+            "q": _fl(st.q),
+            "preshape": _f(st.preshape),
+            "gripper_closed": bool(st.gripper_closed),
+            "connected": bool(st.connected),
+            "busy": bool(st.busy),
+            "time": _f(st.time),
+        }
+
     def driver_status(self) -> dict[str, Any]:
-        state = None
-        if self._driver is not None:
-            st = self._driver.state()
-            state = {
-                "q": _fl(st.q),
-                "preshape": _f(st.preshape),
-                "gripper_closed": bool(st.gripper_closed),
-                "connected": bool(st.connected),
-                "busy": bool(st.busy),
-                "time": _f(st.time),
-            }
+        """The driver, its state, the current commit and the interrupted commits that wait for
+        the operator to acknowledge the robot's state (``needs_acknowledgement``)."""
         c = self._commit
+        pending = self.history.unacknowledged_commits()
         return {
             "driver": self.settings.driver,
             "connected": self._driver is not None,
-            "state": state,
+            "state": self._driver_state(),
             "commit": None if c is None else c.to_dict(),
+            "needs_acknowledgement": bool(pending),
+            "interrupted_commits": pending,
         }
+
+    def acknowledge_driver(self) -> dict[str, Any]:
+        """The operator has checked the robot after an interrupted commit: connect the driver,
+        read the state it reports, store it with the interrupted commits and allow commits again.
+        Harmless when nothing was interrupted (it reports the state).
+
+        Raises:
+            ConflictError: a commit is running now (its state is known: wait or stop it).
+        """
+        with self._lock:
+            if self._commit is not None and not self._commit.done.is_set():
+                raise ConflictError(
+                    f"the driver is executing plan {self._commit.plan_id}: there is nothing to "
+                    "acknowledge while a commit runs; wait for it or stop it "
+                    "(POST /api/driver/stop)"
+                )
+            if self._driver is None:
+                self._driver = self._make_driver()
+            state = self._driver_state()
+            ids = self.history.acknowledge_commits(state or {})
+        if ids:
+            log.info("the operator acknowledged the robot state after commits %s", ids)
+        status = {**self.driver_status(), "acknowledged": ids, "reported_state": state}
+        self._emit("driver", status=status)
+        return status
 
     def stop_driver(self) -> dict[str, Any]:
         """Halt the robot now (the running commit ends stopped); harmless when idle."""

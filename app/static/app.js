@@ -2,7 +2,7 @@
 "use strict";
 
 const $ = (id) => document.getElementById(id);
-const state = { plan: null, source: null, series: [], session: null };
+const state = { plan: null, source: null, series: [], session: null, driver: null };
 
 function fmt(v, digits = 3) {
   return v === null || v === undefined || Number.isNaN(v) ? "-" : Number(v).toFixed(digits);
@@ -61,6 +61,7 @@ async function loadSession() {
   } else {
     $("view").hidden = true;
   }
+  showDriver(s.driver);
   if (s.latest_plan) await showPlan(s.latest_plan);
 }
 
@@ -159,7 +160,7 @@ function showSimulation(p) {
   }
   div.innerHTML = "simulation: " + (sim.success ? '<span class="ok">success</span>' : '<span class="bad">failed</span>') +
     " " + sim.reason;
-  $("commit").disabled = !sim.success;
+  $("commit").disabled = !sim.success || Boolean(state.driver && state.driver.needs_acknowledgement);
 }
 
 async function showPlan(id) {
@@ -247,10 +248,34 @@ async function commit() {
 }
 
 function showDriver(d) {
+  state.driver = d;
+  const pending = d.interrupted_commits || [];
+  $("interrupted").hidden = pending.length === 0;
+  $("acknowledge").hidden = pending.length === 0;
+  $("interrupted").textContent = pending.map((c) =>
+    "commit " + c.id + " of plan " + c.plan_id + " was interrupted (the server stopped; marked " +
+    new Date(c.finished * 1000).toLocaleString() + "): the robot's state is unknown. " +
+    "Check the robot, then acknowledge its state before anything else is committed.").join(" ");
+  if (pending.length) $("commit").disabled = true;
   const c = d.commit;
   $("driver-progress").value = c ? c.progress : 0;
   $("driver").textContent = c ? "driver (" + d.driver + "): plan " + c.plan_id + " " + c.status +
     (c.phase ? ", phase " + c.phase : "") + (c.reason ? " — " + c.reason : "") : "driver (" + d.driver + ") idle";
+}
+
+async function acknowledgeDriver() {
+  showMessage("");
+  try {
+    const d = await api("POST", "/api/driver/acknowledge");
+    showDriver(d);
+    const st = d.reported_state;
+    if (st) {
+      showMessage("robot state acknowledged: joints [" + st.q.map((v) => fmt(v, 2)).join(", ") +
+        "] rad, gripper " + (st.gripper_closed ? "closed" : "open"));
+    }
+    if (state.plan) showResult(state.plan);
+    refreshHistory();
+  } catch (e) { showMessage(e.message); }
 }
 
 async function stopRobot() {
@@ -281,12 +306,16 @@ async function refreshHistory() {
     const ul = $("history-runs"); ul.innerHTML = "";
     for (const s of h.simulations) {
       const li = document.createElement("li");
-      li.textContent = "simulation of " + s.plan_id + ": " + (s.success ? "success" : "failed") + " — " + s.reason;
+      const verdict = s.status === "done" ? (s.success ? "success" : "failed") : s.status;
+      li.textContent = "simulation of " + s.plan_id + ": " + verdict + (s.reason ? " — " + s.reason : "");
       ul.appendChild(li);
     }
     for (const c of h.commits) {
       const li = document.createElement("li");
-      li.textContent = "commit of " + c.plan_id + " (" + c.driver + "): " + c.status + (c.reason ? " — " + c.reason : "");
+      li.textContent = "commit of " + c.plan_id + " (" + c.driver + "): " + c.status + (c.reason ? " — " + c.reason : "") +
+        (c.status === "interrupted" ? (c.acknowledged ? " (robot state acknowledged " +
+          new Date(c.acknowledged * 1000).toLocaleTimeString() + ")" : " (robot state not yet acknowledged)") : "");
+      if (c.status === "interrupted") li.className = "bad";
       ul.appendChild(li);
     }
   } catch (e) { showMessage(e.message); }
@@ -301,6 +330,7 @@ $("cancel").addEventListener("click", cancel);
 $("simulate").addEventListener("click", simulate);
 $("commit").addEventListener("click", commit);
 $("stop").addEventListener("click", stopRobot);
+$("acknowledge").addEventListener("click", acknowledgeDriver);
 $("load-scene").addEventListener("click", loadScene);
 $("refresh-history").addEventListener("click", refreshHistory);
 

@@ -63,30 +63,80 @@ def test_set_target_and_alpha(client, session):
     assert session.target.x == 0.62 and session.alpha == 1.0
 
 
+NO_PLAN = "0123456789ab"  # a well-formed plan id that no plan has
+
+
 @pytest.mark.parametrize(
     ("method", "path", "body", "status", "words"),
     [
-        ("post", "/api/session/scene", {"name": "no-such-scene"}, 400, "unknown scene"),
-        ("post", "/api/session/scene", {"name": "../scenes/clutter-5-a"}, 400, "not allowed"),
-        ("post", "/api/session/scene", {"name": "/etc/passwd"}, 400, "not allowed"),
-        ("put", "/api/session/target", {"x": 5.0, "y": 0.0, "yaw": 0.0}, 400, "off the table"),
-        ("put", "/api/session/target", {"x": 0.3, "y": -0.3, "yaw": 0}, 400, "place region"),
-        ("put", "/api/session/target", {"x": 0.6, "y": 0.2, "alpha": 0}, 400, "alpha"),
-        ("put", "/api/session/target", {"x": 0.6, "y": 0.2, "alpha": -1}, 400, "alpha"),
-        ("post", "/api/plans", {"method": "joint", "alpha": 0.0}, 400, "alpha"),
-        ("post", "/api/plans", {"method": "magic"}, 422, "method"),
-        ("post", "/api/plans", {"target": {"x": 2.0, "y": 2.0}}, 400, "off the table"),
-        ("get", "/api/plans/nope", None, 404, "no plan"),
-        ("post", "/api/plans/nope/simulate", None, 404, "no plan"),
-        ("post", "/api/plans/nope/commit", None, 404, "no plan"),
-        ("get", "/api/plans/nope/events", None, 404, "no plan"),
+        # Against the schema: 422, the detail names the field.
+        ("post", "/api/session/scene", {"name": "no-such-scene"}, 422, "name: Input should be"),
+        ("post", "/api/session/scene", {"name": "../scenes/clutter-5-a"}, 422, "name:"),
+        ("post", "/api/session/scene", {"name": "/etc/passwd"}, 422, "name:"),
+        ("post", "/api/session/scene", {"name": ""}, 422, "name:"),
+        ("post", "/api/session/scene", None, 422, "body: a JSON object is required"),
+        ("put", "/api/session/target", {"x": 5.0, "y": 0.0, "yaw": 0.0}, 422, "x: Input should"),
+        ("put", "/api/session/target", {"x": 0.6, "y": 0.2, "alpha": 0}, 422, "alpha:"),
+        ("put", "/api/session/target", {"x": 0.6, "y": 0.2, "alpha": -1}, 422, "alpha:"),
+        ("put", "/api/session/target", {"x": "0.6", "y": 0.2}, 422, "x:"),
+        ("put", "/api/session/target", {"x": True, "y": 0.2}, 422, "x:"),
+        ("put", "/api/session/target", {"x": 0.6, "y": 0.2, "z": 1}, 422, "z: Extra inputs"),
+        ("post", "/api/plans", {"method": "joint", "alpha": 0.0}, 422, "alpha: Input should be"),
+        ("post", "/api/plans", {"method": "magic"}, 422, "method: Input should be"),
+        ("post", "/api/plans", {"target": {"x": 2.0, "y": 2.0}}, 422, "target.x:"),
+        ("get", "/api/plans/nope", None, 422, "plan_id (path):"),
+        ("get", "/api/history?limit=0", None, 422, "limit (query):"),
+        # Valid by the schema, not with the scene loaded now: 409.
+        ("put", "/api/session/target", {"x": 1.4, "y": 0.0, "yaw": 0.0}, 409, "off the table"),
+        ("put", "/api/session/target", {"x": 0.3, "y": -0.3, "yaw": 0}, 409, "place region"),
+        ("post", "/api/plans", {"target": {"x": 1.4, "y": 1.4}}, 409, "off the table"),
+        # No such plan: 404.
+        ("get", f"/api/plans/{NO_PLAN}", None, 404, "no plan"),
+        ("post", f"/api/plans/{NO_PLAN}/simulate", None, 404, "no plan"),
+        ("post", f"/api/plans/{NO_PLAN}/commit", None, 404, "no plan"),
+        ("get", f"/api/plans/{NO_PLAN}/events", None, 404, "no plan"),
     ],
 )
 def test_bad_input_is_a_4xx_with_a_message(client, method, path, body, status, words):
     r = client.request(method.upper(), path, json=body)
     assert r.status_code == status, r.text
+    assert list(r.json()) == ["detail"]
     detail = r.json()["detail"]
-    assert isinstance(detail, str) and words in detail
+    assert isinstance(detail, str) and words in detail, detail
+
+
+def test_openapi_states_the_constraints_and_the_error_bodies(client):
+    doc = client.get("/openapi.json").json()
+    schemas = doc["components"]["schemas"]
+    assert "HTTPValidationError" not in schemas and "ValidationError" not in schemas
+    assert schemas["ErrorOut"]["required"] == ["detail"]
+    assert schemas["ErrorOut"]["properties"]["detail"]["type"] == "string"
+    for path, ops in doc["paths"].items():
+        for verb, op in ops.items():
+            codes = [c for c in op["responses"] if c.startswith("4")]
+            assert codes, (verb, path)
+            for c in codes:
+                body = op["responses"][c]["content"]["application/json"]["schema"]
+                assert body == {"$ref": "#/components/schemas/ErrorOut"}, (verb, path, c)
+            has_input = op.get("parameters") or op.get("requestBody")
+            assert ("422" in codes) == bool(has_input), (verb, path, codes)
+
+    def alpha(model):
+        return next(a for a in schemas[model]["properties"]["alpha"]["anyOf"] if "type" in a)
+
+    for model in ("PlanIn", "TargetIn"):
+        assert alpha(model) == {"type": "number", "exclusiveMinimum": 0.0}
+        assert schemas[model]["additionalProperties"] is False
+    for model in ("TargetXY", "TargetIn"):
+        x = schemas[model]["properties"]["x"]
+        assert x["minimum"] == -1.5 and x["maximum"] == 1.5
+    assert schemas["PlanIn"]["properties"]["method"]["enum"] == ["joint", "sequential", "sampling"]
+    names = [s["name"] for s in client.get("/api/scenes").json()["scenes"]]
+    assert schemas["SceneIn"]["properties"]["name"]["enum"] == names
+    plan_id = doc["paths"]["/api/plans/{plan_id}"]["get"]["parameters"][0]["schema"]
+    assert plan_id["pattern"] == "^[0-9a-f]{12}$" and plan_id["minLength"] == 12
+    links = doc["paths"]["/api/plans"]["post"]["responses"]["202"]["links"]
+    assert links["GetPlan"]["parameters"] == {"plan_id": "$response.body#/id"}
 
 
 def test_malformed_json(client):
@@ -218,14 +268,14 @@ def test_token_beyond_localhost(session, make_settings):
     remote = make_settings(session.settings.db, host="0.0.0.0", token="s3cret")
     check_settings(remote)
     with TestClient(create_app(remote, session)) as c:
-        r = c.post("/api/plans/nope/commit")
+        r = c.post(f"/api/plans/{NO_PLAN}/commit")
         assert r.status_code == 401 and "token" in r.json()["detail"]
-        r = c.post("/api/plans/nope/commit", headers={"Authorization": "Bearer wrong"})
+        r = c.post(f"/api/plans/{NO_PLAN}/commit", headers={"Authorization": "Bearer wrong"})
         assert r.status_code == 401
         # The right token passes the check (then the unknown plan is a 404).
-        r = c.post("/api/plans/nope/commit", headers={"Authorization": "Bearer s3cret"})
+        r = c.post(f"/api/plans/{NO_PLAN}/commit", headers={"Authorization": "Bearer s3cret"})
         assert r.status_code == 404
-        r = c.post("/api/plans/nope/commit", headers={"X-PNP-Token": "s3cret"})
+        r = c.post(f"/api/plans/{NO_PLAN}/commit", headers={"X-PNP-Token": "s3cret"})
         assert r.status_code == 404
 
 

@@ -1,19 +1,28 @@
-"""schemathesis over the live app's OpenAPI: generated requests to every endpoint never get a
-5xx (bounded: a few dozen examples per operation)."""
+"""schemathesis over the live app's OpenAPI: every check (server errors, status codes, content
+types, response schemas, schema-valid data accepted, schema-invalid data rejected, unsupported
+methods, ...) in every phase (examples, coverage, fuzzing, and the stateful phase that follows the
+OpenAPI links from a started plan to the operations on it), at least 1000 generated requests,
+zero failures."""
 
 from __future__ import annotations
 
+import json
 import re
 import shutil
 import subprocess
 import sys
 from pathlib import Path
 
+#: Generated cases per operation in the fuzzing phase (the coverage and stateful phases add
+#: theirs): enough for >= 1000 requests over the 14 operations.
+MAX_EXAMPLES = 40
 
-def test_no_server_errors(live_server, idle):
+
+def test_the_api_keeps_its_contract(live_server, idle, tmp_path):
     st = Path(sys.executable).parent / "schemathesis"
     exe = str(st) if st.exists() else shutil.which("schemathesis")
     assert exe, "schemathesis is part of the test dependencies"
+    report = tmp_path / "report.json"
     try:
         proc = subprocess.run(
             [
@@ -21,30 +30,49 @@ def test_no_server_errors(live_server, idle):
                 "run",
                 f"{live_server}/openapi.json",
                 "--checks",
-                "not_a_server_error",
+                "all",
                 "--phases",
-                "examples,coverage,fuzzing",
+                "examples,coverage,fuzzing,stateful",
                 "--max-examples",
-                "25",
+                str(MAX_EXAMPLES),
                 "--request-timeout",
-                "20",
+                "120",
+                "--workers",
+                "1",
+                "--seed",
+                "0",
                 "--generation-deterministic",
+                "--no-shrink",
                 "--no-color",
+                "--report",
+                "json",
+                "--report-json-path",
+                str(report),
             ],
             capture_output=True,
             text=True,
-            timeout=240,
+            timeout=600,
+            cwd=tmp_path,
         )
     finally:
         # Leave the shared session as the other tests expect it.
         job = idle.latest_plan()
         if job is not None and not job.finished:
             idle.cancel_plan(job.id)
+        for run in [idle._commit] if idle._commit is not None else []:
+            run.done.wait(120)
         if idle.scene.name != "clutter-5-a":
             idle.load_scene("clutter-5-a")
-    assert proc.returncode == 0, proc.stdout[-4000:] + proc.stderr[-2000:]
-    m = re.search(r"(\d+) generated, (\d+) passed", proc.stdout)
-    assert m, proc.stdout[-3000:]
+    out = proc.stdout
+    assert proc.returncode == 0, out[-6000:] + proc.stderr[-2000:]
+    m = re.search(r"(\d+) generated, (\d+) passed", out)
+    assert m, out[-3000:]
     generated, passed = int(m.group(1)), int(m.group(2))
-    assert generated >= 14 * 10 and passed == generated, proc.stdout[-3000:]
-    assert "Operations:       14 selected" in proc.stdout or "Tested: 14" in proc.stdout
+    assert generated >= 1000 and passed == generated, out[-3000:]
+    assert "Operations:       14 selected" in out or "Tested: 14" in out, out[-3000:]
+    # Every phase ran, the stateful one included.
+    for phase in ("Examples", "Coverage", "Fuzzing", "Stateful"):
+        assert phase in out, (phase, out[-3000:])
+    if report.is_file():
+        doc = json.loads(report.read_text())
+        assert not doc.get("failures"), doc.get("failures")
