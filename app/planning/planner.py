@@ -945,8 +945,11 @@ class JointPlanner:
                 # The joint objective of every start (the solver leaves out the constant grasp
                 # terms of the starts whose grasp is fixed).
                 cost = -c.w_grasp * log_F - c.w_prior * log_prior - c.w_place * log_H
-            key = torch.where(it.feasible, cost, torch.full_like(cost, torch.inf))
-            b = int(torch.argmin(key)) if bool(it.feasible.any()) else int(it.best_index)
+            # Streamed with the result's tolerance (not the inner solver's tighter one), so the
+            # "feasible starts" an operator watches are counted as the result counts them.
+            feasible = it.max_violation <= c.feasibility_tol
+            key = torch.where(feasible, cost, torch.full_like(cost, torch.inf))
+            b = int(torch.argmin(key)) if bool(feasible.any()) else int(it.best_index)
             F = torch.exp(log_F).numpy()
             H = torch.exp(log_H).numpy()
             yield PlanIterate(
@@ -956,7 +959,7 @@ class JointPlanner:
                 F=F,
                 H=H,
                 violation=it.max_violation.numpy().copy(),
-                feasible=it.feasible.numpy().copy(),
+                feasible=feasible.numpy().copy(),
                 best=b,
                 best_cost=float(cost[b]),
                 best_F=float(F[b]),

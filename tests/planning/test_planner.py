@@ -124,6 +124,9 @@ def test_joint_plan_streams_iterates_then_a_result_that_honours_the_constraints(
     joint = [i for i in iterates if i.stage == "joint"]
     assert joint and all(i.cost.shape == (SMALL.n_starts,) for i in joint)
     assert all(i.F.shape == i.H.shape == i.cost.shape for i in iterates)
+    # The streamed "feasible starts" use the result's tolerance.
+    for i in iterates:
+        np.testing.assert_array_equal(i.feasible, i.violation <= SMALL.feasibility_tol)
     assert result.feasible, result.reason
     assert all(result.constraint_ok.values())
     assert max(result.violations.values()) <= SMALL.feasibility_tol
