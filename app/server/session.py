@@ -939,6 +939,12 @@ class Session:
         self._emit("commit", run=run)
         run.done.set()
 
+    @property
+    def committing(self) -> bool:
+        """Whether a commit is executing on the driver now."""
+        c = self._commit
+        return c is not None and not c.done.is_set()
+
     def _driver_state(self) -> dict[str, Any] | None:
         if self._driver is None:
             return None

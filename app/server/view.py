@@ -354,6 +354,9 @@ class SessionView:
                 self._simulation(payload["job"], payload["run"])
             elif kind == "commit":
                 self._commit(payload["run"])
+            elif kind == "driver":  # the robot state acknowledged after an interrupted commit
+                job = self.session.latest_plan()
+                self.gui_commit.disabled = job is None or not self._commit_allowed(job.id)
 
     def _show_target(self, t: Any, alpha: float) -> None:
         h = self.session.scene.table_height
@@ -443,11 +446,19 @@ class SessionView:
         self.gui_simulate.disabled = False
         verdict = "**success**" if run.success else "**failed**"
         self.gui_outcome.content = f"simulation {verdict}: {run.reason}"
-        self.gui_commit.disabled = not self.session.can_commit(job.id)
+        self.gui_commit.disabled = not self._commit_allowed(job.id)
         if run.recording is not None:
             self.start_replay(run.recording)
 
+    def _commit_allowed(self, plan_id: str) -> bool:
+        """Commit is enabled only for a plan whose content passed simulation, with the driver
+        idle and no interrupted commit waiting for the robot state to be acknowledged."""
+        s = self.session
+        return s.can_commit(plan_id) and not s.committing and not s.history.unacknowledged_commits()
+
     def _commit(self, run: Any) -> None:
+        job = self.session.latest_plan()
+        self.gui_commit.disabled = job is None or not self._commit_allowed(job.id)
         self.gui_progress.value = 100.0 * float(run.progress)
         self.gui_driver.content = (
             f"driver ({run.driver}): plan {run.plan_id} {run.status}"

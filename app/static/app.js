@@ -129,12 +129,30 @@ function drawPlot() {
   g.fillStyle = "#2ca02c"; g.fillText("H", 2, 40);
 }
 
+// Every button is enabled only when its action is allowed now: one place decides.
+function updateButtons() {
+  const p = state.plan, d = state.driver;
+  const planning = Boolean(state.source) || Boolean(p && (p.status === "queued" || p.status === "running"));
+  const sim = p ? p.simulation : null;
+  const simulating = Boolean(sim && (sim.status === "queued" || sim.status === "running"));
+  const committing = Boolean(d && d.commit && d.commit.status === "running");
+  const scene = state.session && state.session.scene;
+  const simulatedScene = !scene || scene.simulated !== false;
+  $("plan").disabled = planning;
+  $("cancel").disabled = !planning;
+  $("load-scene").disabled = planning;
+  $("simulate").disabled = planning || simulating || !p || p.status !== "done" ||
+    !(p.motion && p.motion.available) || !simulatedScene;
+  $("commit").disabled = planning || simulating || committing || !sim || sim.success !== true ||
+    sim.digest !== p.digest || Boolean(d && d.needs_acknowledgement);
+}
+
 function showResult(p) {
   const div = $("result");
   if (!p) { div.textContent = "no plan yet"; return; }
   if (p.status !== "done" || !p.result) {
     div.innerHTML = "plan " + p.id + ": <b>" + p.status + "</b> " + (p.error || "");
-    $("simulate").disabled = true; $("commit").disabled = true;
+    updateButtons();
     return;
   }
   const r = p.result;
@@ -146,21 +164,20 @@ function showResult(p) {
     (p.motion && !p.motion.available ? "<br>" + p.motion.reason : "") +
     (p.digest ? '<br><span class="muted">content sha256 ' + p.digest.slice(0, 16) + "</span>" : "");
   div.className = "";
-  $("simulate").disabled = !(p.motion && p.motion.available);
   showSimulation(p);
 }
 
 function showSimulation(p) {
   const sim = p.simulation, div = $("simulation");
-  if (!sim) { div.textContent = ""; $("commit").disabled = true; return; }
+  if (!sim) { div.textContent = ""; updateButtons(); return; }
   if (sim.status === "queued" || sim.status === "running") {
     div.textContent = "simulating in SAPIEN (" + sim.status + ") ...";
-    $("commit").disabled = true;
+    updateButtons();
     return;
   }
   div.innerHTML = "simulation: " + (sim.success ? '<span class="ok">success</span>' : '<span class="bad">failed</span>') +
     " " + sim.reason;
-  $("commit").disabled = !sim.success || Boolean(state.driver && state.driver.needs_acknowledgement);
+  updateButtons();
 }
 
 async function showPlan(id) {
@@ -175,7 +192,8 @@ function followPlan(id) {
   state.series = [];
   const src = new EventSource("/api/plans/" + id + "/events");
   state.source = src;
-  $("plan").disabled = true; $("cancel").disabled = false;
+  state.plan = { id, status: "running" };
+  updateButtons();
   $("result").textContent = "planning ..."; $("simulation").textContent = "";
   const end = async () => {
     src.close(); state.source = null;
@@ -184,7 +202,6 @@ function followPlan(id) {
     const p = await poll(() => api("GET", "/api/plans/" + id),
       (d) => d.status !== "queued" && d.status !== "running", 500);
     state.plan = p; showResult(p);
-    $("plan").disabled = false; $("cancel").disabled = true;
     refreshHistory();
   };
   src.addEventListener("iterate", (m) => showIterate(id, JSON.parse(m.data)));
@@ -226,9 +243,7 @@ async function simulate() {
   const id = state.plan && state.plan.id; if (!id) return;
   try {
     await api("POST", "/api/plans/" + id + "/simulate");
-    $("simulate").disabled = true;
     const p = await poll(() => showPlan(id), (p) => p.simulation && ["done", "failed"].includes(p.simulation.status));
-    $("simulate").disabled = false;
     showSimulation(p); refreshHistory();
   } catch (e) { showMessage(e.message); }
 }
@@ -256,7 +271,7 @@ function showDriver(d) {
     "commit " + c.id + " of plan " + c.plan_id + " was interrupted (the server stopped; marked " +
     new Date(c.finished * 1000).toLocaleString() + "): the robot's state is unknown. " +
     "Check the robot, then acknowledge its state before anything else is committed.").join(" ");
-  if (pending.length) $("commit").disabled = true;
+  updateButtons();
   const c = d.commit;
   $("driver-progress").value = c ? c.progress : 0;
   $("driver").textContent = c ? "driver (" + d.driver + "): plan " + c.plan_id + " " + c.status +
