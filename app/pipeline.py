@@ -30,8 +30,10 @@ __all__ = [
     "load_grasp_model",
     "load_planning_inputs",
     "load_scene_task",
+    "nearest_object",
     "pick_id",
     "plan_scene",
+    "with_pick",
 ]
 
 
@@ -106,9 +108,6 @@ def load_planning_inputs(
         InputError: unknown scene, a scene without a task.
         CaptureError / PerceptionError: an unreadable capture, nothing found at the pick.
     """
-    from app.perception import perceive
-    from app.planning.planner import PlanningScene
-
     entry, spec, _ = load_scene_task(scene_name_or_path, allow_paths=allow_paths)
     capture = load_capture(entry, seed=seed)
     task = capture.task
@@ -118,6 +117,16 @@ def load_planning_inputs(
             f"{entry.name} has no task (pick object, place region, target): add them to its "
             "scene.json",
         )
+    return _inputs_of(entry, capture, spec, sdf_config)
+
+
+def _inputs_of(entry, capture: Capture, spec, sdf_config=None) -> PlanningInputs:
+    """Perceive ``capture`` (with its task) and build its planning scene."""
+    from app.perception import perceive
+    from app.planning.planner import PlanningScene
+
+    task = capture.task
+    assert task is not None
     perception = perceive(capture)
     scene = PlanningScene.build(
         perception.Z_O,
@@ -128,6 +137,60 @@ def load_planning_inputs(
         sdf_config=sdf_config,
     )
     return PlanningInputs(entry, capture, perception, scene, task, spec)
+
+
+def with_pick(inputs: PlanningInputs, index: int, sdf_config=None) -> PlanningInputs:
+    """The same scene with another observed object to pick: object ``index`` of
+    ``inputs.perception.objects`` becomes ``Z_O`` and the rest ``Z_E``.
+
+    Perception runs again on the same capture with the object's pixels as the pick mask (the
+    clusters are the same, so the indices are too) and the planning scene is rebuilt. For a
+    simulated capture the truth's pick becomes the scene object under most of the cluster's
+    pixels, so that the simulation moves that object.
+
+    Raises:
+        InputError: ``pick.index`` out of range.
+        PerceptionError: the cluster lies on no scene object (simulated captures).
+    """
+    from dataclasses import replace
+
+    from app.errors import PerceptionError
+    from app.types import PickSelector
+
+    objects = inputs.perception.objects
+    if not 0 <= index < len(objects):
+        raise InputError(
+            "pick.index", f"must be 0..{len(objects) - 1} (the objects seen), got {index}"
+        )
+    capture = inputs.capture
+    shape = np.asarray(capture.depth).shape
+    mask = np.zeros(shape[0] * shape[1], dtype=bool)
+    mask[objects[index].pixels] = True
+    task = replace(inputs.task, pick=PickSelector(mask=mask.reshape(shape)))
+    truth = capture.truth
+    if truth is not None and capture.labels is not None:
+        under = np.asarray(capture.labels).ravel()[objects[index].pixels]
+        under = under[under > 0]
+        if len(under) == 0:
+            raise PerceptionError(f"object #{index} lies on no object of the simulated scene")
+        label = int(np.bincount(under).argmax())
+        ids = {int(o["index"]): str(o["id"]) for o in truth.get("objects", [])}
+        if label not in ids:
+            raise PerceptionError(f"object #{index} lies on no object of the simulated scene")
+        truth = {**truth, "pick": ids[label], "pick_index": label}
+    picked = replace(capture, task=task, truth=truth)
+    return _inputs_of(inputs.entry, picked, inputs.spec, sdf_config)
+
+
+def nearest_object(inputs: PlanningInputs, point) -> tuple[int, float]:
+    """``(index, distance m)`` of the observed object nearest to world ``point`` ``(3,)`` (the
+    distance to its closest observed point)."""
+    p = np.asarray(point, dtype=np.float64).reshape(3)
+    d = [float(np.linalg.norm(o.points - p, axis=1).min()) for o in inputs.perception.objects]
+    if not d:
+        raise InputError("pick.point", "no object was seen above the table")
+    i = int(np.argmin(d))
+    return i, d[i]
 
 
 def default_grasp_model_path() -> Path:

@@ -3,12 +3,14 @@
 Endpoints (all JSON; errors answer ``{"detail": "<what to do>"}`` with a 4xx status):
 
 * ``GET /api/scenes``; ``POST /api/session/scene {"name"}``; ``GET /api/session``;
-  ``PUT /api/session/target {"x", "y", "yaw", "alpha"?}``
+  ``PUT /api/session/target {"x", "y", "yaw", "alpha"?}``;
+  ``PUT /api/session/pick {"index"} | {"point": [x, y, z]}``
 * ``POST /api/plans {"method", "alpha"?, "target"?}`` -> 202 ``{"id"}``;
   ``GET /api/plans/{id}``; ``GET /api/plans/{id}/events`` (Server-Sent Events: ``iterate`` per
   solver iterate, then ``result``, ``cancelled`` or ``error``); ``POST /api/plans/{id}/cancel``;
   ``POST /api/plans/{id}/simulate``; ``POST /api/plans/{id}/commit``
-* ``GET /api/driver``; ``POST /api/driver/stop``; ``GET /api/history``
+* ``GET /api/driver``; ``POST /api/driver/stop``; ``POST /api/driver/acknowledge``;
+  ``GET /api/history``
 
 Pydantic models live here only, at the edge; the :class:`app.server.session.Session` behind
 them speaks plain Python.
@@ -130,6 +132,24 @@ class PlanIn(_Strict):
         description="target weight alpha (a finite number > 0); the session's if left out",
     )
     target: TargetXY | None = Field(None, description="the session's target if left out")
+
+
+class PickByIndex(_Strict):
+    index: int = Field(
+        ge=0, le=999, description="the observed object's index (GET /api/session: scene.objects)"
+    )
+
+
+Coordinate = Annotated[float, Field(ge=-3.0, le=3.0, allow_inf_nan=False)]
+
+
+class PickByPoint(_Strict):
+    point: list[Coordinate] = Field(
+        min_length=3,
+        max_length=3,
+        description="a world point [x, y, z] (m): the observed object nearest to it (within "
+        "0.05 m) is picked",
+    )
 
 
 class PlanCreated(BaseModel):
@@ -360,6 +380,18 @@ def create_app(
     )
     def put_target(body: TargetIn) -> dict[str, Any]:
         return sess().set_target(body.x, body.y, body.yaw, body.alpha)
+
+    @app.put(
+        "/api/session/pick",
+        tags=["session"],
+        summary="Choose the object to move (by index, or the one nearest to a point)",
+        operation_id="set_pick",
+        responses=_errors(409, 422),
+    )
+    def put_pick(body: PickByIndex | PickByPoint) -> dict[str, Any]:
+        if isinstance(body, PickByIndex):
+            return sess().set_pick(index=body.index)
+        return sess().set_pick(point=tuple(body.point))
 
     # ------------------------------------------------------------------ plans
 

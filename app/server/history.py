@@ -44,7 +44,8 @@ CREATE TABLE IF NOT EXISTS plans (
     iterations INTEGER,
     time_s REAL,
     summary TEXT,
-    finished REAL
+    finished REAL,
+    pick TEXT
 );
 CREATE TABLE IF NOT EXISTS iterates (
     plan_id TEXT NOT NULL,
@@ -86,6 +87,7 @@ CREATE TABLE IF NOT EXISTS commits (
 
 #: Columns added after the first release: (table, column, declaration), added to an older file.
 _ADDED_COLUMNS = (
+    ("plans", "pick", "TEXT"),
     ("simulations", "status", "TEXT NOT NULL DEFAULT 'done'"),
     ("simulations", "finished", "REAL"),
     ("commits", "acknowledged", "REAL"),
@@ -185,12 +187,28 @@ class History:
     # ------------------------------------------------------------------ plans
 
     def plan_started(
-        self, plan_id: str, scene: str, method: str, alpha: float, target: tuple[float, ...]
+        self,
+        plan_id: str,
+        scene: str,
+        method: str,
+        alpha: float,
+        target: tuple[float, ...],
+        *,
+        pick: dict[str, Any] | None = None,
     ) -> None:
+        """A plan begins; ``pick`` is the object it moves (index, centroid, extent, id)."""
         self._exec(
             "INSERT INTO plans (id, created, scene, method, alpha, target_x, target_y, "
-            "target_yaw, status) VALUES (?, ?, ?, ?, ?, ?, ?, ?, 'running')",
-            (plan_id, time.time(), scene, method, float(alpha), *map(float, target)),
+            "target_yaw, status, pick) VALUES (?, ?, ?, ?, ?, ?, ?, ?, 'running', ?)",
+            (
+                plan_id,
+                time.time(),
+                scene,
+                method,
+                float(alpha),
+                *map(float, target),
+                None if pick is None else json.dumps(pick),
+            ),
         )
 
     def plan_iterate(
@@ -323,12 +341,14 @@ class History:
         plans = self._rows(
             "SELECT p.id, p.created, p.scene, p.method, p.alpha, p.target_x, p.target_y, "
             "p.target_yaw, p.status, p.feasible, p.reason, p.digest, p.iterations, p.time_s, "
-            "p.finished, (SELECT COUNT(*) FROM iterates i WHERE i.plan_id = p.id) AS n_iterates "
+            "p.finished, p.pick, "
+            "(SELECT COUNT(*) FROM iterates i WHERE i.plan_id = p.id) AS n_iterates "
             "FROM plans p ORDER BY p.created DESC LIMIT ?",
             (limit,),
         )
         for p in plans:
             p["feasible"] = None if p["feasible"] is None else bool(p["feasible"])
+            p["pick"] = None if p["pick"] is None else json.loads(p["pick"])
         sims = self._rows(
             "SELECT id, plan_id, created, digest, status, success, reason, finished "
             "FROM simulations ORDER BY id DESC LIMIT ?",

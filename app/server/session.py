@@ -126,7 +126,19 @@ class SceneState:
             "n_object_points": len(self.inputs.planning_scene.Z_O),
             "n_environment_points": len(self.inputs.planning_scene.Z_E),
             "camera_pose_correction": None if corr is None else corr.to_dict(),
+            "objects": [object_dict(o) for o in self.inputs.perception.objects],
+            "pick": self.pick_dict(),
         }
+
+    def pick_dict(self) -> dict[str, Any] | None:
+        """The object to move: its index among the observed objects, size, centroid, and the
+        scene object's id where the scene knows it."""
+        per = self.inputs.perception
+        if per.pick_index is None:
+            return None
+        from app import pipeline
+
+        return {**object_dict(per.objects[per.pick_index]), "id": pipeline.pick_id(self.inputs)}
 
 
 @dataclass
@@ -180,6 +192,16 @@ class CommitRun:
         }
 
 
+def object_dict(obj: Any) -> dict[str, Any]:
+    """An observed object (:class:`app.perception.pipeline.ObjectCloud`) as JSON."""
+    return {
+        "index": int(obj.index),
+        "centroid": _fl(obj.centroid),
+        "extent": _fl(obj.extent),
+        "n_points": int(obj.n_points),
+    }
+
+
 def iterate_event(item: Any) -> dict[str, Any]:
     """A :class:`app.planning.planner.PlanIterate` as a JSON-ready dict (one SSE event)."""
     b = int(item.best)
@@ -209,10 +231,15 @@ class PlanJob:
     Thread-safe; :meth:`wait_events` blocks until there is something new.
     """
 
-    def __init__(self, plan_id: str, scene: str, request: Any) -> None:
+    def __init__(
+        self, plan_id: str, scene: str, request: Any, pick: dict[str, Any] | None = None
+    ) -> None:
         self.id = plan_id
         self.scene = scene
         self.request = request
+        self.pick = pick
+        #: The scene state the plan was made in (with its pick), for its simulation.
+        self.scene_state: Any = None
         self.created = time.time()
         self.status = "queued"
         self.error = ""
@@ -266,6 +293,7 @@ class PlanJob:
         return {
             "id": self.id,
             "scene": self.scene,
+            "pick": self.pick,
             "status": self.status,
             "error": self.error,
             "method": r.method,
@@ -546,6 +574,58 @@ class Session:
             table_height=float(ps.table_height),
         )
 
+    # ------------------------------------------------------------------ pick
+
+    def set_pick(
+        self, index: int | None = None, point: tuple[float, float, float] | None = None
+    ) -> dict[str, Any]:
+        """Make observed object ``index`` (or the one nearest to world ``point``) the object to
+        move: its cloud becomes ``Z_O``, the rest ``Z_E``; plans from now on pick it.
+
+        Raises:
+            InputError: neither or both of ``index`` and ``point``.
+            SceneConflictError: no such object in the loaded scene, nothing near the point.
+            ConflictError: a plan is running.
+        """
+        from app import pipeline
+
+        if (index is None) == (point is None):
+            raise InputError("pick", "give exactly one of index and point")
+        busy = self._busy_plan()
+        if busy is not None:
+            raise ConflictError(
+                f"plan {busy.id} is still {busy.status}: cancel it "
+                f"(POST /api/plans/{busy.id}/cancel) before changing the pick"
+            )
+        scene = self.scene
+        objects = scene.inputs.perception.objects
+        if point is not None:
+            index, dist = pipeline.nearest_object(scene.inputs, point)
+            tol = 0.05
+            if dist > tol:
+                raise SceneConflictError(
+                    "pick.point",
+                    f"no object within {tol:.2f} m of ({point[0]:.3f}, {point[1]:.3f}, "
+                    f"{point[2]:.3f}): the nearest, #{index}, is {dist:.3f} m away",
+                )
+        assert index is not None
+        if not 0 <= index < len(objects):
+            raise SceneConflictError(
+                "pick.index",
+                f"scene {scene.name} has {len(objects)} objects (0..{len(objects) - 1}), "
+                f"got {index}",
+            )
+        if index != scene.inputs.perception.pick_index:
+            try:
+                inputs = pipeline.with_pick(scene.inputs, index)
+            except InputError as exc:
+                raise SceneConflictError(exc.field, exc.message) from None
+            state = replace(scene, inputs=inputs)
+            with self._lock:
+                self._scene = state
+            self._emit("scene", scene=state)
+        return self.scene.pick_dict() or {}
+
     # ------------------------------------------------------------------ target
 
     def check_target(self, x: float, y: float, yaw: float) -> SE2:
@@ -660,10 +740,12 @@ class Session:
                     f"plan {busy.id} is still {busy.status}: wait for it or cancel it "
                     f"(POST /api/plans/{busy.id}/cancel)"
                 )
-            job = PlanJob(uuid.uuid4().hex[:12], scene.name, request)
+            pick = scene.pick_dict()
+            job = PlanJob(uuid.uuid4().hex[:12], scene.name, request, pick)
+            job.scene_state = scene
             self._plans[job.id] = job
             self._order.append(job.id)
-        self.history.plan_started(job.id, scene.name, m, a, (t.x, t.y, t.yaw))
+        self.history.plan_started(job.id, scene.name, m, a, (t.x, t.y, t.yaw), pick=pick)
         self._emit("plan_started", job=job)
         self._jobs.submit(self._run_plan, job, scene)
         return job
@@ -772,7 +854,7 @@ class Session:
             raise ConflictError(f"plan {plan_id} is {job.status}; only a finished plan simulates")
         if job.motion is None:
             raise ConflictError(f"plan {plan_id} has no motion to simulate: {job.motion_reason}")
-        scene = self._scene_cache.get(job.scene) or self.scene
+        scene = job.scene_state or self._scene_cache.get(job.scene) or self.scene
         if not scene.simulated:
             raise ConflictError(
                 f"scene {scene.name} is a recorded capture: there is no simulated world to run "

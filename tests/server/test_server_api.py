@@ -7,6 +7,7 @@ import json
 import math
 import time
 
+import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 
@@ -339,3 +340,57 @@ def test_the_server_settings_default_to_the_planner_defaults():
     assert fields["grasp_samples"].default == base.n_grasp_samples
     assert fields["outer_iterations"].default == base.al.outer_iterations
     assert fields["inner_iterations"].default == base.al.inner.max_iterations
+
+
+def test_choose_the_pick_by_index_and_by_point(client, idle):
+    session = idle
+    s = client.get("/api/session").json()["scene"]
+    objects, pick = s["objects"], s["pick"]
+    assert len(objects) >= 3 and pick is not None
+    assert [o["index"] for o in objects] == list(range(len(objects)))
+    first_id, n_before = pick["id"], s["n_object_points"]
+    other = next(o for o in objects if o["index"] != pick["index"])
+    try:
+        r = client.put("/api/session/pick", json={"index": other["index"]})
+        assert r.status_code == 200, r.text
+        got = r.json()
+        assert got["index"] == other["index"] and got["centroid"] == other["centroid"]
+        # A simulated scene knows which of its objects that is: the simulation moves it.
+        spec_ids = set(session.scene.inputs.spec.object_ids)
+        assert got["id"] in spec_ids and got["id"] != first_id
+        s = client.get("/api/session").json()["scene"]
+        assert s["pick"]["index"] == other["index"] and s["n_object_points"] != n_before
+        # Z_O is the chosen object's cloud, the rest (the old pick included) is Z_E.
+        ps = session.scene.inputs.planning_scene
+        assert np.linalg.norm(ps.Z_O.mean(0) - np.array(other["centroid"])) < 0.02
+        # Plans record the pick, in the session and in the history.
+        pid = client.post("/api/plans", json={"method": "joint"}).json()["id"]
+        assert client.get(f"/api/plans/{pid}").json()["pick"]["index"] == other["index"]
+        client.post(f"/api/plans/{pid}/cancel")
+        row = next(p for p in client.get("/api/history").json()["plans"] if p["id"] == pid)
+        assert row["pick"]["index"] == other["index"] and row["pick"]["id"] == got["id"]
+        wait_idle_client(client, pid)
+
+        # By a point: the object nearest to it.
+        third = objects[-1]
+        r = client.put("/api/session/pick", json={"point": third["centroid"]})
+        assert r.status_code == 200 and r.json()["index"] == third["index"], r.text
+        for body, status, words in (
+            ({"index": 999}, 409, "pick.index"),
+            ({"point": [0.0, -1.0, 0.5]}, 409, "no object within"),
+            ({"point": [5.0, 0.0, 0.0]}, 422, "point"),
+            ({"point": [0.5, 0.0]}, 422, "point"),
+            ({}, 422, ""),
+            ({"index": 1, "point": [0.5, 0.0, 0.0]}, 422, "Extra inputs"),
+            ({"index": "1"}, 422, "index"),
+        ):
+            r = client.put("/api/session/pick", json=body)
+            assert r.status_code == status, (body, r.text)
+            assert words in r.json()["detail"], (body, r.text)
+    finally:
+        client.post("/api/session/scene", json={"name": "clutter-5-a"})
+    assert client.get("/api/session").json()["scene"]["pick"]["id"] == first_id
+
+
+def wait_idle_client(client, pid: str) -> None:
+    wait_for(lambda: client.get(f"/api/plans/{pid}").json()["status"] not in ("queued", "running"))

@@ -11,6 +11,7 @@ import re
 import shutil
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 #: Generated cases per operation in the fuzzing phase (the coverage and stateful phases add
@@ -59,10 +60,12 @@ def test_the_api_keeps_its_contract(live_server, idle, tmp_path):
         job = idle.latest_plan()
         if job is not None and not job.finished:
             idle.cancel_plan(job.id)
-        for run in [idle._commit] if idle._commit is not None else []:
-            run.done.wait(120)
-        if idle.scene.name != "clutter-5-a":
-            idle.load_scene("clutter-5-a")
+        t0 = time.monotonic()
+        while idle.committing and time.monotonic() - t0 < 120:
+            time.sleep(0.2)
+        while job is not None and not job.finished and time.monotonic() - t0 < 120:
+            time.sleep(0.2)
+        idle.load_scene("clutter-5-a")  # the scene as loaded: its own pick and target
     out = proc.stdout
     assert proc.returncode == 0, out[-6000:] + proc.stderr[-2000:]
     m = re.search(r"(\d+) generated, (\d+) passed", out)
