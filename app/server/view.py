@@ -34,9 +34,31 @@ from app.robot.urdf import default_urdf_path
 from app.server.session import PlanJob, SceneState, Session
 from app.types import matrix_from_quat_wxyz, pose_from_matrix
 
-__all__ = ["SessionView", "ViewConfig", "se2_from_pose", "yaw_wxyz"]
+__all__ = ["SessionView", "ViewConfig", "object_on_ray", "se2_from_pose", "yaw_wxyz"]
 
 log = logging.getLogger(__name__)
+
+
+def object_on_ray(
+    objects: list[Any], origin: Any, direction: Any, max_distance: float = 0.02
+) -> int | None:
+    """The observed object a click's ray hits: of the objects with a point within
+    ``max_distance`` (m) of the ray (in front of the camera), the one whose such point is
+    nearest to the camera; None when the ray passes every object."""
+    o = np.asarray(origin, dtype=np.float64)
+    d = np.asarray(direction, dtype=np.float64)
+    d = d / max(float(np.linalg.norm(d)), 1e-12)
+    best, best_t = None, math.inf
+    for obj in objects:
+        rel = np.asarray(obj.points, dtype=np.float64) - o
+        t = rel @ d
+        off = np.linalg.norm(rel - t[:, None] * d, axis=1)
+        hit = (off <= max_distance) & (t > 0)
+        if hit.any():
+            t_hit = float(t[hit].min())
+            if t_hit < best_t:
+                best, best_t = int(obj.index), t_hit
+    return best
 
 
 @dataclass(frozen=True)
@@ -141,6 +163,22 @@ class SessionView:
             r.visible = False
         self.draw_scene(self.session._scene)
         self.session.subscribe(self._on_event)
+        server.scene.on_click()(self._on_scene_click)
+
+    def _on_scene_click(self, event: Any) -> None:
+        """A click in the 3-D view on an observed object makes it the pick."""
+        scene = self.session._scene
+        if scene is None:
+            return
+        index = object_on_ray(
+            scene.inputs.perception.objects, event.ray_origin, event.ray_direction
+        )
+        if index is None:
+            return
+        try:
+            self.session.set_pick(index=index)
+        except PnpError as exc:
+            event.client.add_notification("Not possible", str(exc), color="red")
 
     def stop(self) -> None:
         self._replay_stop.set()

@@ -51,6 +51,7 @@ async function loadSession() {
       (s.scene.camera_pose_correction ? "; camera pose corrected: " +
         s.scene.camera_pose_correction.message : "");
   }
+  showObjects(s.scene);
   setTargetFields(s.target);
   $("method").value = s.method;
   $("status").textContent = "connected; grasp model: " + s.model;
@@ -63,6 +64,48 @@ async function loadSession() {
   }
   showDriver(s.driver);
   if (s.latest_plan) await showPlan(s.latest_plan);
+}
+
+function showObjects(scene) {
+  const body = $("objects").querySelector("tbody");
+  body.innerHTML = "";
+  if (!scene || !scene.objects) return;
+  const pick = scene.pick ? scene.pick.index : null;
+  for (const o of scene.objects) {
+    const tr = document.createElement("tr");
+    tr.dataset.index = o.index;
+    if (o.index === pick) tr.className = "pick";
+    const radio = document.createElement("input");
+    radio.type = "radio"; radio.name = "pick"; radio.checked = o.index === pick;
+    radio.setAttribute("aria-label", "pick object " + o.index);
+    radio.addEventListener("change", () => choosePick(o.index));
+    const cells = [o.index, o.extent.map((v) => (100 * v).toFixed(1)).join(" x "),
+      o.centroid.map((v) => fmt(v, 3)).join(", "), o.n_points];
+    const td0 = document.createElement("td"); td0.appendChild(radio); tr.appendChild(td0);
+    for (const c of cells) { const td = document.createElement("td"); td.textContent = c; tr.appendChild(td); }
+    body.appendChild(tr);
+  }
+}
+
+async function choosePick(index) {
+  showMessage("");
+  try {
+    await api("PUT", "/api/session/pick", { index });
+    await loadSession();
+  } catch (e) { showMessage(e.message); await loadSession(); }
+}
+
+// The pick may change in the 3-D view (a click on an object): follow the session.
+async function followSession() {
+  try {
+    const s = await api("GET", "/api/session");
+    const was = state.session && state.session.scene;
+    const now = s.scene;
+    const changed = !was || !now || was.name !== now.name ||
+      JSON.stringify(was.pick) !== JSON.stringify(now.pick);
+    state.session = { ...state.session, ...s };
+    if (changed) { showObjects(now); updateButtons(); }
+  } catch (e) { /* the next poll tries again */ }
 }
 
 function readTarget() {
@@ -350,3 +393,4 @@ $("load-scene").addEventListener("click", loadScene);
 $("refresh-history").addEventListener("click", refreshHistory);
 
 loadSession().then(refreshHistory).catch((e) => showMessage(e.message));
+setInterval(followSession, 2000);

@@ -84,3 +84,36 @@ def test_view_streams_a_plan_and_replays_the_simulation(session_view, idle):
     session_view.start_replay(run.recording, blocking=True)
     assert session_view.replayed_frames == len(run.recording.t)
     assert session_view.robot_replay.visible
+
+
+def test_a_click_on_an_object_in_the_view_makes_it_the_pick(session_view, idle):
+    from viser._scene_handles import SceneClickEvent
+
+    from app.server.view import object_on_ray
+
+    session = idle
+    objects = session.scene.inputs.perception.objects
+    eye = np.asarray(session.scene.inputs.capture.T_world_camera)[:3, 3]
+    # A ray from the camera through each object's nearest observed point hits that object.
+    for obj in objects:
+        p = obj.points[np.argmin(np.linalg.norm(obj.points - eye, axis=1))]
+        assert object_on_ray(objects, eye, p - eye) == obj.index
+    # A ray over the table's far side, above everything, hits nothing.
+    assert object_on_ray(objects, eye, (0.0, 0.0, 1.0)) is None
+
+    target = next(o for o in objects if o.index != session.scene.inputs.perception.pick_index)
+    p = target.points[np.argmin(np.linalg.norm(target.points - eye, axis=1))]
+    event = SceneClickEvent(
+        client=None,
+        client_id=0,
+        ray_origin=tuple(eye),
+        ray_direction=tuple(p - eye),
+        screen_pos=(0.5, 0.5),
+        modifier=None,
+    )
+    try:
+        session_view._on_scene_click(event)
+        assert session.scene.inputs.perception.pick_index == target.index
+        assert session.scene.pick_dict()["index"] == target.index
+    finally:
+        session.load_scene("clutter-5-a")
