@@ -34,7 +34,14 @@ from app.robot.urdf import default_urdf_path
 from app.server.session import PlanJob, SceneState, Session
 from app.types import matrix_from_quat_wxyz, pose_from_matrix
 
-__all__ = ["SessionView", "ViewConfig", "object_on_ray", "se2_from_pose", "yaw_wxyz"]
+__all__ = [
+    "SessionView",
+    "ViewConfig",
+    "object_on_ray",
+    "operator_camera",
+    "se2_from_pose",
+    "yaw_wxyz",
+]
 
 log = logging.getLogger(__name__)
 
@@ -70,7 +77,11 @@ class ViewConfig:
         point_size: drawn point size (m).
         log_alpha_range: slider range of ``log10(alpha)``.
         replay_speed: simulated seconds per wall second when replaying a recording.
-        ghost_color: RGB of the ghost arms.
+        ghost_color: RGB of the ghost arm at the grasp (live iterates).
+        place_color: RGB of the ghost arm at the placement and of the ghost object.
+        final_color: RGB of the final plan's arms and object (the result).
+        camera_fov_deg: vertical field of view of the operator's camera.
+        camera_elevation_deg: how far above the table the camera looks down from.
     """
 
     max_cloud_points: int = 80_000
@@ -78,6 +89,28 @@ class ViewConfig:
     log_alpha_range: tuple[float, float] = (-2.0, 2.0)
     replay_speed: float = 1.0
     ghost_color: tuple[int, int, int] = (120, 170, 255)
+    place_color: tuple[int, int, int] = (255, 190, 110)
+    final_color: tuple[int, int, int] = (60, 200, 90)
+    camera_fov_deg: float = 50.0
+    camera_elevation_deg: float = 50.0
+
+
+def operator_camera(
+    table_min: Any,
+    table_max: Any,
+    height: float,
+    fov_deg: float = 50.0,
+    elevation_deg: float = 50.0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """``(position (3,), look_at (3,))`` of a camera on the operator's side of the table (beyond
+    its far edge from the robot, +x) looking down at its centre from ``elevation_deg``, far
+    enough that the whole table (its diagonal, with a margin) fills the vertical ``fov_deg``."""
+    (x0, y0), (x1, y1) = table_min, table_max
+    look_at = np.array([(x0 + x1) / 2.0, (y0 + y1) / 2.0, float(height)])
+    radius = 0.5 * math.hypot(x1 - x0, y1 - y0)
+    dist = 1.25 * radius / math.tan(math.radians(fov_deg) / 2.0)
+    e = math.radians(elevation_deg)
+    return look_at + dist * np.array([math.cos(e), 0.0, math.sin(e)]), look_at
 
 
 def yaw_wxyz(yaw: float) -> np.ndarray:
@@ -140,6 +173,7 @@ class SessionView:
         self._plot: dict[str, list[float]] = {"it": [], "cost": [], "F": [], "H": []}
         self._replay_stop = threading.Event()
         self._replay_thread: threading.Thread | None = None
+        self._framed: str | None = None
         self._object_nodes: dict[str, Any] = {}
         self.replayed_frames = 0
 
@@ -157,13 +191,42 @@ class SessionView:
         self._build_gui(server)
         c = self.config
         self.robot_grasp = _Robot(server, "/ghost/grasp_arm", (*c.ghost_color, 0.5))
-        self.robot_place = _Robot(server, "/ghost/place_arm", (255, 190, 110, 0.5))
+        self.robot_place = _Robot(server, "/ghost/place_arm", (*c.place_color, 0.5))
+        # The final plan in its own colour, told apart from the live iterates' ghosts.
+        self.final_grasp = _Robot(server, "/plan/grasp_arm", (*c.final_color, 0.85))
+        self.final_place = _Robot(server, "/plan/place_arm", (*c.final_color, 0.55))
         self.robot_replay = _Robot(server, "/replay/robot")
-        for r in (self.robot_grasp, self.robot_place, self.robot_replay):
+        for r in self._robots():
             r.visible = False
         self.draw_scene(self.session._scene)
         self.session.subscribe(self._on_event)
         server.scene.on_click()(self._on_scene_click)
+        server.on_client_connect(lambda client: self._frame_camera([client]))
+
+    def _frame_camera(self, clients: list[Any] | None = None) -> None:
+        """Point the camera (the initial one, and the given or all clients') at the table from
+        the operator's side with the workspace filling the view."""
+        scene = self.session._scene
+        if scene is None or self.server is None:
+            return
+        c = self.config
+        pos, look = operator_camera(
+            scene.table_min,
+            scene.table_max,
+            scene.table_height,
+            c.camera_fov_deg,
+            c.camera_elevation_deg,
+        )
+        cam = self.server.initial_camera
+        cam.position, cam.look_at, cam.up = pos, look, (0.0, 0.0, 1.0)
+        cam.fov = math.radians(c.camera_fov_deg)
+        targets = clients if clients is not None else list(self.server.get_clients().values())
+        for client in targets:
+            with client.atomic():
+                client.camera.fov = math.radians(c.camera_fov_deg)
+                client.camera.up_direction = (0.0, 0.0, 1.0)
+                client.camera.position = pos
+                client.camera.look_at = look
 
     def _on_scene_click(self, event: Any) -> None:
         """A click in the 3-D view on an observed object makes it the pick."""
@@ -290,11 +353,14 @@ class SessionView:
         self.gizmo.on_update(self._on_gizmo_event)
         sc.add_frame("/target/axes", axes_length=0.06, axes_radius=0.003)
         self.server.scene.remove_by_name("/ghost/object")
-        for r_ in (self.robot_grasp, self.robot_place, self.robot_replay):
+        for r_ in self._robots():
             r_.visible = False
         self._draw_replay_objects(scene)
         if scene.name in self.gui_scene.options:
             self.gui_scene.value = scene.name
+        if self._framed != scene.name:  # a new scene (not a new pick): frame it
+            self._framed = scene.name
+            self._frame_camera()
 
     def _cloud(self, inputs: Any) -> tuple[np.ndarray, np.ndarray]:
         from app.perception.cloud import backproject, transform_points
@@ -418,14 +484,32 @@ class SessionView:
         for node in self._object_nodes.values():
             node.visible = False
 
-    def show_iterate(self, job: PlanJob, best_x: np.ndarray) -> None:
-        """Draw the best iterate: the arm at the grasp and at the place, the ghost object."""
+    def _robots(self) -> tuple[_Robot, ...]:
+        return (
+            self.robot_grasp,
+            self.robot_place,
+            self.final_grasp,
+            self.final_place,
+            self.robot_replay,
+        )
+
+    def show_iterate(self, job: PlanJob, best_x: np.ndarray, final: bool = False) -> None:
+        """Draw the best iterate: the arm at the grasp (blue ghost) and at the place (orange
+        ghost) with the ghost object in the hand; ``final``: the plan's result, arms and object
+        in the final colour (green) instead."""
         ev = job.last_iterate or {}
         x = np.asarray(best_x, dtype=np.float64)
         q_g, s, q_p = x[:7], float(x[7]), x[8:15]
-        self.robot_grasp.set(q_g, hand_q(s))
-        self.robot_place.set(q_p, hand_q(s, 1.0, 0.6))
-        self.robot_grasp.visible = self.robot_place.visible = True
+        grasp, place = (
+            (self.final_grasp, self.final_place) if final else (self.robot_grasp, self.robot_place)
+        )
+        grasp.set(q_g, hand_q(s))
+        place.set(q_p, hand_q(s, 1.0, 0.6))
+        grasp.visible = place.visible = True
+        ghosts = (self.robot_grasp, self.robot_place)
+        finals = (self.final_grasp, self.final_place)
+        for r_ in ghosts if final else finals:
+            r_.visible = False
         import torch
 
         arm = self.session.planner.arm
@@ -437,7 +521,7 @@ class SessionView:
         self.server.scene.add_point_cloud(
             "/ghost/object",
             moved.astype(np.float32),
-            (255, 160, 60),
+            self.config.final_color if final else self.config.place_color,
             point_size=1.6 * self.config.point_size,
             point_shape="circle",
         )
@@ -462,7 +546,7 @@ class SessionView:
         if job.status == "done" and job.result is not None:
             r = job.result
             x = np.concatenate([r.grasp.q, [r.grasp.preshape], r.place.q])
-            self.show_iterate(job, x)
+            self.show_iterate(job, x, final=True)
             self.gui_numbers.content = (
                 f"plan {job.id}: **{'feasible' if r.feasible else 'infeasible'}** "
                 f"({r.method}), F {r.p_grasp:.3f}, H {r.p_place:.3f}, "
@@ -516,7 +600,8 @@ class SessionView:
             self._replay_thread.join(timeout=2.0)
         self._replay_stop = threading.Event()
         stop = self._replay_stop
-        self.robot_grasp.visible = self.robot_place.visible = False
+        for r_ in (self.robot_grasp, self.robot_place, self.final_grasp, self.final_place):
+            r_.visible = False
         self.server.scene.remove_by_name("/ghost/object")
         self.robot_replay.visible = True
 

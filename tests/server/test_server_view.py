@@ -69,7 +69,9 @@ def test_view_streams_a_plan_and_replays_the_simulation(session_view, idle):
         assert time.monotonic() - t0 < 10, session_view.gui_numbers.content
         time.sleep(0.05)
     assert len(session_view.gui_plot.data[0]) >= job.n_iterates
-    assert session_view.robot_grasp.visible and session_view.robot_place.visible
+    # The final plan in its own colour; the live iterates' ghosts are put away.
+    assert session_view.final_grasp.visible and session_view.final_place.visible
+    assert not session_view.robot_grasp.visible and not session_view.robot_place.visible
     assert "feasible" in session_view.gui_numbers.content
     assert session_view.gui_commit.disabled  # nothing simulated yet
     if job.motion is None:
@@ -117,3 +119,33 @@ def test_a_click_on_an_object_in_the_view_makes_it_the_pick(session_view, idle):
         assert session.scene.pick_dict()["index"] == target.index
     finally:
         session.load_scene("clutter-5-a")
+
+
+def test_the_camera_frames_the_table_from_the_operators_side(session_view, idle):
+    from app.server.view import operator_camera
+
+    scene = idle.scene
+    pos, look = operator_camera(scene.table_min, scene.table_max, scene.table_height, 50.0, 50.0)
+    (x0, y0), (x1, y1) = scene.table_min, scene.table_max
+    # Beyond the table's far edge from the robot, above it, looking at its centre ...
+    assert pos[0] > x1 and pos[2] > scene.table_height + 0.3
+    np.testing.assert_allclose(look[:2], [(x0 + x1) / 2, (y0 + y1) / 2])
+    # ... with every table corner inside the vertical field of view (and the horizontal one of
+    # a 4:3 view), yet filling most of it.
+    fwd = (look - pos) / np.linalg.norm(look - pos)
+    right = np.cross(fwd, [0.0, 0.0, 1.0])
+    right /= np.linalg.norm(right)
+    up = np.cross(right, fwd)
+    vertical, horizontal = [], []
+    for cx in (x0, x1):
+        for cy in (y0, y1):
+            d = np.array([cx, cy, scene.table_height]) - pos
+            vertical.append(math.degrees(abs(math.atan2(d @ up, d @ fwd))))
+            horizontal.append(math.degrees(abs(math.atan2(d @ right, d @ fwd))))
+    half_h = math.degrees(math.atan(4 / 3 * math.tan(math.radians(25.0))))
+    assert max(vertical) < 25.0 and max(horizontal) < half_h, (vertical, horizontal)
+    assert max(max(vertical) / 25.0, max(horizontal) / half_h) > 0.5, (vertical, horizontal)
+    # The view's initial camera is set so on load.
+    cam = session_view.server.initial_camera
+    np.testing.assert_allclose(cam.position, pos)
+    np.testing.assert_allclose(cam.look_at, look)
