@@ -43,7 +43,7 @@ def test_operator_page_plans_in_the_browser(live_server, idle):
             expect(page.locator("#scene")).to_contain_text("clutter-5-a")
 
             # A target off the table is refused with the server's message.
-            page.fill("#target-x", "3.0")
+            page.fill("#target-x", "1.4")
             page.click("#set-target")
             expect(page.locator("#message")).to_contain_text("off the table")
 
@@ -71,3 +71,155 @@ def test_operator_page_plans_in_the_browser(live_server, idle):
         finally:
             browser.close()
     assert (ARTIFACTS / "operator_page.png").stat().st_size > 10_000
+
+
+def _screen_point(p, pos, look, fov_deg: float, width: float, height: float):
+    """Where world point ``p`` appears in a ``width`` x ``height`` view of a camera at ``pos``
+    looking at ``look`` (z up, vertical field of view ``fov_deg``), in pixels."""
+    import math
+
+    import numpy as np
+
+    fwd = (look - pos) / np.linalg.norm(look - pos)
+    right = np.cross(fwd, [0.0, 0.0, 1.0])
+    right /= np.linalg.norm(right)
+    up = np.cross(right, fwd)
+    d = np.asarray(p) - pos
+    t = math.tan(math.radians(fov_deg) / 2)
+    x = (d @ right) / (d @ fwd) / (t * width / height)
+    y = (d @ up) / (d @ fwd) / t
+    return (x + 1) / 2 * width, (1 - y) / 2 * height
+
+
+@pytest.mark.slow
+def test_click_an_object_in_the_view_then_plan_simulate_commit(session, make_settings):
+    """clutter-4-a (its plan passes simulation with the test planner): the 3-D view in the page,
+    a click on another object makes it the pick, a click back on the first makes that the pick
+    again; then plan, simulate and commit in the page. Screenshots in artifacts/server/."""
+    import threading
+
+    import numpy as np
+    import uvicorn
+    from playwright.sync_api import expect, sync_playwright
+
+    from app.server.api import create_app
+    from app.server.view import SessionView, operator_camera
+
+    def free_port() -> int:
+        import socket
+
+        with socket.socket() as sock:
+            sock.bind(("127.0.0.1", 0))
+            return int(sock.getsockname()[1])
+
+    def wait_idle() -> None:
+        job = session.latest_plan()
+        t0 = time.monotonic()
+        while (job is not None and not job.finished) or session.committing:
+            if job is not None and not job.finished:
+                session.cancel_plan(job.id)
+            assert time.monotonic() - t0 < 300, "the session did not go idle"
+            time.sleep(0.1)
+
+    wait_idle()
+    session.load_scene("clutter-4-a")
+    view = SessionView(session, "127.0.0.1", free_port())
+    view.start()
+    settings = make_settings(session.settings.db, viser=True, viser_port=view.port)
+    port = free_port()
+    server = uvicorn.Server(
+        uvicorn.Config(
+            create_app(settings, session), host="127.0.0.1", port=port, log_level="warning"
+        )
+    )
+    thread = threading.Thread(target=server.run, daemon=True)
+    thread.start()
+    while not server.started:
+        time.sleep(0.05)
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    scene = session.scene
+    objects = scene.inputs.perception.objects
+    first = scene.inputs.perception.pick_index
+    other = next(o.index for o in objects if o.index != first)
+    c = view.config
+    pos, look = operator_camera(
+        scene.table_min,
+        scene.table_max,
+        scene.table_height,
+        c.camera_fov_deg,
+        c.camera_elevation_deg,
+    )
+
+    def top_point(index: int):
+        pts = objects[index].points
+        return pts[np.argmax(pts[:, 2])] * 0.0 + np.median(
+            pts[pts[:, 2] > pts[:, 2].max() - 0.01], 0
+        )
+
+    try:
+        with sync_playwright() as p:
+            browser = p.chromium.launch(
+                executable_path=str(CHROMIUM),
+                args=[*ARGS, "--use-angle=swiftshader", "--enable-unsafe-swiftshader"],
+                headless=True,
+            )
+            try:
+                page = browser.new_page(viewport={"width": 1280, "height": 1600})
+                errors: list[str] = []
+                page.on("pageerror", lambda e: errors.append(str(e)))
+                page.goto(f"http://127.0.0.1:{port}/", wait_until="networkidle")
+                expect(page.locator("#status")).to_contain_text("connected", timeout=15_000)
+                expect(page.locator("#objects tbody tr.pick")).to_have_count(1)
+                frame = page.frame_locator("#viser")
+                expect(frame.locator("canvas").first).to_be_visible(timeout=60_000)
+                time.sleep(3.0)  # the view's first frames, the camera set on connect
+                page.screenshot(path=str(ARTIFACTS / "click_1_loaded.png"), full_page=True)
+                box = page.locator("#viser").bounding_box()
+                canvas = frame.locator("canvas").first.bounding_box()
+                assert box and canvas
+
+                def click(index: int) -> None:
+                    u, v = _screen_point(
+                        top_point(index),
+                        pos,
+                        look,
+                        c.camera_fov_deg,
+                        canvas["width"],
+                        canvas["height"],
+                    )
+                    page.mouse.click(canvas["x"] + u, canvas["y"] + v)
+                    t0 = time.monotonic()
+                    while session.scene.inputs.perception.pick_index != index:
+                        assert time.monotonic() - t0 < 30, (index, u, v)
+                        time.sleep(0.1)
+                    row = page.locator(f"#objects tbody tr[data-index='{index}']")
+                    expect(row).to_have_class("pick", timeout=15_000)
+
+                click(other)
+                page.screenshot(path=str(ARTIFACTS / "click_2_other_picked.png"), full_page=True)
+                click(first)
+                page.screenshot(path=str(ARTIFACTS / "click_3_first_picked.png"), full_page=True)
+
+                page.click("#plan")
+                expect(page.locator("#simulate")).to_be_disabled()
+                expect(page.locator("#commit")).to_be_disabled()
+                expect(page.locator("#result")).to_contain_text("feasible", timeout=240_000)
+                expect(page.locator("#simulate")).to_be_enabled(timeout=30_000)
+                expect(page.locator("#commit")).to_be_disabled()
+                page.screenshot(path=str(ARTIFACTS / "click_4_planned.png"), full_page=True)
+                page.click("#simulate")
+                expect(page.locator("#simulation")).to_contain_text("success", timeout=300_000)
+                expect(page.locator("#commit")).to_be_enabled()
+                page.screenshot(path=str(ARTIFACTS / "click_5_simulated.png"), full_page=True)
+                page.click("#commit")
+                expect(page.locator("#driver")).to_contain_text("completed", timeout=300_000)
+                page.screenshot(path=str(ARTIFACTS / "click_6_committed.png"), full_page=True)
+                assert not errors, errors
+            finally:
+                browser.close()
+    finally:
+        server.should_exit = True
+        thread.join(timeout=10)
+        view.stop()
+        wait_idle()
+        session.load_scene("clutter-5-a")
