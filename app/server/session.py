@@ -905,6 +905,19 @@ class Session:
                 "sim_time_s": _f(out.sim_time_s),
                 "wall_time_s": _f(out.wall_time_s),
                 "collisions": [c.describe() for c in out.collisions][:10],
+                "contacts": [
+                    {
+                        "phase": c.phase,
+                        "link": c.link,
+                        "body": c.body,
+                        "kind": c.kind,
+                        "impulse": _f(c.impulse),
+                        "t_first": _f(c.t_first),
+                        "text": c.describe(),
+                    }
+                    for c in out.collisions
+                    if c.collision
+                ][:20],
                 "reason": out.reason,
             }
             run.status = "done"

@@ -173,6 +173,9 @@ class SessionView:
         self._plot: dict[str, list[float]] = {"it": [], "cost": [], "F": [], "H": []}
         self._replay_stop = threading.Event()
         self._replay_thread: threading.Thread | None = None
+        self._replay_paused = threading.Event()
+        self._recording: Any = None
+        self._replay_k = 0
         self._framed: str | None = None
         self._object_nodes: dict[str, Any] = {}
         self.replayed_frames = 0
@@ -283,6 +286,10 @@ class SessionView:
         self.gui_numbers = g.add_markdown("no plan yet")
         self.gui_simulate = g.add_button("Simulate", disabled=True)
         self.gui_outcome = g.add_markdown("")
+        self.gui_play = g.add_button("Pause replay", disabled=True)
+        self.gui_time = g.add_slider(
+            "Replay t [s]", min=0.0, max=1.0, step=0.01, initial_value=0.0, disabled=True
+        )
         self.gui_commit = g.add_button("Commit", disabled=True, color="red")
         self.gui_progress = g.add_progress_bar(0.0)
         self.gui_driver = g.add_markdown("driver idle")
@@ -294,6 +301,33 @@ class SessionView:
         self.gui_cancel.on_click(self._ui(self._on_cancel))
         self.gui_simulate.on_click(self._ui(self._on_simulate))
         self.gui_commit.on_click(self._ui(self._on_commit))
+        self.gui_play.on_click(lambda e: self.toggle_replay())
+        self.gui_time.on_update(self._on_time_slider)
+
+    def toggle_replay(self) -> None:
+        """Pause a playing replay, or play a paused one (from its frame on; at the end, anew)."""
+        if self._replay_paused.is_set():
+            self._replay_paused.clear()
+        else:
+            self._replay_paused.set()
+        self.gui_play.label = "Play replay" if self._replay_paused.is_set() else "Pause replay"
+
+    def _on_time_slider(self, event: Any) -> None:
+        if getattr(event, "client", None) is None or self._recording is None:
+            return  # moved by the replay itself
+        self._replay_paused.set()
+        self.gui_play.label = "Play replay"
+        self.seek_replay(float(self.gui_time.value))
+
+    def seek_replay(self, t: float) -> int:
+        """Show the replay's frame at simulated time ``t`` (s); returns its index."""
+        rec = self._recording
+        if rec is None:
+            return -1
+        k = int(np.clip(np.searchsorted(rec.t, t), 0, len(rec.t) - 1))
+        self._replay_k = k
+        self._show_frame(rec, k)
+        return k
 
     def _ui(self, fn):
         """A GUI callback: only client-caused events; user errors become a notification."""
@@ -483,6 +517,10 @@ class SessionView:
         self.robot_replay.visible = False
         for node in self._object_nodes.values():
             node.visible = False
+        self._replay_stop.set()
+        self._recording = None
+        self.gui_play.disabled = self.gui_time.disabled = True
+        self.server.scene.remove_by_name("/contacts")
 
     def _robots(self) -> tuple[_Robot, ...]:
         return (
@@ -567,10 +605,37 @@ class SessionView:
             return
         self.gui_simulate.disabled = False
         verdict = "**success**" if run.success else "**failed**"
-        self.gui_outcome.content = f"simulation {verdict}: {run.reason}"
+        contacts = (run.outcome or {}).get("contacts", [])
+        self.gui_outcome.content = f"simulation {verdict}: {run.reason}" + "".join(
+            f"  \n- contact: {c['text']}" for c in contacts
+        )
+        self.show_contacts(run)
         self.gui_commit.disabled = not self._commit_allowed(job.id)
         if run.recording is not None:
             self.start_replay(run.recording)
+
+    def show_contacts(self, run: Any) -> int:
+        """Mark the failing contacts of a simulation in the view: a red sphere on the touched
+        object where it was when the contact began (the table: under the carried object);
+        returns how many were marked."""
+        self.server.scene.remove_by_name("/contacts")
+        rec = run.recording
+        contacts = (run.outcome or {}).get("contacts", [])
+        if rec is None or not contacts:
+            return 0
+        ids = list(rec.object_ids)
+        n = 0
+        for i, c in enumerate(contacts):
+            k = int(np.clip(np.searchsorted(rec.t, c["t_first"] or 0.0), 0, len(rec.t) - 1))
+            body = c["body"] if c["body"] in ids else c["link"] if c["link"] in ids else None
+            if body is None:
+                continue
+            pos = np.asarray(rec.T_world_obj[k, ids.index(body)])[:3, 3]
+            self.server.scene.add_icosphere(
+                f"/contacts/{i}", radius=0.025, color=(230, 30, 30), position=tuple(pos)
+            )
+            n += 1
+        return n
 
     def _commit_allowed(self, plan_id: str) -> bool:
         """Commit is enabled only for a plan whose content passed simulation, with the driver
@@ -590,8 +655,18 @@ class SessionView:
 
     # ------------------------------------------------------------------ replay
 
+    def _show_frame(self, recording: Any, k: int) -> None:
+        self.robot_replay.set(recording.arm_q[k], recording.hand_q[k])
+        for j, oid in enumerate(recording.object_ids):
+            node = self._object_nodes.get(oid)
+            if node is not None:
+                pos, wxyz = pose_from_matrix(recording.T_world_obj[k, j])
+                node.position, node.wxyz, node.visible = pos, wxyz, True
+        self.gui_time.value = round(float(recording.t[k]), 2)
+
     def start_replay(self, recording: Any, blocking: bool = False) -> None:
-        """Replay a SAPIEN recording (robot and objects) in the view, in its own thread."""
+        """Replay a SAPIEN recording (robot and objects) in the view, in its own thread; the
+        Pause/Play button and the time slider control it."""
         self._replay_stop.set()
         if (
             self._replay_thread is not None
@@ -599,28 +674,38 @@ class SessionView:
         ):
             self._replay_thread.join(timeout=2.0)
         self._replay_stop = threading.Event()
+        self._replay_paused.clear()
+        self._recording, self._replay_k = recording, 0
         stop = self._replay_stop
         for r_ in (self.robot_grasp, self.robot_place, self.final_grasp, self.final_place):
             r_.visible = False
         self.server.scene.remove_by_name("/ghost/object")
         self.robot_replay.visible = True
+        t_end = float(recording.t[-1]) if len(recording.t) else 0.0
+        self.gui_time.max = max(round(t_end, 2), 0.01)
+        self.gui_time.disabled = self.gui_play.disabled = False
+        self.gui_play.label = "Pause replay"
 
         def run() -> None:
-            t_prev = None
-            for k in range(len(recording.t)):
-                if stop.is_set():
-                    return
-                self.robot_replay.set(recording.arm_q[k], recording.hand_q[k])
-                for j, oid in enumerate(recording.object_ids):
-                    node = self._object_nodes.get(oid)
-                    if node is not None:
-                        pos, wxyz = pose_from_matrix(recording.T_world_obj[k, j])
-                        node.position, node.wxyz, node.visible = pos, wxyz, True
-                self.replayed_frames = k + 1
-                t = float(recording.t[k])
-                if t_prev is not None and self.config.replay_speed > 0:
-                    time.sleep(max(0.0, (t - t_prev) / self.config.replay_speed))
-                t_prev = t
+            n = len(recording.t)
+            while not stop.is_set():
+                if self._replay_paused.is_set():
+                    time.sleep(0.05)
+                    continue
+                k = self._replay_k
+                if k >= n:  # played to the end: wait, paused, for Play (which starts anew)
+                    self._replay_paused.set()
+                    self.gui_play.label = "Play replay"
+                    self._replay_k = 0
+                    if blocking:
+                        return
+                    continue
+                self._show_frame(recording, k)
+                self.replayed_frames = max(self.replayed_frames, k + 1)
+                self._replay_k = k + 1
+                if k + 1 < n and self.config.replay_speed > 0:
+                    dt = float(recording.t[k + 1] - recording.t[k])
+                    time.sleep(max(0.0, dt / self.config.replay_speed))
 
         if blocking:
             run()

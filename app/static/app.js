@@ -220,6 +220,17 @@ function showSimulation(p) {
   }
   div.innerHTML = "simulation: " + (sim.success ? '<span class="ok">success</span>' : '<span class="bad">failed</span>') +
     " " + sim.reason;
+  const contacts = (sim.outcome && sim.outcome.contacts) || [];
+  if (!sim.success && contacts.length) {
+    const ul = document.createElement("ul");
+    ul.id = "contacts";
+    for (const c of contacts) {
+      const li = document.createElement("li");
+      li.textContent = c.text + (c.kind === "held_object" ? " (the carried object)" : "");
+      ul.appendChild(li);
+    }
+    div.appendChild(ul);
+  }
   updateButtons();
 }
 

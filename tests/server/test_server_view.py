@@ -86,6 +86,43 @@ def test_view_streams_a_plan_and_replays_the_simulation(session_view, idle):
     session_view.start_replay(run.recording, blocking=True)
     assert session_view.replayed_frames == len(run.recording.t)
     assert session_view.robot_replay.visible
+    # The replay's time slider and Play/Pause.
+    t = run.recording.t
+    assert not session_view.gui_time.disabled and session_view.gui_time.max >= round(t[-1], 2)
+    k = session_view.seek_replay(float(t[-1]) / 2)
+    assert 0 < k < len(t) - 1 and session_view.gui_time.value == round(float(t[k]), 2)
+    paused = session_view._replay_paused.is_set()
+    session_view.toggle_replay()
+    assert session_view._replay_paused.is_set() != paused
+    assert session_view.gui_play.label in ("Play replay", "Pause replay")
+    # A failed simulation's contacts are listed and marked where they happened.
+    from app.server.session import SimulationRun
+
+    body = run.recording.object_ids[0]
+    failed = SimulationRun(
+        plan_id=job.id,
+        digest=str(job.digest),
+        status="done",
+        success=False,
+        reason="collision",
+        outcome={
+            "contacts": [
+                {
+                    "phase": "transfer",
+                    "link": "lbr_iiwa_link_6",
+                    "body": body,
+                    "kind": "robot",
+                    "impulse": 0.3,
+                    "t_first": float(t[k]),
+                    "text": f"lbr_iiwa_link_6 touched {body} during transfer",
+                }
+            ]
+        },
+        recording=run.recording,
+    )
+    assert session_view.show_contacts(failed) == 1
+    session_view._simulation(job, failed)
+    assert f"touched {body}" in session_view.gui_outcome.content
 
 
 def test_a_click_on_an_object_in_the_view_makes_it_the_pick(session_view, idle):
