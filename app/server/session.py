@@ -620,6 +620,8 @@ class Session:
                 inputs = pipeline.with_pick(scene.inputs, index)
             except InputError as exc:
                 raise SceneConflictError(exc.field, exc.message) from None
+            except PnpError as exc:  # perception of that object failed: not with this scene
+                raise SceneConflictError("pick.index", str(exc)) from None
             state = replace(scene, inputs=inputs)
             with self._lock:
                 self._scene = state
