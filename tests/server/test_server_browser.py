@@ -174,9 +174,9 @@ def test_click_an_object_in_the_view_then_plan_simulate_commit(session, make_set
                 expect(frame.locator("canvas").first).to_be_visible(timeout=60_000)
                 time.sleep(3.0)  # the view's first frames, the camera set on connect
                 page.screenshot(path=str(ARTIFACTS / "click_1_loaded.png"), full_page=True)
-                box = page.locator("#viser").bounding_box()
+                frame.locator("canvas").first.scroll_into_view_if_needed()
                 canvas = frame.locator("canvas").first.bounding_box()
-                assert box and canvas
+                assert canvas and canvas["width"] > 100 and canvas["height"] > 100, canvas
 
                 def click(index: int) -> None:
                     u, v = _screen_point(
