@@ -716,7 +716,8 @@ class Session:
         alpha: float | None = None,
         target: tuple[float, float, float] | None = None,
     ) -> PlanJob:
-        """Queue a plan (the session's target and alpha unless given); returns its job.
+        """Queue a plan (the session's method, target and alpha unless given; given ones become
+        the session's); returns its job.
 
         Raises:
             InputError: ``method``, ``alpha`` or ``target`` is invalid.
@@ -747,6 +748,12 @@ class Session:
             job.scene_state = scene
             self._plans[job.id] = job
             self._order.append(job.id)
+            # One state for every front end: what a plan was asked with becomes the session's
+            # method, target and alpha (the page and the 3-D view never diverge).
+            changed = (t, a) != (self.target, self.alpha)
+            self.target, self.alpha, self.method = t, a, m
+        if changed:
+            self._emit("target", target=t, alpha=a)
         self.history.plan_started(job.id, scene.name, m, a, (t.x, t.y, t.yaw), pick=pick)
         self._emit("plan_started", job=job)
         self._jobs.submit(self._run_plan, job, scene)

@@ -507,6 +507,8 @@ class SessionView:
             self.gui_alpha.value = la
 
     def _plan_started(self, job: PlanJob) -> None:
+        if self.gui_method.value != job.request.method:
+            self.gui_method.value = job.request.method
         self._plot = {"it": [], "cost": [], "F": [], "H": []}
         self.gui_plan.disabled = True
         self.gui_cancel.disabled = False

@@ -101,8 +101,15 @@ async function followSession() {
     const s = await api("GET", "/api/session");
     const was = state.session && state.session.scene;
     const now = s.scene;
-    const changed = !was || !now || was.name !== now.name ||
-      JSON.stringify(was.pick) !== JSON.stringify(now.pick);
+    if (!was || !now || was.name !== now.name) { await loadSession(); return; }
+    const changed = JSON.stringify(was.pick) !== JSON.stringify(now.pick);
+    const editing = ["target-x", "target-y", "target-yaw", "alpha", "method"]
+      .includes(document.activeElement && document.activeElement.id);
+    const t = s.target, w = state.session && state.session.target;
+    if (!editing && (!w || t.x !== w.x || t.y !== w.y || t.yaw !== w.yaw || t.alpha !== w.alpha)) {
+      setTargetFields(t);  // set in the 3-D view (the gizmo, the alpha slider)
+    }
+    if (!editing && s.method && $("method").value !== s.method) $("method").value = s.method;
     state.session = { ...state.session, ...s };
     if (changed) { showObjects(now); updateButtons(); }
   } catch (e) { /* the next poll tries again */ }

@@ -394,3 +394,21 @@ def test_choose_the_pick_by_index_and_by_point(client, idle):
 
 def wait_idle_client(client, pid: str) -> None:
     wait_for(lambda: client.get(f"/api/plans/{pid}").json()["status"] not in ("queued", "running"))
+
+
+def test_a_plan_request_becomes_the_session_state(client, idle):
+    """The page sends method, target and alpha with its plan; they become the session's, so the
+    3-D view (bound to the session) shows the same."""
+    r = client.post(
+        "/api/plans",
+        json={"method": "sampling", "alpha": 3.0, "target": {"x": 0.61, "y": 0.21, "yaw": 0.1}},
+    )
+    assert r.status_code == 202, r.text
+    pid = r.json()["id"]
+    client.post(f"/api/plans/{pid}/cancel")
+    s = client.get("/api/session").json()
+    assert s["method"] == "sampling"
+    assert s["target"] == pytest.approx({"x": 0.61, "y": 0.21, "yaw": 0.1, "alpha": 3.0})
+    wait_idle_client(client, pid)
+    client.put("/api/session/target", json={"x": 0.62, "y": 0.24, "yaw": 0.0, "alpha": 1.0})
+    idle.set_method("joint")
