@@ -75,7 +75,7 @@ def test_the_api_keeps_its_contract(live_server, idle, tmp_path):
     assert "Operations:       14 selected" in out or "Tested: 14" in out, out[-3000:]
     # Every phase ran, the stateful one included.
     for phase in ("Examples", "Coverage", "Fuzzing", "Stateful"):
-        assert phase in out, (phase, out[-3000:])
+        assert f"✅ {phase}" in out, (phase, out[-3000:])
     if report.is_file():
         doc = json.loads(report.read_text())
         assert not doc.get("failures"), doc.get("failures")
