@@ -626,6 +626,8 @@ class SessionView:
         if rec is None or not contacts:
             return 0
         ids = list(rec.object_ids)
+        # A parent node, so that removing "/contacts" removes every marker.
+        self.server.scene.add_frame("/contacts", show_axes=False)
         n = 0
         for i, c in enumerate(contacts):
             k = int(np.clip(np.searchsorted(rec.t, c["t_first"] or 0.0), 0, len(rec.t) - 1))
