@@ -186,3 +186,75 @@ def test_the_camera_frames_the_table_from_the_operators_side(session_view, idle)
     cam = session_view.server.initial_camera
     np.testing.assert_allclose(cam.position, pos)
     np.testing.assert_allclose(cam.look_at, look)
+
+
+def test_replay_controls_and_contact_markers(session_view, idle):
+    """The replay's time slider and Play/Pause, and a failed run's contacts marked, on a
+    recording of the scene's objects standing still (the arm at home) for two seconds."""
+    from app.planning.motion import MotionConfig
+    from app.server.session import SimulationRun
+    from app.sim.executor import ExecutionRecording
+
+    session = idle
+    truth = session.scene.inputs.capture.truth
+    ids = tuple(o["id"] for o in truth["objects"])
+    T = np.stack([np.asarray(o["T_world_obj"]) for o in truth["objects"]])
+    k_n = 41
+    rec = ExecutionRecording(
+        t=np.linspace(0.0, 2.0, k_n),
+        phase=("pre_grasp",) * k_n,
+        arm_q=np.tile(np.asarray(MotionConfig().q_home), (k_n, 1)),
+        hand_q=np.zeros((k_n, 8)),
+        object_ids=ids,
+        T_world_obj=np.repeat(T[None], k_n, axis=0),
+    )
+    session_view.config = type(session_view.config)(replay_speed=0.0)
+    session_view.start_replay(rec, blocking=True)
+    assert session_view._replay_paused.is_set()  # played to the end, waits for Play
+    assert session_view.gui_play.label == "Play replay" and not session_view.gui_time.disabled
+    assert session_view.gui_time.max == 2.0
+    k = session_view.seek_replay(1.0)
+    assert k == 20 and session_view.gui_time.value == 1.0
+    session_view.toggle_replay()
+    assert (
+        not session_view._replay_paused.is_set() and session_view.gui_play.label == "Pause replay"
+    )
+    session_view.toggle_replay()
+    assert session_view._replay_paused.is_set()
+
+    run = SimulationRun(
+        plan_id="0123456789ab",
+        digest="x",
+        status="done",
+        success=False,
+        reason="a collision",
+        outcome={
+            "contacts": [
+                {
+                    "phase": "transfer",
+                    "link": "lbr_iiwa_link_6",
+                    "body": ids[1],
+                    "kind": "robot",
+                    "impulse": 0.3,
+                    "t_first": 1.0,
+                    "text": f"lbr_iiwa_link_6 touched {ids[1]} during transfer",
+                },
+                {
+                    "phase": "transfer",
+                    "link": "reflex_link",
+                    "body": "table",
+                    "kind": "robot",
+                    "impulse": 0.1,
+                    "t_first": 1.5,
+                    "text": "reflex_link touched table during transfer",
+                },
+            ]
+        },
+        recording=rec,
+    )
+    # The object's contact is marked at the object; the table's has no object to mark.
+    assert session_view.show_contacts(run) == 1
+    marker = session_view.server.scene._handle_from_node_name["/contacts/0"]
+    np.testing.assert_allclose(marker.position, T[1][:3, 3])
+    assert session_view.show_contacts(SimulationRun("0123456789ab", "x", outcome={})) == 0
+    assert "/contacts/0" not in session_view.server.scene._handle_from_node_name
