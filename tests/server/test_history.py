@@ -99,3 +99,54 @@ def test_the_history_is_in_wal_mode(tmp_path):
     h = History(tmp_path / "h.sqlite3")
     mode = h._rows("PRAGMA journal_mode")[0]
     assert next(iter(mode.values())) == "wal"
+
+
+WRITER = """
+import sys, time
+from app.server.history import History
+h = History(sys.argv[1])
+h.plan_started("cccccccccccc", "clutter-4-a", "joint", 1.0, (0.6, 0.2, 0.0))
+h.commit_started("cccccccccccc", "d", "sim")
+i = 0
+while True:  # iterates as fast as a plan streams them, until killed
+    h.plan_iterate("cccccccccccc", i, "joint", 1.0, 0.5, 0.5, 0.0, 8, 0.1)
+    i += 1
+    if i == 200:
+        print("ready", flush=True)
+"""
+
+
+def test_the_history_survives_a_process_killed_while_writing(tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    db = tmp_path / "h.sqlite3"
+    repo = Path(__file__).resolve().parents[2]
+    proc = subprocess.Popen(
+        [sys.executable, "-c", WRITER, str(db)],
+        cwd=repo,
+        env={**os.environ, "PYTHONPATH": str(repo)},
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert proc.stdout.readline().strip() == "ready"
+        time.sleep(0.2)
+        proc.send_signal(signal.SIGKILL)
+        assert proc.wait(timeout=30) == -signal.SIGKILL
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        proc.stdout.close()
+    h = History(db)
+    assert h.integrity() == "ok"
+    n = len(h.iterates("cccccccccccc"))
+    assert n >= 200
+    # Every iterate row is whole and in order: no torn write.
+    assert [r["iteration"] for r in h.iterates("cccccccccccc")] == list(range(n))
+    found = h.mark_interrupted()
+    assert found.plans == ("cccccccccccc",) and found.commits == (1,)
+    assert h.unacknowledged_commits()[0]["plan_id"] == "cccccccccccc"
