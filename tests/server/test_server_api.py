@@ -412,3 +412,50 @@ def test_a_plan_request_becomes_the_session_state(client, idle):
     wait_idle_client(client, pid)
     client.put("/api/session/target", json={"x": 0.62, "y": 0.24, "yaw": 0.0, "alpha": 1.0})
     idle.set_method("joint")
+
+
+def test_an_interrupted_commit_needs_the_robot_state_acknowledged(
+    idle, tmp_path, scene_cache, make_settings
+):
+    """A history whose last server stopped during a commit (rows left 'running'): the next
+    session marks it interrupted, shows it, and refuses commits until the operator has had the
+    driver report the robot's state."""
+    from app.server.api import create_app
+    from app.server.history import History
+    from app.server.session import Session
+
+    db = tmp_path / "crashed.sqlite3"
+    before = History(db)
+    before.plan_started("aaaaaaaaaaaa", "clutter-5-a", "joint", 1.0, (0.6, 0.2, 0.0))
+    cid = before.commit_started("aaaaaaaaaaaa", "d", "sim")
+    before.close()  # as a killed server leaves it
+
+    s2 = Session(
+        make_settings(db, warmup=False), History(db), planner=idle.planner, scene_cache=scene_cache
+    )
+    s2.start()
+    try:
+        assert s2.interrupted.commits == (cid,) and s2.interrupted.plans == ("aaaaaaaaaaaa",)
+        with TestClient(create_app(s2.settings, s2)) as c:
+            h = c.get("/api/history").json()
+            assert h["plans"][0]["status"] == "interrupted"
+            assert h["commits"][0]["status"] == "interrupted"
+            d = c.get("/api/driver").json()
+            assert d["needs_acknowledgement"] and d["interrupted_commits"][0]["id"] == cid
+            pid = c.post("/api/plans", json={"method": "joint"}).json()["id"]
+            wait_idle_client(c, pid)
+            r = c.post(f"/api/plans/{pid}/commit")
+            assert r.status_code == 409 and f"commit {cid}" in r.json()["detail"]
+            assert "/api/driver/acknowledge" in r.json()["detail"]
+            r = c.post("/api/driver/acknowledge")
+            assert r.status_code == 200, r.text
+            ack = r.json()
+            assert ack["acknowledged"] == [cid] and not ack["needs_acknowledgement"]
+            assert len(ack["reported_state"]["q"]) == 7
+            # Now the commit rule is the usual one: a passed simulation first.
+            r = c.post(f"/api/plans/{pid}/commit")
+            assert r.status_code == 409 and "acknowledge" not in r.json()["detail"]
+            assert c.get("/api/history").json()["commits"][0]["acknowledged"] is not None
+    finally:
+        s2.close()
+        s2.history.close()
