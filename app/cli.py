@@ -88,7 +88,8 @@ def _object_summary(obj: Any) -> dict[str, Any]:
 def scene_summary(name: str | None, seed: int = 0) -> dict[str, Any]:
     """Load (render or read) a scene, perceive it, and summarise what was found."""
     from app.perception import perceive
-    from app.scenes.catalog import DEFAULT_SCENE, load_capture, resolve_scene
+    from app.pipeline import load_capture
+    from app.scenes.catalog import DEFAULT_SCENE, resolve_scene
 
     entry = resolve_scene(name or DEFAULT_SCENE)
     capture = load_capture(entry, seed=seed)
@@ -96,10 +97,12 @@ def scene_summary(name: str | None, seed: int = 0) -> dict[str, Any]:
     pick = None
     if result.pick_index is not None:
         pick = _object_summary(result.objects[result.pick_index])
+    corr = capture.pose_correction
     return {
         "scene": entry.name,
         "kind": entry.kind,
         "image": [int(capture.intrinsics.width), int(capture.intrinsics.height)],
+        "camera_pose_correction": None if corr is None else corr.to_dict(),
         "objects": [_object_summary(o) for o in result.objects],
         "pick": pick,
         "environment_points": len(result.Z_E),
@@ -119,6 +122,8 @@ def _cmd_scenes_show(args: argparse.Namespace) -> int:
         return 0
     t = summary["table"]
     print(f"scene {summary['scene']} ({summary['kind']}), image {summary['image']}")
+    if summary["camera_pose_correction"] is not None:
+        print("camera pose corrected: " + summary["camera_pose_correction"]["message"])
     print(
         f"table: height {_fmt(t['height'], 4)} m, normal {_fmt_vec(t['normal'])}, "
         f"RMS {1000 * t['inlier_rms']:.1f} mm over {t['n_inliers']} points"
@@ -141,8 +146,9 @@ def _cmd_scenes_show(args: argparse.Namespace) -> int:
 
 
 def _cmd_scenes_render(args: argparse.Namespace) -> int:
+    from app.pipeline import load_capture
     from app.scenes.capture_io import write_capture
-    from app.scenes.catalog import load_capture, resolve_scene
+    from app.scenes.catalog import resolve_scene
 
     entry = resolve_scene(args.name)
     capture = load_capture(entry, seed=args.seed)
@@ -155,7 +161,8 @@ def _cmd_scenes_render(args: argparse.Namespace) -> int:
 
 
 def _cmd_scenes_record(args: argparse.Namespace) -> int:
-    from app.scenes.catalog import load_capture, resolve_scene
+    from app.pipeline import load_capture
+    from app.scenes.catalog import resolve_scene
     from app.scenes.realsense import record_db3
 
     out = Path(args.out)

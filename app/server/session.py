@@ -35,6 +35,7 @@ __all__ = [
     "ConflictError",
     "NotFoundError",
     "PlanJob",
+    "SceneConflictError",
     "SceneState",
     "Session",
     "SimulationRun",
@@ -54,6 +55,12 @@ class NotFoundError(PnpError):
 
 class ConflictError(PnpError):
     """The request is valid but cannot be done now (a plan is running, no passed simulation)."""
+
+
+class SceneConflictError(ConflictError, InputError):
+    """A value that is valid in general but not with the scene loaded now: a target off its
+    table or outside its place region (``field`` names it; HTTP 409, since another scene may
+    take it)."""
 
 
 def _f(v: Any) -> float | None:
@@ -104,6 +111,7 @@ class SceneState:
     def to_dict(self) -> dict[str, Any]:
         r = self.region
         t = self.inputs.task.target
+        corr = getattr(self.inputs.capture, "pose_correction", None)
         return {
             "name": self.name,
             "kind": self.kind,
@@ -117,7 +125,20 @@ class SceneState:
             "default_target": {"x": t.x, "y": t.y, "yaw": t.yaw},
             "n_object_points": len(self.inputs.planning_scene.Z_O),
             "n_environment_points": len(self.inputs.planning_scene.Z_E),
+            "camera_pose_correction": None if corr is None else corr.to_dict(),
+            "objects": [object_dict(o) for o in self.inputs.perception.objects],
+            "pick": self.pick_dict(),
         }
+
+    def pick_dict(self) -> dict[str, Any] | None:
+        """The object to move: its index among the observed objects, size, centroid, and the
+        scene object's id where the scene knows it."""
+        per = self.inputs.perception
+        if per.pick_index is None:
+            return None
+        from app import pipeline
+
+        return {**object_dict(per.objects[per.pick_index]), "id": pipeline.pick_id(self.inputs)}
 
 
 @dataclass
@@ -171,6 +192,16 @@ class CommitRun:
         }
 
 
+def object_dict(obj: Any) -> dict[str, Any]:
+    """An observed object (:class:`app.perception.pipeline.ObjectCloud`) as JSON."""
+    return {
+        "index": int(obj.index),
+        "centroid": _fl(obj.centroid),
+        "extent": _fl(obj.extent),
+        "n_points": int(obj.n_points),
+    }
+
+
 def iterate_event(item: Any) -> dict[str, Any]:
     """A :class:`app.planning.planner.PlanIterate` as a JSON-ready dict (one SSE event)."""
     b = int(item.best)
@@ -213,10 +244,15 @@ class PlanJob:
     Thread-safe; :meth:`wait_events` blocks until there is something new.
     """
 
-    def __init__(self, plan_id: str, scene: str, request: Any) -> None:
+    def __init__(
+        self, plan_id: str, scene: str, request: Any, pick: dict[str, Any] | None = None
+    ) -> None:
         self.id = plan_id
         self.scene = scene
         self.request = request
+        self.pick = pick
+        #: The scene state the plan was made in (with its pick), for its simulation.
+        self.scene_state: Any = None
         self.created = time.time()
         self.status = "queued"
         self.error = ""
@@ -271,6 +307,7 @@ class PlanJob:
         return {
             "id": self.id,
             "scene": self.scene,
+            "pick": self.pick,
             "status": self.status,
             "error": self.error,
             "method": r.method,
@@ -366,6 +403,8 @@ class Session:
         self._driver: Any = None
         self._commit: CommitRun | None = None
         self.warmup_s: float | None = None
+        #: What :meth:`start` found still running in the history and marked interrupted.
+        self.interrupted: Any = None
 
     # ------------------------------------------------------------------ life cycle
 
@@ -388,7 +427,17 @@ class Session:
         )
 
     def start(self) -> None:
-        """Load the grasp model and the planner, load the start-up scene, warm the planner up."""
+        """Mark what the last server left running as interrupted, load the grasp model and the
+        planner, load the start-up scene, warm the planner up."""
+        self.interrupted = self.history.mark_interrupted()
+        if self.interrupted.plans or self.interrupted.simulations or self.interrupted.commits:
+            log.warning(
+                "marked as interrupted (the server stopped under them): plans %s, "
+                "simulations %s, commits %s",
+                list(self.interrupted.plans),
+                list(self.interrupted.simulations),
+                list(self.interrupted.commits),
+            )
         if self.planner is None:
             self.planner = self._build_planner()
         self.load_scene(self.settings.scene)
@@ -466,7 +515,7 @@ class Session:
         """Call ``listener(kind, payload)`` on every change (from whatever thread made it).
 
         Kinds: ``scene``, ``target``, ``plan_started``, ``iterate``, ``plan_finished``,
-        ``simulation``, ``commit``.
+        ``simulation``, ``commit``, ``driver`` (the robot state acknowledged).
         """
         self._listeners.append(listener)
 
@@ -549,6 +598,60 @@ class Session:
             table_height=float(ps.table_height),
         )
 
+    # ------------------------------------------------------------------ pick
+
+    def set_pick(
+        self, index: int | None = None, point: tuple[float, float, float] | None = None
+    ) -> dict[str, Any]:
+        """Make observed object ``index`` (or the one nearest to world ``point``) the object to
+        move: its cloud becomes ``Z_O``, the rest ``Z_E``; plans from now on pick it.
+
+        Raises:
+            InputError: neither or both of ``index`` and ``point``.
+            SceneConflictError: no such object in the loaded scene, nothing near the point.
+            ConflictError: a plan is running.
+        """
+        from app import pipeline
+
+        if (index is None) == (point is None):
+            raise InputError("pick", "give exactly one of index and point")
+        busy = self._busy_plan()
+        if busy is not None:
+            raise ConflictError(
+                f"plan {busy.id} is still {busy.status}: cancel it "
+                f"(POST /api/plans/{busy.id}/cancel) before changing the pick"
+            )
+        scene = self.scene
+        objects = scene.inputs.perception.objects
+        if point is not None:
+            index, dist = pipeline.nearest_object(scene.inputs, point)
+            tol = 0.05
+            if dist > tol:
+                raise SceneConflictError(
+                    "pick.point",
+                    f"no object within {tol:.2f} m of ({point[0]:.3f}, {point[1]:.3f}, "
+                    f"{point[2]:.3f}): the nearest, #{index}, is {dist:.3f} m away",
+                )
+        assert index is not None
+        if not 0 <= index < len(objects):
+            raise SceneConflictError(
+                "pick.index",
+                f"scene {scene.name} has {len(objects)} objects (0..{len(objects) - 1}), "
+                f"got {index}",
+            )
+        if index != scene.inputs.perception.pick_index:
+            try:
+                inputs = pipeline.with_pick(scene.inputs, index)
+            except InputError as exc:
+                raise SceneConflictError(exc.field, exc.message) from None
+            except PnpError as exc:  # perception of that object failed: not with this scene
+                raise SceneConflictError("pick.index", str(exc)) from None
+            state = replace(scene, inputs=inputs)
+            with self._lock:
+                self._scene = state
+            self._emit("scene", scene=state)
+        return self.scene.pick_dict() or {}
+
     # ------------------------------------------------------------------ target
 
     def check_target(self, x: float, y: float, yaw: float) -> SE2:
@@ -560,14 +663,14 @@ class Session:
         scene = self.scene
         (x0, y0), (x1, y1) = scene.table_min, scene.table_max
         if not (x0 <= x <= x1 and y0 <= y <= y1):
-            raise InputError(
+            raise SceneConflictError(
                 "target",
                 f"({x:.3f}, {y:.3f}) is off the table (x {x0:.3f}..{x1:.3f}, "
                 f"y {y0:.3f}..{y1:.3f}); put it inside the place region",
             )
         r = scene.region
         if not r.contains(x, y):
-            raise InputError(
+            raise SceneConflictError(
                 "target",
                 f"({x:.3f}, {y:.3f}) is outside the place region "
                 f"x {r.min[0]:.3f}..{r.max[0]:.3f}, y {r.min[1]:.3f}..{r.max[1]:.3f}",
@@ -637,7 +740,8 @@ class Session:
         alpha: float | None = None,
         target: tuple[float, float, float] | None = None,
     ) -> PlanJob:
-        """Queue a plan (the session's target and alpha unless given); returns its job.
+        """Queue a plan (the session's method, target and alpha unless given; given ones become
+        the session's); returns its job.
 
         Raises:
             InputError: ``method``, ``alpha`` or ``target`` is invalid.
@@ -650,7 +754,12 @@ class Session:
         a = self.alpha if alpha is None else self.check_alpha(alpha)
         t = self.target if target is None else self.check_target(*target)
         request = PlanRequest(target=t, alpha=a, method=m)
-        request.validate(scene.region)
+        try:
+            request.validate(scene.region)
+        except InputError as exc:
+            if exc.field != "target":
+                raise
+            raise SceneConflictError(exc.field, exc.message) from None
         with self._lock:
             busy = self._busy_plan()
             if busy is not None:
@@ -658,10 +767,18 @@ class Session:
                     f"plan {busy.id} is still {busy.status}: wait for it or cancel it "
                     f"(POST /api/plans/{busy.id}/cancel)"
                 )
-            job = PlanJob(uuid.uuid4().hex[:12], scene.name, request)
+            pick = scene.pick_dict()
+            job = PlanJob(uuid.uuid4().hex[:12], scene.name, request, pick)
+            job.scene_state = scene
             self._plans[job.id] = job
             self._order.append(job.id)
-        self.history.plan_started(job.id, scene.name, m, a, (t.x, t.y, t.yaw))
+            # One state for every front end: what a plan was asked with becomes the session's
+            # method, target and alpha (the page and the 3-D view never diverge).
+            changed = (t, a) != (self.target, self.alpha)
+            self.target, self.alpha, self.method = t, a, m
+        if changed:
+            self._emit("target", target=t, alpha=a)
+        self.history.plan_started(job.id, scene.name, m, a, (t.x, t.y, t.yaw), pick=pick)
         self._emit("plan_started", job=job)
         self._jobs.submit(self._run_plan, job, scene)
         return job
@@ -775,7 +892,7 @@ class Session:
             raise ConflictError(f"plan {plan_id} is {job.status}; only a finished plan simulates")
         if job.motion is None:
             raise ConflictError(f"plan {plan_id} has no motion to simulate: {job.motion_reason}")
-        scene = self._scene_cache.get(job.scene) or self.scene
+        scene = job.scene_state or self._scene_cache.get(job.scene) or self.scene
         if not scene.simulated:
             raise ConflictError(
                 f"scene {scene.name} is a recorded capture: there is no simulated world to run "
@@ -794,6 +911,7 @@ class Session:
         from app.sim.executor import execute_motion
 
         run.status = "running"
+        sim_id = self.history.simulation_started(job.id, run.digest)
         self._emit("simulation", job=job, run=run)
         try:
             capture = scene.inputs.capture
@@ -825,6 +943,19 @@ class Session:
                 "sim_time_s": _f(out.sim_time_s),
                 "wall_time_s": _f(out.wall_time_s),
                 "collisions": [c.describe() for c in out.collisions][:10],
+                "contacts": [
+                    {
+                        "phase": c.phase,
+                        "link": c.link,
+                        "body": c.body,
+                        "kind": c.kind,
+                        "impulse": _f(c.impulse),
+                        "t_first": _f(c.t_first),
+                        "text": c.describe(),
+                    }
+                    for c in out.collisions
+                    if c.collision
+                ][:20],
                 "reason": out.reason,
             }
             run.status = "done"
@@ -834,7 +965,9 @@ class Session:
             log.exception("simulation of plan %s failed", job.id)
             run.success, run.status = False, "failed"
             run.reason = f"internal error: {type(exc).__name__}: {exc}"
-        self.history.simulation(job.id, run.digest, bool(run.success), run.reason, run.outcome)
+        self.history.simulation_finished(
+            sim_id, run.status, bool(run.success), run.reason, run.outcome
+        )
         self._emit("simulation", job=job, run=run)
         run.done.set()
 
@@ -881,6 +1014,15 @@ class Session:
             ConflictError: no passed simulation of this content, or the driver is busy.
         """
         job = self.plan(plan_id)
+        pending = self.history.unacknowledged_commits()
+        if pending:
+            c = pending[0]
+            raise ConflictError(
+                f"commit refused: commit {c['id']} (plan {c['plan_id']}) was interrupted when the "
+                "server stopped, so the robot's state is unknown: check the robot, then read and "
+                "acknowledge its state (POST /api/driver/acknowledge) before anything else is "
+                "committed"
+            )
         if not self.can_commit(plan_id):
             why = (
                 "it has no motion"
@@ -930,25 +1072,63 @@ class Session:
         self._emit("commit", run=run)
         run.done.set()
 
-    def driver_status(self) -> dict[str, Any]:
-        state = None
-        if self._driver is not None:
-            st = self._driver.state()
-            state = {
-                "q": _fl(st.q),
-                "preshape": _f(st.preshape),
-                "gripper_closed": bool(st.gripper_closed),
-                "connected": bool(st.connected),
-                "busy": bool(st.busy),
-                "time": _f(st.time),
-            }
+    @property
+    def committing(self) -> bool:
+        """Whether a commit is executing on the driver now."""
         c = self._commit
+        return c is not None and not c.done.is_set()
+
+    def _driver_state(self) -> dict[str, Any] | None:
+        if self._driver is None:
+            return None
+        st = self._driver.state()
+        return {
+            "q": _fl(st.q),
+            "preshape": _f(st.preshape),
+            "gripper_closed": bool(st.gripper_closed),
+            "connected": bool(st.connected),
+            "busy": bool(st.busy),
+            "time": _f(st.time),
+        }
+
+    def driver_status(self) -> dict[str, Any]:
+        """The driver, its state, the current commit and the interrupted commits that wait for
+        the operator to acknowledge the robot's state (``needs_acknowledgement``)."""
+        c = self._commit
+        pending = self.history.unacknowledged_commits()
         return {
             "driver": self.settings.driver,
             "connected": self._driver is not None,
-            "state": state,
+            "state": self._driver_state(),
             "commit": None if c is None else c.to_dict(),
+            "needs_acknowledgement": bool(pending),
+            "interrupted_commits": pending,
         }
+
+    def acknowledge_driver(self) -> dict[str, Any]:
+        """The operator has checked the robot after an interrupted commit: connect the driver,
+        read the state it reports, store it with the interrupted commits and allow commits again.
+        Harmless when nothing was interrupted (it reports the state).
+
+        Raises:
+            ConflictError: a commit is running now (its state is known: wait or stop it).
+        """
+        with self._lock:
+            if self._commit is not None and not self._commit.done.is_set():
+                raise ConflictError(
+                    f"the driver is executing plan {self._commit.plan_id}: there is nothing to "
+                    "acknowledge while a commit runs; wait for it or stop it "
+                    "(POST /api/driver/stop)"
+                )
+            if self._driver is None:
+                self._driver = self._make_driver()
+            state = self._driver_state()
+            ids = self.history.acknowledge_commits(state or {})
+        if ids:
+            log.info("the operator acknowledged the robot state after commits %s", ids)
+        status = {**self.driver_status(), "acknowledged": ids, "reported_state": state}
+        self._emit("driver", status=status)
+        return status
 
     def stop_driver(self) -> dict[str, Any]:
         """Halt the robot now (the running commit ends stopped); harmless when idle."""

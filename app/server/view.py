@@ -34,9 +34,38 @@ from app.robot.urdf import default_urdf_path
 from app.server.session import PlanJob, SceneState, Session
 from app.types import matrix_from_quat_wxyz, pose_from_matrix
 
-__all__ = ["SessionView", "ViewConfig", "se2_from_pose", "yaw_wxyz"]
+__all__ = [
+    "SessionView",
+    "ViewConfig",
+    "object_on_ray",
+    "operator_camera",
+    "se2_from_pose",
+    "yaw_wxyz",
+]
 
 log = logging.getLogger(__name__)
+
+
+def object_on_ray(
+    objects: list[Any], origin: Any, direction: Any, max_distance: float = 0.02
+) -> int | None:
+    """The observed object a click's ray hits: of the objects with a point within
+    ``max_distance`` (m) of the ray (in front of the camera), the one whose such point is
+    nearest to the camera; None when the ray passes every object."""
+    o = np.asarray(origin, dtype=np.float64)
+    d = np.asarray(direction, dtype=np.float64)
+    d = d / max(float(np.linalg.norm(d)), 1e-12)
+    best, best_t = None, math.inf
+    for obj in objects:
+        rel = np.asarray(obj.points, dtype=np.float64) - o
+        t = rel @ d
+        off = np.linalg.norm(rel - t[:, None] * d, axis=1)
+        hit = (off <= max_distance) & (t > 0)
+        if hit.any():
+            t_hit = float(t[hit].min())
+            if t_hit < best_t:
+                best, best_t = int(obj.index), t_hit
+    return best
 
 
 @dataclass(frozen=True)
@@ -48,7 +77,11 @@ class ViewConfig:
         point_size: drawn point size (m).
         log_alpha_range: slider range of ``log10(alpha)``.
         replay_speed: simulated seconds per wall second when replaying a recording.
-        ghost_color: RGB of the ghost arms.
+        ghost_color: RGB of the ghost arm at the grasp (live iterates).
+        place_color: RGB of the ghost arm at the placement and of the ghost object.
+        final_color: RGB of the final plan's arms and object (the result).
+        camera_fov_deg: vertical field of view of the operator's camera.
+        camera_elevation_deg: how far above the table the camera looks down from.
     """
 
     max_cloud_points: int = 80_000
@@ -56,6 +89,28 @@ class ViewConfig:
     log_alpha_range: tuple[float, float] = (-2.0, 2.0)
     replay_speed: float = 1.0
     ghost_color: tuple[int, int, int] = (120, 170, 255)
+    place_color: tuple[int, int, int] = (255, 190, 110)
+    final_color: tuple[int, int, int] = (60, 200, 90)
+    camera_fov_deg: float = 50.0
+    camera_elevation_deg: float = 50.0
+
+
+def operator_camera(
+    table_min: Any,
+    table_max: Any,
+    height: float,
+    fov_deg: float = 50.0,
+    elevation_deg: float = 50.0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """``(position (3,), look_at (3,))`` of a camera on the operator's side of the table (beyond
+    its far edge from the robot, +x) looking down at its centre from ``elevation_deg``, far
+    enough that the whole table (its diagonal, with a margin) fills the vertical ``fov_deg``."""
+    (x0, y0), (x1, y1) = table_min, table_max
+    look_at = np.array([(x0 + x1) / 2.0, (y0 + y1) / 2.0, float(height)])
+    radius = 0.5 * math.hypot(x1 - x0, y1 - y0)
+    dist = 1.25 * radius / math.tan(math.radians(fov_deg) / 2.0)
+    e = math.radians(elevation_deg)
+    return look_at + dist * np.array([math.cos(e), 0.0, math.sin(e)]), look_at
 
 
 def yaw_wxyz(yaw: float) -> np.ndarray:
@@ -118,6 +173,10 @@ class SessionView:
         self._plot: dict[str, list[float]] = {"it": [], "cost": [], "F": [], "H": []}
         self._replay_stop = threading.Event()
         self._replay_thread: threading.Thread | None = None
+        self._replay_paused = threading.Event()
+        self._recording: Any = None
+        self._replay_k = 0
+        self._framed: str | None = None
         self._object_nodes: dict[str, Any] = {}
         self.replayed_frames = 0
 
@@ -135,12 +194,57 @@ class SessionView:
         self._build_gui(server)
         c = self.config
         self.robot_grasp = _Robot(server, "/ghost/grasp_arm", (*c.ghost_color, 0.5))
-        self.robot_place = _Robot(server, "/ghost/place_arm", (255, 190, 110, 0.5))
+        self.robot_place = _Robot(server, "/ghost/place_arm", (*c.place_color, 0.5))
+        # The final plan in its own colour, told apart from the live iterates' ghosts.
+        self.final_grasp = _Robot(server, "/plan/grasp_arm", (*c.final_color, 0.85))
+        self.final_place = _Robot(server, "/plan/place_arm", (*c.final_color, 0.55))
         self.robot_replay = _Robot(server, "/replay/robot")
-        for r in (self.robot_grasp, self.robot_place, self.robot_replay):
+        for r in self._robots():
             r.visible = False
         self.draw_scene(self.session._scene)
         self.session.subscribe(self._on_event)
+        server.scene.on_click()(self._on_scene_click)
+        server.on_client_connect(lambda client: self._frame_camera([client]))
+
+    def _frame_camera(self, clients: list[Any] | None = None) -> None:
+        """Point the camera (the initial one, and the given or all clients') at the table from
+        the operator's side with the workspace filling the view."""
+        scene = self.session._scene
+        if scene is None or self.server is None:
+            return
+        c = self.config
+        pos, look = operator_camera(
+            scene.table_min,
+            scene.table_max,
+            scene.table_height,
+            c.camera_fov_deg,
+            c.camera_elevation_deg,
+        )
+        cam = self.server.initial_camera
+        cam.position, cam.look_at, cam.up = pos, look, (0.0, 0.0, 1.0)
+        cam.fov = math.radians(c.camera_fov_deg)
+        targets = clients if clients is not None else list(self.server.get_clients().values())
+        for client in targets:
+            with client.atomic():
+                client.camera.fov = math.radians(c.camera_fov_deg)
+                client.camera.up_direction = (0.0, 0.0, 1.0)
+                client.camera.position = pos
+                client.camera.look_at = look
+
+    def _on_scene_click(self, event: Any) -> None:
+        """A click in the 3-D view on an observed object makes it the pick."""
+        scene = self.session._scene
+        if scene is None:
+            return
+        index = object_on_ray(
+            scene.inputs.perception.objects, event.ray_origin, event.ray_direction
+        )
+        if index is None:
+            return
+        try:
+            self.session.set_pick(index=index)
+        except PnpError as exc:
+            event.client.add_notification("Not possible", str(exc), color="red")
 
     def stop(self) -> None:
         self._replay_stop.set()
@@ -182,6 +286,10 @@ class SessionView:
         self.gui_numbers = g.add_markdown("no plan yet")
         self.gui_simulate = g.add_button("Simulate", disabled=True)
         self.gui_outcome = g.add_markdown("")
+        self.gui_play = g.add_button("Pause replay", disabled=True)
+        self.gui_time = g.add_slider(
+            "Replay t [s]", min=0.0, max=1.0, step=0.01, initial_value=0.0, disabled=True
+        )
         self.gui_commit = g.add_button("Commit", disabled=True, color="red")
         self.gui_progress = g.add_progress_bar(0.0)
         self.gui_driver = g.add_markdown("driver idle")
@@ -193,6 +301,33 @@ class SessionView:
         self.gui_cancel.on_click(self._ui(self._on_cancel))
         self.gui_simulate.on_click(self._ui(self._on_simulate))
         self.gui_commit.on_click(self._ui(self._on_commit))
+        self.gui_play.on_click(lambda e: self.toggle_replay())
+        self.gui_time.on_update(self._on_time_slider)
+
+    def toggle_replay(self) -> None:
+        """Pause a playing replay, or play a paused one (from its frame on; at the end, anew)."""
+        if self._replay_paused.is_set():
+            self._replay_paused.clear()
+        else:
+            self._replay_paused.set()
+        self.gui_play.label = "Play replay" if self._replay_paused.is_set() else "Pause replay"
+
+    def _on_time_slider(self, event: Any) -> None:
+        if getattr(event, "client", None) is None or self._recording is None:
+            return  # moved by the replay itself
+        self._replay_paused.set()
+        self.gui_play.label = "Play replay"
+        self.seek_replay(float(self.gui_time.value))
+
+    def seek_replay(self, t: float) -> int:
+        """Show the replay's frame at simulated time ``t`` (s); returns its index."""
+        rec = self._recording
+        if rec is None:
+            return -1
+        k = int(np.clip(np.searchsorted(rec.t, t), 0, len(rec.t) - 1))
+        self._replay_k = k
+        self._show_frame(rec, k)
+        return k
 
     def _ui(self, fn):
         """A GUI callback: only client-caused events; user errors become a notification."""
@@ -252,11 +387,14 @@ class SessionView:
         self.gizmo.on_update(self._on_gizmo_event)
         sc.add_frame("/target/axes", axes_length=0.06, axes_radius=0.003)
         self.server.scene.remove_by_name("/ghost/object")
-        for r_ in (self.robot_grasp, self.robot_place, self.robot_replay):
+        for r_ in self._robots():
             r_.visible = False
         self._draw_replay_objects(scene)
         if scene.name in self.gui_scene.options:
             self.gui_scene.value = scene.name
+        if self._framed != scene.name:  # a new scene (not a new pick): frame it
+            self._framed = scene.name
+            self._frame_camera()
 
     def _cloud(self, inputs: Any) -> tuple[np.ndarray, np.ndarray]:
         from app.perception.cloud import backproject, transform_points
@@ -354,6 +492,9 @@ class SessionView:
                 self._simulation(payload["job"], payload["run"])
             elif kind == "commit":
                 self._commit(payload["run"])
+            elif kind == "driver":  # the robot state acknowledged after an interrupted commit
+                job = self.session.latest_plan()
+                self.gui_commit.disabled = job is None or not self._commit_allowed(job.id)
 
     def _show_target(self, t: Any, alpha: float) -> None:
         h = self.session.scene.table_height
@@ -366,6 +507,8 @@ class SessionView:
             self.gui_alpha.value = la
 
     def _plan_started(self, job: PlanJob) -> None:
+        if self.gui_method.value != job.request.method:
+            self.gui_method.value = job.request.method
         self._plot = {"it": [], "cost": [], "F": [], "H": []}
         self.gui_plan.disabled = True
         self.gui_cancel.disabled = False
@@ -376,15 +519,37 @@ class SessionView:
         self.robot_replay.visible = False
         for node in self._object_nodes.values():
             node.visible = False
+        self._replay_stop.set()
+        self._recording = None
+        self.gui_play.disabled = self.gui_time.disabled = True
+        self.server.scene.remove_by_name("/contacts")
 
-    def show_iterate(self, job: PlanJob, best_x: np.ndarray) -> None:
-        """Draw the best iterate: the arm at the grasp and at the place, the ghost object."""
+    def _robots(self) -> tuple[_Robot, ...]:
+        return (
+            self.robot_grasp,
+            self.robot_place,
+            self.final_grasp,
+            self.final_place,
+            self.robot_replay,
+        )
+
+    def show_iterate(self, job: PlanJob, best_x: np.ndarray, final: bool = False) -> None:
+        """Draw the best iterate: the arm at the grasp (blue ghost) and at the place (orange
+        ghost) with the ghost object in the hand; ``final``: the plan's result, arms and object
+        in the final colour (green) instead."""
         ev = job.last_iterate or {}
         x = np.asarray(best_x, dtype=np.float64)
         q_g, s, q_p = x[:7], float(x[7]), x[8:15]
-        self.robot_grasp.set(q_g, hand_q(s))
-        self.robot_place.set(q_p, hand_q(s, 1.0, 0.6))
-        self.robot_grasp.visible = self.robot_place.visible = True
+        grasp, place = (
+            (self.final_grasp, self.final_place) if final else (self.robot_grasp, self.robot_place)
+        )
+        grasp.set(q_g, hand_q(s))
+        place.set(q_p, hand_q(s, 1.0, 0.6))
+        grasp.visible = place.visible = True
+        ghosts = (self.robot_grasp, self.robot_place)
+        finals = (self.final_grasp, self.final_place)
+        for r_ in ghosts if final else finals:
+            r_.visible = False
         import torch
 
         arm = self.session.planner.arm
@@ -396,7 +561,7 @@ class SessionView:
         self.server.scene.add_point_cloud(
             "/ghost/object",
             moved.astype(np.float32),
-            (255, 160, 60),
+            self.config.final_color if final else self.config.place_color,
             point_size=1.6 * self.config.point_size,
             point_shape="circle",
         )
@@ -421,7 +586,7 @@ class SessionView:
         if job.status == "done" and job.result is not None:
             r = job.result
             x = np.concatenate([r.grasp.q, [r.grasp.preshape], r.place.q])
-            self.show_iterate(job, x)
+            self.show_iterate(job, x, final=True)
             self.gui_numbers.content = (
                 f"plan {job.id}: **{'feasible' if r.feasible else 'infeasible'}** "
                 f"({r.method}), F {r.p_grasp:.3f}, H {r.p_place:.3f}, "
@@ -447,12 +612,49 @@ class SessionView:
             return
         self.gui_simulate.disabled = False
         verdict = "**success**" if run.success else "**failed**"
-        self.gui_outcome.content = f"simulation {verdict}: {run.reason}"
-        self.gui_commit.disabled = not self.session.can_commit(job.id)
+        contacts = (run.outcome or {}).get("contacts", [])
+        self.gui_outcome.content = f"simulation {verdict}: {run.reason}" + "".join(
+            f"  \n- contact: {c['text']}" for c in contacts
+        )
+        self.show_contacts(run)
+        self.gui_commit.disabled = not self._commit_allowed(job.id)
         if run.recording is not None:
             self.start_replay(run.recording)
 
+    def show_contacts(self, run: Any) -> int:
+        """Mark the failing contacts of a simulation in the view: a red sphere on the touched
+        object where it was when the contact began (the table: under the carried object);
+        returns how many were marked."""
+        self.server.scene.remove_by_name("/contacts")
+        rec = run.recording
+        contacts = (run.outcome or {}).get("contacts", [])
+        if rec is None or not contacts:
+            return 0
+        ids = list(rec.object_ids)
+        # A parent node, so that removing "/contacts" removes every marker.
+        self.server.scene.add_frame("/contacts", show_axes=False)
+        n = 0
+        for i, c in enumerate(contacts):
+            k = int(np.clip(np.searchsorted(rec.t, c["t_first"] or 0.0), 0, len(rec.t) - 1))
+            body = c["body"] if c["body"] in ids else c["link"] if c["link"] in ids else None
+            if body is None:
+                continue
+            pos = np.asarray(rec.T_world_obj[k, ids.index(body)])[:3, 3]
+            self.server.scene.add_icosphere(
+                f"/contacts/{i}", radius=0.025, color=(230, 30, 30), position=tuple(pos)
+            )
+            n += 1
+        return n
+
+    def _commit_allowed(self, plan_id: str) -> bool:
+        """Commit is enabled only for a plan whose content passed simulation, with the driver
+        idle and no interrupted commit waiting for the robot state to be acknowledged."""
+        s = self.session
+        return s.can_commit(plan_id) and not s.committing and not s.history.unacknowledged_commits()
+
     def _commit(self, run: Any) -> None:
+        job = self.session.latest_plan()
+        self.gui_commit.disabled = job is None or not self._commit_allowed(job.id)
         self.gui_progress.value = 100.0 * float(run.progress)
         self.gui_driver.content = (
             f"driver ({run.driver}): plan {run.plan_id} {run.status}"
@@ -462,8 +664,18 @@ class SessionView:
 
     # ------------------------------------------------------------------ replay
 
+    def _show_frame(self, recording: Any, k: int) -> None:
+        self.robot_replay.set(recording.arm_q[k], recording.hand_q[k])
+        for j, oid in enumerate(recording.object_ids):
+            node = self._object_nodes.get(oid)
+            if node is not None:
+                pos, wxyz = pose_from_matrix(recording.T_world_obj[k, j])
+                node.position, node.wxyz, node.visible = pos, wxyz, True
+        self.gui_time.value = round(float(recording.t[k]), 2)
+
     def start_replay(self, recording: Any, blocking: bool = False) -> None:
-        """Replay a SAPIEN recording (robot and objects) in the view, in its own thread."""
+        """Replay a SAPIEN recording (robot and objects) in the view, in its own thread; the
+        Pause/Play button and the time slider control it."""
         self._replay_stop.set()
         if (
             self._replay_thread is not None
@@ -471,27 +683,38 @@ class SessionView:
         ):
             self._replay_thread.join(timeout=2.0)
         self._replay_stop = threading.Event()
+        self._replay_paused.clear()
+        self._recording, self._replay_k = recording, 0
         stop = self._replay_stop
-        self.robot_grasp.visible = self.robot_place.visible = False
+        for r_ in (self.robot_grasp, self.robot_place, self.final_grasp, self.final_place):
+            r_.visible = False
         self.server.scene.remove_by_name("/ghost/object")
         self.robot_replay.visible = True
+        t_end = float(recording.t[-1]) if len(recording.t) else 0.0
+        self.gui_time.max = max(round(t_end, 2), 0.01)
+        self.gui_time.disabled = self.gui_play.disabled = False
+        self.gui_play.label = "Pause replay"
 
         def run() -> None:
-            t_prev = None
-            for k in range(len(recording.t)):
-                if stop.is_set():
-                    return
-                self.robot_replay.set(recording.arm_q[k], recording.hand_q[k])
-                for j, oid in enumerate(recording.object_ids):
-                    node = self._object_nodes.get(oid)
-                    if node is not None:
-                        pos, wxyz = pose_from_matrix(recording.T_world_obj[k, j])
-                        node.position, node.wxyz, node.visible = pos, wxyz, True
-                self.replayed_frames = k + 1
-                t = float(recording.t[k])
-                if t_prev is not None and self.config.replay_speed > 0:
-                    time.sleep(max(0.0, (t - t_prev) / self.config.replay_speed))
-                t_prev = t
+            n = len(recording.t)
+            while not stop.is_set():
+                if self._replay_paused.is_set():
+                    time.sleep(0.05)
+                    continue
+                k = self._replay_k
+                if k >= n:  # played to the end: wait, paused, for Play (which starts anew)
+                    self._replay_paused.set()
+                    self.gui_play.label = "Play replay"
+                    self._replay_k = 0
+                    if blocking:
+                        return
+                    continue
+                self._show_frame(recording, k)
+                self.replayed_frames = max(self.replayed_frames, k + 1)
+                self._replay_k = k + 1
+                if k + 1 < n and self.config.replay_speed > 0:
+                    dt = float(recording.t[k + 1] - recording.t[k])
+                    time.sleep(max(0.0, dt / self.config.replay_speed))
 
         if blocking:
             run()

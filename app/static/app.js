@@ -2,7 +2,7 @@
 "use strict";
 
 const $ = (id) => document.getElementById(id);
-const state = { plan: null, source: null, series: [], session: null };
+const state = { plan: null, source: null, series: [], session: null, driver: null };
 
 function fmt(v, digits = 3) {
   return v === null || v === undefined || Number.isNaN(v) ? "-" : Number(v).toFixed(digits);
@@ -47,8 +47,11 @@ async function loadSession() {
     const r = s.scene.place_region;
     $("scene-info").textContent = s.scene.name + ": place region x " + fmt(r.min[0]) + ".." +
       fmt(r.max[0]) + ", y " + fmt(r.min[1]) + ".." + fmt(r.max[1]) + " m; " +
-      s.scene.n_object_points + " object points";
+      s.scene.n_object_points + " object points" +
+      (s.scene.camera_pose_correction ? "; camera pose corrected: " +
+        s.scene.camera_pose_correction.message : "");
   }
+  showObjects(s.scene);
   setTargetFields(s.target);
   $("method").value = s.method;
   $("status").textContent = "connected; grasp model: " + s.model;
@@ -59,7 +62,57 @@ async function loadSession() {
   } else {
     $("view").hidden = true;
   }
+  showDriver(s.driver);
   if (s.latest_plan) await showPlan(s.latest_plan);
+}
+
+function showObjects(scene) {
+  const body = $("objects").querySelector("tbody");
+  body.innerHTML = "";
+  if (!scene || !scene.objects) return;
+  const pick = scene.pick ? scene.pick.index : null;
+  for (const o of scene.objects) {
+    const tr = document.createElement("tr");
+    tr.dataset.index = o.index;
+    if (o.index === pick) tr.className = "pick";
+    const radio = document.createElement("input");
+    radio.type = "radio"; radio.name = "pick"; radio.checked = o.index === pick;
+    radio.setAttribute("aria-label", "pick object " + o.index);
+    radio.addEventListener("change", () => choosePick(o.index));
+    const cells = [o.index, o.extent.map((v) => (100 * v).toFixed(1)).join(" x "),
+      o.centroid.map((v) => fmt(v, 3)).join(", "), o.n_points];
+    const td0 = document.createElement("td"); td0.appendChild(radio); tr.appendChild(td0);
+    for (const c of cells) { const td = document.createElement("td"); td.textContent = c; tr.appendChild(td); }
+    body.appendChild(tr);
+  }
+}
+
+async function choosePick(index) {
+  showMessage("");
+  try {
+    await api("PUT", "/api/session/pick", { index });
+    await loadSession();
+  } catch (e) { showMessage(e.message); await loadSession(); }
+}
+
+// The pick may change in the 3-D view (a click on an object): follow the session.
+async function followSession() {
+  try {
+    const s = await api("GET", "/api/session");
+    const was = state.session && state.session.scene;
+    const now = s.scene;
+    if (!was || !now || was.name !== now.name) { await loadSession(); return; }
+    const changed = JSON.stringify(was.pick) !== JSON.stringify(now.pick);
+    const editing = ["target-x", "target-y", "target-yaw", "alpha", "method"]
+      .includes(document.activeElement && document.activeElement.id);
+    const t = s.target, w = state.session && state.session.target;
+    if (!editing && (!w || t.x !== w.x || t.y !== w.y || t.yaw !== w.yaw || t.alpha !== w.alpha)) {
+      setTargetFields(t);  // set in the 3-D view (the gizmo, the alpha slider)
+    }
+    if (!editing && s.method && $("method").value !== s.method) $("method").value = s.method;
+    state.session = { ...state.session, ...s };
+    if (changed) { showObjects(now); updateButtons(); }
+  } catch (e) { /* the next poll tries again */ }
 }
 
 function readTarget() {
@@ -142,12 +195,30 @@ function whyText(r) {
   return r.reason ? "<br>" + r.reason : "";
 }
 
+// Every button is enabled only when its action is allowed now: one place decides.
+function updateButtons() {
+  const p = state.plan, d = state.driver;
+  const planning = Boolean(state.source) || Boolean(p && (p.status === "queued" || p.status === "running"));
+  const sim = p ? p.simulation : null;
+  const simulating = Boolean(sim && (sim.status === "queued" || sim.status === "running"));
+  const committing = Boolean(d && d.commit && d.commit.status === "running");
+  const scene = state.session && state.session.scene;
+  const simulatedScene = !scene || scene.simulated !== false;
+  $("plan").disabled = planning;
+  $("cancel").disabled = !planning;
+  $("load-scene").disabled = planning;
+  $("simulate").disabled = planning || simulating || !p || p.status !== "done" ||
+    !(p.motion && p.motion.available) || !simulatedScene;
+  $("commit").disabled = planning || simulating || committing || !sim || sim.success !== true ||
+    sim.digest !== p.digest || Boolean(d && d.needs_acknowledgement);
+}
+
 function showResult(p) {
   const div = $("result");
   if (!p) { div.textContent = "no plan yet"; return; }
   if (p.status !== "done" || !p.result) {
     div.innerHTML = "plan " + p.id + ": <b>" + p.status + "</b> " + (p.error || "");
-    $("simulate").disabled = true; $("commit").disabled = true;
+    updateButtons();
     return;
   }
   const r = p.result;
@@ -160,7 +231,6 @@ function showResult(p) {
     (p.motion && p.motion.time_s !== undefined ? "<br>" + motionText(p.motion) : "") +
     (p.digest ? '<br><span class="muted">content sha256 ' + p.digest.slice(0, 16) + "</span>" : "");
   div.className = "";
-  $("simulate").disabled = !(p.motion && p.motion.available);
   showSimulation(p);
 }
 
@@ -177,15 +247,26 @@ function showMotion(ev) {
 
 function showSimulation(p) {
   const sim = p.simulation, div = $("simulation");
-  if (!sim) { div.textContent = ""; $("commit").disabled = true; return; }
+  if (!sim) { div.textContent = ""; updateButtons(); return; }
   if (sim.status === "queued" || sim.status === "running") {
     div.textContent = "simulating in SAPIEN (" + sim.status + ") ...";
-    $("commit").disabled = true;
+    updateButtons();
     return;
   }
   div.innerHTML = "simulation: " + (sim.success ? '<span class="ok">success</span>' : '<span class="bad">failed</span>') +
     " " + sim.reason;
-  $("commit").disabled = !sim.success;
+  const contacts = (sim.outcome && sim.outcome.contacts) || [];
+  if (!sim.success && contacts.length) {
+    const ul = document.createElement("ul");
+    ul.id = "contacts";
+    for (const c of contacts) {
+      const li = document.createElement("li");
+      li.textContent = c.text + (c.kind === "held_object" ? " (the carried object)" : "");
+      ul.appendChild(li);
+    }
+    div.appendChild(ul);
+  }
+  updateButtons();
 }
 
 async function showPlan(id) {
@@ -200,7 +281,8 @@ function followPlan(id) {
   state.series = [];
   const src = new EventSource("/api/plans/" + id + "/events");
   state.source = src;
-  $("plan").disabled = true; $("cancel").disabled = false;
+  state.plan = { id, status: "running" };
+  updateButtons();
   $("result").textContent = "planning ..."; $("simulation").textContent = "";
   const end = async () => {
     src.close(); state.source = null;
@@ -209,7 +291,6 @@ function followPlan(id) {
     const p = await poll(() => api("GET", "/api/plans/" + id),
       (d) => d.status !== "queued" && d.status !== "running", 500);
     state.plan = p; showResult(p);
-    $("plan").disabled = false; $("cancel").disabled = true;
     refreshHistory();
   };
   src.addEventListener("iterate", (m) => showIterate(id, JSON.parse(m.data)));
@@ -252,9 +333,7 @@ async function simulate() {
   const id = state.plan && state.plan.id; if (!id) return;
   try {
     await api("POST", "/api/plans/" + id + "/simulate");
-    $("simulate").disabled = true;
     const p = await poll(() => showPlan(id), (p) => p.simulation && ["done", "failed"].includes(p.simulation.status));
-    $("simulate").disabled = false;
     showSimulation(p); refreshHistory();
   } catch (e) { showMessage(e.message); }
 }
@@ -274,10 +353,34 @@ async function commit() {
 }
 
 function showDriver(d) {
+  state.driver = d;
+  const pending = d.interrupted_commits || [];
+  $("interrupted").hidden = pending.length === 0;
+  $("acknowledge").hidden = pending.length === 0;
+  $("interrupted").textContent = pending.map((c) =>
+    "commit " + c.id + " of plan " + c.plan_id + " was interrupted (the server stopped; marked " +
+    new Date(c.finished * 1000).toLocaleString() + "): the robot's state is unknown. " +
+    "Check the robot, then acknowledge its state before anything else is committed.").join(" ");
+  updateButtons();
   const c = d.commit;
   $("driver-progress").value = c ? c.progress : 0;
   $("driver").textContent = c ? "driver (" + d.driver + "): plan " + c.plan_id + " " + c.status +
     (c.phase ? ", phase " + c.phase : "") + (c.reason ? " — " + c.reason : "") : "driver (" + d.driver + ") idle";
+}
+
+async function acknowledgeDriver() {
+  showMessage("");
+  try {
+    const d = await api("POST", "/api/driver/acknowledge");
+    showDriver(d);
+    const st = d.reported_state;
+    if (st) {
+      showMessage("robot state acknowledged: joints [" + st.q.map((v) => fmt(v, 2)).join(", ") +
+        "] rad, gripper " + (st.gripper_closed ? "closed" : "open"));
+    }
+    if (state.plan) showResult(state.plan);
+    refreshHistory();
+  } catch (e) { showMessage(e.message); }
 }
 
 async function stopRobot() {
@@ -308,12 +411,16 @@ async function refreshHistory() {
     const ul = $("history-runs"); ul.innerHTML = "";
     for (const s of h.simulations) {
       const li = document.createElement("li");
-      li.textContent = "simulation of " + s.plan_id + ": " + (s.success ? "success" : "failed") + " — " + s.reason;
+      const verdict = s.status === "done" ? (s.success ? "success" : "failed") : s.status;
+      li.textContent = "simulation of " + s.plan_id + ": " + verdict + (s.reason ? " — " + s.reason : "");
       ul.appendChild(li);
     }
     for (const c of h.commits) {
       const li = document.createElement("li");
-      li.textContent = "commit of " + c.plan_id + " (" + c.driver + "): " + c.status + (c.reason ? " — " + c.reason : "");
+      li.textContent = "commit of " + c.plan_id + " (" + c.driver + "): " + c.status + (c.reason ? " — " + c.reason : "") +
+        (c.status === "interrupted" ? (c.acknowledged ? " (robot state acknowledged " +
+          new Date(c.acknowledged * 1000).toLocaleTimeString() + ")" : " (robot state not yet acknowledged)") : "");
+      if (c.status === "interrupted") li.className = "bad";
       ul.appendChild(li);
     }
   } catch (e) { showMessage(e.message); }
@@ -328,7 +435,9 @@ $("cancel").addEventListener("click", cancel);
 $("simulate").addEventListener("click", simulate);
 $("commit").addEventListener("click", commit);
 $("stop").addEventListener("click", stopRobot);
+$("acknowledge").addEventListener("click", acknowledgeDriver);
 $("load-scene").addEventListener("click", loadScene);
 $("refresh-history").addEventListener("click", refreshHistory);
 
 loadSession().then(refreshHistory).catch((e) => showMessage(e.message));
+setInterval(followSession, 2000);

@@ -7,6 +7,7 @@ import json
 import math
 import time
 
+import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 
@@ -63,30 +64,80 @@ def test_set_target_and_alpha(client, session):
     assert session.target.x == 0.62 and session.alpha == 1.0
 
 
+NO_PLAN = "0123456789ab"  # a well-formed plan id that no plan has
+
+
 @pytest.mark.parametrize(
     ("method", "path", "body", "status", "words"),
     [
-        ("post", "/api/session/scene", {"name": "no-such-scene"}, 400, "unknown scene"),
-        ("post", "/api/session/scene", {"name": "../scenes/clutter-5-a"}, 400, "not allowed"),
-        ("post", "/api/session/scene", {"name": "/etc/passwd"}, 400, "not allowed"),
-        ("put", "/api/session/target", {"x": 5.0, "y": 0.0, "yaw": 0.0}, 400, "off the table"),
-        ("put", "/api/session/target", {"x": 0.3, "y": -0.3, "yaw": 0}, 400, "place region"),
-        ("put", "/api/session/target", {"x": 0.6, "y": 0.2, "alpha": 0}, 400, "alpha"),
-        ("put", "/api/session/target", {"x": 0.6, "y": 0.2, "alpha": -1}, 400, "alpha"),
-        ("post", "/api/plans", {"method": "joint", "alpha": 0.0}, 400, "alpha"),
-        ("post", "/api/plans", {"method": "magic"}, 422, "method"),
-        ("post", "/api/plans", {"target": {"x": 2.0, "y": 2.0}}, 400, "off the table"),
-        ("get", "/api/plans/nope", None, 404, "no plan"),
-        ("post", "/api/plans/nope/simulate", None, 404, "no plan"),
-        ("post", "/api/plans/nope/commit", None, 404, "no plan"),
-        ("get", "/api/plans/nope/events", None, 404, "no plan"),
+        # Against the schema: 422, the detail names the field.
+        ("post", "/api/session/scene", {"name": "no-such-scene"}, 422, "name: Input should be"),
+        ("post", "/api/session/scene", {"name": "../scenes/clutter-5-a"}, 422, "name:"),
+        ("post", "/api/session/scene", {"name": "/etc/passwd"}, 422, "name:"),
+        ("post", "/api/session/scene", {"name": ""}, 422, "name:"),
+        ("post", "/api/session/scene", None, 422, "body: a JSON object is required"),
+        ("put", "/api/session/target", {"x": 5.0, "y": 0.0, "yaw": 0.0}, 422, "x: Input should"),
+        ("put", "/api/session/target", {"x": 0.6, "y": 0.2, "alpha": 0}, 422, "alpha:"),
+        ("put", "/api/session/target", {"x": 0.6, "y": 0.2, "alpha": -1}, 422, "alpha:"),
+        ("put", "/api/session/target", {"x": "0.6", "y": 0.2}, 422, "x:"),
+        ("put", "/api/session/target", {"x": True, "y": 0.2}, 422, "x:"),
+        ("put", "/api/session/target", {"x": 0.6, "y": 0.2, "z": 1}, 422, "z: Extra inputs"),
+        ("post", "/api/plans", {"method": "joint", "alpha": 0.0}, 422, "alpha: Input should be"),
+        ("post", "/api/plans", {"method": "magic"}, 422, "method: Input should be"),
+        ("post", "/api/plans", {"target": {"x": 2.0, "y": 2.0}}, 422, "target.x:"),
+        ("get", "/api/plans/nope", None, 422, "plan_id (path):"),
+        ("get", "/api/history?limit=0", None, 422, "limit (query):"),
+        # Valid by the schema, not with the scene loaded now: 409.
+        ("put", "/api/session/target", {"x": 1.4, "y": 0.0, "yaw": 0.0}, 409, "off the table"),
+        ("put", "/api/session/target", {"x": 0.3, "y": -0.3, "yaw": 0}, 409, "place region"),
+        ("post", "/api/plans", {"target": {"x": 1.4, "y": 1.4}}, 409, "off the table"),
+        # No such plan: 404.
+        ("get", f"/api/plans/{NO_PLAN}", None, 404, "no plan"),
+        ("post", f"/api/plans/{NO_PLAN}/simulate", None, 404, "no plan"),
+        ("post", f"/api/plans/{NO_PLAN}/commit", None, 404, "no plan"),
+        ("get", f"/api/plans/{NO_PLAN}/events", None, 404, "no plan"),
     ],
 )
 def test_bad_input_is_a_4xx_with_a_message(client, method, path, body, status, words):
     r = client.request(method.upper(), path, json=body)
     assert r.status_code == status, r.text
+    assert list(r.json()) == ["detail"]
     detail = r.json()["detail"]
-    assert isinstance(detail, str) and words in detail
+    assert isinstance(detail, str) and words in detail, detail
+
+
+def test_openapi_states_the_constraints_and_the_error_bodies(client):
+    doc = client.get("/openapi.json").json()
+    schemas = doc["components"]["schemas"]
+    assert "HTTPValidationError" not in schemas and "ValidationError" not in schemas
+    assert schemas["ErrorOut"]["required"] == ["detail"]
+    assert schemas["ErrorOut"]["properties"]["detail"]["type"] == "string"
+    for path, ops in doc["paths"].items():
+        for verb, op in ops.items():
+            codes = [c for c in op["responses"] if c.startswith("4")]
+            assert codes, (verb, path)
+            for c in codes:
+                body = op["responses"][c]["content"]["application/json"]["schema"]
+                assert body == {"$ref": "#/components/schemas/ErrorOut"}, (verb, path, c)
+            has_input = op.get("parameters") or op.get("requestBody")
+            assert ("422" in codes) == bool(has_input), (verb, path, codes)
+
+    def alpha(model):
+        return next(a for a in schemas[model]["properties"]["alpha"]["anyOf"] if "type" in a)
+
+    for model in ("PlanIn", "TargetIn"):
+        assert alpha(model) == {"type": "number", "exclusiveMinimum": 0.0}
+        assert schemas[model]["additionalProperties"] is False
+    for model in ("TargetXY", "TargetIn"):
+        x = schemas[model]["properties"]["x"]
+        assert x["minimum"] == -1.5 and x["maximum"] == 1.5
+    assert schemas["PlanIn"]["properties"]["method"]["enum"] == ["joint", "sequential", "sampling"]
+    names = [s["name"] for s in client.get("/api/scenes").json()["scenes"]]
+    assert schemas["SceneIn"]["properties"]["name"]["enum"] == names
+    plan_id = doc["paths"]["/api/plans/{plan_id}"]["get"]["parameters"][0]["schema"]
+    assert plan_id["pattern"] == "^[0-9a-f]{12}$" and plan_id["minLength"] == 12
+    links = doc["paths"]["/api/plans"]["post"]["responses"]["202"]["links"]
+    assert links["GetPlan"]["parameters"] == {"plan_id": "$response.body#/id"}
 
 
 def test_malformed_json(client):
@@ -227,14 +278,14 @@ def test_token_beyond_localhost(session, make_settings):
     remote = make_settings(session.settings.db, host="0.0.0.0", token="s3cret")
     check_settings(remote)
     with TestClient(create_app(remote, session)) as c:
-        r = c.post("/api/plans/nope/commit")
+        r = c.post(f"/api/plans/{NO_PLAN}/commit")
         assert r.status_code == 401 and "token" in r.json()["detail"]
-        r = c.post("/api/plans/nope/commit", headers={"Authorization": "Bearer wrong"})
+        r = c.post(f"/api/plans/{NO_PLAN}/commit", headers={"Authorization": "Bearer wrong"})
         assert r.status_code == 401
         # The right token passes the check (then the unknown plan is a 404).
-        r = c.post("/api/plans/nope/commit", headers={"Authorization": "Bearer s3cret"})
+        r = c.post(f"/api/plans/{NO_PLAN}/commit", headers={"Authorization": "Bearer s3cret"})
         assert r.status_code == 404
-        r = c.post("/api/plans/nope/commit", headers={"X-PNP-Token": "s3cret"})
+        r = c.post(f"/api/plans/{NO_PLAN}/commit", headers={"X-PNP-Token": "s3cret"})
         assert r.status_code == 404
 
 
@@ -298,3 +349,122 @@ def test_the_server_settings_default_to_the_planner_defaults():
     assert fields["grasp_samples"].default == base.n_grasp_samples
     assert fields["outer_iterations"].default == base.al.outer_iterations
     assert fields["inner_iterations"].default == base.al.inner.max_iterations
+
+
+def test_choose_the_pick_by_index_and_by_point(client, idle):
+    session = idle
+    s = client.get("/api/session").json()["scene"]
+    objects, pick = s["objects"], s["pick"]
+    assert len(objects) >= 3 and pick is not None
+    assert [o["index"] for o in objects] == list(range(len(objects)))
+    first_id, n_before = pick["id"], s["n_object_points"]
+    other = next(o for o in objects if o["index"] != pick["index"])
+    try:
+        r = client.put("/api/session/pick", json={"index": other["index"]})
+        assert r.status_code == 200, r.text
+        got = r.json()
+        assert got["index"] == other["index"] and got["centroid"] == other["centroid"]
+        # A simulated scene knows which of its objects that is: the simulation moves it.
+        spec_ids = set(session.scene.inputs.spec.object_ids)
+        assert got["id"] in spec_ids and got["id"] != first_id
+        s = client.get("/api/session").json()["scene"]
+        assert s["pick"]["index"] == other["index"] and s["n_object_points"] != n_before
+        # Z_O is the chosen object's cloud, the rest (the old pick included) is Z_E.
+        ps = session.scene.inputs.planning_scene
+        assert np.linalg.norm(ps.Z_O.mean(0) - np.array(other["centroid"])) < 0.02
+        # Plans record the pick, in the session and in the history.
+        pid = client.post("/api/plans", json={"method": "joint"}).json()["id"]
+        assert client.get(f"/api/plans/{pid}").json()["pick"]["index"] == other["index"]
+        client.post(f"/api/plans/{pid}/cancel")
+        row = next(p for p in client.get("/api/history").json()["plans"] if p["id"] == pid)
+        assert row["pick"]["index"] == other["index"] and row["pick"]["id"] == got["id"]
+        wait_idle_client(client, pid)
+
+        # By a point: the object nearest to it.
+        third = objects[-1]
+        r = client.put("/api/session/pick", json={"point": third["centroid"]})
+        assert r.status_code == 200 and r.json()["index"] == third["index"], r.text
+        for body, status, words in (
+            ({"index": 999}, 409, "pick.index"),
+            ({"point": [0.0, -1.0, 0.5]}, 409, "no object within"),
+            ({"point": [5.0, 0.0, 0.0]}, 422, "point"),
+            ({"point": [0.5, 0.0]}, 422, "point"),
+            ({}, 422, ""),
+            ({"index": 1, "point": [0.5, 0.0, 0.0]}, 422, "Extra inputs"),
+            ({"index": "1"}, 422, "index"),
+        ):
+            r = client.put("/api/session/pick", json=body)
+            assert r.status_code == status, (body, r.text)
+            assert words in r.json()["detail"], (body, r.text)
+    finally:
+        client.post("/api/session/scene", json={"name": "clutter-5-a"})
+    assert client.get("/api/session").json()["scene"]["pick"]["id"] == first_id
+
+
+def wait_idle_client(client, pid: str) -> None:
+    wait_for(lambda: client.get(f"/api/plans/{pid}").json()["status"] not in ("queued", "running"))
+
+
+def test_a_plan_request_becomes_the_session_state(client, idle):
+    """The page sends method, target and alpha with its plan; they become the session's, so the
+    3-D view (bound to the session) shows the same."""
+    r = client.post(
+        "/api/plans",
+        json={"method": "sampling", "alpha": 3.0, "target": {"x": 0.61, "y": 0.21, "yaw": 0.1}},
+    )
+    assert r.status_code == 202, r.text
+    pid = r.json()["id"]
+    client.post(f"/api/plans/{pid}/cancel")
+    s = client.get("/api/session").json()
+    assert s["method"] == "sampling"
+    assert s["target"] == pytest.approx({"x": 0.61, "y": 0.21, "yaw": 0.1, "alpha": 3.0})
+    wait_idle_client(client, pid)
+    client.put("/api/session/target", json={"x": 0.62, "y": 0.24, "yaw": 0.0, "alpha": 1.0})
+    idle.set_method("joint")
+
+
+def test_an_interrupted_commit_needs_the_robot_state_acknowledged(
+    idle, tmp_path, scene_cache, make_settings
+):
+    """A history whose last server stopped during a commit (rows left 'running'): the next
+    session marks it interrupted, shows it, and refuses commits until the operator has had the
+    driver report the robot's state."""
+    from app.server.api import create_app
+    from app.server.history import History
+    from app.server.session import Session
+
+    db = tmp_path / "crashed.sqlite3"
+    before = History(db)
+    before.plan_started("aaaaaaaaaaaa", "clutter-5-a", "joint", 1.0, (0.6, 0.2, 0.0))
+    cid = before.commit_started("aaaaaaaaaaaa", "d", "sim")
+    before.close()  # as a killed server leaves it
+
+    s2 = Session(
+        make_settings(db, warmup=False), History(db), planner=idle.planner, scene_cache=scene_cache
+    )
+    s2.start()
+    try:
+        assert s2.interrupted.commits == (cid,) and s2.interrupted.plans == ("aaaaaaaaaaaa",)
+        with TestClient(create_app(s2.settings, s2)) as c:
+            h = c.get("/api/history").json()
+            assert h["plans"][0]["status"] == "interrupted"
+            assert h["commits"][0]["status"] == "interrupted"
+            d = c.get("/api/driver").json()
+            assert d["needs_acknowledgement"] and d["interrupted_commits"][0]["id"] == cid
+            pid = c.post("/api/plans", json={"method": "joint"}).json()["id"]
+            wait_idle_client(c, pid)
+            r = c.post(f"/api/plans/{pid}/commit")
+            assert r.status_code == 409 and f"commit {cid}" in r.json()["detail"]
+            assert "/api/driver/acknowledge" in r.json()["detail"]
+            r = c.post("/api/driver/acknowledge")
+            assert r.status_code == 200, r.text
+            ack = r.json()
+            assert ack["acknowledged"] == [cid] and not ack["needs_acknowledgement"]
+            assert len(ack["reported_state"]["q"]) == 7
+            # Now the commit rule is the usual one: a passed simulation first.
+            r = c.post(f"/api/plans/{pid}/commit")
+            assert r.status_code == 409 and "acknowledge" not in r.json()["detail"]
+            assert c.get("/api/history").json()["commits"][0]["acknowledged"] is not None
+    finally:
+        s2.close()
+        s2.history.close()
