@@ -1242,7 +1242,8 @@ class JointPlanner:
             cost[ix] = cs.numpy()
             F[ix], H[ix] = torch.exp(log_F).numpy(), torch.exp(log_H).numpy()
             violation[ix] = it.max_violation.numpy()
-            feasible[ix] = it.feasible.numpy()
+            # the result's tolerance, as the other stages stream it
+            feasible[ix] = (it.max_violation <= c.feasibility_tol).numpy()
             key = np.where(feasible, cost, np.inf)
             b = int(np.argmin(key)) if bool(feasible.any()) else int(np.argmin(violation))
             xb = it.x[int(np.searchsorted(ix, b))] if rows[b] else x[b]

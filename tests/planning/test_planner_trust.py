@@ -31,7 +31,8 @@ ALPHAS = (1.0, 10.0, 100.0, 1000.0)
 
 def _planning_scene(name: str) -> tuple[PlanningScene, SE2]:
     from app.perception import perceive
-    from app.scenes.catalog import load_capture, resolve_scene
+    from app.pipeline import load_capture
+    from app.scenes.catalog import resolve_scene
 
     capture = load_capture(resolve_scene(name))
     result = perceive(capture)

@@ -72,7 +72,12 @@ def test_the_api_keeps_its_contract(live_server, idle, tmp_path):
     assert m, out[-3000:]
     generated, passed = int(m.group(1)), int(m.group(2))
     assert generated >= 1000 and passed == generated, out[-3000:]
-    assert "Operations:       14 selected" in out or "Tested: 14" in out, out[-3000:]
+    # Every operation of the schema was tested.
+    import httpx
+
+    paths = httpx.get(f"{live_server}/openapi.json").json()["paths"]
+    n_ops = sum(len(ops) for ops in paths.values())
+    assert f"Tested: {n_ops}" in out, (n_ops, out[-3000:])
     # Every phase ran, the stateful one included.
     # (the examples phase has nothing to run where the schema gives no examples)
     assert "❌ Examples" not in out and "🚫 Examples" not in out, out[-3000:]
