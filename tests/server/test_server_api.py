@@ -468,3 +468,26 @@ def test_an_interrupted_commit_needs_the_robot_state_acknowledged(
     finally:
         s2.close()
         s2.history.close()
+
+
+def test_choose_the_pick_on_a_recorded_scene(client, idle):
+    # A recorded capture (no simulation truth): the pick is chosen from the perceived objects
+    # alike, its cloud becomes Z_O, and plans record it.
+    r = client.post("/api/session/scene", json={"name": "capture-clutter-6-b"})
+    assert r.status_code == 200, r.text
+    try:
+        s = client.get("/api/session").json()["scene"]
+        assert s["simulated"] is False
+        objects, pick = s["objects"], s["pick"]
+        other = next(o for o in objects if pick is None or o["index"] != pick["index"])
+        r = client.put("/api/session/pick", json={"point": other["centroid"]})
+        assert r.status_code == 200, r.text
+        assert r.json()["index"] == other["index"]
+        ps = idle.scene.inputs.planning_scene
+        assert np.linalg.norm(ps.Z_O.mean(0) - np.array(other["centroid"])) < 0.02
+        pid = client.post("/api/plans", json={"method": "joint"}).json()["id"]
+        assert client.get(f"/api/plans/{pid}").json()["pick"]["index"] == other["index"]
+        client.post(f"/api/plans/{pid}/cancel")
+        wait_idle_client(client, pid)
+    finally:
+        client.post("/api/session/scene", json={"name": "clutter-5-a"})
