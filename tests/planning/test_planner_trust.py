@@ -30,21 +30,10 @@ ALPHAS = (1.0, 10.0, 100.0, 1000.0)
 
 
 def _planning_scene(name: str) -> tuple[PlanningScene, SE2]:
-    from app.perception import perceive
-    from app.pipeline import load_capture
-    from app.scenes.catalog import resolve_scene
+    from app.pipeline import load_planning_inputs
 
-    capture = load_capture(resolve_scene(name))
-    result = perceive(capture)
-    task = capture.task
-    scene = PlanningScene.build(
-        result.Z_O,
-        result.Z_E,
-        result.table.height,
-        task.place_region,
-        capture.T_world_camera[:3, 3],
-    )
-    return scene, task.target
+    inputs = load_planning_inputs(name)
+    return inputs.planning_scene, inputs.task.target
 
 
 @pytest.fixture(scope="module")
