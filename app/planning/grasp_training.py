@@ -34,6 +34,7 @@ __all__ = [
     "TrainProgress",
     "TrainReport",
     "fit_temperature",
+    "mirror_views",
     "predict_logits",
     "predict_prior_log_prob",
     "train_grasp_model",
@@ -57,6 +58,11 @@ class TrainConfig:
         num_threads: torch CPU threads during training (None: leave as is).
         keep_best: keep the epoch with the lowest validation loss (else the last).
         calibrate: temperature-scale the classifier on the validation split.
+        mirror: train on the object frame's mirror images too (:func:`mirror_views`): each
+            view of a batch is mirrored about its x-z and/or y-z plane at random, voxels and
+            grasps alike. Exact symmetries of the data: the frame's x sign is a convention,
+            the hand is symmetric about its own x-z plane (fingers 1 and 2 swap), and gravity
+            is along z.
         model: the architecture to train.
     """
 
@@ -72,6 +78,7 @@ class TrainConfig:
     num_threads: int | None = None
     keep_best: bool = True
     calibrate: bool = True
+    mirror: bool = True
     model: GraspModelConfig = field(default_factory=GraspModelConfig)
 
     def __post_init__(self) -> None:
@@ -223,6 +230,39 @@ def _batches(groups: dict[int, torch.Tensor], order: list[int], cfg: TrainConfig
 def _pack(views: list[int], trials: list[torch.Tensor]):
     local = torch.cat([torch.full((t.numel(),), i, dtype=torch.long) for i, t in enumerate(trials)])
     return torch.tensor(views, dtype=torch.long), torch.cat(trials), local
+
+
+def mirror_views(
+    voxels: torch.Tensor, theta: torch.Tensor, flips: torch.Tensor, local: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Mirror views and their grasps about the object frame's y-z plane (x -> -x) and/or its
+    x-z plane (y -> -y).
+
+    Args:
+        voxels: ``(V, 1, g, g, g)`` occupancy grids indexed ``[v, 0, ix, iy, iz]`` (centred on
+            the frame's origin, so negating x is reversing the x index; exact but for points
+            on a cell boundary, such as the bounding box's faces along the largest extent,
+            which land one cell inward).
+        theta: ``(T, 10)`` grasps ``[t, a, b, s]`` in their view's object frame.
+        flips: ``(V, 2)`` bool, per view: mirror x, mirror y.
+        local: ``(T,)`` the view (row of ``voxels``) of each grasp.
+
+    Returns:
+        The mirrored ``(voxels, theta)``. The palm's z (``a``) and x (``b``) axes are mirrored
+        like positions; the hand's y axis follows as ``a x b``, which is the mirrored hand's
+        (fingers 1 and 2 trade places, the preshape ``s`` keeps its meaning).
+    """
+    fx = flips[:, 0].view(-1, 1, 1, 1, 1)
+    fy = flips[:, 1].view(-1, 1, 1, 1, 1)
+    voxels = torch.where(fx, voxels.flip(2), voxels)
+    voxels = torch.where(fy, voxels.flip(3), voxels)
+    sign = torch.ones_like(theta)
+    sx = 1.0 - 2.0 * flips[local, 0].to(theta.dtype)
+    sy = 1.0 - 2.0 * flips[local, 1].to(theta.dtype)
+    for col in (0, 3, 6):
+        sign[:, col] = sx
+        sign[:, col + 1] = sy
+    return voxels, theta * sign
 
 
 def _norm_stats(x: torch.Tensor, floor: float) -> tuple[torch.Tensor, torch.Tensor]:
@@ -400,15 +440,19 @@ def _train(voxels, dims, view_index, theta, labels, cfg, progress, t0):
         order = [group_views[i] for i in rng.permutation(len(group_views))]
         sum_bce, sum_nll, n_seen, n_succ = 0.0, 0.0, 0, 0
         for views, trials, local in _batches(groups, order, cfg):
-            feats = clf.encode(vox[views].float(), dims_t[views])
+            vb, thb = vox[views].float(), th[trials]
+            if cfg.mirror:
+                flips = torch.from_numpy(rng.integers(0, 2, size=(len(views), 2)).astype(bool))
+                vb, thb = mirror_views(vb, thb, flips, local)
+            feats = clf.encode(vb, dims_t[views])
             f_trial = feats[local]
-            logits = clf.head(f_trial, th[trials])
+            logits = clf.head(f_trial, thb)
             yb = y[trials]
             bce = F.binary_cross_entropy_with_logits(logits, yb, pos_weight=pos_weight)
             loss = bce
             succ = yb > 0.5
             if bool(succ.any()):
-                nll = -prior.log_prob(f_trial[succ].detach(), th[trials][succ]).mean()
+                nll = -prior.log_prob(f_trial[succ].detach(), thb[succ]).mean()
                 loss = loss + cfg.prior_weight * nll
                 sum_nll += float(nll.detach()) * int(succ.sum())
                 n_succ += int(succ.sum())

@@ -10,12 +10,20 @@ import torch
 from scipy.stats import rankdata
 
 from app.errors import InputError
+from app.planning.arm import hand_points_palm
 from app.planning.grasp_metrics import evaluate_predictions, roc_auc
-from app.planning.grasp_model import GraspModel, GraspModelConfig, prepare_object_view
+from app.planning.grasp_model import (
+    GraspModel,
+    GraspModelConfig,
+    grasp_to_matrix,
+    prepare_object_view,
+    voxelize,
+)
 from app.planning.grasp_training import (
     TrainConfig,
     TrainProgress,
     fit_temperature,
+    mirror_views,
     predict_logits,
     predict_prior_log_prob,
     train_grasp_model,
@@ -185,3 +193,66 @@ def test_bad_training_inputs() -> None:
         train_grasp_model(vox[:, :, :16], dims, vi, theta, y, TrainConfig(model=SMALL))
     with pytest.raises(InputError, match="epochs"):
         TrainConfig(epochs=0)
+
+
+def _mirror_rows(flip_x: bool, flip_y: bool) -> np.ndarray:
+    return np.diag([-1.0 if flip_x else 1.0, -1.0 if flip_y else 1.0, 1.0])
+
+
+@pytest.mark.parametrize("flip", [(True, False), (False, True), (True, True)])
+def test_mirror_views_is_the_mirrored_cloud(flip) -> None:
+    """Mirroring a voxel grid equals voxelizing the mirrored cloud, cell for cell (points that
+    lie exactly on a cell boundary aside: a margin in ``max_extent`` keeps them off)."""
+    rng = np.random.default_rng(3)
+    # an L-shaped cloud with a tab: no symmetry of its own
+    pts = np.concatenate(
+        [
+            rng.uniform([-0.05, -0.02, 0.0], [0.05, 0.02, 0.08], (800, 3)),
+            rng.uniform([0.02, 0.02, 0.0], [0.05, 0.06, 0.03], (300, 3)),
+        ]
+    )
+    pts -= 0.5 * (pts.min(0) + pts.max(0))
+    extent = 1.01 * float(np.max(pts.max(0) - pts.min(0)))
+    vox = torch.from_numpy(voxelize(pts, max_extent=extent))[None]
+    want = voxelize(pts @ _mirror_rows(*flip), max_extent=extent)
+    flips = torch.tensor([flip])
+    theta = torch.zeros(1, 10, dtype=torch.float64)
+    got, _ = mirror_views(vox, theta, flips, torch.zeros(1, dtype=torch.long))
+    assert got.shape == vox.shape
+    assert torch.equal(got[0], torch.from_numpy(want))
+    assert not torch.equal(got[0], vox[0])
+
+
+@pytest.mark.parametrize("flip", [(True, False), (False, True), (True, True)])
+def test_mirrored_grasp_is_the_same_hand_mirrored(flip) -> None:
+    """The mirrored grasp puts the hand's points (palm and every finger link, at any preshape
+    and flexion) where the mirror image of the original hand's points are: the hand is its own
+    mirror image, with fingers 1 and 2 traded."""
+    rng = np.random.default_rng(4)
+    B = 16
+    a = rng.normal(size=(B, 3))
+    a /= np.linalg.norm(a, axis=1, keepdims=True)
+    b = rng.normal(size=(B, 3))
+    b -= (b * a).sum(1, keepdims=True) * a
+    b /= np.linalg.norm(b, axis=1, keepdims=True)
+    t = rng.uniform(-0.1, 0.1, (B, 3))
+    s = rng.uniform(0.0, math.pi / 2, (B, 1))
+    theta = torch.from_numpy(np.concatenate([t, a, b, s], 1))
+    flips = torch.tensor([flip] * B)
+    _, theta_m = mirror_views(
+        torch.zeros(B, 1, 4, 4, 4), theta, flips, torch.arange(B, dtype=torch.long)
+    )
+    assert torch.equal(theta_m[:, 9], theta[:, 9])
+    M = torch.from_numpy(_mirror_rows(*flip))
+    for proximal, distal in [(0.0, 0.0), (0.6, 0.4)]:
+        hand = hand_points_palm(theta[:, 9], proximal=proximal, distal=distal).double()
+        pts = torch.einsum("bij,bpj->bpi", grasp_to_matrix(theta)[:, :3, :3], hand)
+        pts = pts + theta[:, None, 0:3]
+        pts_m = torch.einsum("bij,bpj->bpi", grasp_to_matrix(theta_m)[:, :3, :3], hand)
+        pts_m = pts_m + theta_m[:, None, 0:3]
+        mirrored = pts @ M.T
+        # the same point sets (in another order: the fingers trade places)
+        d = torch.cdist(pts_m, mirrored).amin(2).amax()
+        assert d < 1e-6, float(d)
+        # and not trivially: the unmirrored hand is elsewhere
+        assert torch.cdist(pts_m, pts).amin(2).amax() > 1e-3
