@@ -4,8 +4,8 @@
 
 * ``pnp grasp gen --out DIR --trials N --workers W --seed S [--json]``: generate (or resume) a
   dataset of simulated Reflex grasp trials and merge it into ``DIR/grasps.npz``.
-* ``pnp grasp train --data DIR --out WEIGHTS [--epochs E] [--json]``: train the classifier and
-  prior on the dataset's training split.
+* ``pnp grasp train --data DIR --out WEIGHTS [--epochs E] [--mirror] [--json]``: train the
+  classifier and prior on the dataset's training split.
 * ``pnp grasp eval --data DIR [--weights W] [--json] [--plots DIR]``: metrics on the held-out
   objects and the held-out trials (views) of the training objects.
 * ``pnp grasp show NAME --out FILE.png [--weights W]``: render a view of library object NAME,
@@ -82,7 +82,9 @@ def _cmd_train(args: argparse.Namespace) -> int:
         raise PnpError(f"--epochs: must be >= 1, got {args.epochs}")
     data = load_dataset(Path(args.data))
     split = split_dataset(data, seed=args.seed)
-    config = TrainConfig(epochs=args.epochs, seed=args.seed, num_threads=args.threads)
+    config = TrainConfig(
+        epochs=args.epochs, seed=args.seed, num_threads=args.threads, mirror=args.mirror
+    )
 
     def progress(p) -> None:
         if not args.json:
@@ -188,6 +190,12 @@ def register(subparsers, parser_class: type[argparse.ArgumentParser] | None = No
     p.add_argument("--epochs", type=int, default=30)
     p.add_argument("--seed", type=int, default=0, help="seeds the split and the training")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    p.add_argument(
+        "--mirror",
+        action="store_true",
+        help="also train on each view's mirror images (better held-out ranking of candidates, "
+        "worse optimised plans: see README)",
+    )
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_cmd_train)
 

@@ -62,7 +62,8 @@ class TrainConfig:
             view of a batch is mirrored about its x-z and/or y-z plane at random, voxels and
             grasps alike. Exact symmetries of the data: the frame's x sign is a convention,
             the hand is symmetric about its own x-z plane (fingers 1 and 2 swap), and gravity
-            is along z.
+            is along z. Off by default: it ranks held-out candidates better but the planner's
+            optimised grasps execute worse (README, "Grasp model").
         model: the architecture to train.
     """
 
@@ -78,7 +79,7 @@ class TrainConfig:
     num_threads: int | None = None
     keep_best: bool = True
     calibrate: bool = True
-    mirror: bool = True
+    mirror: bool = False
     model: GraspModelConfig = field(default_factory=GraspModelConfig)
 
     def __post_init__(self) -> None:

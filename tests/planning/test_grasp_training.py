@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -145,10 +146,11 @@ def test_training_learns_and_calibrates(data, trained) -> None:
     assert frac > y.mean(), frac
 
 
-def test_training_is_deterministic(data) -> None:
+@pytest.mark.parametrize("mirror", [False, True])
+def test_training_is_deterministic(data, mirror) -> None:
     vox, dims, vi, theta, y = data
     sel = vi < 20
-    cfg = TrainConfig(epochs=2, batch_size=128, seed=4, model=SMALL, num_threads=1)
+    cfg = TrainConfig(epochs=2, batch_size=128, seed=4, model=SMALL, num_threads=1, mirror=mirror)
     args = (vox[:20], dims[:20], vi[sel], theta[sel], y[sel])
     model, report = train_grasp_model(*args, config=cfg)
     model2, report2 = train_grasp_model(*args, config=cfg)
@@ -158,6 +160,27 @@ def test_training_is_deterministic(data) -> None:
         assert torch.equal(v, state2[k]), k
     model3, _ = train_grasp_model(*args, config=TrainConfig(epochs=2, seed=5, model=SMALL))
     assert not torch.equal(model3.classifier.trunk_fc.weight, model.classifier.trunk_fc.weight)
+
+
+def test_mirror_training_learns(data) -> None:
+    """With the mirror augmentation the synthetic problem (symmetric under both mirrors) is
+    learned as well, and the augmentation changes what is learned."""
+    cfg = TrainConfig(
+        epochs=8,
+        lr=5e-3,
+        weight_decay=1e-2,
+        seed=1,
+        val_fraction=0.2,
+        model=SMALL,
+        num_threads=1,
+        mirror=True,
+    )
+    model, _ = train_grasp_model(*data, config=cfg)
+    vox2, dims2, vi2, theta2, y2 = synthetic_trials(30, 60, seed=99)
+    z = predict_logits(model, vox2, dims2, vi2, theta2)
+    assert evaluate_predictions(y2, 1.0 / (1.0 + np.exp(-z))).roc_auc > 0.85
+    plain, _ = train_grasp_model(*data, config=dataclasses.replace(cfg, mirror=False))
+    assert not torch.equal(plain.classifier.trunk_fc.weight, model.classifier.trunk_fc.weight)
 
 
 def test_trained_model_save_load(tmp_path, data, trained) -> None:
