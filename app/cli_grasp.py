@@ -2,8 +2,9 @@
 
 ``register(subparsers)`` adds the ``grasp`` command group to the top-level ``pnp`` parser:
 
-* ``pnp grasp gen --out DIR --trials N --workers W --seed S [--json]``: generate (or resume) a
-  dataset of simulated Reflex grasp trials and merge it into ``DIR/grasps.npz``.
+* ``pnp grasp gen --out DIR --trials N --workers W --seed S [--ray [ADDRESS]] [--json]``:
+  generate (or resume) a dataset of simulated Reflex grasp trials and merge it into
+  ``DIR/grasps.npz``; with ``--ray`` the chunks are Ray tasks (:mod:`app.distributed`).
 * ``pnp grasp train --data DIR --out WEIGHTS [--epochs E] [--json]``: train the classifier and
   prior on the dataset's training split.
 * ``pnp grasp eval --data DIR [--weights W] [--json] [--plots DIR]``: metrics on the held-out
@@ -22,6 +23,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from app.distributed import RayConfig, add_ray_argument
 from app.errors import PnpError
 
 __all__ = ["main", "register"]
@@ -56,6 +58,7 @@ def _cmd_gen(args: argparse.Namespace) -> int:
         seed=args.seed,
         config=config,
         progress=not args.no_progress,
+        ray=RayConfig.from_flag(args.ray),
     )
     if args.json:
         print(json.dumps(summary.to_dict(), indent=2))
@@ -168,6 +171,7 @@ def register(subparsers, parser_class: type[argparse.ArgumentParser] | None = No
     p.add_argument("--out", required=True, help="output folder (chunks, manifest, grasps.npz)")
     p.add_argument("--trials", type=int, required=True, help="number of grasp trials")
     p.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
+    add_ray_argument(p, "chunks")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--chunk", type=int, default=None, help="trials per chunk file (default 100)")
     p.add_argument("--objects", default=None, help="comma-separated library presets (default: all)")

@@ -9,7 +9,8 @@
   the outcome. ``--record OUT`` writes the sampled states (``.json``, or ``.npz``) for replay;
   ``--scene`` points at the scene file of a scene that is not shipped (a generated one).
 * ``pnp bench (--scenes DIR | --generate N) --out DIR [--seed S] [--methods joint,...]
-  [--workers W] [--json]``: the benchmark of :mod:`app.bench.runner` (resumes from ``DIR``).
+  [--workers W] [--ray [ADDRESS]] [--json]``: the benchmark of :mod:`app.bench.runner`
+  (resumes from ``DIR``); with ``--ray`` the runs are Ray tasks (:mod:`app.distributed`).
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from app.distributed import add_ray_argument
 from app.errors import InputError, PnpError
 
 __all__ = ["register"]
@@ -190,12 +192,14 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 def _cmd_bench(args: argparse.Namespace) -> int:
     from app.bench.runner import BenchConfig, load_scene_dir, run_benchmark, write_scenes
     from app.bench.scenes import generate_scenes
+    from app.distributed import RayConfig
 
     methods = tuple(m.strip() for m in args.methods.split(",") if m.strip())
     config = BenchConfig(
         methods=methods,
         seed=args.seed,
         workers=args.workers,
+        ray=RayConfig.from_flag(args.ray),
         weights=Path(args.weights) if args.weights else None,
         progress=not args.no_progress,
         **({"alpha": args.alpha} if args.alpha is not None else {}),
@@ -274,6 +278,7 @@ def register(subparsers: Any, parser_class: type[argparse.ArgumentParser] | None
         "--methods", default="joint,sequential,sampling", help="comma-separated planners"
     )
     p.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
+    add_ray_argument(p, "runs")
     p.add_argument("--alpha", type=float, default=None, help="target precision of every request")
     p.add_argument("--weights", default=None, help="grasp model weights (default: shipped)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")

@@ -32,7 +32,7 @@ import traceback
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import yaml
 
@@ -51,6 +51,9 @@ from app.planning.motion import MotionConfig
 from app.planning.planner import METHODS, NoFeasiblePlan, PlannerConfig
 from app.scenes.spec import SceneSpec, load_scene
 from app.sim.executor import ExecutorConfig
+
+if TYPE_CHECKING:
+    from app.distributed import RayConfig
 
 __all__ = [
     "RUN_FORMAT",
@@ -88,6 +91,8 @@ class BenchConfig:
         seed: render seed of the captures, the planner's and the executor's seed.
         alpha: precision of the target likelihood ``H`` of every request.
         workers: worker processes (each with one torch thread); 1 runs in this process.
+        ray: run the runs as Ray tasks instead (:func:`app.distributed.ray_map`; ``workers`` is
+            the CPU count of a local start); None: the local pool.
         weights: grasp model weights (None: :func:`default_weights_path`).
         planner, motion, executor: the components' settings.
         progress: a tqdm progress bar on stderr.
@@ -97,6 +102,7 @@ class BenchConfig:
     seed: int = 0
     alpha: float = 10.0
     workers: int = 2
+    ray: RayConfig | None = None
     weights: Path | None = None
     planner: PlannerConfig = field(default_factory=PlannerConfig)
     motion: MotionConfig = field(default_factory=MotionConfig)
@@ -837,7 +843,21 @@ def run_benchmark(
             on_run(rec)
 
     try:
-        if c.workers == 1 or len(jobs) <= 1:
+        if c.ray is not None:
+            from contextlib import closing
+
+            from app.distributed import ray_map
+
+            ray = c.ray
+            if ray.address is None and ray.num_cpus is None:
+                ray = replace(ray, num_cpus=c.workers)
+            # the task returns the record; this process writes it as the task finishes
+            tasks = [(Path(scene_path), m, cfg) for scene_path, m, _, cfg in jobs]
+            with closing(ray_map(run_one, tasks, ray)) as results:
+                for _, rec in results:
+                    write_json_atomic(run_file(out, rec["scene"], rec["method"], c.seed), rec)
+                    done(rec)
+        elif c.workers == 1 or len(jobs) <= 1:
             for job in jobs:
                 done(_run_and_store(job))
         else:

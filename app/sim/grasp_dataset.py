@@ -30,8 +30,9 @@ import os
 import sys
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -46,6 +47,9 @@ from app.sim.grasp_candidates import (
 )
 from app.sim.grasp_trials import REASONS, TrialConfig, run_trial
 
+if TYPE_CHECKING:
+    from app.distributed import RayConfig
+
 __all__ = [
     "DEFAULT_HELDOUT",
     "DEFAULT_OBJECTS",
@@ -56,6 +60,7 @@ __all__ = [
     "load_dataset",
     "merge_chunks",
     "settle_object",
+    "write_chunk",
 ]
 
 #: Library presets used by default (every preset of app.objects.library at the time of writing).
@@ -388,12 +393,18 @@ def generate_chunk(
         "wall_s": np.array(trials["wall_s"], dtype=np.float32),
     }
     if out_dir is not None:
-        path = _chunk_path(Path(out_dir), index)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.npz")
-        np.savez_compressed(tmp, **out)
-        os.replace(tmp, path)
+        write_chunk(out_dir, index, out)
     return out
+
+
+def write_chunk(out_dir: Path, index: int, chunk: dict[str, np.ndarray]) -> Path:
+    """Write ``chunk`` (:func:`generate_chunk`'s arrays) atomically as chunk ``index``."""
+    path = _chunk_path(Path(out_dir), index)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.npz")
+    np.savez_compressed(tmp, **chunk)
+    os.replace(tmp, path)
+    return path
 
 
 def _worker(args: tuple) -> tuple[int, int, float]:
@@ -439,12 +450,15 @@ def generate_dataset(
     seed: int = 0,
     config: DatasetConfig | None = None,
     progress: bool = True,
+    ray: RayConfig | None = None,
 ) -> GenerationSummary:
     """Generate ``n_trials`` trials into ``out_dir`` (resuming), then merge to ``grasps.npz``.
 
     Chunks already on disk are skipped, so rerunning an interrupted command continues it.
-    ``workers`` processes run chunks in parallel (1 = in this process). A tqdm bar on stderr
-    counts trials when ``progress``.
+    ``workers`` processes run chunks in parallel (1 = in this process). With ``ray`` the chunks
+    are Ray tasks instead (:func:`app.distributed.ray_map`; ``workers`` is the CPU count of a
+    local start) and this process writes each chunk as its task finishes: the same files.
+    A tqdm bar on stderr counts trials when ``progress``.
     """
     config = config or DatasetConfig()
     if n_trials < 1:
@@ -469,7 +483,20 @@ def generate_dataset(
     )
     made = 0
     try:
-        if workers == 1 or len(todo) <= 1:
+        if ray is not None:
+            from contextlib import closing
+
+            from app.distributed import ray_map
+
+            if ray.address is None and ray.num_cpus is None:
+                ray = replace(ray, num_cpus=workers)
+            jobs = [(i, sizes[i], seed, config) for i in todo]
+            with closing(ray_map(generate_chunk, jobs, ray)) as results:
+                for k, chunk in results:
+                    write_chunk(out_dir, todo[k], chunk)
+                    bar.update(len(chunk["label"]))
+                    made += len(chunk["label"])
+        elif workers == 1 or len(todo) <= 1:
             for i in todo:
                 generate_chunk(i, sizes[i], seed, config, out_dir, on_trial=lambda: bar.update(1))
                 made += sizes[i]
