@@ -27,13 +27,14 @@ import secrets
 import socket
 import sys
 from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from app.errors import PnpError
 
-__all__ = ["RayConfig", "RayConnectError", "add_ray_argument", "ray_map"]
+__all__ = ["RayConfig", "RayConnectError", "add_ray_argument", "ray_map", "ray_session"]
 
 #: Environment of every task: one OMP / MKL thread (torch is pinned inside the task too).
 TASK_ENV: dict[str, str] = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
@@ -153,6 +154,8 @@ def _connect(config: RayConfig) -> bool:
         os.environ["RAY_AUTH_MODE"] = "token"
         if "RAY_AUTH_TOKEN" not in os.environ and "RAY_AUTH_TOKEN_PATH" not in os.environ:
             os.environ["RAY_AUTH_TOKEN"] = secrets.token_hex(32)
+    if config.address is not None:
+        _check_reachable(config.address, config.connect_timeout_s)
     import ray
 
     if ray.is_initialized():
@@ -164,7 +167,6 @@ def _connect(config: RayConfig) -> bool:
         "runtime_env": _runtime_env(),
     }
     if config.address is not None:
-        _check_reachable(config.address, config.connect_timeout_s)
         try:
             ray.init(address=config.address, **kw)
         except (ConnectionError, RuntimeError, TimeoutError, ValueError) as e:
@@ -177,6 +179,22 @@ def _connect(config: RayConfig) -> bool:
     else:
         ray.init(num_cpus=config.num_cpus, **kw)
     return True
+
+
+@contextmanager
+def ray_session(config: RayConfig | None = None) -> Iterator[None]:
+    """Keep one Ray connection open around several :func:`ray_map` calls (they reuse it);
+    shut it down at the end when this call started it."""
+    config = config or RayConfig()
+    config.validate()
+    started = _connect(config)
+    try:
+        yield
+    finally:
+        if started:
+            import ray
+
+            ray.shutdown()
 
 
 def _pinned(fn: Callable[..., Any], args: tuple) -> Any:
