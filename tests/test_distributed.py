@@ -253,6 +253,17 @@ def test_a_two_scene_benchmark_on_ray_equals_the_local_one(ray_cpus2, tmp_path) 
         a = json.loads((tmp_path / "local" / "runs" / name).read_text())
         b = json.loads((tmp_path / "ray" / "runs" / name).read_text())
         assert _strip_timings(a) == _strip_timings(b), name
+    # a node that does not see the driver's scene file runs the text the task carries
+    from app.bench.runner import run_shipped
+
+    name = files[0]
+    a = json.loads((tmp_path / "local" / "runs" / name).read_text())
+    elsewhere = str(tmp_path / "not-on-this-node" / Path(a["scene_file"]).name)
+    rec = run_shipped(elsewhere, Path(a["scene_file"]).read_text(), a["method"], base)
+    rec = json.loads(json.dumps(rec))  # as stored
+    assert rec["scene_file"] == elsewhere
+    assert _strip_timings({**rec, "scene_file": a["scene_file"]}) == _strip_timings(a)
+    assert not (tmp_path / "not-on-this-node").exists()
     sa = json.loads((tmp_path / "local" / "summary.json").read_text())
     sb = json.loads((tmp_path / "ray" / "summary.json").read_text())
     assert _strip_timings(sa["methods"]) == _strip_timings(sb["methods"])
@@ -276,3 +287,26 @@ def test_an_unreachable_ray_address_is_one_clear_line(tmp_path, capsys) -> None:
     assert len(err.splitlines()) == 1 and "Traceback" not in err
     assert pnp_main([*argv, "--ray", "no-port-here"]) == 2
     assert "--ray: 'no-port-here' is not an address" in capsys.readouterr().err
+
+
+def test_ray_is_imported_by_one_module_and_only_when_asked_for() -> None:
+    import re
+
+    pattern = re.compile(r"^\s*(import ray\b|from ray\b)", re.MULTILINE)
+    importers = sorted(
+        str(p.relative_to(ROOT))
+        for folder in ("app", "tests", "scripts")
+        for p in (ROOT / folder).rglob("*.py")
+        if pattern.search(p.read_text(encoding="utf-8"))
+    )
+    assert importers == ["app/distributed.py"]
+    # the CLI with both commands' parsers and the modules that can use Ray: no ray imported
+    code = (
+        "import sys, app.cli, app.sim.grasp_dataset, app.bench.runner, app.distributed;"
+        "app.cli.build_parser().parse_args(['grasp', 'gen', '--out', 'x', '--trials', '1', "
+        "'--ray']); print('ray' in sys.modules)"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, check=True
+    )
+    assert out.stdout.strip() == "False"

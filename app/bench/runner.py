@@ -25,6 +25,7 @@ from __future__ import annotations
 import json
 import math
 import multiprocessing as mp
+import os
 import statistics
 import sys
 import time
@@ -473,6 +474,32 @@ def _run_and_store(job: tuple[str, str, str, BenchConfig]) -> dict[str, Any]:
     return rec
 
 
+def run_shipped(scene_file: str, scene_text: str, method: str, config: BenchConfig) -> dict:
+    """:func:`run_one` on a node that may not see the driver's files (a Ray task): the scene
+    file's text travels with the task; where ``scene_file`` is missing or differs on this node,
+    the text is run from a copy in this node's temp folder. The record names ``scene_file``."""
+    import hashlib
+    import tempfile
+
+    path = Path(scene_file)
+    try:
+        same = path.read_text(encoding="utf-8") == scene_text
+    except OSError:
+        same = False
+    if same:
+        return run_one(path, method, config)
+    digest = hashlib.sha256(scene_text.encode()).hexdigest()[:16]
+    copy = Path(tempfile.gettempdir()) / "pnp-bench-scenes" / digest / path.name
+    if not copy.is_file():
+        copy.parent.mkdir(parents=True, exist_ok=True)
+        tmp = copy.with_name(f".{copy.name}.{os.getpid()}.tmp")
+        tmp.write_text(scene_text, encoding="utf-8")
+        os.replace(tmp, copy)
+    rec = run_one(copy, method, config)
+    rec["scene_file"] = scene_file
+    return rec
+
+
 def _init_worker() -> None:
     import torch
 
@@ -852,8 +879,9 @@ def run_benchmark(
             if ray.address is None and ray.num_cpus is None:
                 ray = replace(ray, num_cpus=c.workers)
             # the task returns the record; this process writes it as the task finishes
-            tasks = [(Path(scene_path), m, cfg) for scene_path, m, _, cfg in jobs]
-            with closing(ray_map(run_one, tasks, ray)) as results:
+            texts = {str(p): Path(p).read_text(encoding="utf-8") for _, p in specs}
+            tasks = [(p, texts[p], m, cfg) for p, m, _, cfg in jobs]
+            with closing(ray_map(run_shipped, tasks, ray)) as results:
                 for _, rec in results:
                     write_json_atomic(run_file(out, rec["scene"], rec["method"], c.seed), rec)
                     done(rec)
