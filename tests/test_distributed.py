@@ -8,6 +8,7 @@ import os
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from collections.abc import Sequence
 from dataclasses import replace
@@ -214,7 +215,9 @@ def _strip_timings(d):
     return d
 
 
-def test_a_two_scene_benchmark_on_ray_equals_the_local_one(ray_cpus2, tmp_path) -> None:
+def test_a_two_scene_benchmark_on_ray_equals_the_local_one(
+    ray_cpus2, tmp_path, monkeypatch
+) -> None:
     from app.bench.runner import BenchConfig, default_weights_path, run_benchmark, write_scenes
     from app.bench.scenes import generate_scenes
     from app.planning.optim import ALConfig, LBFGSConfig
@@ -259,11 +262,14 @@ def test_a_two_scene_benchmark_on_ray_equals_the_local_one(ray_cpus2, tmp_path) 
     name = files[0]
     a = json.loads((tmp_path / "local" / "runs" / name).read_text())
     elsewhere = str(tmp_path / "not-on-this-node" / Path(a["scene_file"]).name)
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path / "node-tmp"))
+    (tmp_path / "node-tmp").mkdir()
     rec = run_shipped(elsewhere, Path(a["scene_file"]).read_text(), a["method"], base)
     rec = json.loads(json.dumps(rec))  # as stored
     assert rec["scene_file"] == elsewhere
     assert _strip_timings({**rec, "scene_file": a["scene_file"]}) == _strip_timings(a)
     assert not (tmp_path / "not-on-this-node").exists()
+    assert not list((tmp_path / "node-tmp").iterdir())  # the copy is removed after the run
     sa = json.loads((tmp_path / "local" / "summary.json").read_text())
     sb = json.loads((tmp_path / "ray" / "summary.json").read_text())
     assert _strip_timings(sa["methods"]) == _strip_timings(sb["methods"])

@@ -25,7 +25,6 @@ from __future__ import annotations
 import json
 import math
 import multiprocessing as mp
-import os
 import statistics
 import sys
 import time
@@ -477,8 +476,8 @@ def _run_and_store(job: tuple[str, str, str, BenchConfig]) -> dict[str, Any]:
 def run_shipped(scene_file: str, scene_text: str, method: str, config: BenchConfig) -> dict:
     """:func:`run_one` on a node that may not see the driver's files (a Ray task): the scene
     file's text travels with the task; where ``scene_file`` is missing or differs on this node,
-    the text is run from a copy in this node's temp folder. The record names ``scene_file``."""
-    import hashlib
+    the text is run from a copy in a temporary folder, removed after the run. The record names
+    ``scene_file``."""
     import tempfile
 
     path = Path(scene_file)
@@ -488,14 +487,10 @@ def run_shipped(scene_file: str, scene_text: str, method: str, config: BenchConf
         same = False
     if same:
         return run_one(path, method, config)
-    digest = hashlib.sha256(scene_text.encode()).hexdigest()[:16]
-    copy = Path(tempfile.gettempdir()) / "pnp-bench-scenes" / digest / path.name
-    if not copy.is_file():
-        copy.parent.mkdir(parents=True, exist_ok=True)
-        tmp = copy.with_name(f".{copy.name}.{os.getpid()}.tmp")
-        tmp.write_text(scene_text, encoding="utf-8")
-        os.replace(tmp, copy)
-    rec = run_one(copy, method, config)
+    with tempfile.TemporaryDirectory(prefix="pnp-scene-") as folder:
+        copy = Path(folder) / path.name
+        copy.write_text(scene_text, encoding="utf-8")
+        rec = run_one(copy, method, config)
     rec["scene_file"] = scene_file
     return rec
 
