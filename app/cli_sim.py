@@ -205,6 +205,8 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         **({"alpha": args.alpha} if args.alpha is not None else {}),
     )
     config.validate()
+    if config.ray is not None:
+        config.ray.check()  # before the generated scenes are written
     out = Path(args.out)
     if args.generate is not None:
         if args.generate < 1:

@@ -75,6 +75,16 @@ class RayConfig:
         if self.max_retries < 0:
             raise PnpError(f"--ray: max_retries must be >= 0, got {self.max_retries}")
 
+    def check(self) -> None:
+        """Validate, and check that ``address`` (if any) answers, before anything is written.
+
+        Raises:
+            RayConnectError: a malformed or unreachable address.
+        """
+        self.validate()
+        if self.address is not None:
+            _check_reachable(self.address, self.connect_timeout_s)
+
 
 def add_ray_argument(parser: argparse.ArgumentParser, what: str) -> None:
     """Add ``--ray [ADDRESS]`` to a command's parser (read it with :meth:`RayConfig.from_flag`)."""

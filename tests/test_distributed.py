@@ -291,6 +291,11 @@ def test_an_unreachable_ray_address_is_one_clear_line(tmp_path, capsys) -> None:
     assert code == 2 and time.monotonic() - t0 < 10
     assert err.startswith("error: --ray: no Ray cluster at " + address)
     assert len(err.splitlines()) == 1 and "Traceback" not in err
+    assert not (tmp_path / "g").exists()  # refused before anything was written
+    bench = ["bench", "--generate", "1", "--out", str(tmp_path / "b"), "--ray", address]
+    assert pnp_main(bench) == 2
+    assert capsys.readouterr().err.startswith("error: --ray: no Ray cluster at " + address)
+    assert not (tmp_path / "b").exists()
     assert pnp_main([*argv, "--ray", "no-port-here"]) == 2
     assert "--ray: 'no-port-here' is not an address" in capsys.readouterr().err
 

@@ -824,6 +824,8 @@ def run_benchmark(
     c.validate()
     if not scene_paths:
         raise InputError("scenes", "no scenes to run")
+    if c.ray is not None:
+        c.ray.check()  # a wrong --ray address fails before the output folder is touched
     t_start = time.perf_counter()
     out = Path(out)
     (out / RUNS_DIR).mkdir(parents=True, exist_ok=True)

@@ -465,6 +465,8 @@ def generate_dataset(
         raise InputError("trials", f"must be >= 1, got {n_trials}")
     if workers < 1:
         raise InputError("workers", f"must be >= 1, got {workers}")
+    if ray is not None:
+        ray.check()  # a wrong --ray address fails before the output folder is touched
     out_dir = Path(out_dir)
     _check_manifest(out_dir, n_trials, seed, config)
     sizes = _chunk_sizes(n_trials, config.chunk_trials)
