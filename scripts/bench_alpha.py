@@ -13,7 +13,10 @@ delete the folder to start afresh).
   10 -> 100 -> 1000 with the joint method (and ``--sweep-methods``): a *lost plan* is a feasible
   plan at one alpha and none at a higher one; a *farther* step is a feasible plan whose
   placement (x, y) is more than ``--grow-tol`` farther from the target than the feasible plan
-  at the alpha before it.
+  at the alpha before it; *farther in e*: the same for ``||e||`` (x, y in m and the yaw error
+  in rad: the error whose square the target likelihood weighs, ``-log H = alpha / 2
+  ||e||^2``), which a plan can lower while its (x, y) moves away by trading yaw error for
+  distance.
 
 Prints Markdown tables (``--json``: one object).
 
@@ -219,7 +222,10 @@ def main() -> int:
                 row["distance"].append(distance(r, target))
                 dyaw = math.remainder(float(r.place.x_p[2]) - target.yaw, 2 * math.pi)
                 row["yaw"].append(abs(dyaw))
-            lost = farther = 0
+            row["error"] = [
+                math.hypot(d, y) for d, y in zip(row["distance"], row["yaw"], strict=True)
+            ]
+            lost = farther = farther_e = 0
             for k in range(1, len(alphas)):
                 if row["feasible"][k - 1] and not row["feasible"][k]:
                     lost += 1
@@ -229,7 +235,13 @@ def main() -> int:
                     and row["distance"][k] > row["distance"][k - 1] + args.grow_tol
                 ):
                     farther += 1
-            row["lost"], row["farther"] = lost, farther
+                if (
+                    row["feasible"][k - 1]
+                    and row["feasible"][k]
+                    and row["error"][k] > row["error"][k - 1] + args.grow_tol
+                ):
+                    farther_e += 1
+            row["lost"], row["farther"], row["farther_e"] = lost, farther, farther_e
             row["dense"] = None
             if args.dense and sweep_names.index(name) < n_shipped:
                 seq = planner.plan(scene, PlanRequest(target, alphas[-1], "sequential"))
@@ -274,8 +286,8 @@ def main() -> int:
     print("(rad); x: no feasible plan; dense: the nearest feasible placement of a dense sampling")
     print("(5 mm grid, 3 yaws, the last plan's grasp and the sequential plan's):\n")
     head = " | ".join(f"alpha {a:g}" for a in alphas)
-    print(f"| scene | method | {head} | lost | farther | dense |")
-    print("|---|---|" + "---|" * len(alphas) + "---:|---:|---:|")
+    print(f"| scene | method | {head} | lost | farther | farther in e | dense |")
+    print("|---|---|" + "---|" * len(alphas) + "---:|---:|---:|---:|")
     for r in sweep:
         cells = " | ".join(
             (f"{d:.3f} / {y:.3f}" if f else f"x ({d:.3f})")
@@ -283,13 +295,16 @@ def main() -> int:
         )
         dense = "" if r.get("dense") is None else f"{r['dense']:.3f}"
         print(
-            f"| {r['scene']} | {r['method']} | {cells} | {r['lost']} | {r['farther']} | {dense} |"
+            f"| {r['scene']} | {r['method']} | {cells} | {r['lost']} | {r['farther']} | "
+            f"{r['farther_e']} | {dense} |"
         )
     lost = sum(r["lost"] for r in sweep)
     farther = sum(r["farther"] for r in sweep)
+    farther_e = sum(r["farther_e"] for r in sweep)
     print(
         f"\n{len(sweep)} sweeps: {lost} plans lost as alpha rose, {farther} steps farther than "
-        f"{args.grow_tol * 1000:g} mm; {elapsed:.0f} s of planning."
+        f"{args.grow_tol * 1000:g} mm in (x, y), {farther_e} in ||e||; {elapsed:.0f} s of "
+        "planning."
     )
     return 0
 

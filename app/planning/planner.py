@@ -80,6 +80,7 @@ __all__ = [
     "PlannerConfig",
     "PlanningScene",
     "StraightLines",
+    "alpha_ladder",
     "objective_scale",
 ]
 
@@ -239,6 +240,44 @@ def _restore_budget() -> ALConfig:
     )
 
 
+def _continuation_budget() -> ALConfig:
+    """One continuation step of the alpha ladder (:func:`alpha_ladder`): one outer step of 12
+    L-BFGS iterations at the restoration's penalty (the starts are the previous alpha's
+    solutions, feasible or nearly so, and their constraints should stay satisfied while the
+    objective moves them), first steps of 1 cm / 0.01 rad."""
+    return ALConfig(
+        outer_iterations=1,
+        inner=LBFGSConfig(max_iterations=12, trials_per_iteration=1, first_step=0.01),
+        mu_initial=1e4,
+        mu_growth=10.0,
+        mu_max=1e8,
+        tolerance=1e-3,
+    )
+
+
+def alpha_ladder(alpha: float, alpha_ref: float, max_steps: int) -> tuple[float, ...]:
+    """The alphas of the joint method's continuation from ``alpha_ref`` to ``alpha``: the
+    decades ``alpha_ref * 10**k`` strictly between them (up or down), then ``alpha`` itself;
+    empty at ``alpha == alpha_ref``. At most ``max_steps`` (the decades nearest
+    ``alpha_ref`` are kept, the last step goes to ``alpha``). The ladder of an alpha that is a
+    decade of ``alpha_ref`` is a prefix of the ladder of every farther decade on its side,
+    which makes their candidate sets nested (see :meth:`JointPlanner._joint`)."""
+    if alpha == alpha_ref:
+        return ()
+    up = alpha > alpha_ref
+    steps: list[float] = []
+    k = 1
+    while True:
+        a = alpha_ref * 10.0**k if up else alpha_ref / 10.0**k
+        # a decade equal to alpha (to rounding) is alpha itself
+        if (a >= alpha * (1 - 1e-9)) if up else (a <= alpha * (1 + 1e-9)):
+            break
+        steps.append(a)
+        k += 1
+    steps = steps[: max(0, max_steps - 1)]
+    return (*steps, float(alpha))
+
+
 def objective_scale(alpha: float, alpha_ref: float, placement_only: torch.Tensor) -> torch.Tensor:
     """``(B,)`` factor of each start's objective in the solver, so that its scale against the
     augmented-Lagrangian penalty (tuned at ``alpha_ref``) does not grow with ``alpha``.
@@ -300,6 +339,11 @@ class PlannerConfig:
             a near miss: the restoration step projects it onto the constraints (the nearest
             feasible point in joint space, solved with ``restore_al``) before the plan is
             reported infeasible.
+        continuation_al, max_continuation_steps: the joint method at an alpha other than
+            ``objective_alpha`` solves at ``objective_alpha`` first, then continues its batch
+            along :func:`alpha_ladder` (at most ``max_continuation_steps`` steps), each step
+            solved with ``continuation_al`` and keeping, per start, the better of its point
+            before and after the step (:meth:`JointPlanner._joint`).
         seed: seeds the MDN samples, IK restarts and k-means.
     """
 
@@ -334,6 +378,8 @@ class PlannerConfig:
     restore_length: float = 0.005
     restore_angle: float = 0.05
     restore_al: ALConfig = field(default_factory=_restore_budget)
+    continuation_al: ALConfig = field(default_factory=_continuation_budget)
+    max_continuation_steps: int = 3
     seed: int = 0
 
     @property
@@ -552,6 +598,50 @@ def near_misses(
     for k, v in violations.items():
         close = close & (v <= (angle if k in ANGULAR else length))
     return (worst > tol) & close
+
+
+def _target_error(prob: _Problem, x: torch.Tensor) -> torch.Tensor:
+    """``(B,)`` the placement error ``||e||`` of ``x (B, 15)`` that the target likelihood
+    weighs (``-log H = alpha / 2 * ||e||^2``: x, y in m and yaw in rad)."""
+    with torch.no_grad():
+        return prob.likelihood.error(prob.terms(x)["x_p"]).norm(dim=1)
+
+
+def _ranking(prob: _Problem, x: torch.Tensor, tol: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(feasible (B,), score (B,))``: the plan's ranking of the starts ``x (B, 15)`` at
+    ``prob``'s alpha (feasible ones by ``log F + log H``, :meth:`JointPlanner._result`)."""
+    worst = torch.stack(list(prob.violations(x).values()), 1).amax(1)
+    with torch.no_grad():
+        t = prob.terms(x)
+    return worst <= tol, t["log_F"] + t["log_H"]
+
+
+def _continued_rows(prev: _Problem, prob: _Problem, a: _Solved, b: _Solved, tol: float) -> _Solved:
+    """One step of the alpha continuation: start by start, the batch ``a`` (``x (B, 15)``,
+    the solution at ``prev``'s alpha) or its continuation ``b`` at ``prob``'s alpha.
+
+    ``b``'s point replaces ``a``'s where it is better at the new alpha (feasible before
+    infeasible, then the higher ``log F + log H``; of two infeasible points the less
+    violating) and, when the batch has a feasible plan at the previous alpha (its best
+    feasible start by that alpha's ranking), where it is no farther from the target than
+    that plan in ``||e||`` (:func:`_target_error`; no nearer, for a lower alpha). A point
+    that is farther and still better at a higher alpha would be better at the lower one too
+    (``F`` gains more than ``alpha / 2 ||e||^2`` loses): one the lower alpha's solve missed,
+    and taking it would move the plan away from the target as alpha rises; so it is not
+    taken. Ties keep ``a``."""
+    fa, sa = _ranking(prob, a.x, tol)
+    fb, sb = _ranking(prob, b.x, tol)
+    worst_a = torch.stack(list(prob.violations(a.x).values()), 1).amax(1)
+    worst_b = torch.stack(list(prob.violations(b.x).values()), 1).amax(1)
+    take = (fb & ~fa) | (fa & fb & (sb > sa)) | (~fa & ~fb & (worst_b < worst_a))
+    f_prev, s_prev = _ranking(prev, a.x, tol)
+    if bool(f_prev.any()):
+        plan = int(torch.argmax(torch.where(f_prev, s_prev, torch.full_like(s_prev, -torch.inf))))
+        e_plan = _target_error(prev, a.x[plan : plan + 1])[0]
+        e_b = _target_error(prob, b.x)
+        up = prob.alpha > prev.alpha
+        take = take & ((e_b <= e_plan) if up else (e_b >= e_plan))
+    return _Solved(torch.where(take[:, None], b.x, a.x), torch.where(take, b.restored, a.restored))
 
 
 #: Constraints of the grasp alone, and those of the placement alone; the others (arm above
@@ -913,7 +1003,16 @@ class JointPlanner:
         prob = _Problem(scene, scorer, likelihood, self.arm, self.config)
         timings: dict[str, float] = {}
         if request.method == "joint":
-            gen = self._joint(prob, t0, timings)
+            c = self.config
+            alphas = alpha_ladder(request.alpha, c.objective_alpha, c.max_continuation_steps)
+            if alphas:
+                steps = [GaussianTargetLikelihood(request.target, a) for a in alphas[:-1]]
+                ladder = (*(_Problem(scene, scorer, h, self.arm, c) for h in steps), prob)
+                ref = GaussianTargetLikelihood(request.target, c.objective_alpha)
+                prob_ref = _Problem(scene, scorer, ref, self.arm, c)
+                gen = self._joint(prob_ref, t0, timings, ladder)
+            else:
+                gen = self._joint(prob, t0, timings)
         elif request.method == "sequential":
             gen = self._sequential(prob, t0, timings)
         else:
@@ -1176,12 +1275,13 @@ class JointPlanner:
         t0: float,
         it_offset: int,
         bounds: tuple[torch.Tensor, torch.Tensor, torch.Tensor | None],
+        al: ALConfig | None = None,
     ) -> Iterator[PlanIterate | _Solved]:
-        """:meth:`_run`, then :meth:`_restore` on its near misses; ``bounds`` = ``(lo, hi,
-        grasp_fixed)`` of the problem. Yields the iterates of both, then the :class:`_Solved`
-        batch."""
+        """:meth:`_run` (with ``al``, default :attr:`PlannerConfig.al`), then :meth:`_restore`
+        on its near misses; ``bounds`` = ``(lo, hi, grasp_fixed)`` of the problem. Yields the
+        iterates of both, then the :class:`_Solved` batch."""
         last, x = None, None
-        for item in self._run(prob, problem, x0, stage, t0, it_offset):
+        for item in self._run(prob, problem, x0, stage, t0, it_offset, al=al):
             if isinstance(item, PlanIterate):
                 last = item
                 yield item
@@ -1301,7 +1401,22 @@ class JointPlanner:
         lo[rows, :8], hi[rows, :8] = x0[rows, :8], x0[rows, :8]
         return lo, hi
 
-    def _joint(self, prob: _Problem, t0: float, timings: dict) -> Iterator:
+    def _joint(
+        self, prob: _Problem, t0: float, timings: dict, ladder: tuple[_Problem, ...] = ()
+    ) -> Iterator:
+        """The joint method on ``prob``; with a ``ladder`` (``prob`` then is the problem at
+        :attr:`PlannerConfig.objective_alpha`, ``ladder`` the joint problems along
+        :func:`alpha_ladder`, the request's last), the solved batch is continued along it
+        (:meth:`_continue`).
+
+        Why: the plan at an alpha is the best feasible start of the batch by ``F * H`` at
+        that alpha. If the candidates at alpha ``b`` are among those at alpha ``a > b`` (here:
+        every start keeps the better of its point before and after each step, so the batch of
+        a decade contains, start by start, candidates at least as good as every lower decade's
+        batch), the plan at ``a`` is feasible wherever the one at ``b`` is, and ``log F(x_a) -
+        a/2 ||e_a||^2 >= log F(x_b) - a/2 ||e_b||^2``: it is farther from the target only by
+        what a higher F pays for at the higher alpha (and not at all when ``x_a`` is also a
+        candidate at ``b``). At ``objective_alpha`` (the benchmark's 10) nothing changes."""
         c = self.config
         grasps, n_it = yield from self._stage_one(prob, t0, timings)
         ts = time.perf_counter()
@@ -1315,8 +1430,55 @@ class JointPlanner:
         ts = time.perf_counter()
         lo, hi = self._pin_grasp(prob, x0, fixed)
         problem = prob.problem("joint", lo, hi, grasp_fixed=fixed)
-        yield from self._solve(prob, problem, x0, "joint", t0, n_it, (lo, hi, fixed))
+        solved = None
+        for item in self._solve(prob, problem, x0, "joint", t0, n_it, (lo, hi, fixed)):
+            if isinstance(item, PlanIterate):
+                n_it = item.iteration
+                yield item
+            else:
+                solved = item
+        assert solved is not None
         timings["solve"] = time.perf_counter() - ts
+        if ladder:
+            ts = time.perf_counter()
+            solved = yield from self._continue(prob, ladder, solved, (lo, hi, fixed), t0, n_it)
+            timings["continuation"] = time.perf_counter() - ts
+        yield solved
+
+    def _continue(
+        self,
+        ref: _Problem,
+        ladder: tuple[_Problem, ...],
+        solved: _Solved,
+        bounds: tuple[torch.Tensor, torch.Tensor, torch.Tensor],
+        t0: float,
+        n_it: int,
+    ) -> Generator[PlanIterate, None, _Solved]:
+        """The alpha continuation of the joint batch ``solved`` (solved on ``ref``, the
+        problem at :attr:`PlannerConfig.objective_alpha`): for each problem of ``ladder`` (the
+        joint problem at the alphas of :func:`alpha_ladder`, the request's last), the batch is
+        solved on from where it is with :attr:`PlannerConfig.continuation_al` (and the
+        restoration of its near misses), and every start keeps its point before the step or
+        takes the one after it (:func:`_continued_rows`). Yields the iterates (stage
+        ``joint``, then ``restore``) and returns the batch."""
+        c = self.config
+        lo, hi, fixed = bounds
+        prev = ref
+        for prob in ladder:
+            problem = prob.problem("joint", lo, hi, grasp_fixed=fixed)
+            stepped = None
+            for item in self._solve(
+                prob, problem, solved.x, "joint", t0, n_it, bounds, al=c.continuation_al
+            ):
+                if isinstance(item, PlanIterate):
+                    n_it = item.iteration
+                    yield item
+                else:
+                    stepped = item
+            assert stepped is not None
+            solved = _continued_rows(prev, prob, solved, stepped, c.feasibility_tol)
+            prev = prob
+        return solved
 
     def _sequential(self, prob: _Problem, t0: float, timings: dict) -> Iterator:
         grasps, n_it = yield from self._stage_one(prob, t0, timings)

@@ -18,20 +18,37 @@ from app.planning.planner import (
     PlanningScene,
     PlanRequest,
     _Problem,
+    alpha_ladder,
     near_misses,
     objective_scale,
 )
 from app.planning.verify import verify_plan
 from app.types import SE2, PlaceRegion
 
-#: Shipped scenes of the alpha sweep: the issue's clutter-6-a, and two that behaved.
-SWEEP_SCENES = ("clutter-6-a", "clutter-4-a", "clutter-7-a")
+#: Scenes of the alpha sweep: the issue's clutter-6-a and two shipped scenes that behaved;
+#: gen-s0-019 of the benchmark's generated scenes (seed 0), which lost its plan at alpha 1000
+#: before the continuation; gen-s0-006, whose plan trades a yaw error of 0.47 rad for 8 mm of
+#: distance from alpha 10 to 100 (farther in (x, y), much nearer in ||e||).
+SWEEP_SCENES = ("clutter-6-a", "clutter-4-a", "clutter-7-a", "gen-s0-019", "gen-s0-006")
+#: Those whose (x, y) distance must not grow either (the others: ||e||, what H weighs).
+XY_MONOTONE = ("clutter-6-a", "clutter-4-a", "clutter-7-a", "gen-s0-019")
 ALPHAS = (1.0, 10.0, 100.0, 1000.0)
 
 
-def _planning_scene(name: str) -> tuple[PlanningScene, SE2]:
+def _planning_scene(name: str, folder=None) -> tuple[PlanningScene, SE2]:
+    """A shipped scene by name, or a generated one of the benchmark (``gen-s0-NNN``: the
+    ``generate_scenes(20, 0)`` spec written to ``folder``), rendered and perceived."""
     from app.pipeline import load_planning_inputs
 
+    if name.startswith("gen-"):
+        import yaml
+
+        from app.bench.scenes import generate_scenes
+
+        spec = {s.name: s for s in generate_scenes(20, 0)}[name]
+        path = folder / f"{name}.yaml"
+        path.write_text(yaml.safe_dump(spec.to_dict(), sort_keys=False, default_flow_style=None))
+        name = str(path)
     inputs = load_planning_inputs(name)
     return inputs.planning_scene, inputs.task.target
 
@@ -66,6 +83,22 @@ def test_objective_scale_keeps_the_solver_problem_of_alpha_10_and_makes_h_alone_
     # alpha * scale of a placement-only start is the same at every alpha: the same problem.
     for a in (0.5, 3.0, 10.0, 250.0):
         assert a * float(objective_scale(a, 10.0, only)[0]) == pytest.approx(10.0)
+
+
+def test_alpha_ladder_goes_by_decades_from_the_solver_alpha_and_nests():
+    assert alpha_ladder(10.0, 10.0, 3) == ()
+    assert alpha_ladder(100.0, 10.0, 3) == (100.0,)
+    assert alpha_ladder(1000.0, 10.0, 3) == (100.0, 1000.0)
+    assert alpha_ladder(500.0, 10.0, 3) == (100.0, 500.0)
+    assert alpha_ladder(1.0, 10.0, 3) == (1.0,)
+    assert alpha_ladder(0.1, 10.0, 3) == pytest.approx((1.0, 0.1))
+    assert alpha_ladder(20.0, 10.0, 3) == (20.0,)
+    # Bounded: at most max_steps, the last one the request's alpha.
+    assert alpha_ladder(1e6, 10.0, 3) == (100.0, 1000.0, 1e6)
+    # The ladder of a decade is a prefix of every farther decade's: nested candidate sets.
+    for a, b in ((100.0, 1000.0), (1000.0, 1e4), (1.0, 0.1), (0.1, 0.01)):
+        la, lb = alpha_ladder(a, 10.0, 5), alpha_ladder(b, 10.0, 5)
+        assert lb[: len(la)] == pytest.approx(la)
 
 
 def test_a_nearly_feasible_solve_is_restored_to_a_plan_that_verify_accepts(clutter_6a, model):
@@ -122,28 +155,54 @@ def test_a_start_far_from_feasibility_is_not_a_near_miss():
 
 
 @pytest.fixture(scope="module")
-def sweeps(model, clutter_6a):
+def sweeps(model, clutter_6a, tmp_path_factory):
     planner = JointPlanner(model)
+    folder = tmp_path_factory.mktemp("generated")
     out = {}
     for name in SWEEP_SCENES:
-        scene, target = clutter_6a if name == "clutter-6-a" else _planning_scene(name)
+        scene, target = clutter_6a if name == "clutter-6-a" else _planning_scene(name, folder)
         out[name] = (target, [planner.plan(scene, PlanRequest(target, a, "joint")) for a in ALPHAS])
     return out
 
 
+def _log_joint(result, target: SE2, alpha: float) -> float:
+    """``log F + log H`` of a plan at ``alpha`` (the plans' ranking)."""
+    e = GaussianTargetLikelihood(target, alpha).error(torch.as_tensor(result.place.x_p)[None])
+    return math.log(result.p_grasp) - 0.5 * alpha * float((e**2).sum())
+
+
+def _error(result, target: SE2) -> float:
+    """``||e||`` of the plan's placement (x, y in m, yaw in rad: what H weighs)."""
+    e = GaussianTargetLikelihood(target, 1.0).error(torch.as_tensor(result.place.x_p)[None])
+    return float(e.norm())
+
+
 @pytest.mark.parametrize("name", SWEEP_SCENES)
 def test_raising_alpha_keeps_the_plan_and_never_moves_it_away_from_the_target(sweeps, name):
-    """alpha 1 -> 10 -> 100 -> 1000 on shipped scenes: a feasible plan stays feasible, and its
-    placement never gets farther from the target (5 mm: the solver's own tolerances)."""
+    """alpha 1 -> 10 -> 100 -> 1000: a feasible plan stays feasible, its placement error
+    ``||e||`` never grows and, but where the plan trades yaw error for distance (gen-s0-006),
+    neither does its (x, y) distance (5 mm: the solver's own tolerances). The continuation
+    makes the candidates of each alpha contain those of the alpha nearer 10 (nested): the
+    plan at the farther alpha is at least as good there as the nearer alpha's plan."""
     target, results = sweeps[name]
     dist = [math.hypot(r.place.x_p[0] - target.x, r.place.x_p[1] - target.y) for r in results]
+    err = [_error(r, target) for r in results]
     feasible = [r.feasible for r in results]
     assert feasible[0], results[0].reason
     for k in range(1, len(ALPHAS)):
         assert feasible[k], (ALPHAS[k], results[k].reason)
-        assert dist[k] <= dist[k - 1] + 0.005, (ALPHAS[k], dist)
+        assert err[k] <= err[k - 1] + 0.005, (ALPHAS[k], err)
+        if name in XY_MONOTONE:
+            assert dist[k] <= dist[k - 1] + 0.005, (ALPHAS[k], dist)
+        # Nested candidates: alpha 1's contain alpha 10's, alpha 100's alpha 10's, alpha
+        # 1000's alpha 100's.
+        far, near = (k - 1, k) if ALPHAS[k] <= 10.0 else (k, k - 1)
+        a = ALPHAS[far]
+        assert _log_joint(results[far], target, a) >= _log_joint(results[near], target, a) - 1e-6
     # And H does what alpha says: the placement error is nonincreasing overall.
-    assert dist[-1] <= dist[0] + 0.005
+    assert err[-1] <= err[0] + 0.005
+    if name in XY_MONOTONE:
+        assert dist[-1] <= dist[0] + 0.005
 
 
 def test_the_sequential_placement_does_not_depend_on_alpha(clutter_6a, model):
