@@ -61,6 +61,64 @@ def _rot_axis(axis: np.ndarray, q: torch.Tensor) -> torch.Tensor:
     return T
 
 
+class _ChainFrames(torch.autograd.Function):
+    """Every frame of the serial chain and the sphere centres on it in one call, with a
+    closed-form backward.
+
+    Forward: ``q (B, 7)`` -> ``frames (B, 9, 4, 4)`` (the base, links 1..7, the palm), each
+    joint's local transform ``O_i Rz(q_i) = cos(q_i) P_i + sin(q_i) Q_i + R_i`` for all seven at
+    once, then the product down the chain; and ``centres (B, S, 3)`` of the points ``local (S,
+    4)`` (homogeneous, in the frame of their link, ``onehot (S, 9)``). Backward: joint ``j``
+    turns every frame ``k >= j`` by the world twist ``Xi_j = T_j K T_j^-1`` (``K`` the
+    generator of a turn about z), so ``dT_k / dq_j = Xi_j T_k`` and, for the incoming gradient
+    ``G_k = dL / dT_k``, ``dL / dq_j = <Xi_j, sum_{k >= j} M_k>`` with ``M_k = G_k T_k^T``
+    (a point ``c = T_k l`` with gradient ``g`` adds ``g c^T``); with ``Xi_j = [[skew(z_j), p_j
+    x z_j], [0, 0]]`` (``z_j``, ``p_j`` the axis and origin of frame ``j``) that is ``z_j .
+    vee(A - A^T) + (p_j x z_j) . a`` for the suffix sum's rotation block ``A`` and translation
+    column ``a``: a handful of batched ops instead of the backward of every product."""
+
+    @staticmethod
+    def forward(ctx, q, P, Q, R, T7_palm, onehot, local):  # type: ignore[override]
+        ctx.set_materialize_grads(False)
+        c, s = torch.cos(q)[..., None, None], torch.sin(q)[..., None, None]
+        local_T = c * P + s * Q + R  # (B, 7, 4, 4)
+        frames = [torch.eye(4, dtype=q.dtype).expand(q.shape[0], 4, 4), local_T[:, 0]]
+        T = local_T[:, 0]
+        for i in range(1, 7):
+            T = T @ local_T[:, i]
+            frames.append(T)
+        frames.append(T @ T7_palm)
+        out = torch.stack(frames, 1)
+        link = onehot.argmax(1)
+        centres = (out[:, link, :3, :] @ local[:, :, None])[..., 0]  # (B, S, 3)
+        ctx.save_for_backward(out, centres, onehot)
+        return out, centres
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, G, G_centres):  # type: ignore[override]
+        frames, centres, onehot = ctx.saved_tensors
+        B = frames.shape[0]
+        if G is None:
+            M = frames.new_zeros(B, 9, 4, 4)
+        else:
+            M = G @ frames.transpose(-1, -2)  # (B, 9, 4, 4): G_k T_k^T
+        if G_centres is not None:
+            c_h = torch.cat([centres, centres.new_ones(B, centres.shape[1], 1)], 2)
+            outer = (G_centres[..., :, None] * c_h[..., None, :]).reshape(B, -1, 12)
+            M = M.clone() if G is None else M
+            M[:, :, :3, :] += (onehot.T @ outer).view(B, 9, 3, 4)
+        S = torch.flip(torch.cumsum(torch.flip(M[:, 1:], (1,)), 1), (1,))[:, :7]
+        z, p = frames[:, 1:8, :3, 2], frames[:, 1:8, :3, 3]
+        A, a = S[..., :3, :3], S[..., :3, 3]
+        w = torch.stack(
+            [A[..., 2, 1] - A[..., 1, 2], A[..., 0, 2] - A[..., 2, 0], A[..., 1, 0] - A[..., 0, 1]],
+            -1,
+        )
+        dq = (z * w).sum(-1) + (torch.linalg.cross(p, z, dim=-1) * a).sum(-1)
+        return dq, None, None, None, None, None, None
+
+
 class ArmKinematics:
     """Batched FK of the iiwa chain and the rigidly mounted palm, its Jacobian and arm spheres.
 
@@ -75,6 +133,14 @@ class ArmKinematics:
         self.dtype = dtype
         self._origins = torch.stack([_t(j.origin_matrix(), dtype) for j in m.ARM_JOINTS])
         self._T7_palm = _t(m.T_LINK7_PALM, dtype)
+        # O_i Rz(q) = cos(q) O_i Cz + sin(q) O_i Sz + O_i Ez (Cz, Sz, Ez: the parts of Rz).
+        Cz, Sz, Ez = (torch.zeros(4, 4, dtype=dtype) for _ in range(3))
+        Cz[0, 0] = Cz[1, 1] = 1.0
+        Sz[0, 1], Sz[1, 0] = -1.0, 1.0
+        Ez[2, 2] = Ez[3, 3] = 1.0
+        self._chain_P = self._origins @ Cz
+        self._chain_Q = self._origins @ Sz
+        self._chain_R = self._origins @ Ez
         self.q_min = _t(m.ARM_Q_MIN, dtype)
         self.q_max = _t(m.ARM_Q_MAX, dtype)
         from app.robot.spheres import link_spheres
@@ -104,9 +170,38 @@ class ArmKinematics:
         self._sphere_local = _t(np.vstack(centres), dtype)
         self.sphere_radii = _t(np.concatenate(radii), dtype)
         self.sphere_links: tuple[str, ...] = tuple(names)
+        #: Constants of :meth:`frames_and_spheres` per sphere subset and dtype.
+        self._sphere_sets: dict = {}
+        self._no_spheres = torch.zeros(0, dtype=torch.long)
 
     def link_frames(self, q: torch.Tensor) -> torch.Tensor:
-        """``(B, 9, 4, 4)``: link_0 (identity), link_1 .. link_7, then the palm."""
+        """``(B, 9, 4, 4)``: link_0 (identity), link_1 .. link_7, then the palm; differentiable
+        in ``q (B, 7)`` with a closed-form backward (:class:`_ChainFrames`). Agrees with
+        :meth:`link_frames_reference` (tests: values and gradients)."""
+        return self.frames_and_spheres(q, self._no_spheres)[0]
+
+    def frames_and_spheres(
+        self, q: torch.Tensor, spheres: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(frames (B, 9, 4, 4), centres (B, K, 3))``: :meth:`link_frames` and the world
+        centres of the spheres ``spheres (K,)`` (indices into :attr:`sphere_radii`) in one
+        call with one closed-form backward (:class:`_ChainFrames`); the centres agree with
+        ``spheres_from_frames(link_frames(q))[:, spheres]``."""
+        dt = q.dtype
+        key = (tuple(spheres.tolist()), dt)
+        const = self._sphere_sets.get(key)
+        if const is None:
+            onehot = torch.nn.functional.one_hot(self._sphere_link[spheres], 9).to(dt)
+            local = self._sphere_local[spheres].to(dt)
+            local = torch.cat([local, torch.ones(local.shape[0], 1, dtype=dt)], 1)
+            chain = tuple(t.to(dt) for t in (self._chain_P, self._chain_Q, self._chain_R))
+            const = (*chain, self._T7_palm.to(dt), onehot, local)
+            self._sphere_sets[key] = const
+        return _ChainFrames.apply(q, *const)
+
+    def link_frames_reference(self, q: torch.Tensor) -> torch.Tensor:
+        """:meth:`link_frames` as a plain product of the joints' transforms (autograd through
+        every product): the reference the fused one is checked against."""
         B = q.shape[0]
         T = torch.eye(4, dtype=q.dtype).expand(B, 4, 4)
         frames = [T]

@@ -750,10 +750,14 @@ class _Problem:
         """
         B = x.shape[0]
         c = self.config
-        q_g, s, q_p = x[:, :7], x[:, 7], x[:, 8:15]
-        frames = self.arm.link_frames(torch.cat([q_g, q_p], 0))  # (2B, 9, 4, 4)
+        # Splits rather than slices: one backward node per split, not a zero-filled gradient
+        # of the whole tensor per slice.
+        q_g, s, q_p = x.split([7, 1, 7], 1)
+        s = s[:, 0]
+        # One FK for both configurations, the arm spheres with it (one closed-form backward).
+        frames, sph_both = self.arm.frames_and_spheres(torch.cat([q_g, q_p], 0), self.sphere_idx)
         T_both = frames[:, -1]
-        T_g, T_p = T_both[:B], T_both[B:]
+        T_g, T_p = T_both.split(B)
         T_move = T_p @ costs.inverse_rigid(T_g)
         theta = self.scorer.theta_from_world(T_g, s)
         x_p = costs.place_pose(T_move, self.centroid, self.yaw_pick)
@@ -782,35 +786,42 @@ class _Problem:
             hand_pts = costs.transform_points(T_both, torch.cat([hand, hand], 0))  # (2B, P, 3)
             obj_place = costs.transform_points(T_move, self.obj_points)  # (B, No, 3)
             sweep.append(costs.transform_points(T_p, open_hand))
-            pts = torch.cat([hand_pts[:B], hand_pts[B:], obj_place, *sweep], 1)
-            sph = self.arm.spheres_from_frames(frames)[:, self.sphere_idx]
+            pts = torch.cat([*hand_pts.split(B), obj_place, *sweep], 1)
+            sph = sph_both
         else:
             pts = torch.cat([costs.transform_points(T_g, hand), *sweep], 1)
-            sph = self.arm.spheres_from_frames(frames[:B])[:, self.sphere_idx]
+            sph = sph_both.split(B)[0]
         # One SDF lookup for every point and sphere centre (objects only), the table added
         # where it counts.
         n_pts = pts.shape[0] * pts.shape[1]
-        d_all = self.sdf.query(
+        d_pts, d_sph = self.sdf.query(
             torch.cat([pts.reshape(-1, 3), sph.reshape(-1, 3)], 0), include_table=False
-        )
-        d = d_all[:n_pts].reshape(pts.shape[:2])
-        d_hand_g = torch.minimum(d[:, :P], pts[:, :P, 2] - self.h)
+        ).split([n_pts, sph.shape[0] * sph.shape[1]])
+        d = d_pts.reshape(pts.shape[:2])
+        No = self.obj_points.shape[0] if place else 0
+        sizes = [P, P, No, 2 * Q, Q] if place else [P, 2 * Q]
+        d_parts = d.split(sizes, 1)
+        d_hand_g = torch.minimum(d_parts[0], pts[:, :P, 2] - self.h)
         above = costs.above_table(sph, self.sphere_r, self.h)
         # Arm spheres clear of the other objects (radii capped below the SDF's truncation).
-        arm_clear = d_all[n_pts:].reshape(sph.shape[:2]) - self.sphere_r_clear
+        arm_clear = d_sph.reshape(sph.shape[:2]) - self.sphere_r_clear
         arm_clear = arm_clear - c.arm_clearance
         out["grasp_clearance"] = d_hand_g - c.grasp_clearance
-        out["arm_above_table_g"] = above[:B]
-        out["arm_clearance_g"] = arm_clear[:B]
         reach = self._line_reach(frames, B)
-        out["reach_g"] = reach[:, :4]
-        n_sweep = (3 if place else 2) * Q
-        d_sweep = d[:, d.shape[1] - n_sweep :] - L.sweep_clearance
-        out["approach_clearance"] = d_sweep[:, : 2 * Q]
-        if place:
-            No = self.obj_points.shape[0]
-            d_hand_p, d_obj = d[:, P : 2 * P], d[:, 2 * P : 2 * P + No]
-            out["retreat_clearance"] = d_sweep[:, 2 * Q :]
+        out["approach_clearance"] = d_parts[-2 if place else 1] - L.sweep_clearance
+        if not place:
+            out["arm_above_table_g"] = above
+            out["arm_clearance_g"] = arm_clear
+            out["reach_g"] = reach[:, :4]
+        else:
+            above_g, above_p = above.split(B)
+            clear_g, clear_p = arm_clear.split(B)
+            reach_g, reach_p = reach.split(4, 1)
+            d_hand_p, d_obj = d_parts[1], d_parts[2]
+            out["arm_above_table_g"] = above_g
+            out["arm_clearance_g"] = clear_g
+            out["reach_g"] = reach_g
+            out["retreat_clearance"] = d_parts[4] - L.sweep_clearance
             out |= {
                 "upright": costs.upright_residual(T_move),
                 "height": (T_move[:, 2, 3] - c.place_lift)[:, None],
@@ -818,9 +829,9 @@ class _Problem:
                 # A few mm of slack: the solver sees a subsample of the cloud, the check all.
                 "object_clearance": d_obj - c.object_clearance - c.subsample_margin,
                 "gripper_clearance": d_hand_p - c.gripper_clearance,
-                "arm_above_table_p": above[B:],
-                "arm_clearance_p": arm_clear[B:],
-                "reach_p": reach[:, 4:],
+                "arm_above_table_p": above_p,
+                "arm_clearance_p": clear_p,
+                "reach_p": reach_p,
             }
         return out
 
@@ -832,22 +843,17 @@ class _Problem:
         of the two placement-side ends. The distance is convex along
         a line, so its ends bound the whole line."""
         L = self.config.lines
-        S = frames[:, self.arm.SHOULDER, :3, 3]
-        W = frames[:, self.arm.WRIST, :3, 3]
-        z = frames[:, -1, :3, 2]  # palm approach axis
+        v_g, v_p = (frames[:, self.arm.WRIST, :3, 3] - frames[:, self.arm.SHOULDER, :3, 3]).split(B)
+        z_g, z_p = frames[:, -1, :3, 2].split(B)  # palm approach axis
         up = torch.tensor([0.0, 0.0, 1.0], dtype=frames.dtype)
         ends = torch.stack(
-            [
-                W[:B] - L.standoff * z[:B] - S[:B],
-                W[:B] + L.lift * up - S[:B],
-                W[B:] + L.lift * up - S[B:],
-                W[B:] - L.retreat * z[B:] - S[B:],
-            ],
+            [v_g - L.standoff * z_g, v_g + L.lift * up, v_p + L.lift * up, v_p - L.retreat * z_p],
             1,
         )  # (B, 4, 3)
         r = torch.sqrt((ends * ends).sum(-1) + 1e-12)
         lo, hi = r - self.reach_lo, self.reach_hi - r
-        return torch.cat([lo[:, :2], hi[:, :2], lo[:, 2:], hi[:, 2:]], 1)
+        # [lo_0, lo_1, hi_0, hi_1, lo_2, lo_3, hi_2, hi_3]
+        return torch.stack([lo.view(B, 2, 2), hi.view(B, 2, 2)], 2).reshape(B, 8)
 
     # -------------------------------------------------------------- problem assembly
 

@@ -108,3 +108,33 @@ def test_hand_points_match_the_reference_finger_frames():
             T_palm_link = torch.linalg.inv(T_world_palm) @ poses[link]
             k = palm_n + (2 * (i - 1) + j) * block
             assert torch.allclose(pts[:, k], T_palm_link[:, :3, 3], atol=1e-9), (link, k)
+
+
+def test_fused_fk_equals_the_product_of_joint_transforms_in_value_and_gradient(arm):
+    """The closed-form backward of :class:`_ChainFrames` (frames and sphere centres in one
+    call) against autograd through the plain chain product: values, gradients of a random
+    linear functional of every output, and ``gradcheck`` in float64 on a small batch."""
+    q = _random_q(6, seed=3, fraction=1.0).requires_grad_(True)
+    idx = torch.arange(2, arm.sphere_radii.shape[0], 3)
+    frames, centres = arm.frames_and_spheres(q, idx)
+    ref = arm.link_frames_reference(q)
+    ref_centres = arm.spheres_from_frames(ref)[:, idx]
+    assert torch.allclose(frames, ref, atol=1e-12)
+    assert torch.allclose(centres, ref_centres, atol=1e-12)
+    g = torch.Generator().manual_seed(4)
+    W = torch.randn(frames.shape, generator=g, dtype=torch.float64)
+    V = torch.randn(centres.shape, generator=g, dtype=torch.float64)
+    for use_frames, use_centres in ((True, True), (True, False), (False, True)):
+        frames, centres = arm.frames_and_spheres(q, idx)
+        ref = arm.link_frames_reference(q)
+        ref_centres = arm.spheres_from_frames(ref)[:, idx]
+        ours = (frames * W).sum() * use_frames + (centres * V).sum() * use_centres
+        theirs = (ref * W).sum() * use_frames + (ref_centres * V).sum() * use_centres
+        (g_ours,) = torch.autograd.grad(ours, q)
+        (g_ref,) = torch.autograd.grad(theirs, q)
+        assert torch.allclose(g_ours, g_ref, atol=1e-10), (use_frames, use_centres)
+    small = q[:2].detach().clone().requires_grad_(True)
+    assert torch.autograd.gradcheck(lambda z: arm.frames_and_spheres(z, idx), (small,))
+    assert torch.autograd.gradcheck(arm.link_frames, (small,))
+    # link_frames is the fused chain without spheres.
+    assert torch.allclose(arm.link_frames(q), arm.link_frames_reference(q), atol=1e-12)

@@ -10,6 +10,7 @@ import pytest
 import torch
 
 from app.errors import InputError
+from app.planning.arm import ArmKinematics
 from app.planning.grasp_model import GraspModel
 from app.planning.optim import ALConfig, LBFGSConfig
 from app.planning.placement import GaussianTargetLikelihood
@@ -314,3 +315,31 @@ def test_line_reach_predicts_whether_the_lifted_palm_has_inverse_kinematics(scen
     assert inside.sum() > 20 and outside.sum() > 20
     assert float(ik.success[outside].float().mean()) == 0.0
     assert float(ik.success[inside].float().mean()) > 0.9
+
+
+class _ProductChainArm(ArmKinematics):
+    """The arm with the plain chain product for its frames and spheres (autograd through every
+    product): the kinematics the planner ran on before the fused chain."""
+
+    def link_frames(self, q: torch.Tensor) -> torch.Tensor:
+        return self.link_frames_reference(q)
+
+    def frames_and_spheres(self, q: torch.Tensor, spheres: torch.Tensor):
+        frames = self.link_frames_reference(q)
+        return frames, self.spheres_from_frames(frames)[:, spheres]
+
+
+def test_the_fused_kinematics_leave_the_plan_unchanged(scene_and_task, model):
+    """The full planner (32 starts) on the shipped scene with the fused chain and with the
+    plain chain product: the same feasibility, F * H to 1e-4 and placement to 1 mm (the two
+    differ in the last digits only, which the solver may carry a little way)."""
+    scene, task = scene_and_task
+    request = PlanRequest(task.target, 10.0, "joint")
+    fused = JointPlanner(model).plan(scene, request)
+    planner = JointPlanner(model)
+    planner.arm = _ProductChainArm()
+    product = planner.plan(scene, request)
+    assert fused.feasible and product.feasible
+    assert fused.p_joint == pytest.approx(product.p_joint, abs=1e-4)
+    assert np.allclose(fused.place.x_p, product.place.x_p, atol=1e-3)
+    assert np.allclose(fused.grasp.q, product.grasp.q, atol=1e-3)

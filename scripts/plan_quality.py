@@ -1,0 +1,105 @@
+"""Plan quality of the three methods on a fixed set of scenes (planning only, no execution).
+
+Plans the shipped simulated scenes and the first ``--generate`` scenes of the benchmark
+(``generate_scenes(N, seed)``, rendered and perceived as :mod:`scripts.bench_alpha` does and
+cached in the same ``--cache``) with every method at ``--alpha`` and writes, per scene and
+method, the predicted F, H, F * H, feasibility and the plan time as JSON (``--out``). With
+``--against OLD.json`` it compares: per method, the plans whose feasibility changed and whose
+predicted F * H dropped by more than ``--tol``, and the mean F * H of both runs.
+
+    .venv/bin/python scripts/plan_quality.py --out runs/quality-new.json \\
+        [--against runs/quality-old.json] [--generate 20] [--alpha 10]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+from pathlib import Path
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from bench_alpha import _perceived, _scene_files
+
+from app.planning.planner import METHODS, JointPlanner, PlannerConfig, PlanRequest
+
+
+def compare(old: dict, new: dict, tol: float) -> dict:
+    """Per method: scenes whose feasibility changed, whose F * H dropped by more than
+    ``tol``, and the mean F * H (over the plans feasible in both runs) of ``old`` and
+    ``new``."""
+    out = {}
+    for m in METHODS:
+        lost, gained, dropped, pairs = [], [], [], []
+        for scene, row in new["scenes"].items():
+            a, b = old["scenes"].get(scene, {}).get(m), row.get(m)
+            if a is None or b is None:
+                continue
+            if a["feasible"] and not b["feasible"]:
+                lost.append(scene)
+            if b["feasible"] and not a["feasible"]:
+                gained.append(scene)
+            if a["feasible"] and b["feasible"]:
+                pairs.append((a["p_joint"], b["p_joint"]))
+                if b["p_joint"] < a["p_joint"] - tol:
+                    dropped.append(f"{scene} ({a['p_joint']:.4f} -> {b['p_joint']:.4f})")
+        out[m] = {
+            "lost_feasibility": lost,
+            "gained_feasibility": gained,
+            "fh_dropped": dropped,
+            "mean_fh_old": statistics.mean(p[0] for p in pairs) if pairs else None,
+            "mean_fh_new": statistics.mean(p[1] for p in pairs) if pairs else None,
+            "n_both_feasible": len(pairs),
+        }
+    return out
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--generate", type=int, default=20)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--alpha", type=float, default=10.0)
+    parser.add_argument("--scenes-dir", default="runs/scenes-100")
+    parser.add_argument("--cache", default="runs/bench-alpha-cache")
+    parser.add_argument("--out", required=True)
+    parser.add_argument("--against", default=None)
+    parser.add_argument("--tol", type=float, default=1e-3, help="F * H drop counted (absolute)")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+
+    from app.pipeline import load_grasp_model
+
+    planner = JointPlanner(load_grasp_model(), PlannerConfig(seed=args.seed))
+    files = _scene_files(args.generate, args.seed, Path(args.scenes_dir))
+    result: dict = {"alpha": args.alpha, "generate": args.generate, "scenes": {}}
+    for p in files:
+        item = _perceived(p, args.seed, Path(args.cache))
+        if item is None:
+            continue
+        scene, target = item
+        row = {}
+        for m in METHODS:
+            r = planner.plan(scene, PlanRequest(target, args.alpha, m))
+            row[m] = {
+                "feasible": bool(r.feasible),
+                "p_grasp": float(r.p_grasp),
+                "p_place": float(r.p_place),
+                "p_joint": float(r.p_joint),
+                "time_s": float(r.timings["total"]),
+            }
+        result["scenes"][p.stem] = row
+        print(f"{p.stem}: done", file=sys.stderr)
+    Path(args.out).write_text(json.dumps(result, indent=1))
+    if args.against:
+        old = json.loads(Path(args.against).read_text())
+        cmp = compare(old, result, args.tol)
+        print(json.dumps(cmp, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
