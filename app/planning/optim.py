@@ -164,6 +164,7 @@ def _lbfgs(
     B, n = x.shape
     m = config.history
     rows = torch.arange(B)
+    slots = torch.arange(m)
     S = x.new_zeros(B, m, n)
     Y = x.new_zeros(B, m, n)
     rho = x.new_zeros(B, m)
@@ -185,24 +186,26 @@ def _lbfgs(
         active = active & (gnorm > config.grad_tol)
         if not bool(active.any()):
             break
-        # Two-loop recursion on the free subspace, batched over starts with ragged histories.
+        # Two-loop recursion on the free subspace, batched over starts with ragged histories
+        # (the pairs masked to the free variables once, the invalid ones weighted 0).
+        fm = free.to(x.dtype)[:, None, :]
+        Sf, Yf = S * fm, Y * fm
+        rho_v = rho * (count[:, None] > slots).to(x.dtype)
         q = gf.clone()
-        alpha = x.new_zeros(B, m)
+        alpha = [None] * m
         for j in reversed(range(m)):
-            valid = (count > j).to(x.dtype)
-            a = rho[:, j] * (S[:, j] * free * q).sum(1) * valid
-            alpha[:, j] = a
-            q = q - a[:, None] * Y[:, j] * free
+            a = rho_v[:, j] * (Sf[:, j] * q).sum(1)
+            alpha[j] = a
+            q = q - a[:, None] * Yf[:, j]
         last = (count - 1).clamp(min=0)
-        s_last = S[rows, last] * free
-        y_last = Y[rows, last] * free
+        s_last = Sf[rows, last]
+        y_last = Yf[rows, last]
         gamma = (s_last * y_last).sum(1) / ((y_last * y_last).sum(1) + eps)
         gamma = torch.where(count > 0, gamma, torch.ones_like(gamma))
         r = q * gamma[:, None]
         for j in range(m):
-            valid = (count > j).to(x.dtype)
-            b = rho[:, j] * (Y[:, j] * free * r).sum(1) * valid
-            r = r + S[:, j] * free * (alpha[:, j] - b)[:, None]
+            b = rho_v[:, j] * (Yf[:, j] * r).sum(1)
+            r = r + Sf[:, j] * (alpha[j] - b)[:, None]
         d = -r * free
         descent = (d * gf).sum(1)
         bad = descent >= 0
