@@ -78,7 +78,7 @@ class _ChainFrames(torch.autograd.Function):
     column ``a``: a handful of batched ops instead of the backward of every product."""
 
     @staticmethod
-    def forward(ctx, q, P, Q, R, T7_palm, onehot, local):  # type: ignore[override]
+    def forward(ctx, q, P, Q, R, T7_palm, onehot, local, link):  # type: ignore[override]
         ctx.set_materialize_grads(False)
         c, s = torch.cos(q)[..., None, None], torch.sin(q)[..., None, None]
         local_T = c * P + s * Q + R  # (B, 7, 4, 4)
@@ -89,8 +89,10 @@ class _ChainFrames(torch.autograd.Function):
             frames.append(T)
         frames.append(T @ T7_palm)
         out = torch.stack(frames, 1)
-        link = onehot.argmax(1)
-        centres = (out[:, link, :3, :] @ local[:, :, None])[..., 0]  # (B, S, 3)
+        if link.numel():
+            centres = (out[:, link, :3, :] @ local[:, :, None])[..., 0]  # (B, S, 3)
+        else:
+            centres = out.new_zeros(q.shape[0], 0, 3)
         ctx.save_for_backward(out, centres, onehot)
         return out, centres
 
@@ -116,7 +118,33 @@ class _ChainFrames(torch.autograd.Function):
             -1,
         )
         dq = (z * w).sum(-1) + (torch.linalg.cross(p, z, dim=-1) * a).sum(-1)
-        return dq, None, None, None, None, None, None
+        return dq, None, None, None, None, None, None, None
+
+
+@dataclass(frozen=True)
+class SphereSet:
+    """Constants of :meth:`ArmKinematics.frames_and_spheres` for a subset of the spheres
+    (``indices (K,)`` into :attr:`ArmKinematics.sphere_radii`): the chain's ``(P, Q, R,
+    T7_palm)``, each sphere's link ``onehot (K, 9)`` and index ``link (K,)``, its centre
+    ``local (K, 4)`` (homogeneous, in its link's frame)."""
+
+    indices: torch.Tensor
+    chain: tuple[torch.Tensor, ...]
+    onehot: torch.Tensor
+    local: torch.Tensor
+    link: torch.Tensor
+
+
+class _PerDtype:
+    """A value built once per dtype."""
+
+    def __init__(self, build) -> None:
+        self._build, self._values = build, {}
+
+    def get(self, dtype: torch.dtype):
+        if dtype not in self._values:
+            self._values[dtype] = self._build(dtype)
+        return self._values[dtype]
 
 
 class ArmKinematics:
@@ -170,34 +198,41 @@ class ArmKinematics:
         self._sphere_local = _t(np.vstack(centres), dtype)
         self.sphere_radii = _t(np.concatenate(radii), dtype)
         self.sphere_links: tuple[str, ...] = tuple(names)
-        #: Constants of :meth:`frames_and_spheres` per sphere subset and dtype.
-        self._sphere_sets: dict = {}
-        self._no_spheres = torch.zeros(0, dtype=torch.long)
+        empty = torch.zeros(0, dtype=torch.long)
+        self._no_spheres = _PerDtype(lambda dt: self.sphere_set(empty, dt))
 
     def link_frames(self, q: torch.Tensor) -> torch.Tensor:
         """``(B, 9, 4, 4)``: link_0 (identity), link_1 .. link_7, then the palm; differentiable
         in ``q (B, 7)`` with a closed-form backward (:class:`_ChainFrames`). Agrees with
         :meth:`link_frames_reference` (tests: values and gradients)."""
-        return self.frames_and_spheres(q, self._no_spheres)[0]
+        return self.frames_and_spheres(q, self._no_spheres.get(q.dtype))[0]
+
+    def sphere_set(self, spheres: torch.Tensor, dtype: torch.dtype | None = None) -> SphereSet:
+        """The constants of :meth:`frames_and_spheres` for the spheres ``spheres (K,)``
+        (indices into :attr:`sphere_radii`), built once by the caller."""
+        dt = dtype or self.dtype
+        spheres = torch.as_tensor(spheres, dtype=torch.long)
+        link = self._sphere_link[spheres]
+        local = self._sphere_local[spheres].to(dt)
+        return SphereSet(
+            indices=spheres,
+            chain=(
+                *(t.to(dt) for t in (self._chain_P, self._chain_Q, self._chain_R)),
+                self._T7_palm.to(dt),
+            ),
+            onehot=torch.nn.functional.one_hot(link, 9).to(dt),
+            local=torch.cat([local, torch.ones(local.shape[0], 1, dtype=dt)], 1),
+            link=link,
+        )
 
     def frames_and_spheres(
-        self, q: torch.Tensor, spheres: torch.Tensor
+        self, q: torch.Tensor, spheres: SphereSet
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """``(frames (B, 9, 4, 4), centres (B, K, 3))``: :meth:`link_frames` and the world
-        centres of the spheres ``spheres (K,)`` (indices into :attr:`sphere_radii`) in one
-        call with one closed-form backward (:class:`_ChainFrames`); the centres agree with
-        ``spheres_from_frames(link_frames(q))[:, spheres]``."""
-        dt = q.dtype
-        key = (tuple(spheres.tolist()), dt)
-        const = self._sphere_sets.get(key)
-        if const is None:
-            onehot = torch.nn.functional.one_hot(self._sphere_link[spheres], 9).to(dt)
-            local = self._sphere_local[spheres].to(dt)
-            local = torch.cat([local, torch.ones(local.shape[0], 1, dtype=dt)], 1)
-            chain = tuple(t.to(dt) for t in (self._chain_P, self._chain_Q, self._chain_R))
-            const = (*chain, self._T7_palm.to(dt), onehot, local)
-            self._sphere_sets[key] = const
-        return _ChainFrames.apply(q, *const)
+        centres of the spheres of ``spheres`` (:meth:`sphere_set`) in one call with one
+        closed-form backward (:class:`_ChainFrames`); the centres agree with
+        ``spheres_from_frames(link_frames(q))[:, indices]``."""
+        return _ChainFrames.apply(q, *spheres.chain, spheres.onehot, spheres.local, spheres.link)
 
     def link_frames_reference(self, q: torch.Tensor) -> torch.Tensor:
         """:meth:`link_frames` as a plain product of the joints' transforms (autograd through

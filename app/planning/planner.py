@@ -722,6 +722,7 @@ class _Problem:
             if n not in ("lbr_iiwa_link_0", "lbr_iiwa_link_1")
         ]
         self.sphere_idx = torch.tensor(keep, dtype=torch.long)
+        self.spheres = arm.sphere_set(self.sphere_idx)
         self.sphere_r = arm.sphere_radii[self.sphere_idx]
         cap = scene.sdf.config.truncation_outside - config.arm_clearance - 0.005
         self.sphere_r_clear = torch.clamp(self.sphere_r, max=cap)
@@ -755,7 +756,7 @@ class _Problem:
         q_g, s, q_p = x.split([7, 1, 7], 1)
         s = s[:, 0]
         # One FK for both configurations, the arm spheres with it (one closed-form backward).
-        frames, sph_both = self.arm.frames_and_spheres(torch.cat([q_g, q_p], 0), self.sphere_idx)
+        frames, sph_both = self.arm.frames_and_spheres(torch.cat([q_g, q_p], 0), self.spheres)
         T_both = frames[:, -1]
         T_g, T_p = T_both.split(B)
         T_move = T_p @ costs.inverse_rigid(T_g)
@@ -923,12 +924,10 @@ class _Problem:
                     t["reach_g"],
                     t["approach_clearance"],
                 ]
+                grasp_g = torch.cat(grasp_parts, 1)
                 if grasp_fixed is not None:
-                    grasp_parts = [
-                        torch.where(grasp_fixed[:, None], torch.ones_like(v), v)
-                        for v in grasp_parts
-                    ]
-                parts += grasp_parts
+                    grasp_g = torch.where(grasp_fixed[:, None], torch.ones_like(grasp_g), grasp_g)
+                parts.append(grasp_g)
             report = torch.stack([t["log_F"], t["log_H"], t["log_prior"]], 1)
             return f, eq, torch.cat(parts, 1), report
 

@@ -116,7 +116,7 @@ def test_fused_fk_equals_the_product_of_joint_transforms_in_value_and_gradient(a
     linear functional of every output, and ``gradcheck`` in float64 on a small batch."""
     q = _random_q(6, seed=3, fraction=1.0).requires_grad_(True)
     idx = torch.arange(2, arm.sphere_radii.shape[0], 3)
-    frames, centres = arm.frames_and_spheres(q, idx)
+    frames, centres = arm.frames_and_spheres(q, arm.sphere_set(idx))
     ref = arm.link_frames_reference(q)
     ref_centres = arm.spheres_from_frames(ref)[:, idx]
     assert torch.allclose(frames, ref, atol=1e-12)
@@ -125,7 +125,7 @@ def test_fused_fk_equals_the_product_of_joint_transforms_in_value_and_gradient(a
     W = torch.randn(frames.shape, generator=g, dtype=torch.float64)
     V = torch.randn(centres.shape, generator=g, dtype=torch.float64)
     for use_frames, use_centres in ((True, True), (True, False), (False, True)):
-        frames, centres = arm.frames_and_spheres(q, idx)
+        frames, centres = arm.frames_and_spheres(q, arm.sphere_set(idx))
         ref = arm.link_frames_reference(q)
         ref_centres = arm.spheres_from_frames(ref)[:, idx]
         ours = (frames * W).sum() * use_frames + (centres * V).sum() * use_centres
@@ -134,7 +134,9 @@ def test_fused_fk_equals_the_product_of_joint_transforms_in_value_and_gradient(a
         (g_ref,) = torch.autograd.grad(theirs, q)
         assert torch.allclose(g_ours, g_ref, atol=1e-10), (use_frames, use_centres)
     small = q[:2].detach().clone().requires_grad_(True)
-    assert torch.autograd.gradcheck(lambda z: arm.frames_and_spheres(z, idx), (small,))
+    assert torch.autograd.gradcheck(
+        lambda z: arm.frames_and_spheres(z, arm.sphere_set(idx)), (small,)
+    )
     assert torch.autograd.gradcheck(arm.link_frames, (small,))
     # link_frames is the fused chain without spheres.
     assert torch.allclose(arm.link_frames(q), arm.link_frames_reference(q), atol=1e-12)

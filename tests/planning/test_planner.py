@@ -324,9 +324,9 @@ class _ProductChainArm(ArmKinematics):
     def link_frames(self, q: torch.Tensor) -> torch.Tensor:
         return self.link_frames_reference(q)
 
-    def frames_and_spheres(self, q: torch.Tensor, spheres: torch.Tensor):
+    def frames_and_spheres(self, q: torch.Tensor, spheres):
         frames = self.link_frames_reference(q)
-        return frames, self.spheres_from_frames(frames)[:, spheres]
+        return frames, self.spheres_from_frames(frames)[:, spheres.indices]
 
 
 def test_the_fused_kinematics_leave_the_plan_unchanged(scene_and_task, model):
