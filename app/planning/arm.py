@@ -135,18 +135,6 @@ class SphereSet:
     link: torch.Tensor
 
 
-class _PerDtype:
-    """A value built once per dtype."""
-
-    def __init__(self, build) -> None:
-        self._build, self._values = build, {}
-
-    def get(self, dtype: torch.dtype):
-        if dtype not in self._values:
-            self._values[dtype] = self._build(dtype)
-        return self._values[dtype]
-
-
 class ArmKinematics:
     """Batched FK of the iiwa chain and the rigidly mounted palm, its Jacobian and arm spheres.
 
@@ -198,14 +186,6 @@ class ArmKinematics:
         self._sphere_local = _t(np.vstack(centres), dtype)
         self.sphere_radii = _t(np.concatenate(radii), dtype)
         self.sphere_links: tuple[str, ...] = tuple(names)
-        empty = torch.zeros(0, dtype=torch.long)
-        self._no_spheres = _PerDtype(lambda dt: self.sphere_set(empty, dt))
-
-    def link_frames(self, q: torch.Tensor) -> torch.Tensor:
-        """``(B, 9, 4, 4)``: link_0 (identity), link_1 .. link_7, then the palm; differentiable
-        in ``q (B, 7)`` with a closed-form backward (:class:`_ChainFrames`). Agrees with
-        :meth:`link_frames_reference` (tests: values and gradients)."""
-        return self.frames_and_spheres(q, self._no_spheres.get(q.dtype))[0]
 
     def sphere_set(self, spheres: torch.Tensor, dtype: torch.dtype | None = None) -> SphereSet:
         """The constants of :meth:`frames_and_spheres` for the spheres ``spheres (K,)``
@@ -234,9 +214,11 @@ class ArmKinematics:
         ``spheres_from_frames(link_frames(q))[:, indices]``."""
         return _ChainFrames.apply(q, *spheres.chain, spheres.onehot, spheres.local, spheres.link)
 
-    def link_frames_reference(self, q: torch.Tensor) -> torch.Tensor:
-        """:meth:`link_frames` as a plain product of the joints' transforms (autograd through
-        every product): the reference the fused one is checked against."""
+    def link_frames(self, q: torch.Tensor) -> torch.Tensor:
+        """``(B, 9, 4, 4)``: link_0 (identity), link_1 .. link_7, then the palm: the plain
+        product of the joints' transforms (autograd through every product). The IK, the motion
+        and the planner's start generation use it; the solver's evaluations use
+        :meth:`frames_and_spheres`, which tests check against it (values and gradients)."""
         B = q.shape[0]
         T = torch.eye(4, dtype=q.dtype).expand(B, 4, 4)
         frames = [T]

@@ -34,8 +34,9 @@ def inverse_rigid(T: torch.Tensor) -> torch.Tensor:
 
 def transform_points(T: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
     """``T (B, 4, 4)`` applied to ``points (P, 3)`` or ``(B, P, 3)`` -> ``(B, P, 3)``."""
-    R_t, t = T[:, :3].split([3, 1], 2)  # (B, 3, 3), (B, 3, 1)
-    return torch.matmul(points, R_t.transpose(1, 2)) + t.transpose(1, 2)
+    if points.ndim == 2:
+        return torch.einsum("bij,pj->bpi", T[:, :3, :3], points) + T[:, None, :3, 3]
+    return torch.einsum("bij,bpj->bpi", T[:, :3, :3], points) + T[:, None, :3, 3]
 
 
 def upright_residual(T_move: torch.Tensor) -> torch.Tensor:

@@ -318,14 +318,11 @@ def test_line_reach_predicts_whether_the_lifted_palm_has_inverse_kinematics(scen
 
 
 class _ProductChainArm(ArmKinematics):
-    """The arm with the plain chain product for its frames and spheres (autograd through every
-    product): the kinematics the planner ran on before the fused chain."""
-
-    def link_frames(self, q: torch.Tensor) -> torch.Tensor:
-        return self.link_frames_reference(q)
+    """The arm with the plain chain product for the solver's frames and spheres too (autograd
+    through every product): the kinematics the solver ran on before the fused chain."""
 
     def frames_and_spheres(self, q: torch.Tensor, spheres):
-        frames = self.link_frames_reference(q)
+        frames = self.link_frames(q)
         return frames, self.spheres_from_frames(frames)[:, spheres.indices]
 
 

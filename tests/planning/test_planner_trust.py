@@ -26,12 +26,13 @@ from app.planning.verify import verify_plan
 from app.types import SE2, PlaceRegion
 
 #: Scenes of the alpha sweep: the issue's clutter-6-a and two shipped scenes that behaved;
-#: gen-s0-019 of the benchmark's generated scenes (seed 0), which lost its plan at alpha 1000
-#: before the continuation; gen-s0-006, whose plan trades a yaw error of 0.47 rad for 8 mm of
-#: distance from alpha 10 to 100 (farther in (x, y), much nearer in ||e||).
+#: gen-s0-019 of the benchmark's generated scenes (seed 0), which lost its plan at alpha 100
+#: and 1000 before the continuation, and gen-s0-006, whose distance grew from alpha 1 to 10.
+#: Both trade yaw error for (x, y) distance as alpha rises (gen-s0-019, alpha 10 -> 100: yaw
+#: error 0.79 -> 0.62 rad for 17 mm), which H, and so alpha, allows: their ||e|| falls.
 SWEEP_SCENES = ("clutter-6-a", "clutter-4-a", "clutter-7-a", "gen-s0-019", "gen-s0-006")
 #: Those whose (x, y) distance must not grow either (the others: ||e||, what H weighs).
-XY_MONOTONE = ("clutter-6-a", "clutter-4-a", "clutter-7-a", "gen-s0-019")
+XY_MONOTONE = ("clutter-6-a", "clutter-4-a", "clutter-7-a")
 ALPHAS = (1.0, 10.0, 100.0, 1000.0)
 
 
@@ -180,10 +181,10 @@ def _error(result, target: SE2) -> float:
 @pytest.mark.parametrize("name", SWEEP_SCENES)
 def test_raising_alpha_keeps_the_plan_and_never_moves_it_away_from_the_target(sweeps, name):
     """alpha 1 -> 10 -> 100 -> 1000: a feasible plan stays feasible, its placement error
-    ``||e||`` never grows and, but where the plan trades yaw error for distance (gen-s0-006),
-    neither does its (x, y) distance (5 mm: the solver's own tolerances). The continuation
-    makes the candidates of each alpha contain those of the alpha nearer 10 (nested): the
-    plan at the farther alpha is at least as good there as the nearer alpha's plan."""
+    ``||e||`` never grows and, on the shipped scenes, neither does its (x, y) distance (5 mm:
+    the solver's own tolerances). The continuation makes the candidates of each alpha contain
+    those of the alpha nearer 10 (nested): the plan at the farther alpha is at least as good
+    there as the nearer alpha's plan."""
     target, results = sweeps[name]
     dist = [math.hypot(r.place.x_p[0] - target.x, r.place.x_p[1] - target.y) for r in results]
     err = [_error(r, target) for r in results]
