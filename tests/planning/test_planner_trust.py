@@ -28,8 +28,8 @@ from app.types import SE2, PlaceRegion
 #: Scenes of the alpha sweep: the issue's clutter-6-a and two shipped scenes that behaved;
 #: gen-s0-019 of the benchmark's generated scenes (seed 0), which lost its plan at alpha 100
 #: and 1000 before the continuation, and gen-s0-006, whose distance grew from alpha 1 to 10.
-#: Both trade yaw error for (x, y) distance as alpha rises (gen-s0-019, alpha 10 -> 100: yaw
-#: error 0.79 -> 0.62 rad for 17 mm), which H, and so alpha, allows: their ||e|| falls.
+#: Their plans may trade yaw error for (x, y) distance as alpha rises (gen-s0-006, alpha 10 ->
+#: 100: yaw error 0.47 -> 0.02 rad for 8 mm), which H, and so alpha, allows: their ||e|| falls.
 SWEEP_SCENES = ("clutter-6-a", "clutter-4-a", "clutter-7-a", "gen-s0-019", "gen-s0-006")
 #: Those whose (x, y) distance must not grow either (the others: ||e||, what H weighs).
 XY_MONOTONE = ("clutter-6-a", "clutter-4-a", "clutter-7-a")
