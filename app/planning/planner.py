@@ -600,45 +600,34 @@ def near_misses(
     return (worst > tol) & close
 
 
-def _target_error(prob: _Problem, x: torch.Tensor) -> torch.Tensor:
-    """``(B,)`` the placement error ``||e||`` of ``x (B, 15)`` that the target likelihood
-    weighs (``-log H = alpha / 2 * ||e||^2``: x, y in m and yaw in rad)."""
-    with torch.no_grad():
-        return prob.likelihood.error(prob.terms(x)["x_p"]).norm(dim=1)
-
-
-def _ranking(prob: _Problem, x: torch.Tensor, tol: float) -> tuple[torch.Tensor, torch.Tensor]:
-    """``(feasible (B,), score (B,))``: the plan's ranking of the starts ``x (B, 15)`` at
-    ``prob``'s alpha (feasible ones by ``log F + log H``, :meth:`JointPlanner._result`)."""
-    worst = torch.stack(list(prob.violations(x).values()), 1).amax(1)
-    with torch.no_grad():
-        t = prob.terms(x)
-    return worst <= tol, t["log_F"] + t["log_H"]
-
-
 def _continued_rows(prev: _Problem, prob: _Problem, a: _Solved, b: _Solved, tol: float) -> _Solved:
     """One step of the alpha continuation: start by start, the batch ``a`` (``x (B, 15)``,
     the solution at ``prev``'s alpha) or its continuation ``b`` at ``prob``'s alpha.
 
-    ``b``'s point replaces ``a``'s where it is better at the new alpha (feasible before
-    infeasible, then the higher ``log F + log H``; of two infeasible points the less
-    violating) and, when the batch has a feasible plan at the previous alpha (its best
-    feasible start by that alpha's ranking), where it is no farther from the target than
-    that plan in ``||e||`` (:func:`_target_error`; no nearer, for a lower alpha). A point
-    that is farther and still better at a higher alpha would be better at the lower one too
-    (``F`` gains more than ``alpha / 2 ||e||^2`` loses): one the lower alpha's solve missed,
-    and taking it would move the plan away from the target as alpha rises; so it is not
-    taken. Ties keep ``a``."""
-    fa, sa = _ranking(prob, a.x, tol)
-    fb, sb = _ranking(prob, b.x, tol)
+    ``b``'s point replaces ``a``'s where it is better at the new alpha (feasible, worst
+    violation <= ``tol``, before infeasible, then the higher ``log F + log H``, the plan's
+    ranking; of two infeasible points the less violating) and, when the batch has a feasible
+    plan at the previous alpha (its best feasible start by that alpha's ranking), where it is
+    no farther from the target than that plan in ``||e||`` (the error the likelihood weighs,
+    ``-log H = alpha / 2 ||e||^2``: x, y in m and yaw in rad; no nearer, for a lower alpha).
+    A point that is farther and still better at a higher alpha would be better at the lower
+    one too (``F`` gains more than ``alpha / 2 ||e||^2`` loses): one the lower alpha's solve
+    missed, and taking it would move the plan away from the target as alpha rises; so it is
+    not taken. Ties keep ``a``. The violations, ``F`` and the placements do not depend on
+    alpha: each batch is evaluated once."""
     worst_a = torch.stack(list(prob.violations(a.x).values()), 1).amax(1)
     worst_b = torch.stack(list(prob.violations(b.x).values()), 1).amax(1)
+    with torch.no_grad():
+        ta, tb = prob.terms(a.x), prob.terms(b.x)
+    fa, fb = worst_a <= tol, worst_b <= tol
+    sa = ta["log_F"] + prob.likelihood.log_prob(ta["x_p"])
+    sb = tb["log_F"] + prob.likelihood.log_prob(tb["x_p"])
     take = (fb & ~fa) | (fa & fb & (sb > sa)) | (~fa & ~fb & (worst_b < worst_a))
-    f_prev, s_prev = _ranking(prev, a.x, tol)
-    if bool(f_prev.any()):
-        plan = int(torch.argmax(torch.where(f_prev, s_prev, torch.full_like(s_prev, -torch.inf))))
-        e_plan = _target_error(prev, a.x[plan : plan + 1])[0]
-        e_b = _target_error(prob, b.x)
+    if bool(fa.any()):
+        s_prev = ta["log_F"] + prev.likelihood.log_prob(ta["x_p"])
+        plan = int(torch.argmax(torch.where(fa, s_prev, torch.full_like(s_prev, -torch.inf))))
+        e_plan = prev.likelihood.error(ta["x_p"][plan : plan + 1]).norm(dim=1)[0]
+        e_b = prob.likelihood.error(tb["x_p"]).norm(dim=1)
         up = prob.alpha > prev.alpha
         take = take & ((e_b <= e_plan) if up else (e_b >= e_plan))
     return _Solved(torch.where(take[:, None], b.x, a.x), torch.where(take, b.restored, a.restored))
