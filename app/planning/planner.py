@@ -80,6 +80,7 @@ __all__ = [
     "PlannerConfig",
     "PlanningScene",
     "StraightLines",
+    "alpha_ladder",
     "objective_scale",
 ]
 
@@ -239,6 +240,44 @@ def _restore_budget() -> ALConfig:
     )
 
 
+def _continuation_budget() -> ALConfig:
+    """One continuation step of the alpha ladder (:func:`alpha_ladder`): one outer step of 12
+    L-BFGS iterations at the restoration's penalty (the starts are the previous alpha's
+    solutions, feasible or nearly so, and their constraints should stay satisfied while the
+    objective moves them), first steps of 1 cm / 0.01 rad."""
+    return ALConfig(
+        outer_iterations=1,
+        inner=LBFGSConfig(max_iterations=12, trials_per_iteration=1, first_step=0.01),
+        mu_initial=1e4,
+        mu_growth=10.0,
+        mu_max=1e8,
+        tolerance=1e-3,
+    )
+
+
+def alpha_ladder(alpha: float, alpha_ref: float, max_steps: int) -> tuple[float, ...]:
+    """The alphas of the joint method's continuation from ``alpha_ref`` to ``alpha``: the
+    decades ``alpha_ref * 10**k`` strictly between them (up or down), then ``alpha`` itself;
+    empty at ``alpha == alpha_ref``. At most ``max_steps`` (the decades nearest
+    ``alpha_ref`` are kept, the last step goes to ``alpha``). The ladder of an alpha that is a
+    decade of ``alpha_ref`` is a prefix of the ladder of every farther decade on its side,
+    which makes their candidate sets nested (see :meth:`JointPlanner._joint`)."""
+    if alpha == alpha_ref:
+        return ()
+    up = alpha > alpha_ref
+    steps: list[float] = []
+    k = 1
+    while True:
+        a = alpha_ref * 10.0**k if up else alpha_ref / 10.0**k
+        # a decade equal to alpha (to rounding) is alpha itself
+        if (a >= alpha * (1 - 1e-9)) if up else (a <= alpha * (1 + 1e-9)):
+            break
+        steps.append(a)
+        k += 1
+    steps = steps[: max(0, max_steps - 1)]
+    return (*steps, float(alpha))
+
+
 def objective_scale(alpha: float, alpha_ref: float, placement_only: torch.Tensor) -> torch.Tensor:
     """``(B,)`` factor of each start's objective in the solver, so that its scale against the
     augmented-Lagrangian penalty (tuned at ``alpha_ref``) does not grow with ``alpha``.
@@ -300,6 +339,11 @@ class PlannerConfig:
             a near miss: the restoration step projects it onto the constraints (the nearest
             feasible point in joint space, solved with ``restore_al``) before the plan is
             reported infeasible.
+        continuation_al, max_continuation_steps: the joint method at an alpha other than
+            ``objective_alpha`` solves at ``objective_alpha`` first, then continues its batch
+            along :func:`alpha_ladder` (at most ``max_continuation_steps`` steps), each step
+            solved with ``continuation_al`` and keeping, per start, the better of its point
+            before and after the step (:meth:`JointPlanner._joint`).
         seed: seeds the MDN samples, IK restarts and k-means.
     """
 
@@ -334,6 +378,8 @@ class PlannerConfig:
     restore_length: float = 0.005
     restore_angle: float = 0.05
     restore_al: ALConfig = field(default_factory=_restore_budget)
+    continuation_al: ALConfig = field(default_factory=_continuation_budget)
+    max_continuation_steps: int = 3
     seed: int = 0
 
     @property
@@ -554,6 +600,39 @@ def near_misses(
     return (worst > tol) & close
 
 
+def _continued_rows(prev: _Problem, prob: _Problem, a: _Solved, b: _Solved, tol: float) -> _Solved:
+    """One step of the alpha continuation: start by start, the batch ``a`` (``x (B, 15)``,
+    the solution at ``prev``'s alpha) or its continuation ``b`` at ``prob``'s alpha.
+
+    ``b``'s point replaces ``a``'s where it is better at the new alpha (feasible, worst
+    violation <= ``tol``, before infeasible, then the higher ``log F + log H``, the plan's
+    ranking; of two infeasible points the less violating) and, when the batch has a feasible
+    plan at the previous alpha (its best feasible start by that alpha's ranking), where it is
+    no farther from the target than that plan in ``||e||`` (the error the likelihood weighs,
+    ``-log H = alpha / 2 ||e||^2``: x, y in m and yaw in rad; no nearer, for a lower alpha).
+    A point that is farther and still better at a higher alpha would be better at the lower
+    one too (``F`` gains more than ``alpha / 2 ||e||^2`` loses): one the lower alpha's solve
+    missed, and taking it would move the plan away from the target as alpha rises; so it is
+    not taken. Ties keep ``a``. The violations, ``F`` and the placements do not depend on
+    alpha: each batch is evaluated once."""
+    worst_a = torch.stack(list(prob.violations(a.x).values()), 1).amax(1)
+    worst_b = torch.stack(list(prob.violations(b.x).values()), 1).amax(1)
+    with torch.no_grad():
+        ta, tb = prob.terms(a.x), prob.terms(b.x)
+    fa, fb = worst_a <= tol, worst_b <= tol
+    sa = ta["log_F"] + prob.likelihood.log_prob(ta["x_p"])
+    sb = tb["log_F"] + prob.likelihood.log_prob(tb["x_p"])
+    take = (fb & ~fa) | (fa & fb & (sb > sa)) | (~fa & ~fb & (worst_b < worst_a))
+    if bool(fa.any()):
+        s_prev = ta["log_F"] + prev.likelihood.log_prob(ta["x_p"])
+        plan = int(torch.argmax(torch.where(fa, s_prev, torch.full_like(s_prev, -torch.inf))))
+        e_plan = prev.likelihood.error(ta["x_p"][plan : plan + 1]).norm(dim=1)[0]
+        e_b = prob.likelihood.error(tb["x_p"]).norm(dim=1)
+        up = prob.alpha > prev.alpha
+        take = take & ((e_b <= e_plan) if up else (e_b >= e_plan))
+    return _Solved(torch.where(take[:, None], b.x, a.x), torch.where(take, b.restored, a.restored))
+
+
 #: Constraints of the grasp alone, and those of the placement alone; the others (arm above
 #: the table, arm clearance, reach, line clearance, joint limits) hold at both.
 _GRASP_ONLY = ("grasp_clearance",)
@@ -632,6 +711,7 @@ class _Problem:
             if n not in ("lbr_iiwa_link_0", "lbr_iiwa_link_1")
         ]
         self.sphere_idx = torch.tensor(keep, dtype=torch.long)
+        self.spheres = arm.sphere_set(self.sphere_idx)
         self.sphere_r = arm.sphere_radii[self.sphere_idx]
         cap = scene.sdf.config.truncation_outside - config.arm_clearance - 0.005
         self.sphere_r_clear = torch.clamp(self.sphere_r, max=cap)
@@ -660,10 +740,14 @@ class _Problem:
         """
         B = x.shape[0]
         c = self.config
-        q_g, s, q_p = x[:, :7], x[:, 7], x[:, 8:15]
-        frames = self.arm.link_frames(torch.cat([q_g, q_p], 0))  # (2B, 9, 4, 4)
+        # Splits rather than slices: one backward node per split, not a zero-filled gradient
+        # of the whole tensor per slice.
+        q_g, s, q_p = x.split([7, 1, 7], 1)
+        s = s[:, 0]
+        # One FK for both configurations, the arm spheres with it (one closed-form backward).
+        frames, sph_both = self.arm.frames_and_spheres(torch.cat([q_g, q_p], 0), self.spheres)
         T_both = frames[:, -1]
-        T_g, T_p = T_both[:B], T_both[B:]
+        T_g, T_p = T_both.split(B)
         T_move = T_p @ costs.inverse_rigid(T_g)
         theta = self.scorer.theta_from_world(T_g, s)
         x_p = costs.place_pose(T_move, self.centroid, self.yaw_pick)
@@ -692,35 +776,42 @@ class _Problem:
             hand_pts = costs.transform_points(T_both, torch.cat([hand, hand], 0))  # (2B, P, 3)
             obj_place = costs.transform_points(T_move, self.obj_points)  # (B, No, 3)
             sweep.append(costs.transform_points(T_p, open_hand))
-            pts = torch.cat([hand_pts[:B], hand_pts[B:], obj_place, *sweep], 1)
-            sph = self.arm.spheres_from_frames(frames)[:, self.sphere_idx]
+            pts = torch.cat([*hand_pts.split(B), obj_place, *sweep], 1)
+            sph = sph_both
         else:
             pts = torch.cat([costs.transform_points(T_g, hand), *sweep], 1)
-            sph = self.arm.spheres_from_frames(frames[:B])[:, self.sphere_idx]
+            sph = sph_both.split(B)[0]
         # One SDF lookup for every point and sphere centre (objects only), the table added
         # where it counts.
         n_pts = pts.shape[0] * pts.shape[1]
-        d_all = self.sdf.query(
+        d_pts, d_sph = self.sdf.query(
             torch.cat([pts.reshape(-1, 3), sph.reshape(-1, 3)], 0), include_table=False
-        )
-        d = d_all[:n_pts].reshape(pts.shape[:2])
-        d_hand_g = torch.minimum(d[:, :P], pts[:, :P, 2] - self.h)
+        ).split([n_pts, sph.shape[0] * sph.shape[1]])
+        d = d_pts.reshape(pts.shape[:2])
+        No = self.obj_points.shape[0] if place else 0
+        sizes = [P, P, No, 2 * Q, Q] if place else [P, 2 * Q]
+        d_parts = d.split(sizes, 1)
+        d_hand_g = torch.minimum(d_parts[0], pts[:, :P, 2] - self.h)
         above = costs.above_table(sph, self.sphere_r, self.h)
         # Arm spheres clear of the other objects (radii capped below the SDF's truncation).
-        arm_clear = d_all[n_pts:].reshape(sph.shape[:2]) - self.sphere_r_clear
+        arm_clear = d_sph.reshape(sph.shape[:2]) - self.sphere_r_clear
         arm_clear = arm_clear - c.arm_clearance
         out["grasp_clearance"] = d_hand_g - c.grasp_clearance
-        out["arm_above_table_g"] = above[:B]
-        out["arm_clearance_g"] = arm_clear[:B]
         reach = self._line_reach(frames, B)
-        out["reach_g"] = reach[:, :4]
-        n_sweep = (3 if place else 2) * Q
-        d_sweep = d[:, d.shape[1] - n_sweep :] - L.sweep_clearance
-        out["approach_clearance"] = d_sweep[:, : 2 * Q]
-        if place:
-            No = self.obj_points.shape[0]
-            d_hand_p, d_obj = d[:, P : 2 * P], d[:, 2 * P : 2 * P + No]
-            out["retreat_clearance"] = d_sweep[:, 2 * Q :]
+        out["approach_clearance"] = d_parts[-2 if place else 1] - L.sweep_clearance
+        if not place:
+            out["arm_above_table_g"] = above
+            out["arm_clearance_g"] = arm_clear
+            out["reach_g"] = reach[:, :4]
+        else:
+            above_g, above_p = above.split(B)
+            clear_g, clear_p = arm_clear.split(B)
+            reach_g, reach_p = reach.split(4, 1)
+            d_hand_p, d_obj = d_parts[1], d_parts[2]
+            out["arm_above_table_g"] = above_g
+            out["arm_clearance_g"] = clear_g
+            out["reach_g"] = reach_g
+            out["retreat_clearance"] = d_parts[4] - L.sweep_clearance
             out |= {
                 "upright": costs.upright_residual(T_move),
                 "height": (T_move[:, 2, 3] - c.place_lift)[:, None],
@@ -728,9 +819,9 @@ class _Problem:
                 # A few mm of slack: the solver sees a subsample of the cloud, the check all.
                 "object_clearance": d_obj - c.object_clearance - c.subsample_margin,
                 "gripper_clearance": d_hand_p - c.gripper_clearance,
-                "arm_above_table_p": above[B:],
-                "arm_clearance_p": arm_clear[B:],
-                "reach_p": reach[:, 4:],
+                "arm_above_table_p": above_p,
+                "arm_clearance_p": clear_p,
+                "reach_p": reach_p,
             }
         return out
 
@@ -742,22 +833,17 @@ class _Problem:
         of the two placement-side ends. The distance is convex along
         a line, so its ends bound the whole line."""
         L = self.config.lines
-        S = frames[:, self.arm.SHOULDER, :3, 3]
-        W = frames[:, self.arm.WRIST, :3, 3]
-        z = frames[:, -1, :3, 2]  # palm approach axis
+        v_g, v_p = (frames[:, self.arm.WRIST, :3, 3] - frames[:, self.arm.SHOULDER, :3, 3]).split(B)
+        z_g, z_p = frames[:, -1, :3, 2].split(B)  # palm approach axis
         up = torch.tensor([0.0, 0.0, 1.0], dtype=frames.dtype)
         ends = torch.stack(
-            [
-                W[:B] - L.standoff * z[:B] - S[:B],
-                W[:B] + L.lift * up - S[:B],
-                W[B:] + L.lift * up - S[B:],
-                W[B:] - L.retreat * z[B:] - S[B:],
-            ],
+            [v_g - L.standoff * z_g, v_g + L.lift * up, v_p + L.lift * up, v_p - L.retreat * z_p],
             1,
         )  # (B, 4, 3)
         r = torch.sqrt((ends * ends).sum(-1) + 1e-12)
         lo, hi = r - self.reach_lo, self.reach_hi - r
-        return torch.cat([lo[:, :2], hi[:, :2], lo[:, 2:], hi[:, 2:]], 1)
+        # [lo_0, lo_1, hi_0, hi_1, lo_2, lo_3, hi_2, hi_3]
+        return torch.stack([lo.view(B, 2, 2), hi.view(B, 2, 2)], 2).reshape(B, 8)
 
     # -------------------------------------------------------------- problem assembly
 
@@ -827,12 +913,10 @@ class _Problem:
                     t["reach_g"],
                     t["approach_clearance"],
                 ]
+                grasp_g = torch.cat(grasp_parts, 1)
                 if grasp_fixed is not None:
-                    grasp_parts = [
-                        torch.where(grasp_fixed[:, None], torch.ones_like(v), v)
-                        for v in grasp_parts
-                    ]
-                parts += grasp_parts
+                    grasp_g = torch.where(grasp_fixed[:, None], torch.ones_like(grasp_g), grasp_g)
+                parts.append(grasp_g)
             report = torch.stack([t["log_F"], t["log_H"], t["log_prior"]], 1)
             return f, eq, torch.cat(parts, 1), report
 
@@ -913,7 +997,16 @@ class JointPlanner:
         prob = _Problem(scene, scorer, likelihood, self.arm, self.config)
         timings: dict[str, float] = {}
         if request.method == "joint":
-            gen = self._joint(prob, t0, timings)
+            c = self.config
+            alphas = alpha_ladder(request.alpha, c.objective_alpha, c.max_continuation_steps)
+            if alphas:
+                steps = [GaussianTargetLikelihood(request.target, a) for a in alphas[:-1]]
+                ladder = (*(_Problem(scene, scorer, h, self.arm, c) for h in steps), prob)
+                ref = GaussianTargetLikelihood(request.target, c.objective_alpha)
+                prob_ref = _Problem(scene, scorer, ref, self.arm, c)
+                gen = self._joint(prob_ref, t0, timings, ladder)
+            else:
+                gen = self._joint(prob, t0, timings)
         elif request.method == "sequential":
             gen = self._sequential(prob, t0, timings)
         else:
@@ -1176,12 +1269,13 @@ class JointPlanner:
         t0: float,
         it_offset: int,
         bounds: tuple[torch.Tensor, torch.Tensor, torch.Tensor | None],
+        al: ALConfig | None = None,
     ) -> Iterator[PlanIterate | _Solved]:
-        """:meth:`_run`, then :meth:`_restore` on its near misses; ``bounds`` = ``(lo, hi,
-        grasp_fixed)`` of the problem. Yields the iterates of both, then the :class:`_Solved`
-        batch."""
+        """:meth:`_run` (with ``al``, default :attr:`PlannerConfig.al`), then :meth:`_restore`
+        on its near misses; ``bounds`` = ``(lo, hi, grasp_fixed)`` of the problem. Yields the
+        iterates of both, then the :class:`_Solved` batch."""
         last, x = None, None
-        for item in self._run(prob, problem, x0, stage, t0, it_offset):
+        for item in self._run(prob, problem, x0, stage, t0, it_offset, al=al):
             if isinstance(item, PlanIterate):
                 last = item
                 yield item
@@ -1301,7 +1395,22 @@ class JointPlanner:
         lo[rows, :8], hi[rows, :8] = x0[rows, :8], x0[rows, :8]
         return lo, hi
 
-    def _joint(self, prob: _Problem, t0: float, timings: dict) -> Iterator:
+    def _joint(
+        self, prob: _Problem, t0: float, timings: dict, ladder: tuple[_Problem, ...] = ()
+    ) -> Iterator:
+        """The joint method on ``prob``; with a ``ladder`` (``prob`` then is the problem at
+        :attr:`PlannerConfig.objective_alpha`, ``ladder`` the joint problems along
+        :func:`alpha_ladder`, the request's last), the solved batch is continued along it
+        (:meth:`_continue`).
+
+        Why: the plan at an alpha is the best feasible start of the batch by ``F * H`` at
+        that alpha. If the candidates at alpha ``b`` are among those at alpha ``a > b`` (here:
+        every start keeps the better of its point before and after each step, so the batch of
+        a decade contains, start by start, candidates at least as good as every lower decade's
+        batch), the plan at ``a`` is feasible wherever the one at ``b`` is, and ``log F(x_a) -
+        a/2 ||e_a||^2 >= log F(x_b) - a/2 ||e_b||^2``: it is farther from the target only by
+        what a higher F pays for at the higher alpha (and not at all when ``x_a`` is also a
+        candidate at ``b``). At ``objective_alpha`` (the benchmark's 10) nothing changes."""
         c = self.config
         grasps, n_it = yield from self._stage_one(prob, t0, timings)
         ts = time.perf_counter()
@@ -1315,8 +1424,55 @@ class JointPlanner:
         ts = time.perf_counter()
         lo, hi = self._pin_grasp(prob, x0, fixed)
         problem = prob.problem("joint", lo, hi, grasp_fixed=fixed)
-        yield from self._solve(prob, problem, x0, "joint", t0, n_it, (lo, hi, fixed))
+        solved = None
+        for item in self._solve(prob, problem, x0, "joint", t0, n_it, (lo, hi, fixed)):
+            if isinstance(item, PlanIterate):
+                n_it = item.iteration
+                yield item
+            else:
+                solved = item
+        assert solved is not None
         timings["solve"] = time.perf_counter() - ts
+        if ladder:
+            ts = time.perf_counter()
+            solved = yield from self._continue(prob, ladder, solved, (lo, hi, fixed), t0, n_it)
+            timings["continuation"] = time.perf_counter() - ts
+        yield solved
+
+    def _continue(
+        self,
+        ref: _Problem,
+        ladder: tuple[_Problem, ...],
+        solved: _Solved,
+        bounds: tuple[torch.Tensor, torch.Tensor, torch.Tensor],
+        t0: float,
+        n_it: int,
+    ) -> Generator[PlanIterate, None, _Solved]:
+        """The alpha continuation of the joint batch ``solved`` (solved on ``ref``, the
+        problem at :attr:`PlannerConfig.objective_alpha`): for each problem of ``ladder`` (the
+        joint problem at the alphas of :func:`alpha_ladder`, the request's last), the batch is
+        solved on from where it is with :attr:`PlannerConfig.continuation_al` (and the
+        restoration of its near misses), and every start keeps its point before the step or
+        takes the one after it (:func:`_continued_rows`). Yields the iterates (stage
+        ``joint``, then ``restore``) and returns the batch."""
+        c = self.config
+        lo, hi, fixed = bounds
+        prev = ref
+        for prob in ladder:
+            problem = prob.problem("joint", lo, hi, grasp_fixed=fixed)
+            stepped = None
+            for item in self._solve(
+                prob, problem, solved.x, "joint", t0, n_it, bounds, al=c.continuation_al
+            ):
+                if isinstance(item, PlanIterate):
+                    n_it = item.iteration
+                    yield item
+                else:
+                    stepped = item
+            assert stepped is not None
+            solved = _continued_rows(prev, prob, solved, stepped, c.feasibility_tol)
+            prev = prob
+        return solved
 
     def _sequential(self, prob: _Problem, t0: float, timings: dict) -> Iterator:
         grasps, n_it = yield from self._stage_one(prob, t0, timings)
