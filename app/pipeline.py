@@ -14,6 +14,7 @@ folder. The planner only ever sees the capture's sensor data; ``spec`` and the c
 from __future__ import annotations
 
 import hashlib
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -31,8 +32,10 @@ __all__ = [
     "load_planning_inputs",
     "load_scene_task",
     "nearest_object",
+    "object_ids",
     "pick_id",
     "plan_scene",
+    "rearrange_scene",
     "with_pick",
 ]
 
@@ -242,3 +245,50 @@ def pick_id(inputs: PlanningInputs) -> str | None:
     if inputs.spec is not None:
         return str(inputs.spec.pick)
     return None
+
+
+def rearrange_scene(inputs: PlanningInputs, config=None, sdf_config=None):
+    """The :class:`app.planning.rearrange.RearrangeScene` of ``inputs``: every perceived object's
+    cloud (voxel-downsampled as perception downsamples ``Z_O``), the points of the small clusters
+    that are no object (``rest``: the observed points farther than one voxel diagonal from every
+    object point), the table, the place region and the camera position."""
+    from scipy.spatial import cKDTree
+
+    from app.perception.cloud import voxel_downsample
+    from app.planning.rearrange import RearrangeScene
+
+    per = inputs.perception
+    vs = 0.005
+    objects = [voxel_downsample(o.points, vs)[0] for o in per.objects]
+    everything = np.concatenate([np.asarray(per.Z_O).reshape(-1, 3), per.Z_E])
+    raw = np.concatenate([o.points for o in per.objects])
+    d, _ = cKDTree(raw).query(everything) if len(everything) else (np.zeros(0), None)
+    rest = everything[np.asarray(d) > vs * math.sqrt(3.0)]
+    return RearrangeScene(
+        objects,
+        rest,
+        float(per.table.height),
+        inputs.task.place_region,
+        camera_origin=np.asarray(inputs.capture.T_world_camera)[:3, 3],
+        sdf_config=sdf_config,
+        config=config,
+    )
+
+
+def object_ids(inputs: PlanningInputs) -> list[str | None]:
+    """Per perceived object (``inputs.perception.objects``), the id of the simulated scene's
+    object under most of its pixels (capture truth and labels), None where unknown (a recorded
+    capture, or a cluster on no object)."""
+    truth = inputs.capture.truth
+    labels = inputs.capture.labels
+    out: list[str | None] = []
+    if truth is None or labels is None:
+        return [None] * len(inputs.perception.objects)
+    ids = {int(o["index"]): str(o["id"]) for o in truth.get("objects", [])}
+    flat = np.asarray(labels).ravel()
+    for o in inputs.perception.objects:
+        under = flat[o.pixels]
+        under = under[under > 0]
+        label = int(np.bincount(under).argmax()) if len(under) else -1
+        out.append(ids.get(label))
+    return out

@@ -383,6 +383,94 @@ class SceneSDF:
 
         self._compose(_union(w_out, w_in))
 
+    def marks(
+        self,
+        points: np.ndarray,
+        *,
+        columns: bool = True,
+        camera_origin: np.ndarray | None = None,
+        shadow_length: float | None = None,
+    ) -> np.ndarray:
+        """``(X, Y, Z)`` bool: the voxels that :meth:`build` marks occupied for ``points`` ``(N,
+        3)`` (world) on this grid: their voxels, the columns under them (``columns``) and, with
+        ``camera_origin`` ``(3,)``, their camera shadows (each ray at most ``shadow_length``,
+        default ``max_shadow_length``, and down to the table). Points lower than
+        ``min_height_above_table`` are skipped, as in :meth:`build`; the table layers stay free."""
+        pts = _check_points(points, "points")
+        out = np.zeros(self.shape, dtype=bool)
+        pts = pts[pts[:, 2] >= self.table_height + self.config.min_height_above_table]
+        if pts.shape[0] == 0:
+            return out
+        geom = _Geometry(self.origin, self.voxel_size, self.shape, self.table_height, self._k_table)
+        geom.mark_points(out, pts)
+        if columns:
+            geom.mark_columns(out, pts)
+        if camera_origin is not None:
+            cam = np.asarray(camera_origin, dtype=np.float64).reshape(3)
+            length = self.config.max_shadow_length if shadow_length is None else shadow_length
+            geom.mark_shadows(out, pts, cam, float(length))
+        out[:, :, : self._k_table] = False
+        return out
+
+    def update_region(self, lo: np.ndarray, occupancy: np.ndarray) -> None:
+        """Replace the occupancy of the box of voxels ``[lo, lo + occupancy.shape)`` (``lo``
+        ``(3,)`` int) by ``occupancy`` (bool, voxels may turn free or occupied) and recompute the
+        field locally and exactly: with truncated distances a voxel's values depend only on the
+        voxels within the truncation distance, so the outside (inside) distances are recomputed
+        in the changed voxels' box padded by ``truncation_outside`` (``truncation_inside``), each
+        from a crop padded by as much again. The result equals :meth:`rebuilt` up to float
+        rounding. The table layers stay free (the table is the exact plane)."""
+        lo = np.asarray(lo, dtype=np.int64).reshape(3)
+        occ = np.asarray(occupancy, dtype=bool)
+        if occ.ndim != 3:
+            raise InputError("occupancy", f"expected an (a, b, c) box of voxels, got {occ.shape}")
+        hi = lo + np.asarray(occ.shape)
+        if np.any(lo < 0) or np.any(hi > np.asarray(self.shape)):
+            raise InputError(
+                "lo", f"box {lo.tolist()}..{hi.tolist()} is outside the grid {self.shape}"
+            )
+        box = tuple(slice(int(a), int(b)) for a, b in zip(lo, hi, strict=True))
+        occ = occ.copy()
+        occ[:, :, : max(0, self._k_table - int(lo[2]))] = False
+        changed = np.argwhere(occ != self._occ[box])
+        if changed.shape[0] == 0:
+            return
+        only_added = bool(occ[tuple(changed.T)].all())
+        self._occ[box] = occ
+        c_lo = lo + changed.min(axis=0)
+        c_hi = lo + changed.max(axis=0) + 1
+        vs = self.voxel_size
+        windows = []
+        if only_added:
+            # Adding occupancy only lowers outside distances: min(old, distance to the new
+            # voxels), in the window alone (no second pad), as add_object does.
+            pad = math.ceil(self.config.truncation_outside / vs) + 1
+            w = self._window(c_lo, c_hi, pad)
+            new_w = np.zeros(tuple(sl.stop - sl.start for sl in w), dtype=bool)
+            rel = lo + changed - np.array([sl.start for sl in w])
+            new_w[rel[:, 0], rel[:, 1], rel[:, 2]] = True
+            d_new = ndimage.distance_transform_edt(~new_w) * vs
+            np.minimum(self._d_out[w], d_new, out=self._d_out[w])
+            np.minimum(self._d_out[w], self.config.truncation_outside, out=self._d_out[w])
+            windows.append(w)
+        for trunc, edt, table in (
+            (self.config.truncation_outside, self._edt_out, False),
+            (self.config.truncation_inside, self._edt_in, True),
+        ):
+            if only_added and not table:
+                continue
+            pad = math.ceil(trunc / vs) + 1
+            w = self._window(c_lo, c_hi, pad)
+            crop = self._window(c_lo, c_hi, 2 * pad)
+            occ_crop = self._occ[crop]
+            d = edt(self._with_table(occ_crop, crop[2].start) if table else occ_crop)
+            inner = tuple(
+                slice(w[a].start - crop[a].start, w[a].stop - crop[a].start) for a in range(3)
+            )
+            (self._d_in if table else self._d_out)[w] = d[inner]
+            windows.append(w)
+        self._compose(_union(*windows))
+
     # ----------------------------------------------------------------------------------------
     # Internals
     # ----------------------------------------------------------------------------------------
