@@ -230,7 +230,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 #: Command groups registered from ``app/cli_<group>.py`` (each module's ``register``).
-_COMMAND_GROUPS: tuple[str, ...] = ("grasp", "plan", "sim", "serve")
+_COMMAND_GROUPS: tuple[str, ...] = ("grasp", "plan", "rearrange", "sim", "serve")
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -38,6 +38,7 @@ __all__ = [
     "check_arm_q",
     "check_preshape",
     "execute_motion",
+    "execute_sequence",
 ]
 
 #: The start configuration of the drivers: the robot model's ready pose, where motions start.
@@ -362,6 +363,61 @@ def execute_motion(
         executed_s=done_s,
         phase=motion.segments[-1].phase,
     )
+
+
+def execute_sequence(
+    driver: RobotDriver,
+    motions: list[PickPlaceMotion],
+    on_progress: Callable[[int, MotionProgress], None] | None = None,
+    *,
+    guard: LimitGuard | None = None,
+    poll_s: float = 0.02,
+) -> list[DriverResult]:
+    """Run the motions of a sequence (one per task) in order on a connected ``driver``, each with
+    :func:`execute_motion` and the limit guard.
+
+    Every motion is guarded before the arm moves at all: the first from where the robot is, each
+    next one from where the previous one ends (the sequence must chain). The run stops after the
+    first motion that does not complete.
+
+    Args:
+        on_progress: called with ``(task step, MotionProgress)``.
+
+    Returns:
+        The :class:`DriverResult` of every motion run (fewer than ``motions`` after a stop).
+
+    Raises:
+        LimitViolation / InputError: a motion is invalid, named ``motions[k]...`` (nothing has
+            moved).
+    """
+    guard = guard or LimitGuard()
+    if not motions:
+        raise InputError("motions", "no motions to run")
+    start = driver.state()
+    if not start.connected:
+        raise DriverError("the driver is not connected: call connect() first")
+    q = np.asarray(start.q, dtype=np.float64)
+    for k, m in enumerate(motions):
+        try:
+            _validate_motion(m, q, guard)
+        except InputError as exc:
+            # The same error (a LimitViolation keeps its kind), its field naming the task.
+            exc.field = f"motions[{k}].{exc.field}"
+            exc.args = (f"{exc.field}: {exc.message}",)
+            raise
+        q = np.asarray(m.segments[-1].trajectory.q, dtype=np.float64)[-1]
+    results: list[DriverResult] = []
+    for k, m in enumerate(motions):
+
+        def report(p: MotionProgress, k: int = k) -> None:
+            if on_progress is not None:
+                on_progress(k, p)
+
+        r = execute_motion(driver, m, report, guard=guard, poll_s=poll_s)
+        results.append(r)
+        if not r.ok:
+            break
+    return results
 
 
 def wall_stamp() -> tuple[int, int]:

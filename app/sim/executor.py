@@ -97,7 +97,10 @@ __all__ = [
     "ExecutionRecording",
     "ExecutorConfig",
     "PhaseTiming",
+    "SequenceOutcome",
+    "SequenceStep",
     "execute_motion",
+    "execute_sequence",
     "object_motion_from_palms",
     "object_motion_from_se2",
 ]
@@ -539,167 +542,252 @@ def execute_motion(
     if c.contact_check_every < 1:
         raise InputError("config.contact_check_every", "must be >= 1")
 
-    # ---------------------------------------------------------------- world and robot
-    world = build_world(scene, c.world)
-    px = world.physx
-    dt = px.config.timestep
-    poses0 = _initial_poses(scene, truth, world)
-    rng = np.random.default_rng(seed)
-    for oid in scene.object_ids:
-        T = poses0[oid].copy()
-        if c.pose_jitter_m > 0.0 or c.pose_jitter_yaw > 0.0:
-            dx, dy = rng.normal(0.0, c.pose_jitter_m, 2)
-            R_z = se2_to_matrix(0.0, 0.0, float(rng.normal(0.0, c.pose_jitter_yaw)))[:3, :3]
-            T[:3, :3] = R_z @ T[:3, :3]  # turned about its own vertical
-            T[:2, 3] += (dx, dy)
-        px.set_body_pose(world.bodies[oid], T)
+    run = _WorldRun(scene, motion, truth, c, seed)
+    return run.execute(motion, pick_id, A, record=record, wall0=wall0)
 
-    robot = px.load_robot(default_urdf_path(visuals=False))
-    robot_links = set(robot.link_names)
-    first = motion.segments[0]
-    q_start = np.asarray(first.trajectory.q[0], dtype=np.float64)
-    robot.set_qpos(q_start, ARM_JOINT_NAMES)
-    robot.set_qpos([first.preshape, first.preshape], PRESHAPE_JOINTS)
-    robot.set_drive(c.arm_stiffness, c.arm_damping, c.arm_force_limits, ARM_JOINT_NAMES)
-    set_hand_drives(robot, c.hand)
-    robot.set_targets(q_start, np.zeros(7), ARM_JOINT_NAMES)
-    robot.set_targets([first.preshape] * 2, joint_names=PRESHAPE_JOINTS)
-    robot.set_targets(np.zeros(3), joint_names=PROXIMAL_JOINTS)
-    robot.set_targets(np.zeros(3), joint_names=DISTAL_JOINTS)
-    arm_idx = [robot.joint_names.index(n) for n in ARM_JOINT_NAMES]
-    hand_idx = [robot.joint_names.index(n) for n in HAND_JOINT_NAMES]
 
-    # Objects settle under a robot holding still at its start (it should touch nothing).
-    n_settle = max(0, round(c.settle_before_s / dt))
-    for _ in range(n_settle):
-        robot.compensate_gravity()
-        px.step()
+class _WorldRun:
+    """One physics world with the robot in it, executing motions one after the other (a single
+    plan: one; a sequence: one per task). Built and settled once; every :meth:`execute` runs a
+    motion from where the previous one left the robot and the objects, and judges it."""
 
-    model = world.models[pick_id]
-    bounds = np.asarray(model.visual.bounds, dtype=np.float64)
-    centre_obj = 0.5 * (bounds[0] + bounds[1])
-    half_extent = 0.5 * float(np.max(bounds[1] - bounds[0]))
-    others = [oid for oid in scene.object_ids if oid != pick_id]
-    T_pick = world.pose(pick_id)
-    T_others0 = {oid: world.pose(oid) for oid in others}
-    up_obj = T_pick[:3, :3].T @ np.array([0.0, 0.0, 1.0])
+    def __init__(
+        self,
+        scene: SceneSpec,
+        first: PickPlaceMotion,
+        truth: Mapping | None,
+        c: ExecutorConfig,
+        seed: int,
+    ) -> None:
+        self.scene, self.c = scene, c
+        world = build_world(scene, c.world)
+        self.world = world
+        px = world.physx
+        self.px = px
+        self.dt = px.config.timestep
+        poses0 = _initial_poses(scene, truth, world)
+        rng = np.random.default_rng(seed)
+        for oid in scene.object_ids:
+            T = poses0[oid].copy()
+            if c.pose_jitter_m > 0.0 or c.pose_jitter_yaw > 0.0:
+                dx, dy = rng.normal(0.0, c.pose_jitter_m, 2)
+                R_z = se2_to_matrix(0.0, 0.0, float(rng.normal(0.0, c.pose_jitter_yaw)))[:3, :3]
+                T[:3, :3] = R_z @ T[:3, :3]  # turned about its own vertical
+                T[:2, 3] += (dx, dy)
+            px.set_body_pose(world.bodies[oid], T)
 
-    # ---------------------------------------------------------------- stepping
-    contacts: dict[tuple[str, str, str], list] = {}
-    rec: dict[str, list] = {"t": [], "phase": [], "arm": [], "hand": [], "T": []}
-    rec_every = max(1, round(c.record_every_s / dt))
-    state = {"steps": 0}
-    finger = {"prox": 0.0, "dist": 0.0}  # current flex targets (all fingers alike)
+        robot = px.load_robot(default_urdf_path(visuals=False))
+        self.robot = robot
+        self.robot_links = set(robot.link_names)
+        seg0 = first.segments[0]
+        q_start = np.asarray(seg0.trajectory.q[0], dtype=np.float64)
+        robot.set_qpos(q_start, ARM_JOINT_NAMES)
+        robot.set_qpos([seg0.preshape, seg0.preshape], PRESHAPE_JOINTS)
+        robot.set_drive(c.arm_stiffness, c.arm_damping, c.arm_force_limits, ARM_JOINT_NAMES)
+        set_hand_drives(robot, c.hand)
+        robot.set_targets(q_start, np.zeros(7), ARM_JOINT_NAMES)
+        robot.set_targets([seg0.preshape] * 2, joint_names=PRESHAPE_JOINTS)
+        robot.set_targets(np.zeros(3), joint_names=PROXIMAL_JOINTS)
+        robot.set_targets(np.zeros(3), joint_names=DISTAL_JOINTS)
+        self.arm_idx = [robot.joint_names.index(n) for n in ARM_JOINT_NAMES]
+        self.hand_idx = [robot.joint_names.index(n) for n in HAND_JOINT_NAMES]
+        self.q_target = q_start
+        self.steps = 0
+        self.finger = {"prox": 0.0, "dist": 0.0}  # current flex targets (all fingers alike)
 
-    def observe(phase: str) -> None:
-        k = state["steps"]
-        t_now = k * dt
-        if k % c.contact_check_every == 0:
-            for con in px.contacts():
-                if con.impulse <= c.contact_impulse_min:
-                    continue
-                a, b = con.name_a, con.name_b
-                if a in robot_links and b in robot_links:
-                    continue  # self-contact
-                if a in robot_links or b in robot_links:
-                    link, body = (a, b) if a in robot_links else (b, a)
-                    collision = (
-                        phase in c.collision_phases
-                        and body != pick_id
-                        and link not in c.ignored_links
-                    )
-                elif pick_id in (a, b):
-                    link, body = pick_id, (b if a == pick_id else a)
-                    collision = phase in c.held_contact_phases
-                    if body == world.table.name and not collision:
-                        continue  # resting on the table: not news
-                else:
-                    continue
-                key = (phase, link, body)
-                if key in contacts:
-                    contacts[key][0] = max(contacts[key][0], con.impulse)
-                else:
-                    contacts[key] = [con.impulse, t_now, collision]
-        if record and k % rec_every == 0:
-            qpos = robot.qpos()
-            rec["t"].append(t_now)
-            rec["phase"].append(phase)
-            rec["arm"].append(qpos[arm_idx])
-            rec["hand"].append(qpos[hand_idx])
-            rec["T"].append(np.stack([world.pose(oid) for oid in scene.object_ids]))
+        # Objects settle under a robot holding still at its start (it should touch nothing).
+        n_settle = max(0, round(c.settle_before_s / self.dt))
+        for _ in range(n_settle):
+            robot.compensate_gravity()
+            px.step()
 
-    def step(phase: str) -> None:
-        robot.compensate_gravity()
-        px.step()
-        state["steps"] += 1
-        observe(phase)
+    def execute(
+        self,
+        motion: PickPlaceMotion,
+        pick_id: str,
+        A: np.ndarray,
+        *,
+        record: bool = False,
+        wall0: float | None = None,
+    ) -> ExecutionOutcome:
+        """Run ``motion`` (it must start where the robot was last commanded) and judge it;
+        ``wall0``: when the wall time of the outcome starts (default now)."""
+        wall0 = time.perf_counter() if wall0 is None else wall0
+        scene, c, world, px, robot, dt = (
+            self.scene,
+            self.c,
+            self.world,
+            self.px,
+            self.robot,
+            self.dt,
+        )
+        robot_links, arm_idx, hand_idx = self.robot_links, self.arm_idx, self.hand_idx
+        first = motion.segments[0]
+        model = world.models[pick_id]
+        bounds = np.asarray(model.visual.bounds, dtype=np.float64)
+        centre_obj = 0.5 * (bounds[0] + bounds[1])
+        half_extent = 0.5 * float(np.max(bounds[1] - bounds[0]))
+        others = [oid for oid in scene.object_ids if oid != pick_id]
+        T_pick = world.pose(pick_id)
+        T_others0 = {oid: world.pose(oid) for oid in others}
+        up_obj = T_pick[:3, :3].T @ np.array([0.0, 0.0, 1.0])
 
-    def set_fingers(prox: float, dist: float, prox_d: float = 0.0, dist_d: float = 0.0) -> None:
-        robot.set_targets(np.full(3, prox), np.full(3, prox_d), PROXIMAL_JOINTS)
-        robot.set_targets(np.full(3, dist), np.full(3, dist_d), DISTAL_JOINTS)
+        # ------------------------------------------------------------ stepping
+        contacts: dict[tuple[str, str, str], list] = {}
+        rec: dict[str, list] = {"t": [], "phase": [], "arm": [], "hand": [], "T": []}
+        rec_every = max(1, round(c.record_every_s / dt))
+        finger = self.finger
 
-    def held_now() -> bool:
-        T = world.pose(pick_id)
-        centre = T[:3, :3] @ centre_obj + T[:3, 3]
-        palm = robot.link_pose(PALM_LINK)[:3, 3]
-        return bool(np.linalg.norm(centre - palm) < half_extent + c.held_margin_m)
+        def observe(phase: str) -> None:
+            k = self.steps
+            t_now = k * dt
+            if k % c.contact_check_every == 0:
+                for con in px.contacts():
+                    if con.impulse <= c.contact_impulse_min:
+                        continue
+                    a, b = con.name_a, con.name_b
+                    if a in robot_links and b in robot_links:
+                        continue  # self-contact
+                    if a in robot_links or b in robot_links:
+                        link, body = (a, b) if a in robot_links else (b, a)
+                        collision = (
+                            phase in c.collision_phases
+                            and body != pick_id
+                            and link not in c.ignored_links
+                        )
+                    elif pick_id in (a, b):
+                        link, body = pick_id, (b if a == pick_id else a)
+                        collision = phase in c.held_contact_phases
+                        if body == world.table.name and not collision:
+                            continue  # resting on the table: not news
+                    else:
+                        continue
+                    key = (phase, link, body)
+                    if key in contacts:
+                        contacts[key][0] = max(contacts[key][0], con.impulse)
+                    else:
+                        contacts[key] = [con.impulse, t_now, collision]
+            if record and k % rec_every == 0:
+                qpos = robot.qpos()
+                rec["t"].append(t_now)
+                rec["phase"].append(phase)
+                rec["arm"].append(qpos[arm_idx])
+                rec["hand"].append(qpos[hand_idx])
+                rec["T"].append(np.stack([world.pose(oid) for oid in scene.object_ids]))
 
-    observe(first.phase)
-    t_sim0 = state["steps"] * dt
-    timings: list[PhaseTiming] = []
-    lift_m = 0.0
-    held_after_lift = False
-    dropped_in: str | None = None
-    for seg in motion.segments:
-        w0 = time.perf_counter()
-        s0 = state["steps"] * dt
-        tr = seg.trajectory
-        duration = tr.duration
-        ramp_from = (finger["prox"], finger["dist"])
-        if seg.gripper == "close":
-            ramp_to, ramp_s = (c.hand.proximal_close, c.hand.distal_close), c.hand.close_s
-            duration = max(duration, c.hand.grip_s)
-        elif seg.gripper == "open":
-            ramp_to, ramp_s = (0.0, 0.0), c.hand.open_s
-            if ramp_from != ramp_to:
-                duration = max(duration, c.hand.open_s)
-        else:
-            ramp_to, ramp_s = ramp_from, 0.0
-        robot.set_targets([seg.preshape] * 2, joint_names=PRESHAPE_JOINTS)
-        n = max(1, round(duration / dt))
-        for k in range(n):
-            t = duration * (k + 1) / n
-            q, qd = _interp(tr, t)
-            robot.set_targets(q, qd, ARM_JOINT_NAMES)
-            if ramp_s > 0.0:
-                set_fingers(*finger_targets(t, ramp_from, ramp_to, ramp_s))
-            step(seg.phase)
-        finger["prox"], finger["dist"] = ramp_to
-        set_fingers(*ramp_to)
-        robot.set_targets(np.asarray(tr.q[-1], dtype=np.float64), np.zeros(7), ARM_JOINT_NAMES)
-        if seg.phase == "lift":
-            lift_m = float(world.pose(pick_id)[2, 3] - T_pick[2, 3])
-            held_after_lift = held_now()
-        elif seg.phase in ("transfer", "descend") and held_after_lift and dropped_in is None:
-            if not held_now():
-                dropped_in = seg.phase
+        def step(phase: str) -> None:
+            robot.compensate_gravity()
+            px.step()
+            self.steps += 1
+            observe(phase)
+
+        def set_fingers(prox: float, dist: float, prox_d: float = 0.0, dist_d: float = 0.0) -> None:
+            robot.set_targets(np.full(3, prox), np.full(3, prox_d), PROXIMAL_JOINTS)
+            robot.set_targets(np.full(3, dist), np.full(3, dist_d), DISTAL_JOINTS)
+
+        def held_now() -> bool:
+            T = world.pose(pick_id)
+            centre = T[:3, :3] @ centre_obj + T[:3, 3]
+            palm = robot.link_pose(PALM_LINK)[:3, 3]
+            return bool(np.linalg.norm(centre - palm) < half_extent + c.held_margin_m)
+
+        observe(first.phase)
+        t_sim0 = self.steps * dt
+        timings: list[PhaseTiming] = []
+        lift_m = 0.0
+        held_after_lift = False
+        dropped_in: str | None = None
+        for seg in motion.segments:
+            w0 = time.perf_counter()
+            s0 = self.steps * dt
+            tr = seg.trajectory
+            duration = tr.duration
+            ramp_from = (finger["prox"], finger["dist"])
+            if seg.gripper == "close":
+                ramp_to, ramp_s = (c.hand.proximal_close, c.hand.distal_close), c.hand.close_s
+                duration = max(duration, c.hand.grip_s)
+            elif seg.gripper == "open":
+                ramp_to, ramp_s = (0.0, 0.0), c.hand.open_s
+                if ramp_from != ramp_to:
+                    duration = max(duration, c.hand.open_s)
+            else:
+                ramp_to, ramp_s = ramp_from, 0.0
+            robot.set_targets([seg.preshape] * 2, joint_names=PRESHAPE_JOINTS)
+            n = max(1, round(duration / dt))
+            for k in range(n):
+                t = duration * (k + 1) / n
+                q, qd = _interp(tr, t)
+                robot.set_targets(q, qd, ARM_JOINT_NAMES)
+                if ramp_s > 0.0:
+                    set_fingers(*finger_targets(t, ramp_from, ramp_to, ramp_s))
+                step(seg.phase)
+            finger["prox"], finger["dist"] = ramp_to
+            set_fingers(*ramp_to)
+            self.q_target = np.asarray(tr.q[-1], dtype=np.float64)
+            robot.set_targets(self.q_target, np.zeros(7), ARM_JOINT_NAMES)
+            if seg.phase == "lift":
+                lift_m = float(world.pose(pick_id)[2, 3] - T_pick[2, 3])
+                held_after_lift = held_now()
+            elif seg.phase in ("transfer", "descend") and held_after_lift and dropped_in is None:
+                if not held_now():
+                    dropped_in = seg.phase
+            timings.append(
+                PhaseTiming(
+                    seg.phase, s0 - t_sim0, self.steps * dt - t_sim0, time.perf_counter() - w0
+                )
+            )
+
+        w0, s0 = time.perf_counter(), self.steps * dt
+        n_after = max(0, round(c.settle_after_release_s / dt))
+        for _ in range(n_after):
+            step(SETTLE_PHASE)
         timings.append(
             PhaseTiming(
-                seg.phase, s0 - t_sim0, state["steps"] * dt - t_sim0, time.perf_counter() - w0
+                SETTLE_PHASE, s0 - t_sim0, self.steps * dt - t_sim0, time.perf_counter() - w0
             )
         )
-
-    w0, s0 = time.perf_counter(), state["steps"] * dt
-    n_after = max(0, round(c.settle_after_release_s / dt))
-    for _ in range(n_after):
-        step(SETTLE_PHASE)
-    timings.append(
-        PhaseTiming(
-            SETTLE_PHASE, s0 - t_sim0, state["steps"] * dt - t_sim0, time.perf_counter() - w0
+        sim_time = self.steps * dt - t_sim0
+        return _judge(
+            self,
+            pick_id,
+            A,
+            T_pick,
+            T_others0,
+            centre_obj,
+            up_obj,
+            contacts,
+            t_sim0,
+            timings,
+            lift_m,
+            held_after_lift,
+            dropped_in,
+            rec if record else None,
+            sim_time,
+            wall0,
         )
-    )
 
-    # ---------------------------------------------------------------- judging
+
+def _judge(
+    run: _WorldRun,
+    pick_id: str,
+    A: np.ndarray,
+    T_pick: np.ndarray,
+    T_others0: dict[str, np.ndarray],
+    centre_obj: np.ndarray,
+    up_obj: np.ndarray,
+    contacts: dict,
+    t_sim0: float,
+    timings: list[PhaseTiming],
+    lift_m: float,
+    held_after_lift: bool,
+    dropped_in: str | None,
+    rec: dict | None,
+    sim_time: float,
+    wall0: float,
+) -> ExecutionOutcome:
+    """The checks of one executed motion (see the module docstring)."""
+    c, world, scene = run.c, run.world, run.scene
+    others = list(T_others0)
     T_final = world.pose(pick_id)
     T_pred = A @ T_pick
     c_pred = T_pred[:3, :3] @ centre_obj + T_pred[:3, 3]
@@ -779,7 +867,7 @@ def execute_motion(
             )
 
     recording = None
-    if record:
+    if rec is not None:
         recording = ExecutionRecording(
             t=np.asarray(rec["t"]) - t_sim0,
             phase=tuple(rec["phase"]),
@@ -788,7 +876,6 @@ def execute_motion(
             object_ids=scene.object_ids,
             T_world_obj=np.asarray(rec["T"]).reshape(-1, len(scene.object_ids), 4, 4),
         )
-    sim_time = state["steps"] * dt - t_sim0
     wall = time.perf_counter() - wall0
     return ExecutionOutcome(
         grasp_success=bool(grasp_ok),
@@ -817,4 +904,147 @@ def execute_motion(
         on_target=bool(on_target),
         upright=bool(upright),
         T_world_others_start=T_others0,
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# A sequence of motions in one world
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class SequenceStep:
+    """One task of a sequence to execute: its motion, the object it moves and the plan's rigid
+    motion of that object (``object_motion``, as for :func:`execute_motion`)."""
+
+    motion: PickPlaceMotion
+    pick_id: str
+    object_motion: np.ndarray
+
+
+@dataclass(frozen=True)
+class SequenceOutcome:
+    """What happened when a sequence ran in one physics world.
+
+    Attributes:
+        tasks: per executed step, its :class:`ExecutionOutcome` (the single plan's checks:
+            grasp, place, collisions, the other objects undisturbed during that step); the
+            execution stops after the first step that fails.
+        n_steps: the steps asked for.
+        untouched_undisturbed: no object that no step moves moved more than
+            ``other_displacement_tol_m`` over the whole sequence.
+        untouched_displacements_m: per such object, its motion from the sequence's start (m).
+        max_untouched_displacement_m: the largest of them (0 without any).
+        sim_time_s, wall_time_s: of the whole sequence (world build included in the wall time).
+        reason: ``"success"`` or the first failed step's reason, then the disturbed objects.
+    """
+
+    tasks: list[ExecutionOutcome]
+    n_steps: int
+    untouched_undisturbed: bool
+    untouched_displacements_m: dict[str, float]
+    max_untouched_displacement_m: float
+    sim_time_s: float
+    wall_time_s: float
+    reason: str
+
+    @property
+    def success(self) -> bool:
+        """Every step ran and succeeded, and nothing else was disturbed."""
+        return (
+            len(self.tasks) == self.n_steps
+            and all(t.success for t in self.tasks)
+            and self.untouched_undisturbed
+        )
+
+
+def execute_sequence(
+    scene: SceneSpec,
+    steps: Sequence[SequenceStep],
+    *,
+    truth: Mapping | None = None,
+    config: ExecutorConfig | None = None,
+    record: bool = False,
+    seed: int = 0,
+) -> SequenceOutcome:
+    """Run the steps' motions one after the other in ONE physics world of ``scene`` and judge
+    each as :func:`execute_motion` judges a single plan; the objects stay where the previous
+    steps left them. Step ``k + 1``'s motion must start where step ``k``'s ends (within
+    ``max_start_gap_rad``: the planner chains them, :func:`app.planning.rearrange.plan_sequence`).
+    The execution stops after the first failed step.
+
+    Raises:
+        InputError: no steps, an unknown ``steps[k].pick_id``, a malformed
+            ``steps[k].motion`` / ``object_motion``, motions that do not chain.
+    """
+    wall0 = time.perf_counter()
+    c = config or ExecutorConfig()
+    if not steps:
+        raise InputError("steps", "no steps to execute")
+    if c.contact_check_every < 1:
+        raise InputError("config.contact_check_every", "must be >= 1")
+    motions = []
+    prev_end = None
+    for k, s in enumerate(steps):
+        if s.pick_id not in scene.object_ids:
+            raise InputError(
+                f"steps[{k}].pick_id",
+                f"no object {s.pick_id!r} in scene {scene.name!r}; objects: "
+                f"{', '.join(scene.object_ids)}",
+            )
+        A = _rigid(s.object_motion, f"steps[{k}].object_motion")
+        try:
+            _check_motion(s.motion, c)
+        except InputError as exc:
+            raise InputError(f"steps[{k}].{exc.field}", exc.message) from None
+        q0 = np.asarray(s.motion.segments[0].trajectory.q[0], dtype=np.float64)
+        if prev_end is not None:
+            gap = float(np.abs(q0 - prev_end).max())
+            if gap > c.max_start_gap_rad:
+                raise InputError(
+                    f"steps[{k}].motion",
+                    f"starts {gap:.3f} rad from where step {k - 1} ends (at most "
+                    f"{c.max_start_gap_rad} rad): the motions of a sequence must chain",
+                )
+        prev_end = np.asarray(s.motion.segments[-1].trajectory.q[-1], dtype=np.float64)
+        motions.append(A)
+    run = _WorldRun(scene, steps[0].motion, truth, c, seed)
+    moved = {s.pick_id for s in steps}
+    untouched = [oid for oid in scene.object_ids if oid not in moved]
+    T0 = {oid: run.world.pose(oid) for oid in untouched}
+    outcomes: list[ExecutionOutcome] = []
+    sim = 0.0
+    for k, (s, A) in enumerate(zip(steps, motions, strict=True)):
+        out = run.execute(s.motion, s.pick_id, A, record=record, wall0=wall0 if k == 0 else None)
+        outcomes.append(out)
+        sim += out.sim_time_s
+        if not out.success:
+            break
+    disp = {
+        oid: float(np.linalg.norm(run.world.pose(oid)[:3, 3] - T0[oid][:3, 3])) for oid in untouched
+    }
+    max_disp = max(disp.values(), default=0.0)
+    ok = max_disp <= c.other_displacement_tol_m
+    reasons = [
+        f"step {k} ({s.pick_id}): {o.reason}"
+        for k, (s, o) in enumerate(zip(steps, outcomes, strict=False))
+        if not o.success
+    ]
+    if len(outcomes) < len(steps):
+        reasons.append(f"steps {len(outcomes)}..{len(steps) - 1} not run")
+    for oid, d in sorted(disp.items(), key=lambda kv: -kv[1]):
+        if d > c.other_displacement_tol_m:
+            reasons.append(
+                f"{oid} (moved by no step) was moved {d * 100:.1f} cm over the sequence "
+                f"(tolerance {c.other_displacement_tol_m * 100:.1f} cm)"
+            )
+    return SequenceOutcome(
+        tasks=outcomes,
+        n_steps=len(steps),
+        untouched_undisturbed=bool(ok),
+        untouched_displacements_m=disp,
+        max_untouched_displacement_m=float(max_disp),
+        sim_time_s=float(sim),
+        wall_time_s=float(time.perf_counter() - wall0),
+        reason="; ".join(reasons) if reasons else "success",
     )
