@@ -187,6 +187,8 @@ def _cmd_rearrange(args: argparse.Namespace) -> int:
         out.mkdir(parents=True, exist_ok=True)
         write_sequence(out / "sequence.json", run.document)
         for st in run.plan.steps:
+            if st.result is None:
+                continue
             write_plan(
                 out / f"step{st.step}.json",
                 scene=inputs.entry.name,
@@ -204,7 +206,8 @@ def _cmd_rearrange(args: argparse.Namespace) -> int:
         _print_table(s)
     if not run.plan.feasible:
         failed = next(st for st in run.plan.steps if not st.ok)
-        return EXIT_NO_PLAN if not failed.result.feasible else EXIT_NO_MOTION
+        no_plan = failed.result is None or not failed.result.feasible
+        return EXIT_NO_PLAN if no_plan else EXIT_NO_MOTION
     if s["success"] is False:
         return EXIT_SIM_FAILED
     return 0

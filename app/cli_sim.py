@@ -9,7 +9,9 @@
   the outcome. ``--record OUT`` writes the sampled states (``.json``, or ``.npz``) for replay;
   ``--scene`` points at the scene file of a scene that is not shipped (a generated one).
 * ``pnp bench (--scenes DIR | --generate N) --out DIR [--seed S] [--methods joint,...]
-  [--workers W] [--json]``: the benchmark of :mod:`app.bench.runner` (resumes from ``DIR``).
+  [--workers W] [--json]``: the benchmark of :mod:`app.bench.runner` (resumes from ``DIR``);
+  with ``--rearrange K [--reference DIR]`` the sequence benchmark of
+  :mod:`app.bench.rearrange` (K chained tasks per scene).
 """
 
 from __future__ import annotations
@@ -208,6 +210,8 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         scene_paths = write_scenes(generate_scenes(args.generate, args.seed), out / "scenes")
     else:
         scene_paths = [p for _, p in load_scene_dir(Path(args.scenes))]
+    if args.rearrange is not None:
+        return _bench_rearrange(args, scene_paths, out, config)
     summary = run_benchmark(scene_paths, out, config)
     d = summary.to_dict()
     if args.json:
@@ -237,6 +241,37 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         f"{out}, {d['wall_s']:.0f} s; infeasible plans count as grasp and place failures"
     )
     print(f"results -> {d['files']['results_md']}", file=sys.stdout)
+    return 0
+
+
+def _bench_rearrange(args: argparse.Namespace, scene_paths, out: Path, config) -> int:
+    from app.bench.rearrange import rearrange_benchmark
+
+    ref = Path(args.reference) if args.reference else None
+    s = rearrange_benchmark(scene_paths, out, int(args.rearrange), config, reference=ref)
+    if args.json:
+        print(json.dumps(s, indent=2))
+        return 0
+
+    def pct(r: dict) -> str:
+        if r["rate"] is None:
+            return "-"
+        lo, hi = r["ci95"]
+        return f"{100 * r['rate']:.0f} % [{100 * lo:.0f}, {100 * hi:.0f}]"
+
+    rows = [
+        ["sequence success", str(s["sequence_success"]["n"]), pct(s["sequence_success"])],
+        ["task place success", str(s["task_place_success"]["n"]), pct(s["task_place_success"])],
+    ]
+    for role, v in s["by_role"].items():
+        rows.append(
+            [f"place success ({role})", str(v["place_success"]["n"]), pct(v["place_success"])]
+        )
+    print(_table(rows, ["measure", "n", "rate [95 % CI]"]))
+    print(
+        f"{s['eligible']} eligible scenes of {s['scenes']}, K = {s['k']}, {s['runs_run']} run now, "
+        f"{s['wall_s']:.0f} s; results -> {s['files']['results_md']}"
+    )
     return 0
 
 
@@ -276,6 +311,18 @@ def register(subparsers: Any, parser_class: type[argparse.ArgumentParser] | None
     p.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
     p.add_argument("--alpha", type=float, default=None, help="target precision of every request")
     p.add_argument("--weights", default=None, help="grasp model weights (default: shipped)")
+    p.add_argument(
+        "--rearrange",
+        type=int,
+        default=None,
+        metavar="K",
+        help="benchmark sequences of K chained tasks per scene instead (joint planner)",
+    )
+    p.add_argument(
+        "--reference",
+        default=None,
+        help="with --rearrange: a single-task benchmark folder to compare place success with",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_cmd_bench)

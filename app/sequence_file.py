@@ -114,6 +114,21 @@ def sequence_document(
     steps = []
     for s in plan.steps:
         r = s.result
+        if r is None:
+            steps.append(
+                {
+                    "step": int(s.step),
+                    "task": int(s.task),
+                    "pick": int(s.request.pick),
+                    "pick_id": pick_ids[s.request.pick],
+                    "request": None,
+                    "result": None,
+                    "T_move": None,
+                    "motion": None,
+                    "motion_reason": s.reason,
+                }
+            )
+            continue
         motion_ok = s.motion is not None and bool(s.motion.success)
         steps.append(
             {

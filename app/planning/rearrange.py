@@ -665,10 +665,11 @@ class TaskPlan:
     Attributes:
         step: its position in the order; task: its position in the file.
         request: the resolved task (pick object, target, alpha).
-        result: the :class:`~app.planning.planner.PlanResult`.
+        result: the :class:`~app.planning.planner.PlanResult`; None when the planner could not
+            even start (:class:`~app.planning.planner.NoFeasiblePlan`: ``reason`` says why).
         motion: the :class:`~app.planning.motion.MotionResult` (None when the plan is
             infeasible or motions were not asked for).
-        T_move: ``(4, 4)`` the object's rigid motion (the plan's).
+        T_move: ``(4, 4)`` the object's rigid motion (the plan's; identity without a plan).
         update_ms: the scene updates of this task (``remove``: the environment without the pick,
             ``carry_remove``, ``carry_add``: the object moved), milliseconds.
     """
@@ -680,11 +681,12 @@ class TaskPlan:
     motion: object | None
     T_move: np.ndarray
     update_ms: dict[str, float] = field(default_factory=dict)
+    reason: str = ""
 
     @property
     def ok(self) -> bool:
         """A feasible plan (and its motion, when one was asked for)."""
-        if not bool(self.result.feasible):
+        if self.result is None or not bool(self.result.feasible):
             return False
         return self.motion is None or bool(self.motion.success)
 
@@ -739,7 +741,22 @@ class SequencePlan:
         for t in self.tasks:
             s = planned.get(t.task)
             row = {**t.to_dict(), "planned": s is not None}
-            if s is not None:
+            if s is not None and s.result is None:
+                row.update(
+                    {
+                        "step": s.step,
+                        "feasible": False,
+                        "p_grasp": None,
+                        "p_place": None,
+                        "p_joint": None,
+                        "reason": s.reason,
+                        "motion_ok": None,
+                        "motion_reason": "",
+                        "plan_time_s": None,
+                        "update_ms": dict(s.update_ms),
+                    }
+                )
+            elif s is not None:
                 r = s.result
                 row.update(
                     {
@@ -808,7 +825,7 @@ def plan_sequence(
     from dataclasses import replace
 
     from app.planning.motion import MotionConfig, build_motion
-    from app.planning.planner import PlanRequest, PlanResult
+    from app.planning.planner import NoFeasiblePlan, PlanRequest, PlanResult
 
     t0 = time.perf_counter()
     if order not in ORDERS:
@@ -846,11 +863,17 @@ def plan_sequence(
         updates = {"remove": current.update_ms.get("remove", 0.0)}
         request = PlanRequest(t.target, t.alpha, method)
         result = None
-        for item in planner.iterate(ps, request):
-            if isinstance(item, PlanResult):
-                result = item
-            else:
-                yield TaskIterate(step, tid, item)
+        try:
+            for item in planner.iterate(ps, request):
+                if isinstance(item, PlanResult):
+                    result = item
+                else:
+                    yield TaskIterate(step, tid, item)
+        except NoFeasiblePlan as exc:  # not even a start (no reachable grasp): no plan
+            plan = TaskPlan(step, tid, t, None, None, np.eye(4), updates, reason=str(exc))
+            steps.append(plan)
+            yield TaskPlanned(plan)
+            break
         assert result is not None
         motion = None
         if motions and result.feasible:
