@@ -400,3 +400,45 @@ def test_truth_poses_place_the_world(scene, good_plan) -> None:
     assert np.allclose(out.T_world_obj_predicted, A @ out.T_world_obj_pick)
     assert out.success, out.reason
     assert out.T_world_obj_final[1, 3] == pytest.approx(GOOD_PLACE[1] + 0.008, abs=0.01)
+
+
+# --------------------------------------------------------------------------------------------
+# A sequence in one world
+# --------------------------------------------------------------------------------------------
+
+
+def _chained(motion: PickPlaceMotion, q_from: np.ndarray) -> PickPlaceMotion:
+    """``motion`` with its pre_grasp replaced by a smooth joint move from ``q_from``."""
+    q_pre = motion.segments[0].trajectory.q[-1]
+    t = np.linspace(0.0, 2.0, 101)
+    s = t / t[-1]
+    s = 3 * s**2 - 2 * s**3
+    pre = MotionSegment("pre_grasp", _timed(q_from + s[:, None] * (q_pre - q_from), t), "open", 0)
+    return PickPlaceMotion([pre, *motion.segments[1:]])
+
+
+def test_a_sequence_runs_task_after_task_in_one_world(scene, good_plan) -> None:
+    from app.sim.executor import SequenceStep, execute_sequence
+
+    motion1, A1 = good_plan
+    back, T_g, T_p = _top_pick_place(GOOD_PLACE, BOX_XY, PALM_Z, lift=0.12)
+    end1 = motion1.segments[-1].trajectory.q[-1]
+    steps = [
+        SequenceStep(motion1, "box", A1),
+        SequenceStep(_chained(back, end1), "box", object_motion_from_palms(T_g, T_p)),
+    ]
+    out = execute_sequence(scene, steps, seed=3)
+    assert out.success, out.reason
+    assert len(out.tasks) == 2 and all(t.success for t in out.tasks)
+    # The second task started where the first left the box: 18 cm sideways, and brought it back.
+    assert out.tasks[1].T_world_obj_pick[1, 3] == pytest.approx(-0.18, abs=0.01)
+    assert out.tasks[1].T_world_obj_final[:2, 3] == pytest.approx(list(BOX_XY), abs=0.01)
+    assert out.untouched_undisturbed and set(out.untouched_displacements_m) == {"tower"}
+    assert out.max_untouched_displacement_m < 0.005
+    # Motions that do not chain are refused before anything runs, naming the step.
+    with pytest.raises(InputError) as exc:
+        execute_sequence(scene, [steps[0], SequenceStep(back, "box", A1)])
+    assert exc.value.field == "steps[1].motion" and "chain" in str(exc.value)
+    with pytest.raises(InputError) as exc:
+        execute_sequence(scene, [steps[0], SequenceStep(motion1, "nothing", A1)])
+    assert exc.value.field == "steps[1].pick_id"
