@@ -68,7 +68,7 @@ def sequence_scene(spec: SceneSpec) -> SceneSpec:
     return replace(spec, place_region=REACH_REGION, source=None)
 
 
-def sequence_tasks(spec: SceneSpec, k: int) -> dict | None:
+def sequence_tasks(spec: SceneSpec, k: int, alpha: float = 10.0) -> dict | None:
     """The task file's document of ``k`` chained tasks on ``spec`` (see the module docstring),
     listed in reverse, with ``roles`` (per listed task) and ``picks`` (object ids) beside the
     tasks; None when the scene has fewer than ``k - 1`` movable objects besides the pick."""
@@ -93,7 +93,7 @@ def sequence_tasks(spec: SceneSpec, k: int) -> dict | None:
 
     tasks, roles = [], []
     t = spec.target
-    tasks.append({"pick": {"point": point(pick)}, "target": [t.x, t.y, t.yaw], "alpha": 0.0})
+    tasks.append({"pick": {"point": point(pick)}, "target": [t.x, t.y, t.yaw], "alpha": alpha})
     roles.append(_role(0))
     for i in range(1, k):
         o, prev = chain[i], chain[i - 1]
@@ -102,7 +102,7 @@ def sequence_tasks(spec: SceneSpec, k: int) -> dict | None:
             {
                 "pick": {"point": point(o)},
                 "target": [float(prev.pose.x), float(prev.pose.y), yaw],
-                "alpha": 0.0,
+                "alpha": alpha,
             }
         )
         roles.append(_role(i))
@@ -144,13 +144,11 @@ def run_sequence_scene(scene_path: Path, k: int, config: BenchConfig) -> dict[st
         "tasks": [],
         "reason": "",
     }
-    doc = sequence_tasks(spec, k)
+    doc = sequence_tasks(spec, k, float(config.alpha))
     if doc is None:
         rec["status"] = "not_eligible"
         rec["reason"] = f"fewer than {k - 1} movable objects besides the pick"
         return rec
-    for t in doc["tasks"]:
-        t["alpha"] = float(config.alpha)
     roles, picks = doc.pop("roles"), doc.pop("picks")
     rec["tasks"] = [
         {"task": i, "role": r, "pick_id": p, "target": t["target"]}
