@@ -45,8 +45,9 @@ class RearrangeRun:
     Attributes:
         plan: the :class:`~app.planning.rearrange.SequencePlan`.
         document: the sequence plan file's document (with its ``content_hash``).
-        outcome: the :class:`~app.sim.executor.SequenceOutcome`, None when not simulated (a
-            recorded scene, an infeasible plan, or not asked for).
+        outcome: the :class:`~app.sim.executor.SequenceOutcome` of the planned prefix (every
+            step up to the first without a plan or motion), None when not simulated (a recorded
+            scene, no step planned, or not asked for).
         pick_ids: per perceived object, the scene object id (None where unknown).
         time_s: wall seconds of planning and simulation.
     """
@@ -71,7 +72,11 @@ class RearrangeRun:
             row["grasp_success"] = None if o is None else bool(o.grasp_success)
             row["place_success"] = None if o is None else bool(o.place_success)
             row["sim_reason"] = None if o is None else o.reason
-        s["success"] = None if self.outcome is None else bool(self.outcome.success)
+        s["success"] = (
+            None
+            if self.outcome is None and self.plan.feasible
+            else bool(self.plan.feasible and self.outcome is not None and self.outcome.success)
+        )
         s["sim_reason"] = None if self.outcome is None else self.outcome.reason
         s["untouched_undisturbed"] = (
             None if self.outcome is None else bool(self.outcome.untouched_undisturbed)
@@ -86,8 +91,10 @@ def run_rearrangement(
     inputs, sequence, planner, *, seed: int = 0, simulate: bool = True, progress=None
 ) -> RearrangeRun:
     """Plan ``sequence`` (:class:`~app.planning.rearrange.TaskSequence`) on the scene of
-    ``inputs`` (:class:`app.pipeline.PlanningInputs`) and, for a simulated scene with a feasible
-    plan, execute it in one SAPIEN world (:func:`app.sim.executor.execute_sequence`).
+    ``inputs`` (:class:`app.pipeline.PlanningInputs`) and, for a simulated scene, execute the
+    planned prefix (all of it for a feasible plan) in one SAPIEN world
+    (:func:`app.sim.executor.execute_sequence`); the sequence succeeds only when every task was
+    planned and executed successfully.
 
     Raises:
         InputError: a task invalid on this scene (``tasks[i].pick.index`` ...).
@@ -118,11 +125,16 @@ def run_rearrangement(
         pick_ids=ids,
     )
     outcome = None
-    if simulate and plan.feasible and inputs.spec is not None:
+    runnable = []
+    for s in plan.steps:  # the planned prefix: every step up to the first without a motion
+        if not s.ok or s.motion is None:
+            break
+        runnable.append(s)
+    if simulate and runnable and inputs.spec is not None:
         from app.sim.executor import SequenceStep, execute_sequence
 
         steps = []
-        for s in plan.steps:
+        for s in runnable:
             pid = ids[s.request.pick]
             if pid is None:
                 raise InputError(

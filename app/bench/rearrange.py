@@ -124,8 +124,9 @@ def run_sequence_scene(scene_path: Path, k: int, config: BenchConfig) -> dict[st
 
     from app.bench.failures import classify_failure
     from app.cli_rearrange import run_rearrangement
+    from app.errors import InputError
     from app.pipeline import _inputs_of
-    from app.planning.rearrange import parse_sequence
+    from app.planning.rearrange import OrderError, parse_sequence
     from app.scenes.catalog import SceneEntry
 
     torch.set_num_threads(1)
@@ -189,16 +190,26 @@ def run_sequence_scene(scene_path: Path, k: int, config: BenchConfig) -> dict[st
                     "place_success": bool(o is not None and o.grasp_success and o.place_success),
                     "success": bool(o is not None and o.success),
                     "failure": _task_failure(row, o, classify_failure),
-                    "reason": (o.reason if o is not None else row.get("reason") or ""),
+                    "reason": (
+                        o.reason
+                        if o is not None
+                        else row.get("reason") or row.get("motion_reason") or ""
+                    ),
                 }
             )
         rec["status"] = "executed" if outcome is not None else "not_executed"
-        rec["success"] = bool(outcome is not None and outcome.success)
+        rec["success"] = bool(s["success"])
         rec["untouched_undisturbed"] = (
             None if outcome is None else bool(outcome.untouched_undisturbed)
         )
         rec["reason"] = outcome.reason if outcome is not None else "a task has no plan or motion"
         rec["plan_time_s"] = s["planning_time_s"]
+    except (InputError, OrderError) as e:  # the tasks cannot be planned on what was seen
+        kind = "order_cycle" if isinstance(e, OrderError) else "pick_not_perceived"
+        rec["status"] = kind
+        rec["reason"] = str(e)
+        for t in rec["tasks"]:
+            t.update({"planned": False, "failure": kind, "reason": str(e)})
     except Exception as e:  # recorded, the benchmark goes on
         rec["status"] = "error"
         rec["reason"] = f"{type(e).__name__}: {e}"
@@ -251,6 +262,8 @@ def summarize(records: list[dict], k: int, reference: Path | None = None) -> dic
         "eligible": len(runs),
         "not_eligible": len(records) - len(runs),
         "errors": sum(r["status"] == "error" for r in runs),
+        "pick_not_perceived": sum(r["status"] == "pick_not_perceived" for r in runs),
+        "order_cycles": sum(r["status"] == "order_cycle" for r in runs),
         "sequence_success": _rate(sum(bool(r["success"]) for r in runs), len(runs)),
         "task_grasp_success": _rate(sum(bool(t.get("grasp_success")) for t in tasks), len(tasks)),
         "task_place_success": _rate(sum(bool(t.get("place_success")) for t in tasks), len(tasks)),
@@ -307,7 +320,9 @@ def results_markdown(s: dict[str, Any]) -> str:
         f"# Rearrangement benchmark, K = {s['k']}",
         "",
         f"{s['eligible']} eligible scenes of {s['scenes']} ({s['not_eligible']} with fewer than "
-        f"{s['k'] - 1} movable objects besides the pick), {s['errors']} errors; "
+        f"{s['k'] - 1} movable objects besides the pick), {s['errors']} errors, "
+        f"{s['pick_not_perceived']} with a pick object not perceived (no cluster within 0.10 m), "
+        f"{s['order_cycles']} with a cycle of targets; "
         f"{s['reordered']} sequences planned in another order than listed.",
         "",
         "| measure | rate [95 % CI] |",

@@ -101,8 +101,8 @@ class RearrangeConfig:
         hidden_depth_m: a moved object is carried with its observed points and their camera
             shadows up to this far behind them (the side of the object the camera did not see).
         target_clearance_m: a target is occupied by another object when one of that object's
-            observed points lies within (the pick cloud's horizontal radius about its centroid +
-            this) of the target's x, y.
+            observed points lies within (half the pick cloud's narrower horizontal width + this)
+            of the target's x, y: the disc the placed object surely covers, whatever its yaw.
         pick_point_max_m: a pick by point takes the nearest object only within this distance.
     """
 
@@ -338,9 +338,16 @@ class Dependency:
     reason: str
 
 
-def _xy_radius(points: np.ndarray) -> float:
+def _half_width(points: np.ndarray) -> float:
+    """Half the narrower horizontal extent of a cloud ``(N, 3)`` along its principal axes: the
+    radius of the disc about the centroid that the object surely covers."""
     xy = np.asarray(points)[:, :2]
-    return float(np.linalg.norm(xy - xy.mean(axis=0), axis=1).max())
+    xy = xy - xy.mean(axis=0)
+    if xy.shape[0] < 3:
+        return 0.0
+    _, vecs = np.linalg.eigh(xy.T @ xy)
+    proj = xy @ vecs
+    return 0.5 * float(np.min(proj.max(axis=0) - proj.min(axis=0)))
 
 
 def task_dependencies(
@@ -362,7 +369,7 @@ def task_dependencies(
             )
         first_mover.setdefault(t.pick, t.task)
     for a in tasks:
-        r = _xy_radius(scene.objects[a.pick]) + c.target_clearance_m
+        r = _half_width(scene.objects[a.pick]) + c.target_clearance_m
         xy = np.array([a.target.x, a.target.y])
         for j, cloud in enumerate(scene.objects):
             if j == a.pick or j not in first_mover:
