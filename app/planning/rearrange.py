@@ -819,7 +819,8 @@ def plan_sequence(
         method: the planner's method for every task.
         motions: build each feasible plan's motion (:func:`app.planning.motion.build_motion`):
             the first starts at ``motion_config.q_home``, each next one where the previous one
-            ends (its retreat), so the motions chain.
+            ends (its retreat, as long as the approach's standoff: the open hand clear of the
+            object it placed), so the motions chain.
         motion_config: :class:`~app.planning.motion.MotionConfig` (defaults).
 
     Yields:
@@ -859,7 +860,20 @@ def plan_sequence(
     )
     yield SequenceStarted(planned_order, deps, needed, conflicts)
     by_id = {t.task: t for t in tasks}
+    # A task's motion ends where the next one's free-space path starts: the retreat backs the
+    # open hand off by the approach's standoff (the open fingertips reach 0.126 m; after the
+    # single plan's 0.10 m retreat they still straddle the object just placed, which the next
+    # task's environment holds). The planner keeps that longer line within reach too.
+    lines = planner.config.lines
+    if lines.retreat < lines.standoff:
+        from app.planning.planner import JointPlanner
+
+        lines = replace(lines, retreat=lines.standoff)
+        planner_seq = JointPlanner(planner.model, replace(planner.config, lines=lines))
+    else:
+        planner_seq = planner
     mc = motion_config or MotionConfig()
+    mc = replace(mc, retreat_distance=max(mc.retreat_distance, lines.retreat))
     scenes = [scene]
     steps: list[TaskPlan] = []
     current = scene
@@ -871,7 +885,7 @@ def plan_sequence(
         request = PlanRequest(t.target, t.alpha, method)
         result = None
         try:
-            for item in planner.iterate(ps, request):
+            for item in planner_seq.iterate(ps, request):
                 if isinstance(item, PlanResult):
                     result = item
                 else:
