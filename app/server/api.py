@@ -11,6 +11,15 @@ Endpoints (all JSON; errors answer ``{"detail": "<what to do>"}`` with a 4xx sta
   with its time and per-step timings, then ``result``, ``cancelled`` or ``error``);
   ``POST /api/plans/{id}/cancel``; ``POST /api/plans/{id}/simulate``;
   ``POST /api/plans/{id}/commit``
+* ``POST /api/sequences {"tasks": [{"pick", "target": [x, y, yaw], "alpha"}, ...], "order"?}``
+  -> 202 ``{"id"}`` (a rearrangement: each task planned jointly on the scene the previous ones
+  leave); ``GET /api/sequences/{id}`` (state, per task results); ``GET /api/sequences/{id}/file``
+  (the ``pnp-sequence/1`` document with its content hash); ``GET /api/sequences/{id}/events``
+  (Server-Sent Events: ``sequence`` with the order, per task ``task_started``, its ``iterate`` s
+  and ``task_planned``, then ``result``, ``cancelled`` or ``error``);
+  ``POST /api/sequences/{id}/cancel``; ``POST /api/sequences/{id}/simulate`` (every task in one
+  SAPIEN world); ``POST /api/sequences/{id}/commit`` (only that exact sequence, by content hash,
+  after it passed simulation; the driver runs it task by task)
 * ``GET /api/driver``; ``POST /api/driver/stop``; ``POST /api/driver/acknowledge``;
   ``GET /api/history``
 
@@ -23,6 +32,7 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
+import math
 import secrets
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
@@ -74,6 +84,16 @@ PlanId = Annotated[
     ),
 ]
 
+SequenceId = Annotated[
+    str,
+    Path(
+        min_length=12,
+        max_length=12,
+        pattern=PLAN_ID_PATTERN,
+        description="a sequence id (POST /api/sequences answers it)",
+    ),
+]
+
 #: OpenAPI links from a started plan to the operations on it (the stateful tests follow them).
 PLAN_LINKS = {
     name: {"operationId": op, "parameters": {"plan_id": "$response.body#/id"}}
@@ -84,6 +104,20 @@ PLAN_LINKS = {
         ("CancelPlan", "cancel_plan"),
         ("SimulatePlan", "simulate_plan"),
         ("CommitPlan", "commit_plan"),
+    )
+}
+
+
+#: The same from a started sequence.
+SEQUENCE_LINKS = {
+    name: {"operationId": op, "parameters": {"sequence_id": "$response.body#/id"}}
+    for name, op in (
+        ("GetSequence", "get_sequence"),
+        ("GetSequenceEvents", "get_sequence_events"),
+        ("GetSequenceFile", "get_sequence_file"),
+        ("CancelSequence", "cancel_sequence"),
+        ("SimulateSequence", "simulate_sequence"),
+        ("CommitSequence", "commit_sequence"),
     )
 }
 
@@ -155,6 +189,50 @@ class PickByPoint(_Strict):
     )
 
 
+#: The most tasks a sequence holds (the core's limit).
+MAX_TASKS = 8
+
+
+class TaskIn(_Strict):
+    """One task of a sequence, as in a task file."""
+
+    pick: PickByIndex | PickByPoint = Field(
+        description='the object to move: {"index": i} (GET /api/session: scene.objects) or '
+        '{"point": [x, y, z]} (the observed object nearest to it)'
+    )
+    target: tuple[
+        Annotated[float, _coordinate("x")],
+        Annotated[float, _coordinate("y")],
+        Annotated[float, Field(allow_inf_nan=False)],
+    ] = Field(
+        description="the placement [x, y, yaw] (m, m, rad): x and y within the robot's "
+        "workspace (and the loaded scene's place region, 409 otherwise), yaw about world z "
+        "(wrapped to [-pi, pi))"
+    )
+    alpha: float = Field(
+        gt=0.0, allow_inf_nan=False, description="target weight alpha (a finite number > 0)"
+    )
+
+
+class SequenceIn(_Strict):
+    tasks: list[TaskIn] = Field(
+        min_length=1,
+        max_length=MAX_TASKS,
+        description=f"1 to {MAX_TASKS} tasks on the loaded scene, in the operator's order",
+    )
+    order: Literal["auto", "given"] = Field(
+        "auto",
+        description="auto: reorder so that a target is cleared before an object goes there; "
+        "given: keep the list order (the result reports the order it needs)",
+    )
+
+
+class SequenceCreated(BaseModel):
+    id: str = Field(pattern=PLAN_ID_PATTERN, description="the sequence's id")
+    status: str = Field(description="queued (the sequence runs on the job thread)")
+    events: str = Field(description="where its Server-Sent Events stream is")
+
+
 class PlanCreated(BaseModel):
     id: str = Field(pattern=PLAN_ID_PATTERN, description="the plan's id")
     status: str = Field(description="queued (the plan runs on the job thread)")
@@ -181,7 +259,7 @@ def _errors(*codes: int) -> dict[int | str, dict[str, Any]]:
 _ERROR_TEXT = {
     400: "the scene could not be loaded (its capture or perception failed; the detail says why)",
     401: "missing or wrong token (a server that listens beyond localhost)",
-    404: "no such plan in this session",
+    404: "no such plan or sequence in this session",
     409: "not possible now: the server is starting, a plan is running, the target is off the "
     "loaded scene's table or place region, no passed simulation, the driver is busy (the "
     "detail says why)",
@@ -190,7 +268,14 @@ _ERROR_TEXT = {
 
 
 def _loc(loc: tuple) -> str:
-    return ".".join(str(p) for p in loc if p not in ("body",)) or "body"
+    """A field's name from a validation error's location: ``tasks[1].target[0]`` (list items
+    by index; the member tried of a union, a model's name, left out)."""
+    out = ""
+    for p in loc:
+        if p == "body" or (isinstance(p, str) and p[:1].isupper()):
+            continue
+        out += f"[{p}]" if isinstance(p, int) else (f".{p}" if out else str(p))
+    return out or "body"
 
 
 def _validation_detail(exc: RequestValidationError) -> str:
@@ -203,7 +288,7 @@ def _validation_detail(exc: RequestValidationError) -> str:
             return f"malformed JSON in the request body: {ctx}".strip(": ")
         loc = tuple(e.get("loc", ()))
         where = loc[0] if loc else "body"
-        name = _loc(loc) if where == "body" else ".".join(str(p) for p in loc[1:]) or where
+        name = _loc(loc) if where == "body" else _loc(loc[1:]) if len(loc) > 1 else where
         if where in ("path", "query", "header"):
             name = f"{name} ({where})"
         msg = str(e.get("msg", "invalid"))
@@ -457,39 +542,7 @@ def create_app(
         since: Annotated[int, Query(ge=0, le=1_000_000)] = 0,
         last_event_id: Annotated[str, Header(max_length=32)] = "",
     ) -> StreamingResponse:
-        job = sess().plan(plan_id)
-        cursor = since
-        if last_event_id.strip().isdigit():
-            cursor = int(last_event_id.strip()) + 1
-
-        async def stream() -> AsyncIterator[str]:
-            nonlocal cursor
-            idle = 0.0
-            while True:
-                events, finished = job.events_since(cursor)
-                for ev in events:
-                    payload = json.dumps(ev["data"], default=str)
-                    yield f"id: {cursor}\nevent: {ev['event']}\ndata: {payload}\n\n"
-                    cursor += 1
-                if finished and not events:
-                    events, _ = job.events_since(cursor)
-                    if not events:
-                        return
-                    continue
-                if events:
-                    idle = 0.0
-                else:
-                    await asyncio.sleep(0.05)
-                    idle += 0.05
-                    if idle >= 10.0:
-                        idle = 0.0
-                        yield ": keep-alive\n\n"
-
-        return StreamingResponse(
-            stream(),
-            media_type="text/event-stream",
-            headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"},
-        )
+        return _event_stream(sess().plan(plan_id), since, last_event_id)
 
     @app.post(
         "/api/plans/{plan_id}/cancel",
@@ -528,6 +581,111 @@ def create_app(
     ) -> dict[str, Any]:
         require_token(authorization, x_pnp_token)
         return sess().commit(plan_id).to_dict()
+
+    # ------------------------------------------------------------------ sequences
+
+    @app.post(
+        "/api/sequences",
+        status_code=202,
+        tags=["sequences"],
+        summary="Start a sequence (a rearrangement: several tasks, each planned on the scene "
+        "the previous ones leave)",
+        operation_id="start_sequence",
+        responses={202: {"links": SEQUENCE_LINKS}, **_errors(409, 422)},
+    )
+    def post_sequence(body: SequenceIn) -> SequenceCreated:
+        doc = {
+            "tasks": [
+                {
+                    "pick": t.pick.model_dump(),
+                    "target": [t.target[0], t.target[1], _wrap(t.target[2])],
+                    "alpha": t.alpha,
+                }
+                for t in body.tasks
+            ],
+            "order": body.order,
+        }
+        job = sess().submit_sequence(doc)
+        return SequenceCreated(
+            id=job.id, status=job.status, events=f"/api/sequences/{job.id}/events"
+        )
+
+    @app.get(
+        "/api/sequences/{sequence_id}",
+        tags=["sequences"],
+        summary="A sequence: its state, order and per task results",
+        operation_id="get_sequence",
+        responses=_errors(404, 409, 422),
+    )
+    def get_sequence(sequence_id: SequenceId) -> dict[str, Any]:
+        return sess().sequence(sequence_id).to_dict()
+
+    @app.get(
+        "/api/sequences/{sequence_id}/file",
+        tags=["sequences"],
+        summary="The sequence file (pnp-sequence/1 JSON with its content hash)",
+        operation_id="get_sequence_file",
+        responses=_errors(404, 409, 422),
+    )
+    def get_sequence_file(sequence_id: SequenceId) -> dict[str, Any]:
+        job = sess().sequence(sequence_id)
+        if job.doc is None:
+            raise ConflictError(f"sequence {sequence_id} is {job.status}: it has no file yet")
+        return job.doc
+
+    @app.get(
+        "/api/sequences/{sequence_id}/events",
+        tags=["sequences"],
+        summary="The sequence's order, per task its start, iterates and plan, and the result "
+        "as Server-Sent Events",
+        operation_id="get_sequence_events",
+        response_class=StreamingResponse,
+        responses={200: {"content": {"text/event-stream": {}}}, **_errors(404, 409, 422)},
+    )
+    def get_sequence_events(
+        sequence_id: SequenceId,
+        since: Annotated[int, Query(ge=0, le=1_000_000)] = 0,
+        last_event_id: Annotated[str, Header(max_length=32)] = "",
+    ) -> StreamingResponse:
+        return _event_stream(sess().sequence(sequence_id), since, last_event_id)
+
+    @app.post(
+        "/api/sequences/{sequence_id}/cancel",
+        tags=["sequences"],
+        summary="Cancel a sequence",
+        operation_id="cancel_sequence",
+        responses=_errors(404, 409, 422),
+    )
+    def cancel_sequence(sequence_id: SequenceId) -> dict[str, Any]:
+        return sess().cancel_sequence(sequence_id).to_dict()
+
+    @app.post(
+        "/api/sequences/{sequence_id}/simulate",
+        status_code=202,
+        tags=["sequences"],
+        summary="Run the whole sequence in one SAPIEN world, task after task",
+        operation_id="simulate_sequence",
+        responses=_errors(404, 409, 422),
+    )
+    def simulate_sequence(sequence_id: SequenceId) -> dict[str, Any]:
+        run = sess().simulate_sequence(sequence_id)
+        return {"sequence_id": sequence_id, **run.to_dict()}
+
+    @app.post(
+        "/api/sequences/{sequence_id}/commit",
+        status_code=202,
+        tags=["sequences"],
+        summary="Send a simulated sequence to the robot driver (task by task)",
+        operation_id="commit_sequence",
+        responses=_errors(401, 404, 409, 422),
+    )
+    def commit_sequence(
+        sequence_id: SequenceId,
+        authorization: Annotated[str, Header(max_length=1024)] = "",
+        x_pnp_token: Annotated[str, Header(max_length=1024)] = "",
+    ) -> dict[str, Any]:
+        require_token(authorization, x_pnp_token)
+        return sess().commit_sequence(sequence_id).to_dict()
 
     # ------------------------------------------------------------------ driver and history
 
@@ -572,6 +730,47 @@ def create_app(
         return sess().history.recent(limit)
 
     return app
+
+
+def _wrap(yaw: float) -> float:
+    return float((yaw + math.pi) % (2 * math.pi) - math.pi)
+
+
+def _event_stream(job: Any, since: int, last_event_id: str) -> StreamingResponse:
+    """A job's events (a plan's, a sequence's) as Server-Sent Events, from ``since`` (or after
+    the ``Last-Event-ID`` a reconnecting client sends) to the job's end."""
+    cursor = since
+    if last_event_id.strip().isdigit():
+        cursor = int(last_event_id.strip()) + 1
+
+    async def stream() -> AsyncIterator[str]:
+        nonlocal cursor
+        idle = 0.0
+        while True:
+            events, finished = job.events_since(cursor)
+            for ev in events:
+                payload = json.dumps(ev["data"], default=str)
+                yield f"id: {cursor}\nevent: {ev['event']}\ndata: {payload}\n\n"
+                cursor += 1
+            if finished and not events:
+                events, _ = job.events_since(cursor)
+                if not events:
+                    return
+                continue
+            if events:
+                idle = 0.0
+            else:
+                await asyncio.sleep(0.05)
+                idle += 0.05
+                if idle >= 10.0:
+                    idle = 0.0
+                    yield ": keep-alive\n\n"
+
+    return StreamingResponse(
+        stream(),
+        media_type="text/event-stream",
+        headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"},
+    )
 
 
 class _Unauthorized(PnpError):

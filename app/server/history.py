@@ -1,16 +1,20 @@
 """The workstation's history in SQLite (stdlib ``sqlite3``): plans, iterate summaries,
-simulation outcomes and commits. It survives restarts and crashes: the database is in WAL mode
-and every write is its own transaction, so a process killed at any instant (SIGKILL) leaves every
-committed row and an intact file; at the next start :meth:`History.mark_interrupted` marks what
-was still ``running`` (plans, simulations, commits) as ``interrupted``, with the time.
+sequences (rearrangements), simulation outcomes and commits. It survives restarts and crashes:
+the database is in WAL mode and every write is its own transaction, so a process killed at any
+instant (SIGKILL) leaves every committed row and an intact file; at the next start
+:meth:`History.mark_interrupted` marks what was still ``running`` (plans, sequences,
+simulations, commits) as ``interrupted``, with the time.
 
 Tables: ``plans`` (one row per plan request, updated when it ends), ``iterates`` (one row per
-streamed solver iterate: best cost, F, H, violation), ``simulations`` (per run: the plan's content
-digest, ``running`` until the outcome), ``commits`` (per commit: driver, status, reason; an
-interrupted commit keeps ``acknowledged`` and ``driver_state`` once the operator has read the
+streamed solver iterate: best cost, F, H, violation), ``sequences`` (one row per sequence
+request: its tasks, then the planned order, verdict, content hash and per task results),
+``simulations`` (per run of a plan or a sequence, ``kind``: the content digest, ``running`` until
+the outcome), ``commits`` (per commit of a plan or a sequence, ``kind``: driver, status, reason;
+an interrupted commit keeps ``acknowledged`` and ``driver_state`` once the operator has read the
 robot's state).
 
-Statuses: plans ``running`` -> ``done`` | ``cancelled`` | ``failed`` | ``interrupted``;
+Statuses: plans and sequences ``running`` -> ``done`` | ``cancelled`` | ``failed`` |
+``interrupted``;
 simulations ``running`` -> ``done`` | ``failed`` | ``interrupted``; commits ``running`` ->
 ``completed`` | ``stopped`` | ``failed`` | ``interrupted``.
 """
@@ -59,6 +63,22 @@ CREATE TABLE IF NOT EXISTS iterates (
     elapsed_s REAL
 );
 CREATE INDEX IF NOT EXISTS iterates_plan ON iterates(plan_id);
+CREATE TABLE IF NOT EXISTS sequences (
+    id TEXT PRIMARY KEY,
+    created REAL NOT NULL,
+    scene TEXT NOT NULL,
+    request TEXT NOT NULL,
+    n_tasks INTEGER NOT NULL,
+    order_mode TEXT NOT NULL,
+    status TEXT NOT NULL,
+    planned_order TEXT,
+    feasible INTEGER,
+    reason TEXT,
+    digest TEXT,
+    time_s REAL,
+    summary TEXT,
+    finished REAL
+);
 CREATE TABLE IF NOT EXISTS simulations (
     id INTEGER PRIMARY KEY AUTOINCREMENT,
     plan_id TEXT NOT NULL,
@@ -92,6 +112,8 @@ _ADDED_COLUMNS = (
     ("simulations", "finished", "REAL"),
     ("commits", "acknowledged", "REAL"),
     ("commits", "driver_state", "TEXT"),
+    ("simulations", "kind", "TEXT NOT NULL DEFAULT 'plan'"),
+    ("commits", "kind", "TEXT NOT NULL DEFAULT 'plan'"),
 )
 
 #: The reason stored with what was running when the server stopped.
@@ -108,6 +130,7 @@ class Interrupted:
     plans: tuple[str, ...]
     simulations: tuple[int, ...]
     commits: tuple[int, ...]
+    sequences: tuple[str, ...] = ()
 
 
 def _finite(v: Any) -> Any:
@@ -140,9 +163,10 @@ class History:
                     self._db.execute(f"ALTER TABLE {table} ADD COLUMN {column} {decl}")
 
     def mark_interrupted(self) -> Interrupted:
-        """Mark every plan, simulation and commit still ``running`` as ``interrupted`` (the
-        server stopped under them), with the time and :data:`INTERRUPTED_REASON`; one
-        transaction. Called once at start, before anything new runs."""
+        """Mark every plan, sequence, simulation and commit still ``running`` as
+        ``interrupted`` (the server stopped under them), with the time and
+        :data:`INTERRUPTED_REASON`; one transaction. Called once at start, before anything new
+        runs."""
         now = time.time()
         with self._lock:
             db = self._db
@@ -155,7 +179,10 @@ class History:
                 commits = [
                     r[0] for r in db.execute("SELECT id FROM commits WHERE status = 'running'")
                 ]
-                for table in ("plans", "simulations", "commits"):
+                seqs = [
+                    r[0] for r in db.execute("SELECT id FROM sequences WHERE status = 'running'")
+                ]
+                for table in ("plans", "sequences", "simulations", "commits"):
                     db.execute(
                         f"UPDATE {table} SET status = 'interrupted', reason = ?, finished = ? "
                         "WHERE status = 'running'",
@@ -165,7 +192,7 @@ class History:
             except BaseException:
                 db.execute("ROLLBACK")
                 raise
-        return Interrupted(now, tuple(plans), tuple(sims), tuple(commits))
+        return Interrupted(now, tuple(plans), tuple(sims), tuple(commits), tuple(seqs))
 
     def integrity(self) -> str:
         """SQLite's ``PRAGMA integrity_check``: ``"ok"`` for an intact file."""
@@ -265,14 +292,60 @@ class History:
             ),
         )
 
+    # ------------------------------------------------------------------ sequences
+
+    def sequence_started(self, sequence_id: str, scene: str, request: dict[str, Any]) -> None:
+        """A sequence begins; ``request`` is its task file document (tasks, order)."""
+        self._exec(
+            "INSERT INTO sequences (id, created, scene, request, n_tasks, order_mode, status) "
+            "VALUES (?, ?, ?, ?, ?, ?, 'running')",
+            (
+                sequence_id,
+                time.time(),
+                scene,
+                json.dumps(request),
+                len(request.get("tasks", [])),
+                str(request.get("order", "auto")),
+            ),
+        )
+
+    def sequence_finished(
+        self,
+        sequence_id: str,
+        status: str,
+        *,
+        feasible: bool | None = None,
+        reason: str = "",
+        digest: str | None = None,
+        order: list[int] | None = None,
+        time_s: float | None = None,
+        summary: dict | None = None,
+    ) -> None:
+        self._exec(
+            "UPDATE sequences SET status = ?, feasible = ?, reason = ?, digest = ?, "
+            "planned_order = ?, time_s = ?, summary = ?, finished = ? WHERE id = ?",
+            (
+                status,
+                None if feasible is None else int(bool(feasible)),
+                reason,
+                digest,
+                None if order is None else json.dumps(order),
+                time_s,
+                None if summary is None else json.dumps(summary, default=float),
+                time.time(),
+                sequence_id,
+            ),
+        )
+
     # ------------------------------------------------------------------ simulations, commits
 
-    def simulation_started(self, plan_id: str, digest: str) -> int:
-        """A simulation begins (``running``, not a success); returns its row id."""
+    def simulation_started(self, plan_id: str, digest: str, *, kind: str = "plan") -> int:
+        """A simulation of a plan or a sequence (``kind``, ``plan_id`` then the sequence's id)
+        begins (``running``, not a success); returns its row id."""
         cur = self._exec(
-            "INSERT INTO simulations (plan_id, created, digest, success, status) "
-            "VALUES (?, ?, ?, 0, 'running')",
-            (plan_id, time.time(), digest),
+            "INSERT INTO simulations (plan_id, created, digest, success, status, kind) "
+            "VALUES (?, ?, ?, 0, 'running', ?)",
+            (plan_id, time.time(), digest, kind),
         )
         return int(cur.lastrowid)
 
@@ -282,7 +355,14 @@ class History:
         self._exec(
             "UPDATE simulations SET status = ?, success = ?, reason = ?, outcome = ?, "
             "finished = ? WHERE id = ?",
-            (status, int(bool(success)), reason, json.dumps(outcome), time.time(), sim_id),
+            (
+                status,
+                int(bool(success)),
+                reason,
+                json.dumps(outcome, default=float),
+                time.time(),
+                sim_id,
+            ),
         )
 
     def simulation(
@@ -300,11 +380,22 @@ class History:
         )
         return bool(rows)
 
-    def commit_started(self, plan_id: str, digest: str, driver: str) -> int:
+    def simulation_results(self, digest: str) -> list[bool]:
+        """Whether each finished simulation of exactly this content digest succeeded, oldest
+        first (a running or interrupted one is none)."""
+        rows = self._rows(
+            "SELECT success FROM simulations WHERE digest = ? AND status IN ('done', 'failed') "
+            "ORDER BY id",
+            (digest,),
+        )
+        return [bool(r["success"]) for r in rows]
+
+    def commit_started(self, plan_id: str, digest: str, driver: str, *, kind: str = "plan") -> int:
+        """A commit of a plan or a sequence (``kind``) begins; returns its row id."""
         cur = self._exec(
-            "INSERT INTO commits (plan_id, created, digest, driver, status) "
-            "VALUES (?, ?, ?, ?, 'running')",
-            (plan_id, time.time(), digest, driver),
+            "INSERT INTO commits (plan_id, created, digest, driver, status, kind) "
+            "VALUES (?, ?, ?, ?, 'running', ?)",
+            (plan_id, time.time(), digest, driver, kind),
         )
         return int(cur.lastrowid)
 
@@ -337,7 +428,8 @@ class History:
     # ------------------------------------------------------------------ reading
 
     def recent(self, limit: int = 50) -> dict[str, list[dict[str, Any]]]:
-        """The newest ``limit`` plans (with their iterate count), simulations and commits."""
+        """The newest ``limit`` plans (with their iterate count), sequences, simulations and
+        commits."""
         plans = self._rows(
             "SELECT p.id, p.created, p.scene, p.method, p.alpha, p.target_x, p.target_y, "
             "p.target_yaw, p.status, p.feasible, p.reason, p.digest, p.iterations, p.time_s, "
@@ -349,21 +441,31 @@ class History:
         for p in plans:
             p["feasible"] = None if p["feasible"] is None else bool(p["feasible"])
             p["pick"] = None if p["pick"] is None else json.loads(p["pick"])
+        seqs = self._rows(
+            "SELECT id, created, scene, n_tasks, order_mode, status, planned_order, feasible, "
+            "reason, digest, time_s, finished FROM sequences ORDER BY created DESC LIMIT ?",
+            (limit,),
+        )
+        for q in seqs:
+            q["feasible"] = None if q["feasible"] is None else bool(q["feasible"])
+            q["planned_order"] = (
+                None if q["planned_order"] is None else json.loads(q["planned_order"])
+            )
         sims = self._rows(
-            "SELECT id, plan_id, created, digest, status, success, reason, finished "
+            "SELECT id, plan_id, kind, created, digest, status, success, reason, finished "
             "FROM simulations ORDER BY id DESC LIMIT ?",
             (limit,),
         )
         for s in sims:
             s["success"] = bool(s["success"])
         commits = self._rows(
-            "SELECT id, plan_id, created, digest, driver, status, reason, finished, "
+            "SELECT id, plan_id, kind, created, digest, driver, status, reason, finished, "
             "acknowledged, driver_state FROM commits ORDER BY id DESC LIMIT ?",
             (limit,),
         )
         for c in commits:
             c["driver_state"] = None if c["driver_state"] is None else json.loads(c["driver_state"])
-        return {"plans": plans, "simulations": sims, "commits": commits}
+        return {"plans": plans, "sequences": seqs, "simulations": sims, "commits": commits}
 
     def iterates(self, plan_id: str) -> list[dict[str, Any]]:
         return self._rows(

@@ -33,13 +33,17 @@ from app.types import SE2
 __all__ = [
     "CommitRun",
     "ConflictError",
+    "EventJob",
     "NotFoundError",
     "PlanJob",
     "SceneConflictError",
     "SceneState",
+    "SequenceJob",
+    "SequenceSimulationRun",
     "Session",
     "SimulationRun",
     "iterate_event",
+    "join_recordings",
     "plan_digest",
     "plan_document",
 ]
@@ -177,18 +181,26 @@ class CommitRun:
     reason: str = ""
     phase: str = ""
     progress: float = 0.0
+    #: ``plan``, or ``sequence`` (``plan_id`` is then the sequence's id): a sequence runs task
+    #: by task, ``task`` is the one running (its number in the task list) of ``n_tasks``.
+    kind: str = "plan"
+    task: int | None = None
+    n_tasks: int = 1
     done: threading.Event = field(default_factory=threading.Event, repr=False)
 
     def to_dict(self) -> dict[str, Any]:
         return {
             "id": self.id,
             "plan_id": self.plan_id,
+            "kind": self.kind,
             "digest": self.digest,
             "driver": self.driver,
             "status": self.status,
             "reason": self.reason,
             "phase": self.phase,
             "progress": self.progress,
+            "task": self.task,
+            "n_tasks": self.n_tasks,
         }
 
 
@@ -237,34 +249,23 @@ def motion_info(mr: Any) -> dict[str, Any]:
     }
 
 
-class PlanJob:
-    """One plan request: its events (iterates, then the result), result, motion and digest.
+class EventJob:
+    """A job on the job thread whose events are streamed (a plan, a sequence): the events in
+    order, the status, the cancel request. Thread-safe; :meth:`wait_events` blocks until there
+    is something new.
 
     ``status``: ``queued`` -> ``running`` -> ``done`` | ``cancelled`` | ``failed``.
-    Thread-safe; :meth:`wait_events` blocks until there is something new.
     """
 
-    def __init__(
-        self, plan_id: str, scene: str, request: Any, pick: dict[str, Any] | None = None
-    ) -> None:
-        self.id = plan_id
-        self.scene = scene
-        self.request = request
-        self.pick = pick
-        #: The scene state the plan was made in (with its pick), for its simulation.
-        self.scene_state: Any = None
+    #: What the job is, for messages ("plan", "sequence"), and where its operations are.
+    kind = "job"
+    path = "/api/jobs"
+
+    def __init__(self, job_id: str) -> None:
+        self.id = job_id
         self.created = time.time()
         self.status = "queued"
         self.error = ""
-        self.result: Any = None
-        self.motion: Any = None
-        self.motion_reason = ""
-        self.motion_info: dict[str, Any] | None = None
-        self.digest: str | None = None
-        self.plan_doc: dict[str, Any] | None = None
-        self.simulation: SimulationRun | None = None
-        self.last_iterate: dict[str, Any] | None = None
-        self.n_iterates = 0
         self.cancel_requested = threading.Event()
         self._events: list[dict[str, Any]] = []
         self._cond = threading.Condition()
@@ -294,6 +295,32 @@ class PlanJob:
         with self._cond:
             self.status = status
             self._cond.notify_all()
+
+
+class PlanJob(EventJob):
+    """One plan request: its events (iterates, then the result), result, motion and digest."""
+
+    kind = "plan"
+    path = "/api/plans"
+
+    def __init__(
+        self, plan_id: str, scene: str, request: Any, pick: dict[str, Any] | None = None
+    ) -> None:
+        super().__init__(plan_id)
+        self.scene = scene
+        self.request = request
+        self.pick = pick
+        #: The scene state the plan was made in (with its pick), for its simulation.
+        self.scene_state: Any = None
+        self.result: Any = None
+        self.motion: Any = None
+        self.motion_reason = ""
+        self.motion_info: dict[str, Any] | None = None
+        self.digest: str | None = None
+        self.plan_doc: dict[str, Any] | None = None
+        self.simulation: SimulationRun | None = None
+        self.last_iterate: dict[str, Any] | None = None
+        self.n_iterates = 0
 
     def summary(self) -> dict[str, Any]:
         """The plan's result fields (or None before it ends)."""
@@ -330,6 +357,210 @@ class PlanJob:
             "digest": self.digest,
             "simulation": None if self.simulation is None else self.simulation.to_dict(),
         }
+
+
+# --------------------------------------------------------------------------------------------
+# Sequences (a rearrangement: several pick-and-place tasks, each on the scene the last leaves)
+# --------------------------------------------------------------------------------------------
+
+
+def task_row(plan: Any, pick_ids: list[str | None]) -> dict[str, Any]:
+    """A planned task (:class:`app.planning.rearrange.TaskPlan`) as JSON: the request, the plan's
+    probabilities and verdict, its motion."""
+    r = plan.result
+    mr = plan.motion
+    return {
+        **plan.request.to_dict(),
+        "pick_id": pick_ids[plan.request.pick] if plan.request.pick < len(pick_ids) else None,
+        "step": int(plan.step),
+        "planned": True,
+        "ok": bool(plan.ok),
+        "feasible": bool(r.feasible),
+        "p_grasp": _f(r.p_grasp),
+        "p_place": _f(r.p_place),
+        "p_joint": _f(r.p_joint),
+        "reason": r.reason,
+        "iterations": int(r.iterations),
+        "plan_time_s": _f(r.timings.get("total", 0.0)),
+        "x_p": _fl(r.place.x_p),
+        "motion": None
+        if mr is None
+        else {
+            **motion_info(mr),
+            "reason": mr.reason,
+            "duration_s": _f(mr.motion.duration) if mr.success else None,
+        },
+        "update_ms": {k: _f(v) for k, v in plan.update_ms.items()},
+    }
+
+
+def simulation_outcome(out: Any) -> dict[str, Any]:
+    """An :class:`app.sim.executor.ExecutionOutcome` as JSON (what the page shows)."""
+    return {
+        "success": bool(out.success),
+        "grasp_success": bool(out.grasp_success),
+        "place_success": bool(out.place_success),
+        "collision_free": bool(out.collision_free),
+        "others_undisturbed": bool(out.others_undisturbed),
+        "lift_m": _f(out.lift_m),
+        "position_error_m": _f(out.position_error_m),
+        "yaw_error_deg": _f(out.yaw_error_deg),
+        "tilt_deg": _f(out.tilt_deg),
+        "sim_time_s": _f(out.sim_time_s),
+        "wall_time_s": _f(out.wall_time_s),
+        "collisions": [c.describe() for c in out.collisions][:10],
+        "contacts": [
+            {
+                "phase": c.phase,
+                "link": c.link,
+                "body": c.body,
+                "kind": c.kind,
+                "impulse": _f(c.impulse),
+                "t_first": _f(c.t_first),
+                "text": c.describe(),
+            }
+            for c in out.collisions
+            if c.collision
+        ][:20],
+        "reason": out.reason,
+    }
+
+
+def join_recordings(recordings: list[Any], gap_s: float = 0.0) -> Any:
+    """The recordings of a sequence's tasks as one (:class:`app.sim.executor.ExecutionRecording`),
+    each task's times shifted to start where the previous one ends (``gap_s`` later); None when
+    there is none."""
+    recs = [r for r in recordings if r is not None and len(r.t)]
+    if not recs:
+        return None
+    ts, t0 = [], 0.0
+    for r in recs:
+        t = np.asarray(r.t, dtype=np.float64) - float(r.t[0]) + t0
+        ts.append(t)
+        t0 = float(t[-1]) + max(gap_s, 1e-3)
+    return replace(
+        recs[0],
+        t=np.concatenate(ts),
+        phase=tuple(p for r in recs for p in r.phase),
+        arm_q=np.concatenate([r.arm_q for r in recs]),
+        hand_q=np.concatenate([r.hand_q for r in recs]),
+        T_world_obj=np.concatenate([r.T_world_obj for r in recs]),
+    )
+
+
+@dataclass
+class SequenceSimulationRun:
+    """One simulation of a whole sequence in one SAPIEN world
+    (:func:`app.sim.executor.execute_sequence`): its content hash, verdict, per task outcome and
+    the joined recording (for the replay)."""
+
+    sequence_id: str
+    digest: str
+    status: str = "queued"  # queued | running | done | failed
+    success: bool | None = None
+    reason: str = ""
+    tasks: list[dict[str, Any]] = field(default_factory=list)
+    outcome: dict[str, Any] = field(default_factory=dict)
+    recording: Any = field(default=None, repr=False)
+    done: threading.Event = field(default_factory=threading.Event, repr=False)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "status": self.status,
+            "success": self.success,
+            "reason": self.reason,
+            "digest": self.digest,
+            "tasks": self.tasks,
+            "outcome": self.outcome,
+            "recorded_frames": 0 if self.recording is None else len(self.recording.t),
+        }
+
+
+class SequenceJob(EventJob):
+    """One sequence request: the tasks (as asked and resolved on the scene), its events (the
+    order, per task its start, iterates and plan, then the result), the
+    :class:`app.planning.rearrange.SequencePlan`, its sequence file document and content hash,
+    its simulation."""
+
+    kind = "sequence"
+    path = "/api/sequences"
+
+    def __init__(
+        self, sequence_id: str, scene: Any, request: Any, tasks: tuple, pick_ids: list
+    ) -> None:
+        super().__init__(sequence_id)
+        self.scene = scene.name
+        #: The scene state the sequence was planned in, for its simulation.
+        self.scene_state = scene
+        self.request = request  # TaskSequence
+        self.tasks = tasks  # ResolvedTask per task, in list order
+        self.pick_ids = pick_ids
+        self.order: list[int] | None = None
+        self.started: dict[str, Any] | None = None
+        self.rows: dict[int, dict[str, Any]] = {}
+        self.current: dict[str, int] | None = None
+        self.plan: Any = None
+        self.doc: dict[str, Any] | None = None
+        self.digest: str | None = None
+        self.simulation: SequenceSimulationRun | None = None
+        self.last_iterate: dict[str, Any] | None = None
+        self.n_iterates = 0
+
+    def task_rows(self) -> list[dict[str, Any]]:
+        """Per task in list order: the request, and once planned its result; with the
+        simulation's outcome of that task once simulated."""
+        sim = {}
+        if self.simulation is not None:
+            sim = {int(t["task"]): t for t in self.simulation.tasks}
+        out = []
+        for t in self.tasks:
+            row = self.rows.get(t.task) or {
+                **t.to_dict(),
+                "pick_id": self.pick_ids[t.pick] if t.pick < len(self.pick_ids) else None,
+                "planned": False,
+            }
+            out.append({**row, "simulation": sim.get(t.task)})
+        return out
+
+    def to_dict(self) -> dict[str, Any]:
+        p = self.plan
+        return {
+            "id": self.id,
+            "scene": self.scene,
+            "status": self.status,
+            "error": self.error,
+            "order_mode": self.request.order,
+            "request": self.request.to_dict(),
+            "order": self.order,
+            "needed_order": None if self.started is None else self.started["needed_order"],
+            "dependencies": [] if self.started is None else self.started["dependencies"],
+            "conflicts": [] if self.started is None else self.started["conflicts"],
+            "tasks": self.task_rows(),
+            "current": self.current,
+            "created": self.created,
+            "n_iterates": self.n_iterates,
+            "last_iterate": None
+            if self.last_iterate is None
+            else {k: v for k, v in self.last_iterate.items() if not isinstance(v, list)},
+            "feasible": None if p is None else bool(p.feasible),
+            "failed_task": None if p is None else p.failed,
+            "time_s": None if p is None else _f(p.time_s),
+            "digest": self.digest,
+            "simulation": None if self.simulation is None else self.simulation.to_dict(),
+        }
+
+
+def sequence_started_event(ev: Any) -> dict[str, Any]:
+    """A :class:`app.planning.rearrange.SequenceStarted` as JSON."""
+    return {
+        "order": [int(i) for i in ev.order],
+        "needed_order": None if ev.needed_order is None else [int(i) for i in ev.needed_order],
+        "dependencies": [
+            {"before": d.before, "after": d.after, "object": d.obj, "reason": d.reason}
+            for d in ev.dependencies
+        ],
+        "conflicts": list(ev.conflicts),
+    }
 
 
 # --------------------------------------------------------------------------------------------
@@ -396,6 +627,10 @@ class Session:
         self.method = "joint"
         self._plans: dict[str, PlanJob] = {}
         self._order: list[str] = []
+        self._sequences: dict[str, SequenceJob] = {}
+        self._sequence_order: list[str] = []
+        #: The rearrangement scene (:func:`app.pipeline.rearrange_scene`) per scene state.
+        self._rearrange_scenes: dict[int, Any] = {}
         self._lock = threading.RLock()
         self._listeners: list[Listener] = []
         self._jobs = ThreadPoolExecutor(max_workers=1, thread_name_prefix="pnp-job")
@@ -495,7 +730,7 @@ class Session:
     def close(self) -> None:
         """Cancel running plans, stop the driver, release the threads."""
         with self._lock:
-            jobs = list(self._plans.values())
+            jobs: list[EventJob] = [*self._plans.values(), *self._sequences.values()]
         for job in jobs:
             job.cancel_requested.set()
         self._jobs.shutdown(wait=True, cancel_futures=True)
@@ -515,7 +750,8 @@ class Session:
         """Call ``listener(kind, payload)`` on every change (from whatever thread made it).
 
         Kinds: ``scene``, ``target``, ``plan_started``, ``iterate``, ``plan_finished``,
-        ``simulation``, ``commit``, ``driver`` (the robot state acknowledged).
+        ``simulation``, ``commit``, ``driver`` (the robot state acknowledged); of sequences
+        ``sequence_started``, ``task_planned``, ``sequence_finished``, ``sequence_simulation``.
         """
         self._listeners.append(listener)
 
@@ -542,12 +778,17 @@ class Session:
             {"name": e.name, "kind": e.kind, "current": e.name == current} for e in list_scenes()
         ]
 
-    def _busy_plan(self) -> PlanJob | None:
+    def _busy_plan(self) -> EventJob | None:
+        """The plan or sequence still queued or running (one at a time), or None."""
         with self._lock:
             for pid in reversed(self._order):
                 job = self._plans[pid]
                 if not job.finished:
                     return job
+            for sid in reversed(self._sequence_order):
+                seq = self._sequences[sid]
+                if not seq.finished:
+                    return seq
         return None
 
     def load_scene(self, name: str) -> SceneState:
@@ -563,8 +804,8 @@ class Session:
         busy = self._busy_plan()
         if busy is not None:
             raise ConflictError(
-                f"plan {busy.id} is still {busy.status}: cancel it "
-                f"(POST /api/plans/{busy.id}/cancel) before changing the scene"
+                f"{busy.kind} {busy.id} is still {busy.status}: cancel it "
+                f"(POST {busy.path}/{busy.id}/cancel) before changing the scene"
             )
         state = self._scene_cache.get(entry.name)
         if state is None:
@@ -618,8 +859,8 @@ class Session:
         busy = self._busy_plan()
         if busy is not None:
             raise ConflictError(
-                f"plan {busy.id} is still {busy.status}: cancel it "
-                f"(POST /api/plans/{busy.id}/cancel) before changing the pick"
+                f"{busy.kind} {busy.id} is still {busy.status}: cancel it "
+                f"(POST {busy.path}/{busy.id}/cancel) before changing the pick"
             )
         scene = self.scene
         objects = scene.inputs.perception.objects
@@ -764,8 +1005,8 @@ class Session:
             busy = self._busy_plan()
             if busy is not None:
                 raise ConflictError(
-                    f"plan {busy.id} is still {busy.status}: wait for it or cancel it "
-                    f"(POST /api/plans/{busy.id}/cancel)"
+                    f"{busy.kind} {busy.id} is still {busy.status}: wait for it or cancel it "
+                    f"(POST {busy.path}/{busy.id}/cancel)"
                 )
             pick = scene.pick_dict()
             job = PlanJob(uuid.uuid4().hex[:12], scene.name, request, pick)
@@ -1006,14 +1247,8 @@ class Session:
         driver.connect()
         return driver
 
-    def commit(self, plan_id: str) -> CommitRun:
-        """Send a plan's motion to the driver: only a plan whose exact content passed a
-        simulation, and only while the driver is idle.
-
-        Raises:
-            ConflictError: no passed simulation of this content, or the driver is busy.
-        """
-        job = self.plan(plan_id)
+    def _refuse_after_interrupted(self) -> None:
+        """Refuse any commit while an interrupted commit waits for the robot's state."""
         pending = self.history.unacknowledged_commits()
         if pending:
             c = pending[0]
@@ -1023,6 +1258,16 @@ class Session:
                 "acknowledge its state (POST /api/driver/acknowledge) before anything else is "
                 "committed"
             )
+
+    def commit(self, plan_id: str) -> CommitRun:
+        """Send a plan's motion to the driver: only a plan whose exact content passed a
+        simulation, and only while the driver is idle.
+
+        Raises:
+            ConflictError: no passed simulation of this content, or the driver is busy.
+        """
+        job = self.plan(plan_id)
+        self._refuse_after_interrupted()
         if not self.can_commit(plan_id):
             why = (
                 "it has no motion"
@@ -1039,8 +1284,8 @@ class Session:
         with self._lock:
             if self._commit is not None and not self._commit.done.is_set():
                 raise ConflictError(
-                    f"the driver is executing plan {self._commit.plan_id}: wait for it or stop "
-                    "it (POST /api/driver/stop)"
+                    f"the driver is executing {self._commit.kind} {self._commit.plan_id}: wait "
+                    "for it or stop it (POST /api/driver/stop)"
                 )
             if self._driver is None:
                 self._driver = self._make_driver()
@@ -1116,8 +1361,8 @@ class Session:
         with self._lock:
             if self._commit is not None and not self._commit.done.is_set():
                 raise ConflictError(
-                    f"the driver is executing plan {self._commit.plan_id}: there is nothing to "
-                    "acknowledge while a commit runs; wait for it or stop it "
+                    f"the driver is executing {self._commit.kind} {self._commit.plan_id}: there "
+                    "is nothing to acknowledge while a commit runs; wait for it or stop it "
                     "(POST /api/driver/stop)"
                 )
             if self._driver is None:
@@ -1135,3 +1380,402 @@ class Session:
         if self._driver is not None:
             self._driver.stop()
         return self.driver_status()
+
+    # ------------------------------------------------------------------ sequences
+
+    def sequence(self, sequence_id: str) -> SequenceJob:
+        with self._lock:
+            job = self._sequences.get(sequence_id)
+        if job is None:
+            raise NotFoundError(
+                f"no sequence {sequence_id!r} in this session (sequences live until restart)"
+            )
+        return job
+
+    def latest_sequence(self) -> SequenceJob | None:
+        with self._lock:
+            return self._sequences[self._sequence_order[-1]] if self._sequence_order else None
+
+    def _rearrange_scene(self, scene: SceneState) -> Any:
+        """The loaded scene as a :class:`app.planning.rearrange.RearrangeScene` (built once per
+        scene state)."""
+        from app import pipeline
+
+        key = id(scene.inputs.perception)
+        with self._lock:
+            rs = self._rearrange_scenes.get(key)
+        if rs is None:
+            rs = pipeline.rearrange_scene(scene.inputs)
+            with self._lock:
+                self._rearrange_scenes[key] = rs
+        return rs
+
+    def submit_sequence(self, doc: dict[str, Any]) -> SequenceJob:
+        """Queue a sequence: ``doc`` is the task file's document ``{"tasks": [...], "order"?}``
+        (:func:`app.planning.rearrange.parse_sequence`); each task is planned jointly on the
+        scene the previous ones leave. Returns its job.
+
+        Raises:
+            InputError: a task's field is invalid (named ``tasks[i].field``).
+            SceneConflictError: a task does not fit the loaded scene (no such object, nothing
+                near the point, a target outside the place region), or ``"auto"`` finds no
+                order (the tasks wait on each other).
+            ConflictError: a plan or sequence is still queued or running.
+        """
+        from app import pipeline
+        from app.planning.rearrange import (
+            OrderError,
+            parse_sequence,
+            resolve_tasks,
+            task_dependencies,
+            task_order,
+        )
+
+        scene = self.scene
+        sequence = parse_sequence(doc)
+        rs = self._rearrange_scene(scene)
+        try:
+            tasks = resolve_tasks(sequence, rs, rs.config)
+            if sequence.order == "auto":
+                task_order(tasks, task_dependencies(tasks, rs, rs.config))
+        except OrderError as exc:
+            raise SceneConflictError("order", str(exc)) from None
+        except InputError as exc:
+            raise SceneConflictError(exc.field, exc.message) from None
+        with self._lock:
+            busy = self._busy_plan()
+            if busy is not None:
+                raise ConflictError(
+                    f"{busy.kind} {busy.id} is still {busy.status}: wait for it or cancel it "
+                    f"(POST {busy.path}/{busy.id}/cancel)"
+                )
+            job = SequenceJob(
+                uuid.uuid4().hex[:12], scene, sequence, tasks, pipeline.object_ids(scene.inputs)
+            )
+            self._sequences[job.id] = job
+            self._sequence_order.append(job.id)
+        self.history.sequence_started(job.id, scene.name, sequence.to_dict())
+        self._emit("sequence_started", job=job)
+        self._jobs.submit(self._run_sequence, job, scene, rs)
+        return job
+
+    def cancel_sequence(self, sequence_id: str) -> SequenceJob:
+        """Ask a queued or running sequence to stop (it ends ``cancelled``); no-op once
+        finished."""
+        job = self.sequence(sequence_id)
+        if not job.finished:
+            job.cancel_requested.set()
+        return job
+
+    def _end_sequence(self, job: SequenceJob, status: str, event: str, data: dict) -> None:
+        job.add_event(event, data)
+        p = job.plan
+        self.history.sequence_finished(
+            job.id,
+            status,
+            feasible=None if p is None else bool(p.feasible),
+            reason=job.error,
+            digest=job.digest,
+            order=job.order,
+            time_s=None if p is None else float(p.time_s),
+            summary={"tasks": job.task_rows()} if p is not None else None,
+        )
+        job.finish(status)
+        self._emit("sequence_finished", job=job)
+
+    def _sequence_motion_config(self) -> Any:
+        from app.planning.motion import MotionConfig
+
+        config = MotionConfig(seed=self.settings.seed)
+        if self._driver is not None:  # the first task starts where the robot is now
+            st = self._driver.state()
+            if st.connected and not st.busy:
+                config = replace(config, q_home=tuple(float(v) for v in st.q))
+        return config
+
+    def _run_sequence(self, job: SequenceJob, scene: SceneState, rs: Any) -> None:
+        from app import pipeline
+        from app.planning.rearrange import (
+            SequencePlan,
+            SequenceStarted,
+            TaskIterate,
+            TaskPlanned,
+            TaskStarted,
+            plan_sequence,
+        )
+        from app.sequence_file import sequence_document
+
+        if job.cancel_requested.is_set():
+            data = {"reason": "cancelled before it started"}
+            self._end_sequence(job, "cancelled", "cancelled", data)
+            return
+        job.status = "running"
+        gen = None
+        try:
+            gen = plan_sequence(
+                self.planner,
+                rs,
+                job.tasks,
+                job.request.order,
+                motion_config=self._sequence_motion_config(),
+            )
+            for ev in gen:
+                if job.cancel_requested.is_set():
+                    gen.close()
+                    done = len(job.rows)
+                    data = {"reason": f"cancelled after {done} of {len(job.tasks)} tasks"}
+                    self._end_sequence(job, "cancelled", "cancelled", data)
+                    return
+                if isinstance(ev, SequenceStarted):
+                    job.started = sequence_started_event(ev)
+                    job.order = job.started["order"]
+                    job.add_event("sequence", job.started)
+                elif isinstance(ev, TaskStarted):
+                    job.current = {"step": int(ev.step), "task": int(ev.task)}
+                    job.add_event(
+                        "task_started",
+                        {"step": int(ev.step), "task": int(ev.task), "pick": int(ev.pick)},
+                    )
+                elif isinstance(ev, TaskIterate):
+                    data = {"step": int(ev.step), "task": int(ev.task), **iterate_event(ev.iterate)}
+                    job.last_iterate = data
+                    job.n_iterates += 1
+                    job.add_event("iterate", data)
+                elif isinstance(ev, TaskPlanned):
+                    row = task_row(ev.plan, job.pick_ids)
+                    job.rows[int(ev.plan.task)] = row
+                    job.add_event("task_planned", row)
+                    self._emit("task_planned", job=job, plan=ev.plan)
+                elif isinstance(ev, SequencePlan):
+                    job.plan = ev
+            if job.cancel_requested.is_set():
+                data = {"reason": "cancelled at the end"}
+                self._end_sequence(job, "cancelled", "cancelled", data)
+                return
+            job.current = None
+            job.doc = sequence_document(
+                scene=scene.name,
+                scene_kind=scene.kind,
+                capture_digest=pipeline.capture_digest(scene.inputs.capture),
+                seed=int(self.settings.seed),
+                sequence=job.request,
+                plan=job.plan,
+                pick_ids=job.pick_ids,
+            )
+            job.digest = str(job.doc["content_hash"])
+            self._end_sequence(job, "done", "result", job.to_dict())
+        except PnpError as exc:
+            job.error = str(exc)
+            self._end_sequence(job, "failed", "error", {"detail": str(exc)})
+        except Exception as exc:  # reported to the operator, logged with its traceback
+            log.exception("sequence %s failed", job.id)
+            job.error = f"internal error: {type(exc).__name__}: {exc}"
+            self._end_sequence(job, "failed", "error", {"detail": job.error})
+
+    def simulate_sequence(self, sequence_id: str) -> SequenceSimulationRun:
+        """Queue a SAPIEN run of a planned sequence: every task's motion, one after the other,
+        in one world (:func:`app.sim.executor.execute_sequence`); the outcome lands in the job.
+
+        Raises:
+            ConflictError: the sequence is not done or not feasible, or the scene is a recorded
+                capture (there is no world to simulate).
+        """
+        job = self.sequence(sequence_id)
+        if job.status != "done" or job.doc is None:
+            raise ConflictError(
+                f"sequence {sequence_id} is {job.status}; only a planned sequence simulates"
+            )
+        if not job.doc["feasible"]:
+            failed = job.plan.failed if job.plan is not None else None
+            raise ConflictError(
+                f"sequence {sequence_id} has no motion for every task (task {failed} failed): "
+                "there is nothing whole to simulate; change that task and plan again"
+            )
+        scene = job.scene_state
+        if not scene.simulated:
+            raise ConflictError(
+                f"scene {scene.name} is a recorded capture: there is no simulated world to run "
+                "the sequence in"
+            )
+        with self._lock:
+            if job.simulation is not None and not job.simulation.done.is_set():
+                return job.simulation
+            run = SequenceSimulationRun(sequence_id=job.id, digest=str(job.digest))
+            job.simulation = run
+        self._jobs.submit(self._run_sequence_simulation, job, run, scene)
+        self._emit("sequence_simulation", job=job, run=run)
+        return run
+
+    def _run_sequence_simulation(
+        self, job: SequenceJob, run: SequenceSimulationRun, scene: SceneState
+    ) -> None:
+        from app.plan_file import content_hash
+        from app.sequence_file import sequence_motions
+        from app.sim.executor import SequenceStep, execute_sequence
+
+        run.status = "running"
+        sim_id = self.history.simulation_started(job.id, run.digest, kind="sequence")
+        self._emit("sequence_simulation", job=job, run=run)
+        try:
+            doc = job.doc
+            assert doc is not None
+            # What runs is the document whose hash the simulation records, nothing else.
+            if content_hash(doc) != run.digest:
+                raise ConflictError(
+                    f"sequence {job.id} changed after planning (its content no longer matches "
+                    "its hash): plan it again"
+                )
+            motions = sequence_motions(doc)
+            steps = []
+            for k, (st, motion) in enumerate(zip(doc["steps"], motions, strict=True)):
+                if st["pick_id"] is None:
+                    raise ConflictError(
+                        f"steps[{k}].pick_id: task {st['task']} picks observed object "
+                        f"{st['pick']}, which is no object of the simulated scene"
+                    )
+                steps.append(
+                    SequenceStep(motion, str(st["pick_id"]), np.asarray(st["T_move"], float))
+                )
+            out = execute_sequence(
+                scene.inputs.spec,
+                steps,
+                truth=scene.inputs.capture.truth,
+                record=True,
+                seed=self.settings.seed,
+            )
+            run.success = bool(out.success)
+            run.reason = out.reason
+            run.tasks = [
+                {"step": k, "task": int(doc["steps"][k]["task"]), **simulation_outcome(o)}
+                for k, o in enumerate(out.tasks)
+            ]
+            run.recording = join_recordings([o.recording for o in out.tasks])
+            run.outcome = {
+                "success": bool(out.success),
+                "n_tasks": int(out.n_steps),
+                "n_run": len(out.tasks),
+                "untouched_undisturbed": bool(out.untouched_undisturbed),
+                "max_untouched_displacement_m": _f(out.max_untouched_displacement_m),
+                "sim_time_s": _f(out.sim_time_s),
+                "wall_time_s": _f(out.wall_time_s),
+                "reason": out.reason,
+            }
+            run.status = "done"
+        except PnpError as exc:
+            run.success, run.reason, run.status = False, str(exc), "failed"
+        except Exception as exc:
+            log.exception("simulation of sequence %s failed", job.id)
+            run.success, run.status = False, "failed"
+            run.reason = f"internal error: {type(exc).__name__}: {exc}"
+        self.history.simulation_finished(
+            sim_id, run.status, bool(run.success), run.reason, {**run.outcome, "tasks": run.tasks}
+        )
+        self._emit("sequence_simulation", job=job, run=run)
+        run.done.set()
+
+    def _sequence_simulations(self, digest: str) -> list[Any]:
+        from app.sequence_file import SequenceSimulation
+
+        return [SequenceSimulation(digest, ok) for ok in self.history.simulation_results(digest)]
+
+    def can_commit_sequence(self, sequence_id: str) -> bool:
+        """Whether the sequence passes the commit gate now (its exact content hash passed a
+        simulation)."""
+        from app.sequence_file import SequenceCommitRefused, check_commit
+
+        try:
+            job = self.sequence(sequence_id)
+        except NotFoundError:
+            return False
+        if job.doc is None or job.digest is None:
+            return False
+        try:
+            check_commit(job.doc, self._sequence_simulations(job.digest))
+        except SequenceCommitRefused:
+            return False
+        return True
+
+    def commit_sequence(self, sequence_id: str) -> CommitRun:
+        """Send a sequence to the driver, task by task with the limit guard: only a sequence
+        whose exact content hash passed a simulation, and only while the driver is idle.
+
+        Raises:
+            ConflictError: an interrupted commit waits for the robot state, the sequence has
+                not been planned or its exact content has not passed a simulation, or the
+                driver is busy.
+        """
+        from app.sequence_file import SequenceCommitRefused, check_commit
+
+        job = self.sequence(sequence_id)
+        self._refuse_after_interrupted()
+        if job.doc is None or job.digest is None:
+            raise ConflictError(
+                f"commit refused: sequence {sequence_id} is {job.status}, it has no planned "
+                "content to simulate or commit"
+            )
+        try:
+            check_commit(job.doc, self._sequence_simulations(job.digest))
+        except SequenceCommitRefused as exc:
+            raise ConflictError(
+                f"{exc} (POST /api/sequences/{sequence_id}/simulate)"
+                if "simulat" in str(exc)
+                else str(exc)
+            ) from None
+        with self._lock:
+            if self._commit is not None and not self._commit.done.is_set():
+                raise ConflictError(
+                    f"the driver is executing {self._commit.kind} {self._commit.plan_id}: wait "
+                    "for it or stop it (POST /api/driver/stop)"
+                )
+            if self._driver is None:
+                self._driver = self._make_driver()
+            cid = self.history.commit_started(
+                job.id, job.digest, self.settings.driver, kind="sequence"
+            )
+            run = CommitRun(
+                cid,
+                job.id,
+                job.digest,
+                self.settings.driver,
+                kind="sequence",
+                n_tasks=len(job.doc["steps"]),
+            )
+            self._commit = run
+        self._driver_pool.submit(self._run_sequence_commit, job, run)
+        self._emit("commit", run=run)
+        return run
+
+    def _run_sequence_commit(self, job: SequenceJob, run: CommitRun) -> None:
+        from app.sequence_file import commit_sequence
+
+        doc = job.doc
+        assert doc is not None and job.digest is not None
+        tasks = [int(s["task"]) for s in doc["steps"]]
+        n = max(len(tasks), 1)
+
+        def progress(k: int, p) -> None:
+            run.task, run.phase = tasks[k], p.phase
+            run.progress = (k + float(p.overall)) / n
+            self._emit("commit", run=run)
+
+        try:
+            results = commit_sequence(
+                self._driver, doc, self._sequence_simulations(job.digest), progress
+            )
+            last = results[-1]
+            if len(results) == len(tasks) and all(r.ok for r in results):
+                run.status = "completed"
+                run.progress = 1.0
+                run.reason = f"{len(tasks)} tasks completed"
+            else:
+                k = len(results) - 1
+                run.status = last.status.value
+                run.reason = f"task {tasks[k]} (step {k}): {last.reason}"
+        except PnpError as exc:
+            run.status, run.reason = "failed", str(exc)
+        except Exception as exc:
+            log.exception("commit of sequence %s failed", job.id)
+            run.status, run.reason = "failed", f"internal error: {type(exc).__name__}: {exc}"
+        self.history.commit_finished(run.id, run.status, run.reason)
+        self._emit("commit", run=run)
+        run.done.set()
