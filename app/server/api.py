@@ -43,7 +43,7 @@ from fastapi import FastAPI, Header, Path, Query, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, JSONResponse, RedirectResponse, StreamingResponse
 from fastapi.staticfiles import StaticFiles
-from pydantic import BaseModel, ConfigDict, Field, create_model
+from pydantic import BaseModel, ConfigDict, Field, Strict, create_model
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from app.drivers.base import DriverError
@@ -200,14 +200,17 @@ class TaskIn(_Strict):
         description='the object to move: {"index": i} (GET /api/session: scene.objects) or '
         '{"point": [x, y, z]} (the observed object nearest to it)'
     )
+    # A JSON array is a tuple here (strict mode takes only Python tuples); its numbers stay
+    # strict (no strings, no booleans).
     target: tuple[
-        Annotated[float, _coordinate("x")],
-        Annotated[float, _coordinate("y")],
-        Annotated[float, Field(allow_inf_nan=False)],
+        Annotated[float, Strict(), _coordinate("x")],
+        Annotated[float, Strict(), _coordinate("y")],
+        Annotated[float, Strict(), Field(allow_inf_nan=False)],
     ] = Field(
+        strict=False,
         description="the placement [x, y, yaw] (m, m, rad): x and y within the robot's "
         "workspace (and the loaded scene's place region, 409 otherwise), yaw about world z "
-        "(wrapped to [-pi, pi))"
+        "(wrapped to [-pi, pi))",
     )
     alpha: float = Field(
         gt=0.0, allow_inf_nan=False, description="target weight alpha (a finite number > 0)"

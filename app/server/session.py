@@ -951,14 +951,16 @@ class Session:
         return {"x": t.x, "y": t.y, "yaw": t.yaw, "alpha": self.alpha}
 
     def state(self) -> dict[str, Any]:
-        """The session as JSON: scene, target, alpha, method, latest plan, driver."""
+        """The session as JSON: scene, target, alpha, method, latest plan and sequence, driver."""
         latest = self.latest_plan()
+        latest_sequence = self.latest_sequence()
         return {
             "scene": None if self._scene is None else self._scene.to_dict(),
             "target": self.target_dict(),
             "method": self.method,
             "model": self.model_note or "trained",
             "latest_plan": None if latest is None else latest.id,
+            "latest_sequence": None if latest_sequence is None else latest_sequence.id,
             "driver": self.driver_status(),
         }
 

@@ -4,7 +4,9 @@ Scene: the capture's coloured point cloud, the pick object highlighted, the tabl
 region; a target gizmo held to the table plane (x/y translation and z rotation only, read back
 as ``x, y, yaw``); while a plan runs, its best iterate live: the arm at the grasp (the ghost hand
 on the object) and at the placement with the ghost object in the hand; after a simulation the
-SAPIEN recording replayed (robot and object meshes) with the outcome.
+SAPIEN recording replayed (robot and object meshes) with the outcome. A sequence (a
+rearrangement): each planned task's object drawn where its plan puts it, and after its simulation
+the whole sequence, task after task in one world, replayed the same way.
 
 GUI: scene selector, method, alpha (slider over ``log10(alpha)``), Plan / Cancel, a convergence
 plot (best cost, F and H per iterate), the numbers, Simulate, Commit (enabled only after a
@@ -492,6 +494,14 @@ class SessionView:
                 self._simulation(payload["job"], payload["run"])
             elif kind == "commit":
                 self._commit(payload["run"])
+            elif kind == "sequence_started":
+                self._sequence_started(payload["job"])
+            elif kind == "task_planned":
+                self._task_planned(payload["job"], payload["plan"])
+            elif kind == "sequence_finished":
+                self._sequence_finished(payload["job"])
+            elif kind == "sequence_simulation":
+                self._sequence_simulation(payload["job"], payload["run"])
             elif kind == "driver":  # the robot state acknowledged after an interrupted commit
                 job = self.session.latest_plan()
                 self.gui_commit.disabled = job is None or not self._commit_allowed(job.id)
@@ -661,6 +671,81 @@ class SessionView:
             + (f", phase {run.phase}" if run.phase else "")
             + (f"  \n{run.reason}" if run.reason else "")
         )
+
+    # ------------------------------------------------------------------ sequences
+
+    def _sequence_started(self, job: Any) -> None:
+        self.gui_plan.disabled = True
+        self.gui_simulate.disabled = True
+        self.gui_commit.disabled = True
+        self.gui_outcome.content = ""
+        self.gui_numbers.content = f"sequence {job.id}: planning {len(job.tasks)} tasks ..."
+        self._replay_stop.set()
+        self._recording = None
+        self.gui_play.disabled = self.gui_time.disabled = True
+        self.robot_replay.visible = False
+        for node in self._object_nodes.values():
+            node.visible = False
+        for r_ in self._robots():
+            r_.visible = False
+        self.server.scene.remove_by_name("/ghost/object")
+        self.server.scene.remove_by_name("/contacts")
+        self.server.scene.remove_by_name("/sequence")
+
+    def _task_planned(self, job: Any, plan: Any) -> None:
+        r = plan.result
+        self.gui_numbers.content = (
+            f"sequence {job.id}: task {plan.task} (step {plan.step + 1} of {len(job.tasks)}) "
+            f"**{'feasible' if plan.ok else 'failed'}**, F {r.p_grasp:.3f}, H {r.p_place:.3f}"
+        )
+
+    def show_sequence(self, job: Any) -> int:
+        """Draw each moved object of a planned sequence where the plan leaves it (its observed
+        cloud carried by the plan's motions), numbered by task; returns how many were drawn."""
+        self.server.scene.remove_by_name("/sequence")
+        plan = job.plan
+        if plan is None or not plan.scenes:
+            return 0
+        last = plan.scenes[-1]
+        self.server.scene.add_frame("/sequence", show_axes=False)
+        n = 0
+        for k, (cloud, moved) in enumerate(zip(last.objects, last.moved, strict=True)):
+            if not moved:
+                continue
+            self.server.scene.add_point_cloud(
+                f"/sequence/placed/{k}",
+                np.asarray(cloud, dtype=np.float32),
+                self.config.final_color,
+                point_size=1.6 * self.config.point_size,
+                point_shape="circle",
+            )
+            n += 1
+        return n
+
+    def _sequence_finished(self, job: Any) -> None:
+        self.gui_plan.disabled = False
+        self.gui_cancel.disabled = True
+        p = job.plan
+        if job.status == "done" and p is not None:
+            self.show_sequence(job)
+            order = " -> ".join(str(i) for i in p.order)
+            self.gui_numbers.content = (
+                f"sequence {job.id}: **{'feasible' if p.feasible else 'infeasible'}**, "
+                f"order {order}, {p.time_s:.1f} s"
+                + ("" if p.failed is None else f"  \ntask {p.failed} failed")
+            )
+        else:
+            self.gui_numbers.content = f"sequence {job.id}: {job.status} {job.error}"
+
+    def _sequence_simulation(self, job: Any, run: Any) -> None:
+        if run.status not in ("done", "failed"):
+            self.gui_outcome.content = f"simulating sequence {job.id} in SAPIEN ..."
+            return
+        verdict = "**success**" if run.success else "**failed**"
+        self.gui_outcome.content = f"sequence simulation {verdict}: {run.reason}"
+        if run.recording is not None:
+            self.server.scene.remove_by_name("/sequence")
+            self.start_replay(run.recording)
 
     # ------------------------------------------------------------------ replay
 

@@ -2,7 +2,9 @@
 "use strict";
 
 const $ = (id) => document.getElementById(id);
-const state = { plan: null, source: null, series: [], session: null, driver: null };
+const state = { plan: null, source: null, series: [], session: null, driver: null,
+  queue: [], sequence: null, seqSource: null };
+const MAX_TASKS = 8;
 
 function fmt(v, digits = 3) {
   return v === null || v === undefined || Number.isNaN(v) ? "-" : Number(v).toFixed(digits);
@@ -64,6 +66,13 @@ async function loadSession() {
   }
   showDriver(s.driver);
   if (s.latest_plan) await showPlan(s.latest_plan);
+  if (s.latest_sequence && !state.sequence && !state.queue.length) {
+    const q = await api("GET", "/api/sequences/" + s.latest_sequence);
+    state.queue = q.request.tasks; $("order").value = q.request.order;
+    showSequence(q);
+  } else {
+    showQueue();
+  }
 }
 
 function showObjects(scene) {
@@ -197,8 +206,9 @@ function whyText(r) {
 
 // Every button is enabled only when its action is allowed now: one place decides.
 function updateButtons() {
-  const p = state.plan, d = state.driver;
-  const planning = Boolean(state.source) || Boolean(p && (p.status === "queued" || p.status === "running"));
+  const p = state.plan, d = state.driver, q = state.sequence;
+  const sequencing = Boolean(state.seqSource) || Boolean(q && (q.status === "queued" || q.status === "running"));
+  const planning = sequencing || Boolean(state.source) || Boolean(p && (p.status === "queued" || p.status === "running"));
   const sim = p ? p.simulation : null;
   const simulating = Boolean(sim && (sim.status === "queued" || sim.status === "running"));
   const committing = Boolean(d && d.commit && d.commit.status === "running");
@@ -211,6 +221,17 @@ function updateButtons() {
     !(p.motion && p.motion.available) || !simulatedScene;
   $("commit").disabled = planning || simulating || committing || !sim || sim.success !== true ||
     sim.digest !== p.digest || Boolean(d && d.needs_acknowledgement);
+  // The sequence: planned from the queue, simulated whole, committed only after that exact
+  // sequence (its content hash) passed the simulation.
+  const qsim = q ? q.simulation : null;
+  const qsimulating = Boolean(qsim && (qsim.status === "queued" || qsim.status === "running"));
+  $("add-task").disabled = sequencing || state.queue.length >= MAX_TASKS || !(scene && scene.pick);
+  $("plan-sequence").disabled = planning || simulating || qsimulating || state.queue.length === 0;
+  $("cancel-sequence").disabled = !sequencing;
+  $("simulate-sequence").disabled = planning || simulating || qsimulating || !q ||
+    q.status !== "done" || !q.feasible || !simulatedScene;
+  $("commit-sequence").disabled = planning || simulating || qsimulating || committing || !qsim ||
+    qsim.success !== true || qsim.digest !== q.digest || Boolean(d && d.needs_acknowledgement);
 }
 
 function showResult(p) {
@@ -364,7 +385,9 @@ function showDriver(d) {
   updateButtons();
   const c = d.commit;
   $("driver-progress").value = c ? c.progress : 0;
-  $("driver").textContent = c ? "driver (" + d.driver + "): plan " + c.plan_id + " " + c.status +
+  $("driver").textContent = c ? "driver (" + d.driver + "): " + (c.kind || "plan") + " " +
+    c.plan_id + " " + c.status +
+    (c.kind === "sequence" && c.task !== null ? ", task " + c.task + " of " + c.n_tasks : "") +
     (c.phase ? ", phase " + c.phase : "") + (c.reason ? " — " + c.reason : "") : "driver (" + d.driver + ") idle";
 }
 
@@ -412,12 +435,19 @@ async function refreshHistory() {
     for (const s of h.simulations) {
       const li = document.createElement("li");
       const verdict = s.status === "done" ? (s.success ? "success" : "failed") : s.status;
-      li.textContent = "simulation of " + s.plan_id + ": " + verdict + (s.reason ? " — " + s.reason : "");
+      li.textContent = "simulation of " + (s.kind === "sequence" ? "sequence " : "") + s.plan_id + ": " + verdict + (s.reason ? " — " + s.reason : "");
+      ul.appendChild(li);
+    }
+    for (const q of h.sequences || []) {
+      const li = document.createElement("li");
+      li.textContent = "sequence " + q.id + " (" + q.scene + ", " + q.n_tasks + " tasks, " +
+        q.order_mode + "): " + q.status + (q.feasible === null ? "" : q.feasible ? ", feasible" : ", infeasible") +
+        (q.planned_order ? ", order " + q.planned_order.join(" ") : "") + (q.reason ? " — " + q.reason : "");
       ul.appendChild(li);
     }
     for (const c of h.commits) {
       const li = document.createElement("li");
-      li.textContent = "commit of " + c.plan_id + " (" + c.driver + "): " + c.status + (c.reason ? " — " + c.reason : "") +
+      li.textContent = "commit of " + (c.kind === "sequence" ? "sequence " : "") + c.plan_id + " (" + c.driver + "): " + c.status + (c.reason ? " — " + c.reason : "") +
         (c.status === "interrupted" ? (c.acknowledged ? " (robot state acknowledged " +
           new Date(c.acknowledged * 1000).toLocaleTimeString() + ")" : " (robot state not yet acknowledged)") : "");
       if (c.status === "interrupted") li.className = "bad";
@@ -425,6 +455,194 @@ async function refreshHistory() {
     }
   } catch (e) { showMessage(e.message); }
 }
+
+// ------------------------------------------------------------------ sequences
+
+// The queue: the tasks the operator added (the session's pick and the target fields at the
+// time), each with its plan and simulation once the sequence ran.
+function addTask() {
+  showMessage("");
+  try {
+    const scene = state.session && state.session.scene;
+    if (!scene || !scene.pick) throw new Error("pick: choose the object to move first");
+    if (state.queue.length >= MAX_TASKS) throw new Error("tasks: at most " + MAX_TASKS + " per sequence");
+    const t = readTarget();
+    state.queue.push({ pick: { index: scene.pick.index }, target: [t.x, t.y, t.yaw], alpha: readAlpha() });
+    state.sequence = null;
+    showQueue();
+  } catch (e) { showMessage(e.message); }
+}
+
+function removeTask(i) {
+  state.queue.splice(i, 1);
+  state.sequence = null;
+  showQueue();
+}
+
+function cell(tr, text, cls) {
+  const td = document.createElement("td");
+  td.textContent = text;
+  if (cls) td.className = cls;
+  tr.appendChild(td);
+  return td;
+}
+
+function showQueue() {
+  const body = $("queue").querySelector("tbody");
+  body.innerHTML = "";
+  const q = state.sequence;
+  const rows = q ? q.tasks : [];
+  state.queue.forEach((task, i) => {
+    const r = rows[i] || {};
+    const tr = document.createElement("tr");
+    tr.dataset.task = i;
+    if (q && q.current && q.current.task === i) tr.className = "running";
+    cell(tr, i);
+    cell(tr, task.pick.index !== undefined ? "#" + task.pick.index : "near " +
+      task.pick.point.map((v) => fmt(v, 2)).join(", "));
+    cell(tr, fmt(task.target[0]) + ", " + fmt(task.target[1]));
+    cell(tr, fmt((task.target[2] * 180) / Math.PI, 1));
+    cell(tr, Number(task.alpha).toPrecision(3));
+    cell(tr, r.step === undefined ? "-" : r.step);
+    if (!r.planned) cell(tr, q && q.current && q.current.task === i ? "planning ..." : "-");
+    else if (r.ok) cell(tr, "feasible", "ok");
+    else cell(tr, r.feasible ? "no motion" : "infeasible", "bad").title = r.reason ||
+      (r.motion && r.motion.reason) || "";
+    cell(tr, r.planned ? fmt(r.p_grasp) : "-");
+    cell(tr, r.planned ? fmt(r.p_place) : "-");
+    const s = r.simulation;
+    if (!s) cell(tr, "-");
+    else cell(tr, s.success ? "success" : "failed", s.success ? "ok" : "bad").title = s.reason;
+    const td = document.createElement("td");
+    const b = document.createElement("button");
+    b.textContent = "remove"; b.className = "remove";
+    b.setAttribute("aria-label", "remove task " + i);
+    b.disabled = Boolean(state.seqSource);
+    b.addEventListener("click", () => removeTask(i));
+    td.appendChild(b); tr.appendChild(td);
+    body.appendChild(tr);
+  });
+  $("queue-empty").hidden = state.queue.length > 0;
+  updateButtons();
+}
+
+function showSequence(q) {
+  state.sequence = q;
+  showQueue();
+  const div = $("sequence-result");
+  if (!q) { div.textContent = ""; return; }
+  if (q.status !== "done") {
+    div.innerHTML = "sequence " + q.id + ": <b>" + q.status + "</b> " + (q.error || "");
+  } else {
+    const verdict = q.feasible ? '<span class="ok">feasible</span>' :
+      '<span class="bad">infeasible</span> (task ' + q.failed_task + " failed)";
+    div.innerHTML = "sequence " + q.id + ": " + verdict + ", order " + q.order.join(" → ") +
+      " (" + q.order_mode + "), " + fmt(q.time_s, 1) + " s" +
+      (q.needed_order ? '<br><span class="bad">needs the order ' + q.needed_order.join(" → ") + "</span>" : "") +
+      q.conflicts.map((c) => "<br>" + c).join("") +
+      (q.digest ? '<br><span class="muted">content sha256 ' + q.digest.slice(0, 16) + "</span>" : "");
+  }
+  const sim = q.simulation, sd = $("sequence-simulation");
+  if (!sim) sd.textContent = "";
+  else if (sim.status === "queued" || sim.status === "running") {
+    sd.textContent = "simulating the sequence in SAPIEN (" + sim.status + ") ...";
+  } else {
+    sd.innerHTML = "simulation: " + (sim.success ? '<span class="ok">success</span>' :
+      '<span class="bad">failed</span>') + " " + sim.reason +
+      (sim.recorded_frames ? ' <span class="muted">(replayed in the 3-D view)</span>' : "");
+  }
+  updateButtons();
+}
+
+function followSequence(id) {
+  if (state.seqSource) state.seqSource.close();
+  state.series = [];
+  const src = new EventSource("/api/sequences/" + id + "/events");
+  state.seqSource = src;
+  const q = { id, status: "running", tasks: [], current: null, simulation: null };
+  state.sequence = q;
+  showQueue();
+  $("sequence-result").textContent = "planning the sequence ...";
+  $("sequence-simulation").textContent = "";
+  const end = async () => {
+    src.close(); state.seqSource = null;
+    const done = await poll(() => api("GET", "/api/sequences/" + id),
+      (d) => d.status !== "queued" && d.status !== "running", 500);
+    showSequence(done);
+    refreshHistory();
+  };
+  src.addEventListener("sequence", (m) => {
+    const d = JSON.parse(m.data);
+    $("sequence-result").textContent = "planning in the order " + d.order.join(" → ") + " ...";
+  });
+  src.addEventListener("task_started", (m) => {
+    const d = JSON.parse(m.data);
+    q.current = { step: d.step, task: d.task }; state.series = [];
+    showQueue();
+  });
+  src.addEventListener("iterate", (m) => {
+    const d = JSON.parse(m.data);
+    showIterate(id + " task " + d.task, d);
+  });
+  src.addEventListener("task_planned", (m) => {
+    const d = JSON.parse(m.data);
+    q.tasks[d.task] = d;
+    showQueue();
+  });
+  src.addEventListener("result", end);
+  src.addEventListener("cancelled", end);
+  src.addEventListener("error", (m) => {
+    if (m.data) showMessage(JSON.parse(m.data).detail);
+    end();
+  });
+}
+
+async function planSequence() {
+  showMessage("");
+  try {
+    const r = await api("POST", "/api/sequences", { tasks: state.queue, order: $("order").value });
+    followSequence(r.id);
+  } catch (e) { showMessage(e.message); }
+}
+
+async function cancelSequence() {
+  const q = state.sequence; if (!q) return;
+  try { await api("POST", "/api/sequences/" + q.id + "/cancel"); } catch (e) { showMessage(e.message); }
+}
+
+async function simulateSequence() {
+  showMessage("");
+  const id = state.sequence && state.sequence.id; if (!id) return;
+  try {
+    await api("POST", "/api/sequences/" + id + "/simulate");
+    state.sequence.simulation = { status: "queued" };
+    showSequence(state.sequence);
+    const q = await poll(() => api("GET", "/api/sequences/" + id),
+      (d) => d.simulation && ["done", "failed"].includes(d.simulation.status));
+    showSequence(q); refreshHistory();
+  } catch (e) { showMessage(e.message); }
+}
+
+async function commitSequence() {
+  showMessage("");
+  const id = state.sequence && state.sequence.id; if (!id) return;
+  try {
+    await api("POST", "/api/sequences/" + id + "/commit");
+    await poll(async () => { const d = await api("GET", "/api/driver"); showDriver(d); return d; },
+      (d) => !d.commit || d.commit.status !== "running", 300);
+    refreshHistory();
+  } catch (e) {
+    showMessage(e.message);
+    if (/token/i.test(e.message)) $("token-label").hidden = false;
+  }
+}
+
+$("add-task").addEventListener("click", addTask);
+$("plan-sequence").addEventListener("click", planSequence);
+$("cancel-sequence").addEventListener("click", cancelSequence);
+$("simulate-sequence").addEventListener("click", simulateSequence);
+$("commit-sequence").addEventListener("click", commitSequence);
+$("order").addEventListener("change", () => { state.sequence = null; showQueue(); });
 
 $("alpha-slider").addEventListener("input", () => {
   $("alpha").value = Math.pow(10, parseFloat($("alpha-slider").value)).toPrecision(3);

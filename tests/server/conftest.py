@@ -110,13 +110,13 @@ def idle(session):
 
 
 def wait_idle(session, timeout: float = 120.0) -> None:
-    """Cancel whatever plan runs and wait until it has ended."""
-    job = session.latest_plan()
-    if job is None:
-        return
-    if not job.finished:
-        session.cancel_plan(job.id)
-    t0 = time.monotonic()
-    while not job.finished:
-        assert time.monotonic() - t0 < timeout, "the plan did not end"
-        time.sleep(0.05)
+    """Cancel whatever plan or sequence runs and wait until it has ended."""
+    for job in (session.latest_plan(), session.latest_sequence()):
+        if job is None:
+            continue
+        if not job.finished:
+            job.cancel_requested.set()
+        t0 = time.monotonic()
+        while not job.finished:
+            assert time.monotonic() - t0 < timeout, f"{job.kind} {job.id} did not end"
+            time.sleep(0.05)

@@ -15,7 +15,7 @@ import time
 from pathlib import Path
 
 #: Generated cases per operation in the fuzzing phase (the coverage and stateful phases add
-#: theirs): enough for >= 1000 requests over the 14 operations.
+#: theirs): enough for >= 1000 requests over the 21 operations.
 MAX_EXAMPLES = 40
 
 
@@ -57,13 +57,14 @@ def test_the_api_keeps_its_contract(live_server, idle, tmp_path):
         )
     finally:
         # Leave the shared session as the other tests expect it.
-        job = idle.latest_plan()
-        if job is not None and not job.finished:
-            idle.cancel_plan(job.id)
+        jobs = [j for j in (idle.latest_plan(), idle.latest_sequence()) if j is not None]
+        for job in jobs:
+            if not job.finished:
+                job.cancel_requested.set()
         t0 = time.monotonic()
         while idle.committing and time.monotonic() - t0 < 120:
             time.sleep(0.2)
-        while job is not None and not job.finished and time.monotonic() - t0 < 120:
+        while any(not j.finished for j in jobs) and time.monotonic() - t0 < 120:
             time.sleep(0.2)
         idle.load_scene("clutter-5-a")  # the scene as loaded: its own pick and target
     out = proc.stdout
