@@ -1,9 +1,11 @@
 """The operator page in a real browser (Playwright driving Debian Chromium, headless): load the
-page, set the target, plan, see the live iterates and the result; a screenshot is kept in
-artifacts/server/operator_page.png."""
+page, set the target, plan, see the live iterates and the result; queue two tasks and plan them
+as a sequence; screenshots are kept in artifacts/server/ (operator_page.png,
+operator_page_sequence.png)."""
 
 from __future__ import annotations
 
+import re
 import time
 from pathlib import Path
 
@@ -67,6 +69,32 @@ def test_operator_page_plans_in_the_browser(live_server, idle):
             assert page.locator("#it-F").inner_text() != "-"
             expect(page.locator("#history tbody tr").first).to_contain_text("done")
             page.screenshot(path=str(ARTIFACTS / "operator_page.png"), full_page=True)
+
+            # A sequence: two tasks (the pick and the target fields at the time) in the queue,
+            # a third added and removed, then planned; each row gets its plan.
+            rows = page.locator("#queue tbody tr")
+            page.click("#add-task")
+            page.fill("#target-x", "0.66")
+            page.fill("#target-y", "0.30")
+            page.click("#add-task")
+            page.click("#add-task")
+            expect(rows).to_have_count(3)
+            page.click("#queue tbody tr[data-task='2'] button.remove")
+            expect(rows).to_have_count(2)
+            expect(rows.nth(1)).to_contain_text("0.660, 0.300")
+            page.click("#plan-sequence")
+            expect(page.locator("#sequence-result")).to_contain_text("order", timeout=240_000)
+            expect(page.locator("#plan-sequence")).to_be_enabled()
+            first_plan = rows.nth(0).locator("td").nth(6)
+            expect(first_plan).to_have_text(re.compile("feasible|infeasible|no motion"))
+            seq = idle.latest_sequence()
+            assert seq is not None and seq.status == "done" and len(seq.tasks) == 2
+            assert [round(t.target.x, 3) for t in seq.tasks] == [0.6, 0.66]
+            if seq.plan.feasible:
+                expect(rows.nth(1).locator("td").nth(6)).to_have_text("feasible")
+                expect(page.locator("#simulate-sequence")).to_be_enabled()
+            expect(page.locator("#commit-sequence")).to_be_disabled()
+            page.screenshot(path=str(ARTIFACTS / "operator_page_sequence.png"), full_page=True)
             assert not errors, errors
         finally:
             browser.close()
