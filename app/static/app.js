@@ -3,7 +3,7 @@
 
 const $ = (id) => document.getElementById(id);
 const state = { plan: null, source: null, series: [], session: null, driver: null,
-  queue: [], sequence: null, seqSource: null };
+  queue: [], sequence: null, seqSource: null, restored: false };
 const MAX_TASKS = 8;
 
 function fmt(v, digits = 3) {
@@ -66,13 +66,19 @@ async function loadSession() {
   }
   showDriver(s.driver);
   if (s.latest_plan) await showPlan(s.latest_plan);
-  if (s.latest_sequence && !state.sequence && !state.queue.length) {
+  // On the page's first load, the latest sequence (its queue and results) comes back.
+  const restore = !state.restored && s.latest_sequence;
+  state.restored = true;
+  if (restore) {
     const q = await api("GET", "/api/sequences/" + s.latest_sequence);
-    state.queue = q.request.tasks; $("order").value = q.request.order;
-    showSequence(q);
-  } else {
-    showQueue();
+    if (s.scene && q.scene === s.scene.name) {
+      state.queue = q.request.tasks; $("order").value = q.request.order;
+      showSequence(q);
+      if (q.status === "queued" || q.status === "running") followSequence(q.id);
+      return;
+    }
   }
+  showQueue();
 }
 
 function showObjects(scene) {
@@ -414,6 +420,8 @@ async function loadScene() {
   showMessage("loading scene ...");
   try {
     await api("POST", "/api/session/scene", { name: $("scene").value });
+    // The tasks of a sequence belong to a scene: a new scene starts with an empty queue.
+    state.queue = []; state.sequence = null;
     showMessage(""); await loadSession();
   } catch (e) { showMessage(e.message); }
 }
