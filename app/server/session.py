@@ -1435,8 +1435,8 @@ class Session:
 
         scene = self.scene
         sequence = parse_sequence(doc)
-        rs = self._rearrange_scene(scene)
         try:
+            rs = self._rearrange_scene(scene)
             tasks = resolve_tasks(sequence, rs, rs.config)
             if sequence.order == "auto":
                 task_order(tasks, task_dependencies(tasks, rs, rs.config))
