@@ -150,3 +150,40 @@ def test_the_history_survives_a_process_killed_while_writing(tmp_path):
     found = h.mark_interrupted()
     assert found.plans == ("cccccccccccc",) and found.commits == (1,)
     assert h.unacknowledged_commits()[0]["plan_id"] == "cccccccccccc"
+
+
+def test_sequences_their_simulations_and_commits(tmp_path):
+    db = tmp_path / "h.sqlite3"
+    h = History(db)
+    request = {"tasks": [{"pick": {"index": 2}, "target": [0.6, 0.2, 0.0], "alpha": 1.0}] * 2}
+    h.sequence_started("cccccccccccc", "clutter-4-a", {**request, "order": "auto"})
+    h.sequence_finished(
+        "cccccccccccc", "done", feasible=True, digest="s1", order=[0, 1], time_s=2.5, summary={}
+    )
+    h.sequence_started("dddddddddddd", "clutter-4-a", {**request, "order": "given"})
+    failed = h.simulation_started("cccccccccccc", "s1", kind="sequence")
+    h.simulation_finished(failed, "done", False, "task 1 dropped", {"tasks": []})
+    assert h.simulation_results("s1") == [False] and not h.passed_simulation("s1")
+    passed = h.simulation_started("cccccccccccc", "s1", kind="sequence")
+    h.simulation_finished(passed, "done", True, "success", {"tasks": []})
+    running = h.simulation_started("cccccccccccc", "s1", kind="sequence")
+    # Only finished simulations count, each with its verdict.
+    assert h.simulation_results("s1") == [False, True] and h.simulation_results("s2") == []
+    cid = h.commit_started("cccccccccccc", "s1", "sim", kind="sequence")
+    h.close()  # killed: a sequence, a simulation and a commit still running
+
+    h2 = History(db)
+    found = h2.mark_interrupted()
+    assert found.sequences == ("dddddddddddd",) and found.simulations == (running,)
+    assert found.commits == (cid,)
+    rec = h2.recent()
+    seqs = {q["id"]: q for q in rec["sequences"]}
+    done = seqs["cccccccccccc"]
+    assert done["status"] == "done" and done["feasible"] is True and done["digest"] == "s1"
+    assert done["planned_order"] == [0, 1] and done["n_tasks"] == 2 and done["order_mode"] == "auto"
+    assert seqs["dddddddddddd"]["status"] == "interrupted"
+    assert seqs["dddddddddddd"]["reason"] == INTERRUPTED_REASON
+    assert {s["kind"] for s in rec["simulations"]} == {"sequence"}
+    (c,) = rec["commits"]
+    assert c["kind"] == "sequence" and c["status"] == "interrupted"
+    assert h2.unacknowledged_commits()[0]["id"] == cid
