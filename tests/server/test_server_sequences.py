@@ -95,16 +95,22 @@ def test_an_unknown_sequence_is_a_404(client, method, path):
 
 
 def test_a_sequence_is_planned_streamed_simulated_and_committed(client, idle):
+    from app.server.view import SessionView
+    from tests.server.conftest import free_port
+
     r = client.post("/api/session/scene", json={"name": "clutter-4-a"})
     assert r.status_code == 200, r.text
+    view = SessionView(idle, "127.0.0.1", free_port())
+    view.start()
     try:
-        _plan_stream_simulate_commit(client, idle)
+        _plan_stream_simulate_commit(client, idle, view)
     finally:
+        view.stop()
         wait_for(lambda: not idle.committing)
         client.post("/api/session/scene", json={"name": "clutter-5-a"})
 
 
-def _plan_stream_simulate_commit(client, session):
+def _plan_stream_simulate_commit(client, session, view):
     r = client.post("/api/sequences", json={"tasks": TASKS, "order": "auto"})
     assert r.status_code == 202, r.text
     sid = r.json()["id"]
@@ -146,6 +152,11 @@ def _plan_stream_simulate_commit(client, session):
     assert content_hash(doc) == seq["digest"] and len(doc["steps"]) == 2
     # A replay of the stream gives the same events.
     assert [e for e, _ in read_sequence_events(client, sid)] == kinds
+    # The 3-D view draws the moved object (the can, moved twice) where the plan leaves it.
+    job = session.sequence(sid)
+    assert view.show_sequence(job) == 1
+    placed = job.plan.scenes[-1].objects[2].mean(axis=0)
+    assert abs(placed[0] - 0.63) < 0.03 and abs(placed[1] - 0.20) < 0.03
 
     # Commit before any simulation: refused, saying why.
     r = client.post(f"/api/sequences/{sid}/commit")
@@ -166,6 +177,14 @@ def _plan_stream_simulate_commit(client, session):
     assert sim["success"], sim
     assert [t["task"] for t in sim["tasks"]] == [0, 1] and all(t["success"] for t in sim["tasks"])
     assert sim["outcome"]["untouched_undisturbed"] is True
+    # The view replays the whole simulated sequence: the tasks' recordings one after the other.
+    run = job.simulation
+    assert view._recording is run.recording and len(run.recording.t) == sim["recorded_frames"]
+    t = run.recording.t
+    assert t[0] == 0.0 and bool((t[1:] > t[:-1]).all())
+    assert run.recording.arm_q.shape == (len(t), 7)
+    assert len(run.recording.T_world_obj) == len(t)
+    wait_for(lambda: view.replayed_frames > 0, timeout=30)
 
     # A changed sequence (the second target moved) is another content: refused though the
     # first one passed.
