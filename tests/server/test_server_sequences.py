@@ -17,11 +17,11 @@ from tests.server.test_server_api import wait_for
 NO_SEQUENCE = "0123456789ab"
 
 #: clutter-4-a (objects: 0 cracker box, 1 sugar box, 2 soup can, 3 gelatin box): the can into
-#: the gap between the boxes, then on along the gap; both plans (the test planner, seeded)
-#: succeed in one SAPIEN world.
+#: the gap between the boxes, then the sugar box to the front of the place region; both plans
+#: (the test planner, seeded) succeed in one SAPIEN world.
 TASKS = [
     {"pick": {"index": 2}, "target": [0.63, 0.28, 0.0], "alpha": 1.0},
-    {"pick": {"index": 2}, "target": [0.63, 0.20, 0.0], "alpha": 1.0},
+    {"pick": {"index": 1}, "target": [0.72, 0.15, 0.0], "alpha": 1.0},
 ]
 
 
@@ -138,12 +138,12 @@ def _plan_stream_simulate_commit(client, session, view):
     for row in rows:
         assert row["feasible"] and row["ok"] and row["motion"]["ok"], row
         assert 0.0 < row["p_grasp"] <= 1.0 and 0.0 < row["p_place"] <= 1.0
-        assert row["pick_id"] == "can1"
+    assert [r_["pick_id"] for r_ in rows] == ["can1", "sugar1"]
 
     seq = client.get(f"/api/sequences/{sid}").json()
     assert seq["status"] == "done" and seq["feasible"] is True and seq["order"] == [0, 1]
     assert [t["task"] for t in seq["tasks"]] == [0, 1]
-    assert seq["tasks"][1]["target"] == pytest.approx([0.63, 0.20, 0.0])
+    assert seq["tasks"][1]["target"] == pytest.approx([0.72, 0.15, 0.0])
     assert len(seq["digest"]) == 64 and seq["simulation"] is None
     doc = client.get(f"/api/sequences/{sid}/file").json()
     from app.plan_file import content_hash
@@ -152,11 +152,11 @@ def _plan_stream_simulate_commit(client, session, view):
     assert content_hash(doc) == seq["digest"] and len(doc["steps"]) == 2
     # A replay of the stream gives the same events.
     assert [e for e, _ in read_sequence_events(client, sid)] == kinds
-    # The 3-D view draws the moved object (the can, moved twice) where the plan leaves it.
+    # The 3-D view draws the moved objects (the can, the sugar box) where the plan leaves them.
     job = session.sequence(sid)
-    assert view.show_sequence(job) == 1
-    placed = job.plan.scenes[-1].objects[2].mean(axis=0)
-    assert abs(placed[0] - 0.63) < 0.03 and abs(placed[1] - 0.20) < 0.03
+    assert view.show_sequence(job) == 2
+    placed = job.plan.scenes[-1].objects[1].mean(axis=0)
+    assert abs(placed[0] - 0.72) < 0.03 and abs(placed[1] - 0.15) < 0.03
 
     # Commit before any simulation: refused, saying why.
     r = client.post(f"/api/sequences/{sid}/commit")
@@ -179,7 +179,8 @@ def _plan_stream_simulate_commit(client, session, view):
     assert sim["outcome"]["untouched_undisturbed"] is True
     # The view replays the whole simulated sequence: the tasks' recordings one after the other.
     run = job.simulation
-    assert view._recording is run.recording and len(run.recording.t) == sim["recorded_frames"]
+    wait_for(lambda: run.done.is_set() and view._recording is run.recording, timeout=30)
+    assert len(run.recording.t) == sim["recorded_frames"]
     t = run.recording.t
     assert t[0] == 0.0 and bool((t[1:] > t[:-1]).all())
     assert run.recording.arm_q.shape == (len(t), 7)
@@ -189,7 +190,7 @@ def _plan_stream_simulate_commit(client, session, view):
     # A changed sequence (the second target moved) is another content: refused though the
     # first one passed.
     changed = copy.deepcopy(TASKS)
-    changed[1]["target"] = [0.63, 0.22, 0.0]
+    changed[1]["target"] = [0.72, 0.17, 0.0]
     r = client.post("/api/sequences", json={"tasks": changed})
     assert r.status_code == 202, r.text
     other = r.json()["id"]
