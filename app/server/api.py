@@ -43,7 +43,7 @@ from fastapi import FastAPI, Header, Path, Query, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, JSONResponse, RedirectResponse, StreamingResponse
 from fastapi.staticfiles import StaticFiles
-from pydantic import BaseModel, ConfigDict, Field, Strict, create_model
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, Strict, create_model
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from app.drivers.base import DriverError
@@ -171,8 +171,16 @@ class PlanIn(_Strict):
     target: TargetXY | None = Field(None, description="the session's target if left out")
 
 
+def _integral(v: Any) -> Any:
+    """A JSON number with no fraction (``2.0``) is an integer, as JSON Schema has it; anything
+    else goes on to the strict integer check (no strings, no booleans, no fractions)."""
+    if isinstance(v, float) and v.is_integer():
+        return int(v)
+    return v
+
+
 class PickByIndex(_Strict):
-    index: int = Field(
+    index: Annotated[int, BeforeValidator(_integral)] = Field(
         ge=0, le=999, description="the observed object's index (GET /api/session: scene.objects)"
     )
 

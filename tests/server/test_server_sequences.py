@@ -64,6 +64,9 @@ GOOD = {"pick": {"index": 2}, "target": [0.63, 0.28, 0.0], "alpha": 1.0}
         ({}, 422, "tasks: Field required"),
         # Valid by the schema, not on the loaded scene: 409, naming the task and the field.
         ({"tasks": [GOOD, {**GOOD, "pick": {"index": 99}}]}, 409, "tasks[1].pick.index"),
+        # (a JSON number without a fraction is an integer, as the schema's JSON Schema has it)
+        ({"tasks": [GOOD, {**GOOD, "pick": {"index": 99.0}}]}, 409, "tasks[1].pick.index"),
+        ({"tasks": [GOOD, {**GOOD, "pick": {"index": 1.5}}]}, 422, "tasks[1].pick.index"),
         ({"tasks": [{**GOOD, "target": [0.3, -0.3, 0.0]}]}, 409, "tasks[0].target"),
         ({"tasks": [{**GOOD, "pick": {"point": [0.0, -1.0, 0.5]}}]}, 409, "tasks[0].pick.point"),
     ],
