@@ -182,8 +182,10 @@ class CommitRun:
     phase: str = ""
     progress: float = 0.0
     #: ``plan``, or ``sequence`` (``plan_id`` is then the sequence's id): a sequence runs task
-    #: by task, ``task`` is the one running (its number in the task list) of ``n_tasks``.
+    #: by task, ``step`` (0-based, of ``n_tasks``) in the planned order, ``task`` the running
+    #: one's number in the task list.
     kind: str = "plan"
+    step: int | None = None
     task: int | None = None
     n_tasks: int = 1
     done: threading.Event = field(default_factory=threading.Event, repr=False)
@@ -199,6 +201,7 @@ class CommitRun:
             "reason": self.reason,
             "phase": self.phase,
             "progress": self.progress,
+            "step": self.step,
             "task": self.task,
             "n_tasks": self.n_tasks,
         }
@@ -1756,7 +1759,7 @@ class Session:
         n = max(len(tasks), 1)
 
         def progress(k: int, p) -> None:
-            run.task, run.phase = tasks[k], p.phase
+            run.step, run.task, run.phase = k, tasks[k], p.phase
             run.progress = (k + float(p.overall)) / n
             self._emit("commit", run=run)
 

@@ -393,7 +393,8 @@ function showDriver(d) {
   $("driver-progress").value = c ? c.progress : 0;
   $("driver").textContent = c ? "driver (" + d.driver + "): " + (c.kind || "plan") + " " +
     c.plan_id + " " + c.status +
-    (c.kind === "sequence" && c.task !== null ? ", task " + c.task + " of " + c.n_tasks : "") +
+    (c.kind === "sequence" && c.step !== null ? ", step " + (c.step + 1) + " of " + c.n_tasks +
+      " (task " + c.task + ")" : "") +
     (c.phase ? ", phase " + c.phase : "") + (c.reason ? " — " + c.reason : "") : "driver (" + d.driver + ") idle";
 }
 
@@ -556,7 +557,7 @@ function showSequence(q) {
     sd.textContent = "simulating the sequence in SAPIEN (" + sim.status + ") ...";
   } else {
     sd.innerHTML = "simulation: " + (sim.success ? '<span class="ok">success</span>' :
-      '<span class="bad">failed</span>') + " " + sim.reason +
+      '<span class="bad">failed</span> ' + sim.reason) +
       (sim.recorded_frames ? ' <span class="muted">(replayed in the 3-D view)</span>' : "");
   }
   updateButtons();

@@ -223,7 +223,8 @@ def _plan_stream_simulate_commit(client, session, view):
     )
     c = done["commit"]
     assert c["status"] == "completed", c
-    assert c["progress"] == 1.0 and c["task"] == 1 and c["plan_id"] == sid
+    assert c["progress"] == 1.0 and c["plan_id"] == sid
+    assert (c["step"], c["task"], c["n_tasks"]) == (1, 1, 2)
     h = client.get("/api/history").json()
     assert h["commits"][0]["plan_id"] == sid and h["commits"][0]["kind"] == "sequence"
     assert h["commits"][0]["status"] == "completed"
