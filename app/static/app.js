@@ -468,15 +468,18 @@ async function refreshHistory() {
 // ------------------------------------------------------------------ sequences
 
 // The queue: the tasks the operator added (the session's pick and the target fields at the
-// time), each with its plan and simulation once the sequence ran.
-function addTask() {
+// time, the target made the session's so that the 3-D view's gizmo shows it and the server
+// checks it against the scene first), each with its plan and simulation once the sequence ran.
+async function addTask() {
   showMessage("");
   try {
     const scene = state.session && state.session.scene;
     if (!scene || !scene.pick) throw new Error("pick: choose the object to move first");
     if (state.queue.length >= MAX_TASKS) throw new Error("tasks: at most " + MAX_TASKS + " per sequence");
-    const t = readTarget();
-    state.queue.push({ pick: { index: scene.pick.index }, target: [t.x, t.y, t.yaw], alpha: readAlpha() });
+    const t = await api("PUT", "/api/session/target", { ...readTarget(), alpha: readAlpha() });
+    setTargetFields(t);
+    state.session.target = t;
+    state.queue.push({ pick: { index: scene.pick.index }, target: [t.x, t.y, t.yaw], alpha: t.alpha });
     state.sequence = null;
     showQueue();
   } catch (e) { showMessage(e.message); }

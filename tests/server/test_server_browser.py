@@ -77,6 +77,14 @@ def test_operator_page_plans_in_the_browser(live_server, idle):
             page.fill("#target-x", "0.66")
             page.fill("#target-y", "0.30")
             page.click("#add-task")
+            expect(rows).to_have_count(2)
+            # The target goes through the session (the 3-D view's gizmo shows it), checked
+            # against the scene: one off the table is refused with the server's message.
+            page.fill("#target-x", "1.4")
+            page.click("#add-task")
+            expect(page.locator("#message")).to_contain_text("off the table")
+            expect(rows).to_have_count(2)
+            page.fill("#target-x", "0.66")
             page.click("#add-task")
             expect(rows).to_have_count(3)
             page.click("#queue tbody tr[data-task='2'] button.remove")
