@@ -7,7 +7,10 @@ streams its iterates into its :class:`PlanJob` (and to the listeners) and is can
 longer consuming :meth:`JointPlanner.iterate`. Commits run on a driver thread.
 
 Commit rule: a plan may go to the driver only when its exact content digest (the SHA-256 of its
-plan file content) passed a simulation.
+plan file content) passed a simulation; a sequence (a rearrangement: several tasks, each planned
+on the scene the previous ones leave, :mod:`app.planning.rearrange`) likewise only when its
+sequence file's content hash passed a simulation of the whole sequence in one world
+(:func:`app.sequence_file.check_commit`), and the driver then runs it task by task.
 """
 
 from __future__ import annotations
