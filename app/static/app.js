@@ -444,7 +444,7 @@ async function refreshHistory() {
     for (const s of h.simulations) {
       const li = document.createElement("li");
       const verdict = s.status === "done" ? (s.success ? "success" : "failed") : s.status;
-      li.textContent = "simulation of " + (s.kind === "sequence" ? "sequence " : "") + s.plan_id + ": " + verdict + (s.reason ? " — " + s.reason : "");
+      li.textContent = "simulation of " + (s.kind === "sequence" ? "sequence " : "") + s.plan_id + ": " + verdict + (s.reason && s.reason !== verdict ? " — " + s.reason : "");
       ul.appendChild(li);
     }
     for (const q of h.sequences || []) {
