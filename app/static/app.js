@@ -281,7 +281,7 @@ function showSimulation(p) {
     return;
   }
   div.innerHTML = "simulation: " + (sim.success ? '<span class="ok">success</span>' : '<span class="bad">failed</span>') +
-    " " + sim.reason;
+    (sim.reason && sim.reason !== "success" ? " " + sim.reason : "");
   const contacts = (sim.outcome && sim.outcome.contacts) || [];
   if (!sim.success && contacts.length) {
     const ul = document.createElement("ul");
