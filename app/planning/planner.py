@@ -241,18 +241,11 @@ def _restore_budget() -> ALConfig:
 
 
 def _continuation_budget() -> ALConfig:
-    """One continuation step of the alpha ladder (:func:`alpha_ladder`): one outer step of 12
-    L-BFGS iterations at the restoration's penalty (the starts are the previous alpha's
-    solutions, feasible or nearly so, and their constraints should stay satisfied while the
-    objective moves them), first steps of 1 cm / 0.01 rad."""
-    return ALConfig(
-        outer_iterations=1,
-        inner=LBFGSConfig(max_iterations=12, trials_per_iteration=1, first_step=0.01),
-        mu_initial=1e4,
-        mu_growth=10.0,
-        mu_max=1e8,
-        tolerance=1e-3,
-    )
+    """One continuation step of the alpha ladder (:func:`alpha_ladder`): the restoration's
+    settings (one outer step of 12 L-BFGS iterations at its penalty: the starts are the previous
+    alpha's solutions, feasible or nearly so, and their constraints should stay satisfied while
+    the objective moves them; first steps of 1 cm / 0.01 rad)."""
+    return _restore_budget()
 
 
 def alpha_ladder(alpha: float, alpha_ref: float, max_steps: int) -> tuple[float, ...]:

@@ -1179,34 +1179,7 @@ class Session:
             run.success = bool(out.success)
             run.reason = out.reason
             run.recording = out.recording
-            run.outcome = {
-                "success": bool(out.success),
-                "grasp_success": bool(out.grasp_success),
-                "place_success": bool(out.place_success),
-                "collision_free": bool(out.collision_free),
-                "others_undisturbed": bool(out.others_undisturbed),
-                "lift_m": _f(out.lift_m),
-                "position_error_m": _f(out.position_error_m),
-                "yaw_error_deg": _f(out.yaw_error_deg),
-                "tilt_deg": _f(out.tilt_deg),
-                "sim_time_s": _f(out.sim_time_s),
-                "wall_time_s": _f(out.wall_time_s),
-                "collisions": [c.describe() for c in out.collisions][:10],
-                "contacts": [
-                    {
-                        "phase": c.phase,
-                        "link": c.link,
-                        "body": c.body,
-                        "kind": c.kind,
-                        "impulse": _f(c.impulse),
-                        "t_first": _f(c.t_first),
-                        "text": c.describe(),
-                    }
-                    for c in out.collisions
-                    if c.collision
-                ][:20],
-                "reason": out.reason,
-            }
+            run.outcome = simulation_outcome(out)
             run.status = "done"
         except PnpError as exc:
             run.success, run.reason, run.status = False, str(exc), "failed"

@@ -365,11 +365,11 @@ async function simulate() {
   } catch (e) { showMessage(e.message); }
 }
 
-async function commit() {
+// Commit (a plan's or a sequence's commit path) and follow the driver until it has run it.
+async function commitAndFollow(path) {
   showMessage("");
-  const id = state.plan && state.plan.id; if (!id) return;
   try {
-    await api("POST", "/api/plans/" + id + "/commit");
+    await api("POST", path);
     await poll(async () => { const d = await api("GET", "/api/driver"); showDriver(d); return d; },
       (d) => !d.commit || d.commit.status !== "running", 300);
     refreshHistory();
@@ -377,6 +377,11 @@ async function commit() {
     showMessage(e.message);
     if (/token/i.test(e.message)) $("token-label").hidden = false;
   }
+}
+
+async function commit() {
+  const id = state.plan && state.plan.id; if (!id) return;
+  await commitAndFollow("/api/plans/" + id + "/commit");
 }
 
 function showDriver(d) {
@@ -636,17 +641,8 @@ async function simulateSequence() {
 }
 
 async function commitSequence() {
-  showMessage("");
   const id = state.sequence && state.sequence.id; if (!id) return;
-  try {
-    await api("POST", "/api/sequences/" + id + "/commit");
-    await poll(async () => { const d = await api("GET", "/api/driver"); showDriver(d); return d; },
-      (d) => !d.commit || d.commit.status !== "running", 300);
-    refreshHistory();
-  } catch (e) {
-    showMessage(e.message);
-    if (/token/i.test(e.message)) $("token-label").hidden = false;
-  }
+  await commitAndFollow("/api/sequences/" + id + "/commit");
 }
 
 $("add-task").addEventListener("click", addTask);

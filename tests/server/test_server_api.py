@@ -14,8 +14,13 @@ from fastapi.testclient import TestClient
 
 def read_sse(client: TestClient, plan_id: str, stop_after: str | None = None):
     """The plan's events as ``[(event, data)]``; stops at the stream's end (or ``stop_after``)."""
+    return read_event_stream(client, f"/api/plans/{plan_id}/events", stop_after)
+
+
+def read_event_stream(client: TestClient, url: str, stop_after: str | None = None):
+    """An event stream's events as ``[(event, data)]``, to its end (or ``stop_after``)."""
     out = []
-    with client.stream("GET", f"/api/plans/{plan_id}/events") as r:
+    with client.stream("GET", url) as r:
         assert r.status_code == 200
         assert r.headers["content-type"].startswith("text/event-stream")
         event = None

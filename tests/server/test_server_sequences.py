@@ -7,12 +7,11 @@ task."""
 from __future__ import annotations
 
 import copy
-import json
 
 import pytest
 from fastapi.testclient import TestClient
 
-from tests.server.test_server_api import wait_for
+from tests.server.test_server_api import read_event_stream, wait_for
 
 NO_SEQUENCE = "0123456789ab"
 
@@ -28,17 +27,7 @@ TASKS = [
 
 def read_sequence_events(client: TestClient, sequence_id: str) -> list[tuple[str, dict]]:
     """The sequence's events as ``[(event, data)]``, to the stream's end."""
-    out = []
-    with client.stream("GET", f"/api/sequences/{sequence_id}/events") as r:
-        assert r.status_code == 200
-        assert r.headers["content-type"].startswith("text/event-stream")
-        event = None
-        for line in r.iter_lines():
-            if line.startswith("event: "):
-                event = line[7:]
-            elif line.startswith("data: "):
-                out.append((event, json.loads(line[6:])))
-    return out
+    return read_event_stream(client, f"/api/sequences/{sequence_id}/events")
 
 
 GOOD = {"pick": {"index": 2}, "target": [0.63, 0.28, 0.0], "alpha": 1.0}
