@@ -17,7 +17,9 @@ The merged file holds, per view ``v`` (``V`` views): ``voxels`` ``(V, 32, 32, 32
 object frame + preshape, see :mod:`app.planning.grasp_model`), ``T_world_palm`` ``(T, 4, 4)``,
 ``preshape``, ``kind`` (0 top, 1 side), ``label`` (1 = success), ``reason`` (index into
 :data:`app.sim.grasp_trials.REASONS`), ``rise_m``, ``push_m``, ``slip_m``, ``slip_deg`` (how far
-the object moved in the hand during the carry, translation and rotation), ``carried`` (the carry
+the object moved in the hand during the carry, translation and rotation), ``grasp_shift_m``,
+``grasp_shift_deg`` (how far it moved in the hand from the planned grasp to the end of the
+carry), ``carried`` (the carry
 ran), ``carry_heading``, ``carry_turn_sign`` (the carry's direction and turn); and
 ``heldout_objects``, ``reasons``.
 """
@@ -296,7 +298,7 @@ def generate_chunk(
     Returns the chunk's arrays (views: ``view_object``, ``T_world_obj``, ``T_world_camera``,
     ``cloud_world`` (V, P, 3) NaN-padded, ``cloud_size``; trials: ``view_index``, ``T_world_palm``,
     ``preshape``, ``kind``, ``label``, ``reason``, ``rise_m``, ``push_m``, ``slip_m``, ``slip_deg``,
-    ``carried``, ``carry_heading``, ``carry_turn_sign``, ``wall_s``).
+    ``grasp_shift_m``, ``grasp_shift_deg``, ``carried``, ``carry_heading``, ``carry_turn_sign``, ``wall_s``).
     """
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), int(index)]))
     P = config.view.max_points
@@ -315,6 +317,8 @@ def generate_chunk(
             "push_m",
             "slip_m",
             "slip_deg",
+            "grasp_shift_m",
+            "grasp_shift_deg",
             "carried",
             "carry_heading",
             "carry_turn_sign",
@@ -361,6 +365,8 @@ def generate_chunk(
             trials["push_m"].append(r.push_m)
             trials["slip_m"].append(r.slip_m)
             trials["slip_deg"].append(r.slip_deg)
+            trials["grasp_shift_m"].append(r.grasp_shift_m)
+            trials["grasp_shift_deg"].append(r.grasp_shift_deg)
             trials["carried"].append(r.carried)
             trials["carry_heading"].append(heading)
             trials["carry_turn_sign"].append(turn_sign)
@@ -387,6 +393,8 @@ def generate_chunk(
         "push_m": np.array(trials["push_m"], dtype=np.float32),
         "slip_m": np.array(trials["slip_m"], dtype=np.float32),
         "slip_deg": np.array(trials["slip_deg"], dtype=np.float32),
+        "grasp_shift_m": np.array(trials["grasp_shift_m"], dtype=np.float32),
+        "grasp_shift_deg": np.array(trials["grasp_shift_deg"], dtype=np.float32),
         "carried": np.array(trials["carried"], dtype=bool),
         "carry_heading": np.array(trials["carry_heading"], dtype=np.float32),
         "carry_turn_sign": np.array(trials["carry_turn_sign"], dtype=np.int8),
@@ -574,6 +582,8 @@ def merge_chunks(
         "push_m",
         "slip_m",
         "slip_deg",
+        "grasp_shift_m",
+        "grasp_shift_deg",
         "carried",
         "carry_heading",
         "carry_turn_sign",

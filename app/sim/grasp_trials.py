@@ -20,8 +20,11 @@ gravity compensation (as the executor compensates the arm and hand).
 
 Outcome (:class:`GraspTrial`): a success is an object lifted more than ``success_rise_m`` and
 still in the hand at the end of the carry, within ``slip_tol_m`` and ``slip_tol_deg`` of its
-pose in the hand at the end of the lift; the slip (translation of the object's centre and
-rotation, in the palm frame) is measured either way. A trial whose approach pushed the object
+pose in the hand at the end of the lift, and within ``grasp_shift_tol_m`` and
+``grasp_shift_tol_deg`` of the pose in the hand the grasp was planned with (the planned palm
+pose against the object at rest): the placement is planned with that pose, so an object that
+turns in the fingers while they close is placed off target even when it is held. Both changes
+(translation of the object's centre and rotation, in the palm frame) are measured either way. A trial whose approach pushed the object
 (more than ``push_limit_m`` horizontally before closing), whose hand touched the object already
 at the pre-grasp pose, or whose hand hit the table or a neighbour object before the carry is a
 failure; ``reason`` says which. Motion is measured from pose differences (TGS body velocities
@@ -41,6 +44,7 @@ import trimesh
 from app.errors import InputError
 from app.planning.timing import trapezoid_profile
 from app.robot.model import CARRY_LIMITS, HAND_DRIVES, CarryLimits, HandDrives
+from app.sim.executor import ExecutorConfig
 from app.sim.grasp_hand import (
     CHAIN_JOINTS,
     DISTAL_JOINTS,
@@ -77,6 +81,7 @@ REASONS: tuple[str, ...] = (
     "dropped_in_carry",  # held after the lift, out of the hand after the carry
     "slipped",  # still in the hand after the carry, but moved beyond the slip tolerance
     "hit_neighbour",  # a hand link pressed on another object before the carry
+    "shifted",  # held through the carry, but moved in the hand from the grasp beyond tolerance
 )
 
 
@@ -102,6 +107,11 @@ class TrialConfig:
             margin, about the finger length) of the palm origin to count as in the hand.
         slip_tol_m, slip_tol_deg: the largest change of the object's pose in the hand from the
             end of the lift to the end of the carry that is still a success.
+        grasp_shift_tol_m, grasp_shift_tol_deg: the largest change of the object's pose in the
+            hand from the planned grasp (planned palm pose, object at rest) to the end of the
+            carry that is still a success: two thirds of the executor's place tolerance
+            (:class:`app.sim.executor.ExecutorConfig`, 3 cm and 15 deg), the rest left to the
+            transfer and the release.
         push_limit_m: horizontal object motion before closing that labels a trial "pushed".
         settle_limit_m: object motion while settling that labels it "unstable_object".
         table_impulse: contact impulse (N s) between a hand link and the table (or a
@@ -135,6 +145,10 @@ class TrialConfig:
     held_margin_m: float = HELD_MARGIN_M
     slip_tol_m: float = 0.01
     slip_tol_deg: float = 5.0
+    grasp_shift_tol_m: float = 2.0 / 3.0 * ExecutorConfig.place_position_tol_m
+    grasp_shift_tol_deg: float = 2.0 / 3.0 * min(
+        ExecutorConfig.place_yaw_tol_deg, ExecutorConfig.place_tilt_tol_deg
+    )
     push_limit_m: float = 0.02
     settle_limit_m: float = 0.01
     table_impulse: float = 1e-3
@@ -162,6 +176,10 @@ class GraspTrial:
         slip_m: how far the object's centre moved in the palm frame from the end of the lift to
             the end (m); 0 when the carry did not run.
         slip_deg: the rotation of the object in the palm frame over the same time (deg).
+        grasp_shift_m: how far the object's centre moved in the palm frame from the planned
+            grasp (the planned palm pose against the object at rest) to the end (m); 0 when the
+            carry did not run.
+        grasp_shift_deg: the rotation of the object in the palm frame over the same time (deg).
         T_world_obj_final: ``(4, 4)`` object pose at the end of the trial.
         sim_s: simulated seconds; wall_s: wall-clock seconds including the scene build.
     """
@@ -181,6 +199,8 @@ class GraspTrial:
     carried: bool = False
     slip_m: float = 0.0
     slip_deg: float = 0.0
+    grasp_shift_m: float = 0.0
+    grasp_shift_deg: float = 0.0
 
 
 def pregrasp_pose(T_world_palm: np.ndarray, standoff_m: float) -> np.ndarray:
@@ -202,6 +222,16 @@ def _check_pose(T: np.ndarray, field_name: str) -> np.ndarray:
 
 def _rotation_deg(R: np.ndarray) -> float:
     return math.degrees(math.acos(float(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0))))
+
+
+def _pose_change(
+    T_palm_obj_a: np.ndarray, T_palm_obj_b: np.ndarray, centre_obj: np.ndarray
+) -> tuple[float, float]:
+    """How far the object's centre moved (m) and how far it turned (deg) in the palm frame."""
+    centre_a = T_palm_obj_a[:3, :3] @ centre_obj + T_palm_obj_a[:3, 3]
+    centre_b = T_palm_obj_b[:3, :3] @ centre_obj + T_palm_obj_b[:3, 3]
+    turn = _rotation_deg(T_palm_obj_a[:3, :3].T @ T_palm_obj_b[:3, :3])
+    return float(np.linalg.norm(centre_b - centre_a)), turn
 
 
 def run_trial(
@@ -316,7 +346,14 @@ def run_trial(
                 return True
         return False
 
-    result: dict = {"hit_neighbour": False, "carried": False, "slip_m": 0.0, "slip_deg": 0.0}
+    result: dict = {
+        "hit_neighbour": False,
+        "carried": False,
+        "slip_m": 0.0,
+        "slip_deg": 0.0,
+        "grasp_shift_m": 0.0,
+        "grasp_shift_deg": 0.0,
+    }
 
     def finish(reason: str, push_m: float, hit: bool, rise: float, held: bool) -> GraspTrial:
         return GraspTrial(
@@ -346,6 +383,7 @@ def run_trial(
         step()
     T_settled = world.body_pose(obj)
     p0 = T_settled[:3, 3]
+    T_palm_obj_grasp = np.linalg.inv(T_world_palm) @ T_settled
     if hand_touches({"object"}, c.table_impulse):
         return finish("pregrasp_collision", 0.0, False, 0.0, False)
     if np.linalg.norm(p0 - T_world_obj[:3, 3]) > c.settle_limit_m:
@@ -463,10 +501,10 @@ def run_trial(
 
     T_end = world.body_pose(obj)
     T_palm_obj_end = np.linalg.inv(robot.link_pose(PALM_LINK)) @ T_end
-    centre_lift = T_palm_obj_lift[:3, :3] @ centre_obj + T_palm_obj_lift[:3, 3]
-    centre_end = T_palm_obj_end[:3, :3] @ centre_obj + T_palm_obj_end[:3, 3]
-    result["slip_m"] = float(np.linalg.norm(centre_end - centre_lift))
-    result["slip_deg"] = _rotation_deg(T_palm_obj_lift[:3, :3].T @ T_palm_obj_end[:3, :3])
+    result["slip_m"], result["slip_deg"] = _pose_change(T_palm_obj_lift, T_palm_obj_end, centre_obj)
+    result["grasp_shift_m"], result["grasp_shift_deg"] = _pose_change(
+        T_palm_obj_grasp, T_palm_obj_end, centre_obj
+    )
     held_end = held_now()
     if rise <= c.success_rise_m:
         reason = "not_lifted"
@@ -476,6 +514,11 @@ def run_trial(
         reason = "dropped_in_carry"
     elif result["slip_m"] > c.slip_tol_m or result["slip_deg"] > c.slip_tol_deg:
         reason = "slipped"
+    elif (
+        result["grasp_shift_m"] > c.grasp_shift_tol_m
+        or result["grasp_shift_deg"] > c.grasp_shift_tol_deg
+    ):
+        reason = "shifted"
     else:
         reason = "success"
     return finish(reason, push_m, hit, rise, held_end)

@@ -95,6 +95,9 @@ def test_a_grasp_that_holds_through_the_carry_is_a_success_with_no_slip():
     r = run_trial(_box(), _object_pose(), _top_palm(0.6, 0.0, BOX_SIZE[2] + 0.01), 0.0)
     assert r.success and r.carried
     assert r.slip_m < TrialConfig().slip_tol_m and r.slip_deg < TrialConfig().slip_tol_deg
+    # and from the planned grasp to the end it stayed where the placement expects it
+    assert r.grasp_shift_m < TrialConfig().grasp_shift_tol_m
+    assert r.grasp_shift_deg < TrialConfig().grasp_shift_tol_deg
     # the carry moved the object 0.3 m sideways after the 0.15 m lift
     moved = np.linalg.norm(r.T_world_obj_final[:2, 3] - _object_pose()[:2, 3])
     assert moved == pytest.approx(TrialConfig().carry_m, abs=0.02)
@@ -114,6 +117,24 @@ def test_a_grasp_that_lifts_but_slips_in_the_carry_is_a_failure_with_its_slip():
     assert r.carried and not r.success
     assert r.reason in ("slipped", "dropped_in_carry")
     assert r.slip_m > TrialConfig().slip_tol_m  # measured, not only labelled
+
+
+def test_a_grasp_that_turns_the_object_in_the_fingers_is_labelled_shifted():
+    # A slim box (3 cm across) and the palm turned 0.5 rad from its faces: the closing fingers
+    # square it up, so it is lifted and carried without slip, but it now sits ~30 deg from the
+    # pose the placement was planned with.
+    slim = (0.03, 0.09, 0.15)
+    box = trimesh.creation.box(slim)
+    box.apply_translation((0.0, 0.0, slim[2] / 2))
+    cfg = TrialConfig()
+    r = run_trial([box], _object_pose(), _top_palm(0.6, 0.0, slim[2] + 0.01, 0.5), 0.0)
+    assert r.rise_m > cfg.success_rise_m and r.carried and r.held
+    assert r.slip_deg < cfg.slip_tol_deg  # it did not slip in the carry
+    assert not r.success and r.reason == "shifted"
+    assert r.grasp_shift_deg > 20.0  # measured, not only labelled
+    # the same box grasped square to its faces is a success
+    r = run_trial([box], _object_pose(), _top_palm(0.6, 0.0, slim[2] + 0.01), 0.0)
+    assert r.success and r.grasp_shift_deg < cfg.grasp_shift_tol_deg
 
 
 def test_a_hand_that_presses_on_a_neighbour_fails_the_trial():
