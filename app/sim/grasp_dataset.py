@@ -298,7 +298,8 @@ def generate_chunk(
     Returns the chunk's arrays (views: ``view_object``, ``T_world_obj``, ``T_world_camera``,
     ``cloud_world`` (V, P, 3) NaN-padded, ``cloud_size``; trials: ``view_index``, ``T_world_palm``,
     ``preshape``, ``kind``, ``label``, ``reason``, ``rise_m``, ``push_m``, ``slip_m``, ``slip_deg``,
-    ``grasp_shift_m``, ``grasp_shift_deg``, ``carried``, ``carry_heading``, ``carry_turn_sign``, ``wall_s``).
+    ``grasp_shift_m``, ``grasp_shift_deg``, ``carried``, ``carry_heading``, ``carry_turn_sign``,
+    ``wall_s``).
     """
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), int(index)]))
     P = config.view.max_points

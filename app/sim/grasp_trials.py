@@ -24,11 +24,11 @@ pose in the hand at the end of the lift, and within ``grasp_shift_tol_m`` and
 ``grasp_shift_tol_deg`` of the pose in the hand the grasp was planned with (the planned palm
 pose against the object at rest): the placement is planned with that pose, so an object that
 turns in the fingers while they close is placed off target even when it is held. Both changes
-(translation of the object's centre and rotation, in the palm frame) are measured either way. A trial whose approach pushed the object
-(more than ``push_limit_m`` horizontally before closing), whose hand touched the object already
-at the pre-grasp pose, or whose hand hit the table or a neighbour object before the carry is a
-failure; ``reason`` says which. Motion is measured from pose differences (TGS body velocities
-are unreliable).
+(translation of the object's centre and rotation, in the palm frame) are measured either way.
+A trial whose approach pushed the object (more than ``push_limit_m`` horizontally before
+closing), whose hand touched the object already at the pre-grasp pose, or whose hand hit the
+table or a neighbour object before the carry is a failure; ``reason`` says which. Motion is
+measured from pose differences (TGS body velocities are unreliable).
 """
 
 from __future__ import annotations
