@@ -146,8 +146,8 @@ class TrialConfig:
     slip_tol_m: float = 0.01
     slip_tol_deg: float = 5.0
     grasp_shift_tol_m: float = 2.0 / 3.0 * ExecutorConfig.place_position_tol_m
-    grasp_shift_tol_deg: float = 2.0 / 3.0 * min(
-        ExecutorConfig.place_yaw_tol_deg, ExecutorConfig.place_tilt_tol_deg
+    grasp_shift_tol_deg: float = (
+        2.0 / 3.0 * min(ExecutorConfig.place_yaw_tol_deg, ExecutorConfig.place_tilt_tol_deg)
     )
     push_limit_m: float = 0.02
     settle_limit_m: float = 0.01
