@@ -5,8 +5,11 @@
 * ``pnp grasp gen --out DIR --trials N --workers W --seed S [--ray [ADDRESS]] [--json]``:
   generate (or resume) a dataset of simulated Reflex grasp trials and merge it into
   ``DIR/grasps.npz``; with ``--ray`` the chunks are Ray tasks (:mod:`app.distributed`).
-* ``pnp grasp train --data DIR --out WEIGHTS [--epochs E] [--mirror] [--json]``: train the
-  classifier and prior on the dataset's training split.
+* ``pnp grasp mine --out DIR [--weights W] [--scenes N] [--seed S] [--per-scene K]
+  [--workers W] [--json]``: plan generated scenes and try the planner's own grasps as trials
+  (:mod:`app.grasp_mining`), merged into ``DIR/grasps.npz`` (resumable).
+* ``pnp grasp train --data DIR [DIR ...] --out WEIGHTS [--epochs E] [--mirror] [--json]``:
+  train the classifier and prior on the datasets' training split.
 * ``pnp grasp eval --data DIR [--weights W] [--json] [--plots DIR]``: metrics on the held-out
   objects and the held-out trials (views) of the training objects.
 * ``pnp grasp show NAME --out FILE.png [--weights W]``: render a view of library object NAME,
@@ -76,14 +79,45 @@ def _cmd_gen(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_mine(args: argparse.Namespace) -> int:
+    from app.grasp_mining import MiningConfig, mine
+
+    config = MiningConfig(
+        scenes=args.scenes,
+        seed=args.seed,
+        grasps_per_scene=args.per_scene,
+        workers=args.workers,
+    )
+
+    def progress(done: int, total: int) -> None:
+        if not args.json:
+            print(f"\rscenes {done}/{total}", end="", file=sys.stderr, flush=True)
+
+    summary = mine(Path(args.out), Path(args.weights), config, progress)
+    if args.json:
+        from dataclasses import asdict
+
+        print(json.dumps(asdict(summary), indent=2))
+        return 0
+    rate = 100.0 * summary.successes / max(summary.trials, 1)
+    print(
+        f"\n{summary.trials} trials of the planner's grasps on {summary.scenes} scenes "
+        f"({summary.skipped} skipped) -> {summary.dataset}\n"
+        f"successes {summary.successes} ({rate:.1f} %), mean predicted F "
+        f"{summary.mean_predicted:.3f}, {summary.seconds:.0f} s\n"
+        "outcomes: " + ", ".join(f"{k} {v}" for k, v in summary.reasons.items() if v)
+    )
+    return 0
+
+
 def _cmd_train(args: argparse.Namespace) -> int:
     from app.planning.grasp_training import TrainConfig
-    from app.sim.grasp_dataset import load_dataset
+    from app.sim.grasp_dataset import concat_datasets, load_dataset
     from app.sim.grasp_learning import split_dataset, train_on_dataset
 
     if args.epochs < 1:
         raise PnpError(f"--epochs: must be >= 1, got {args.epochs}")
-    data = load_dataset(Path(args.data))
+    data = concat_datasets([load_dataset(Path(d)) for d in args.data])
     split = split_dataset(data, seed=args.seed)
     config = TrainConfig(
         epochs=args.epochs, seed=args.seed, num_threads=args.threads, mirror=args.mirror
@@ -188,8 +222,23 @@ def register(subparsers, parser_class: type[argparse.ArgumentParser] | None = No
 
     from app.sim.grasp_learning import DEFAULT_WEIGHTS
 
+    p = gsub.add_parser("mine", help="try the planner's own grasps on generated scenes")
+    p.add_argument("--out", required=True, help="output folder (scenes, chunks, grasps.npz)")
+    p.add_argument("--weights", default=str(DEFAULT_WEIGHTS), help="the planner's weights (.pt)")
+    p.add_argument("--scenes", type=int, default=400, help="generated scenes (default 400)")
+    p.add_argument("--seed", type=int, default=1, help="scene seed (the benchmark's is 0)")
+    p.add_argument("--per-scene", type=int, default=8, help="distinct grasps per scene")
+    p.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_cmd_mine)
+
     p = gsub.add_parser("train", help="train the grasp model on a generated dataset")
-    p.add_argument("--data", required=True, help="dataset folder (or its grasps.npz)")
+    p.add_argument(
+        "--data",
+        required=True,
+        nargs="+",
+        help="dataset folders (or their grasps.npz), e.g. the sampled trials and a mining run",
+    )
     p.add_argument("--out", required=True, help="weights file to write (.pt)")
     p.add_argument("--epochs", type=int, default=30)
     p.add_argument("--seed", type=int, default=0, help="seeds the split and the training")

@@ -22,6 +22,8 @@ def test_register_adds_the_grasp_commands():
     for cmd in (
         ["grasp", "gen", "--out", "d", "--trials", "3"],
         ["grasp", "train", "--data", "d", "--out", "w.pt"],
+        ["grasp", "train", "--data", "d", "mined", "--out", "w.pt"],
+        ["grasp", "mine", "--out", "m", "--scenes", "3"],
         ["grasp", "eval", "--data", "d", "--json"],
         ["grasp", "show", "mug", "--out", "m.png"],
     ):
@@ -45,7 +47,7 @@ def test_gen_train_eval_show(tmp_path, capsys):
         "--chunk",
         "10",
         "--seed",
-        "1",
+        "8",
         "--objects",
         objs,
         "--heldout",

@@ -79,6 +79,7 @@ __all__ = [
     "PlanResult",
     "PlannerConfig",
     "PlanningScene",
+    "StartSolutions",
     "StraightLines",
     "alpha_ladder",
     "objective_scale",
@@ -402,6 +403,26 @@ class PlaceSolution:
     T_world_palm: np.ndarray  # (4, 4)
 
 
+@dataclass
+class StartSolutions:
+    """Every start's solution at the end of the solve (``B`` starts), best or not: what the
+    planner's own grasp trials (:mod:`app.sim.grasp_mining`) try.
+
+    Attributes:
+        T_world_palm_grasp: ``(B, 4, 4)`` palm pose of each start's grasp; preshape ``(B,)``.
+        T_world_palm_place: ``(B, 4, 4)`` palm pose of each start's placement.
+        p_grasp, p_place: ``(B,)`` F and H of each start.
+        feasible: ``(B,)`` each start satisfies every constraint.
+    """
+
+    T_world_palm_grasp: np.ndarray
+    preshape: np.ndarray
+    T_world_palm_place: np.ndarray
+    p_grasp: np.ndarray
+    p_place: np.ndarray
+    feasible: np.ndarray
+
+
 #: What the operator can change when there is no plan (:attr:`Infeasibility.remedies`).
 Remedy = Literal["lower_alpha", "target_elsewhere", "another_pick"]
 REMEDY_TEXT: dict[str, str] = {
@@ -511,6 +532,7 @@ class PlanResult:
         n_restored: starts the restoration step made feasible.
         infeasibility: when no start is feasible, why (the binding constraint of the returned
             start, its value and what the operator can change); None for a feasible plan.
+        starts: every start's solution (:class:`StartSolutions`).
     """
 
     method: str
@@ -533,6 +555,7 @@ class PlanResult:
     restored: bool = False
     n_restored: int = 0
     infeasibility: Infeasibility | None = None
+    starts: StartSolutions | None = field(default=None, repr=False)
 
     def summary(self) -> dict:
         """JSON-ready summary (the CLI's ``--json`` fields)."""
@@ -1595,4 +1618,12 @@ class JointPlanner:
             infeasibility=why,
             target=request.target,
             alpha=float(request.alpha),
+            starts=StartSolutions(
+                T_world_palm_grasp=t["T_g"].detach().numpy().copy(),
+                preshape=x[:, 7].detach().numpy().copy(),
+                T_world_palm_place=t["T_p"].detach().numpy().copy(),
+                p_grasp=torch.exp(t["log_F"]).detach().numpy().copy(),
+                p_place=torch.exp(t["log_H"]).detach().numpy().copy(),
+                feasible=feasible.numpy().copy(),
+            ),
         )

@@ -57,6 +57,7 @@ __all__ = [
     "DEFAULT_OBJECTS",
     "DatasetConfig",
     "GenerationSummary",
+    "concat_datasets",
     "generate_chunk",
     "generate_dataset",
     "load_dataset",
@@ -88,6 +89,9 @@ DEFAULT_HELDOUT: tuple[str, ...] = ("sugar_box", "tomato_soup_can")
 _DEFAULT_WEIGHTS = {"duplo_2x2": 1 / 3, "duplo_2x4": 1 / 3, "duplo_1x2": 1 / 3, "pitcher": 0.5}
 
 DATASET_FILE = "grasps.npz"
+#: Per-trial arrays a chunk may add (kept by :func:`merge_chunks` when every chunk has them):
+#: ``p_grasp``, the planner's F of a grasp it chose (:mod:`app.grasp_mining`).
+OPTIONAL_TRIAL_KEYS: tuple[str, ...] = ("p_grasp",)
 MANIFEST_FILE = "manifest.json"
 _FORMAT = "pnp-grasp-dataset/2"
 
@@ -590,6 +594,17 @@ def merge_chunks(
         "carry_turn_sign",
         "wall_s",
     )
+    # per-trial arrays that only some producers write (the planner's F of a mined grasp): kept
+    # when every chunk has them
+    optional = []
+    for k in OPTIONAL_TRIAL_KEYS:
+        has = []
+        for f in files:
+            with np.load(f) as z:
+                has.append(k in z.files)
+        if all(has):
+            optional.append(k)
+    trial_keys = (*trial_keys, *optional)
     acc: dict[str, list] = {k: [] for k in (*view_keys, *trial_keys, "view_index")}
     offset = 0
     for f in files:
@@ -656,3 +671,39 @@ def load_dataset(path: Path) -> dict[str, np.ndarray]:
     if str(data.get("format", "")) != _FORMAT:
         raise InputError("data", f"{path} is not a grasp dataset ({_FORMAT})")
     return data
+
+
+def concat_datasets(datasets: Sequence[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+    """One dataset of several loaded ones (:func:`load_dataset`): their views one after the
+    other, the trials' ``view_index`` shifted to match, the clouds padded to the widest.
+
+    Arrays that not every dataset has are left out.
+
+    Raises:
+        InputError: ``data`` when the datasets hold out different objects.
+    """
+    if not datasets:
+        raise InputError("data", "give at least one dataset")
+    if len(datasets) == 1:
+        return datasets[0]
+    held = [tuple(d["heldout_objects"].tolist()) for d in datasets]
+    if len(set(held)) != 1:
+        raise InputError("data", f"the datasets hold out different objects: {held}")
+    common = set(datasets[0]).intersection(*datasets[1:])
+    meta = {"format", "heldout_objects", "reasons"}
+    width = max(d["cloud_world"].shape[1] for d in datasets)
+    out: dict[str, np.ndarray] = {k: datasets[0][k] for k in meta}
+    for k in sorted(common - meta):
+        parts = []
+        offset = 0
+        for d in datasets:
+            a = d[k]
+            if k == "cloud_world" and a.shape[1] < width:
+                pad = np.full((a.shape[0], width - a.shape[1], 3), np.nan, dtype=a.dtype)
+                a = np.concatenate([a, pad], axis=1)
+            if k == "view_index":
+                a = a.astype(np.int64) + offset
+                offset += len(d["view_object"])
+            parts.append(a)
+        out[k] = np.concatenate(parts)
+    return out

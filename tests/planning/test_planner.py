@@ -140,6 +140,15 @@ def test_joint_plan_streams_iterates_then_a_result_that_honours_the_constraints(
     assert region.contains(result.place.x_p[0], result.place.x_p[1])
     # The object moves upright: T_move's rotation is a yaw only.
     assert abs(result.T_move[2, 2] - 1.0) < 1e-3
+    # Every start's solution is kept; the chosen one is among them.
+    st = result.starts
+    B = SMALL.n_starts
+    assert st.T_world_palm_grasp.shape == st.T_world_palm_place.shape == (B, 4, 4)
+    assert st.preshape.shape == st.p_grasp.shape == st.p_place.shape == st.feasible.shape == (B,)
+    np.testing.assert_array_equal(st.feasible, result.start_feasible)
+    best = int(np.argmax(np.where(st.feasible, st.p_grasp * st.p_place, -1.0)))
+    np.testing.assert_allclose(st.T_world_palm_grasp[best], result.grasp.T_world_palm)
+    assert st.p_grasp[best] == pytest.approx(result.p_grasp)
 
 
 def test_iteration_can_be_cancelled_midway(scene_and_task, model):

@@ -1,0 +1,99 @@
+"""The planner's own grasps, tried (``app.grasp_mining``): distinct starts, one chunk per scene,
+the perceived cloud as the view, resumable, trainable beside the sampled trials."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from app.errors import InputError
+from app.grasp_mining import MiningConfig, distinct_starts, mine
+from app.pipeline import default_grasp_model_path
+from app.sim.grasp_dataset import concat_datasets, load_dataset
+from app.sim.grasp_trials import REASONS
+
+
+def _palm(x: float, yaw: float = 0.0) -> np.ndarray:
+    T = np.eye(4)
+    c, s = np.cos(yaw), np.sin(yaw)
+    T[:2, :2] = [[c, -s], [s, c]]
+    T[0, 3] = x
+    return T
+
+
+def test_distinct_starts_keep_the_best_of_each_grasp_and_skip_infeasible_ones():
+    T = np.stack([_palm(0.0), _palm(0.002), _palm(0.05), _palm(0.0, 0.5), _palm(0.3)])
+    preshape = np.array([0.0, 0.0, 0.0, 0.0, 0.0])
+    score = np.array([0.5, 0.9, 0.4, 0.3, 0.95])
+    feasible = np.array([True, True, True, True, False])
+    chosen = distinct_starts(T, preshape, score, feasible, 8, 0.01, 10.0, 0.1)
+    # 4 is infeasible; 0 is 2 mm from the better 1 (the same grasp); 2 is 5 cm away; 3 is
+    # turned 29 deg
+    assert chosen == [1, 2, 3]
+    assert distinct_starts(T, preshape, score, feasible, 2, 0.01, 10.0, 0.1) == [1, 2]
+    # the same palm with another preshape is another grasp
+    preshape[0] = 0.5
+    assert distinct_starts(T, preshape, score, feasible, 8, 0.01, 10.0, 0.1) == [1, 0, 2, 3]
+
+
+@pytest.fixture(scope="module")
+def mined(tmp_path_factory):
+    out = tmp_path_factory.mktemp("mine")
+    config = MiningConfig(scenes=2, seed=1, grasps_per_scene=3, workers=1)
+    summary = mine(out, default_grasp_model_path(), config)
+    return out, config, summary
+
+
+def test_mining_tries_the_planners_grasps_on_the_perceived_view(mined):
+    out, config, summary = mined
+    data = load_dataset(out)
+    assert summary.scenes == 2 and summary.trials == len(data["label"]) > 0
+    assert len(list((out / "chunks").glob("chunk_*.npz"))) == 2
+    # one view per planned scene: the perceived pick cloud, its object a library preset
+    assert len(data["view_object"]) == summary.scenes - summary.skipped
+    assert np.all(data["cloud_size"] > 50)
+    # at most grasps_per_scene trials per view, each with the planner's F and a trial outcome
+    assert np.bincount(data["view_index"]).max() <= config.grasps_per_scene
+    assert np.all((data["p_grasp"] > 0) & (data["p_grasp"] <= 1))
+    assert set(data["reason"].tolist()) <= set(range(len(REASONS)))
+    np.testing.assert_array_equal(data["label"] == 1, data["reason"] == 0)
+    # the view's cloud lies on the object at its true pose (within a few cm: it is its cloud)
+    v = 0
+    pts = data["cloud_world"][v, : data["cloud_size"][v]]
+    assert np.linalg.norm(pts.mean(axis=0)[:2] - data["T_world_obj"][v, :2, 3]) < 0.06
+    assert summary.successes == int(data["label"].sum())
+
+
+def test_a_mining_run_resumes_and_refuses_other_settings(mined):
+    out, config, summary = mined
+    chunks = sorted((out / "chunks").glob("chunk_*.npz"))
+    stamps = [c.stat().st_mtime_ns for c in chunks]
+    again = mine(out, default_grasp_model_path(), config)
+    assert again.trials == summary.trials
+    assert [c.stat().st_mtime_ns for c in chunks] == stamps  # nothing planned twice
+    with pytest.raises(InputError) as e:
+        mine(out, default_grasp_model_path(), MiningConfig(scenes=2, seed=2, workers=1))
+    assert e.value.field == "out"
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["config"]["seed"] == 1
+    with pytest.raises(InputError) as e:
+        mine(out, out / "missing.pt", config)
+    assert e.value.field == "weights"
+
+
+def test_mined_trials_concatenate_with_another_dataset(mined):
+    out, _, _ = mined
+    a = load_dataset(out)
+    both = concat_datasets([a, a])
+    n_v, n_t = len(a["view_object"]), len(a["label"])
+    assert len(both["view_object"]) == 2 * n_v and len(both["label"]) == 2 * n_t
+    np.testing.assert_array_equal(both["view_index"][n_t:], a["view_index"] + n_v)
+    np.testing.assert_array_equal(both["voxels"][n_v:], a["voxels"])
+    # an array only one side has is dropped, not misaligned
+    b = {k: v for k, v in a.items() if k != "p_grasp"}
+    assert "p_grasp" not in concat_datasets([a, b])
+    c = {**a, "heldout_objects": np.array(["mug"])}
+    with pytest.raises(InputError):
+        concat_datasets([a, c])
