@@ -25,124 +25,15 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import time
-from dataclasses import dataclass
 from pathlib import Path
 
 from app.errors import InputError
 
-__all__ = ["RearrangeRun", "register", "run_rearrangement"]
+__all__ = ["register"]
 
 EXIT_NO_PLAN = 4
 EXIT_NO_MOTION = 5
 EXIT_SIM_FAILED = 6
-
-
-@dataclass
-class RearrangeRun:
-    """A planned (and maybe simulated) sequence.
-
-    Attributes:
-        plan: the :class:`~app.planning.rearrange.SequencePlan`.
-        document: the sequence plan file's document (with its ``content_hash``).
-        outcome: the :class:`~app.sim.executor.SequenceOutcome` of the planned prefix (every
-            step up to the first without a plan or motion), None when not simulated (a recorded
-            scene, no step planned, or not asked for).
-        pick_ids: per perceived object, the scene object id (None where unknown).
-        time_s: wall seconds of planning and simulation.
-    """
-
-    plan: object
-    document: dict
-    outcome: object | None
-    pick_ids: list
-    time_s: float
-
-    def summary(self) -> dict:
-        s = self.plan.summary()
-        by_task = {}
-        if self.outcome is not None:
-            steps = self.plan.steps
-            for st, o in zip(steps, self.outcome.tasks, strict=False):
-                by_task[st.task] = o
-        for row in s["tasks"]:
-            o = by_task.get(row["task"])
-            row["pick_id"] = self.pick_ids[row["pick"]]
-            row["success"] = None if self.outcome is None else bool(o is not None and o.success)
-            row["grasp_success"] = None if o is None else bool(o.grasp_success)
-            row["place_success"] = None if o is None else bool(o.place_success)
-            row["sim_reason"] = None if o is None else o.reason
-        s["success"] = (
-            None
-            if self.outcome is None and self.plan.feasible
-            else bool(self.plan.feasible and self.outcome is not None and self.outcome.success)
-        )
-        s["sim_reason"] = None if self.outcome is None else self.outcome.reason
-        s["untouched_undisturbed"] = (
-            None if self.outcome is None else bool(self.outcome.untouched_undisturbed)
-        )
-        s["planning_time_s"] = s["time_s"]
-        s["time_s"] = float(self.time_s)
-        s["content_hash"] = self.document["content_hash"]
-        return s
-
-
-def run_rearrangement(
-    inputs, sequence, planner, *, seed: int = 0, simulate: bool = True, progress=None
-) -> RearrangeRun:
-    """Plan ``sequence`` (:class:`~app.planning.rearrange.TaskSequence`) on the scene of
-    ``inputs`` (:class:`app.pipeline.PlanningInputs`) and, for a simulated scene, execute the
-    planned prefix (all of it for a feasible plan) in one SAPIEN world
-    (:func:`app.sim.executor.execute_sequence`); the sequence succeeds only when every task was
-    planned and executed successfully.
-
-    Raises:
-        InputError: a task invalid on this scene (``tasks[i].pick.index`` ...).
-        OrderError: ``order: auto`` and the targets form a cycle.
-    """
-    from app.pipeline import capture_digest, object_ids, rearrange_scene
-    from app.planning.rearrange import SequencePlan, TaskIterate, plan_sequence, resolve_tasks
-    from app.sequence_file import sequence_document
-
-    t0 = time.perf_counter()
-    scene = rearrange_scene(inputs)
-    tasks = resolve_tasks(sequence, scene)
-    plan = None
-    for ev in plan_sequence(planner, scene, tasks, sequence.order):
-        if isinstance(ev, SequencePlan):
-            plan = ev
-        elif progress is not None and isinstance(ev, TaskIterate):
-            progress(ev)
-    assert plan is not None
-    ids = object_ids(inputs)
-    doc = sequence_document(
-        scene=inputs.entry.name,
-        scene_kind=inputs.entry.kind,
-        capture_digest=capture_digest(inputs.capture),
-        seed=seed,
-        sequence=sequence,
-        plan=plan,
-        pick_ids=ids,
-    )
-    outcome = None
-    runnable = []
-    for s in plan.steps:  # the planned prefix: every step up to the first without a motion
-        if not s.ok or s.motion is None:
-            break
-        runnable.append(s)
-    if simulate and runnable and inputs.spec is not None:
-        from app.sim.executor import SequenceStep, execute_sequence
-
-        steps = []
-        for s in runnable:
-            pid = ids[s.request.pick]
-            if pid is None:
-                raise InputError(
-                    f"tasks[{s.task}].pick", "the picked cluster lies on no simulated object"
-                )
-            steps.append(SequenceStep(s.motion.motion, pid, s.T_move))
-        outcome = execute_sequence(inputs.spec, steps, truth=inputs.capture.truth, seed=seed)
-    return RearrangeRun(plan, doc, outcome, ids, time.perf_counter() - t0)
 
 
 def _progress(ev) -> None:
@@ -165,7 +56,7 @@ def _fmt(v, digits: int = 3) -> str:
 
 
 def _cmd_rearrange(args: argparse.Namespace) -> int:
-    from app.pipeline import load_grasp_model, load_planning_inputs
+    from app.pipeline import load_grasp_model, load_planning_inputs, run_rearrangement
     from app.planning.planner import JointPlanner, PlannerConfig
     from app.sequence_file import read_task_file, write_sequence
 

@@ -31,8 +31,8 @@ def summarize(data: dict[str, np.ndarray]) -> dict:
     counts = {r: int((data["reason"] == i).sum()) for i, r in enumerate(reasons)}
     carried = data["carried"].astype(bool)
     out = {
-        "trials": int(len(label)),
-        "views": int(len(data["view_object"])),
+        "trials": len(label),
+        "views": len(data["view_object"]),
         "successes": int(label.sum()),
         "success_rate": float(label.mean()) if len(label) else 0.0,
         "per_object": per_object,

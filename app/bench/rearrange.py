@@ -123,9 +123,8 @@ def run_sequence_scene(scene_path: Path, k: int, config: BenchConfig) -> dict[st
     import torch
 
     from app.bench.failures import classify_failure
-    from app.cli_rearrange import run_rearrangement
     from app.errors import InputError
-    from app.pipeline import _inputs_of
+    from app.pipeline import _inputs_of, run_rearrangement
     from app.planning.rearrange import OrderError, parse_sequence
     from app.scenes.catalog import SceneEntry
 
