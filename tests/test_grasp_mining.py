@@ -97,3 +97,13 @@ def test_mined_trials_concatenate_with_another_dataset(mined):
     c = {**a, "heldout_objects": np.array(["mug"])}
     with pytest.raises(InputError):
         concat_datasets([a, c])
+
+
+def test_scenes_whose_pick_is_held_out_are_skipped(tmp_path):
+    from app.objects.library import PRESETS
+
+    config = MiningConfig(scenes=1, seed=1, workers=1, heldout_objects=tuple(PRESETS))
+    summary = mine(tmp_path, default_grasp_model_path(), config)
+    assert summary.scenes == 1 and summary.skipped == 1 and summary.trials == 0
+    data = load_dataset(tmp_path)
+    assert len(data["view_object"]) == 0 and len(data["label"]) == 0
