@@ -31,13 +31,14 @@ def outcome_summary(outcome: ExecutionOutcome) -> dict[str, Any]:
     """The outcome as a flat JSON object (the ``--json`` of ``pnp simulate``).
 
     Fields: grasp_success, place_success, success, failure (:func:`app.bench.failures.
-    classify_failure`), collision_free, others_undisturbed, lift_m,
-    lifted, held_after_lift, dropped_phase, on_target, upright, position_error_m, yaw_error_deg,
-    tilt_deg, max_other_displacement_m, other_displacements_m, contacts (list of {phase, link,
-    body, impulse, t_first, collision, kind}), phases (list of {phase, sim_start_s, sim_end_s,
-    wall_s}), reason, sim_time_s, wall_time_s, real_time_factor, T_world_obj_pick/predicted/final
-    (4x4 nested lists), T_world_others_start ({id: 4x4}, the other objects when the motion
-    started).
+    classify_failure`), collision_free, others_undisturbed, lift_m, lifted, held_after_lift,
+    dropped_phase, grasp_shift_m / grasp_shift_deg (the object's move in the hand from the
+    approach's end to the transfer's, None when not held), on_target, upright,
+    position_error_m, yaw_error_deg, tilt_deg, max_other_displacement_m, other_displacements_m,
+    contacts (list of {phase, link, body, impulse, t_first, collision, kind}), phases (list of
+    {phase, sim_start_s, sim_end_s, wall_s}), reason, sim_time_s, wall_time_s,
+    real_time_factor, T_world_obj_pick/predicted/final (4x4 nested lists), T_world_others_start
+    ({id: 4x4}, the other objects when the motion started).
     """
     return {
         "grasp_success": bool(outcome.grasp_success),
@@ -50,6 +51,8 @@ def outcome_summary(outcome: ExecutionOutcome) -> dict[str, Any]:
         "lifted": bool(outcome.lifted),
         "held_after_lift": bool(outcome.held_after_lift),
         "dropped_phase": outcome.dropped_phase,
+        "grasp_shift_m": None if outcome.grasp_shift_m is None else _f(outcome.grasp_shift_m),
+        "grasp_shift_deg": None if outcome.grasp_shift_deg is None else _f(outcome.grasp_shift_deg),
         "on_target": bool(outcome.on_target),
         "upright": bool(outcome.upright),
         "position_error_m": _f(outcome.position_error_m),

@@ -62,6 +62,8 @@ __all__ = [
     "GraspCalibration",
     "MethodSummary",
     "default_weights_path",
+    "executed_hold",
+    "grasp_calibration",
     "load_scene_dir",
     "run_benchmark",
     "run_one",
@@ -145,6 +147,8 @@ class MethodSummary:
         grasp_auc, grasp_ece: ROC-AUC and expected calibration error of the plan's predicted
             grasp probability ``p_grasp`` (F) against the executed grasp's success, over the
             executed runs (None when undefined); n_grasp_scored: those runs.
+        hold_auc, hold_ece: the same against :func:`executed_hold` (held through the transfer
+            within the trials' shift tolerance: the event F predicts); n_held: such runs.
         paired: for ``joint`` (when it ran), against each other method: place success on the
             same scenes (:class:`app.bench.stats.PairedComparison`); empty for the others.
     """
@@ -166,6 +170,9 @@ class MethodSummary:
     grasp_auc: float | None = None
     grasp_ece: float | None = None
     n_grasp_scored: int = 0
+    hold_auc: float | None = None
+    hold_ece: float | None = None
+    n_held: int = 0
     paired: dict[str, PairedComparison] = field(default_factory=dict)
 
 
@@ -198,11 +205,32 @@ class GraspCalibration:
         return None if self.auc is None else self.auc < DOMAIN_AUC_MIN
 
 
-def grasp_calibration(records: Sequence[dict[str, Any]]) -> GraspCalibration:
-    """:class:`GraspCalibration` of the executed runs among ``records``."""
+def executed_hold(record: dict[str, Any]) -> bool:
+    """The executed counterpart of the grasp trials' label, the event F predicts: lifted, held
+    through the transfer, and moved in the hand from the grasp by at most the trials' shift
+    tolerance (:class:`app.sim.grasp_trials.TrialConfig`). A record without the measured shift
+    (not held through the transfer) is not a hold."""
+    from app.sim.grasp_trials import TrialConfig
+
+    o = record.get("outcome") or {}
+    if not record["grasp_success"] or o.get("dropped_phase") == "transfer":
+        return False
+    shift_m, shift_deg = o.get("grasp_shift_m"), o.get("grasp_shift_deg")
+    if shift_m is None or shift_deg is None:
+        return False
+    tc = TrialConfig()
+    return shift_m <= tc.grasp_shift_tol_m and shift_deg <= tc.grasp_shift_tol_deg
+
+
+def grasp_calibration(
+    records: Sequence[dict[str, Any]], label: Callable[[dict[str, Any]], bool] | None = None
+) -> GraspCalibration:
+    """:class:`GraspCalibration` of the executed runs among ``records``, against
+    ``label(record)`` (default: the executed grasp's success; :func:`executed_hold` for the
+    trials' event)."""
     rs = [r for r in records if r["status"] == "executed" and r["p_grasp"] is not None]
     scores = [float(r["p_grasp"]) for r in rs]
-    labels = [bool(r["grasp_success"]) for r in rs]
+    labels = [bool(r["grasp_success"]) if label is None else bool(label(r)) for r in rs]
     bins = calibration_bins(scores, labels)
     return GraspCalibration(
         n=len(rs),
@@ -216,7 +244,8 @@ def grasp_calibration(records: Sequence[dict[str, Any]]) -> GraspCalibration:
 @dataclass
 class BenchSummary:
     """The benchmark's result (``summary.json``); ``grasp_calibration`` pools every method's
-    executed runs (with ``needs_clutter``, the domain check)."""
+    executed runs (with ``needs_clutter``, the domain check), ``hold_calibration`` the same
+    against :func:`executed_hold`."""
 
     methods: dict[str, MethodSummary]
     n_scenes: int
@@ -230,14 +259,17 @@ class BenchSummary:
     mean_run_wall_s: float | None
     files: dict[str, str]
     grasp_calibration: GraspCalibration | None = None
+    hold_calibration: GraspCalibration | None = None
 
     def to_dict(self) -> dict[str, Any]:
         cal = self.grasp_calibration
+        hold = self.hold_calibration
         return {
             "methods": {m: asdict(s) for m, s in self.methods.items()},
             "grasp_calibration": None
             if cal is None
             else {**asdict(cal), "needs_clutter": cal.needs_clutter},
+            "hold_calibration": None if hold is None else asdict(hold),
             "n_scenes": self.n_scenes,
             "seed": self.seed,
             "alpha": self.alpha,
@@ -529,6 +561,7 @@ def summarize(
         n_grasped = sum(bool(r["grasp_success"]) for r in rs)
         n_placed = sum(bool(r["place_success"]) for r in rs)
         cal = grasp_calibration(rs)
+        hold = grasp_calibration(rs, executed_hold)
         paired = (
             {b: paired_comparison(placed[m], placed[b]) for b in methods if b != m}
             if m == "joint"
@@ -552,6 +585,9 @@ def summarize(
             grasp_auc=cal.auc,
             grasp_ece=cal.ece,
             n_grasp_scored=cal.n,
+            hold_auc=hold.auc,
+            hold_ece=hold.ece,
+            n_held=hold.n_success,
             paired=paired,
         )
     return out
@@ -646,18 +682,27 @@ def results_markdown(summary: BenchSummary, records: Sequence[dict[str, Any]]) -
         ]
     cal = summary.grasp_calibration
     if cal is not None:
+        hold = summary.hold_calibration
         lines += [
             "## Predicted F against executed grasps",
             "",
-            "| method | executed runs | ROC-AUC | ECE |",
-            "|---|---:|---:|---:|",
+            "| method | executed runs | grasped | ROC-AUC | ECE | held within tolerance | "
+            "ROC-AUC | ECE |",
+            "|---|---:|---:|---:|---:|---:|---:|---:|",
         ]
         for m, s in summary.methods.items():
+            grasped = round(s.grasp_success_rate * s.runs)
             lines.append(
-                f"| {m} | {s.n_grasp_scored} | {_fmt(s.grasp_auc, '.3f')} | "
-                f"{_fmt(s.grasp_ece, '.3f')} |"
+                f"| {m} | {s.n_grasp_scored} | {grasped} | {_fmt(s.grasp_auc, '.3f')} | "
+                f"{_fmt(s.grasp_ece, '.3f')} | {s.n_held} | {_fmt(s.hold_auc, '.3f')} | "
+                f"{_fmt(s.hold_ece, '.3f')} |"
             )
-        lines.append(f"| all | {cal.n} | {_fmt(cal.auc, '.3f')} | {_fmt(cal.ece, '.3f')} |")
+        h = hold or grasp_calibration([])
+        lines.append(
+            f"| all | {cal.n} | {cal.n_success} | {_fmt(cal.auc, '.3f')} | "
+            f"{_fmt(cal.ece, '.3f')} | {h.n_success} | {_fmt(h.auc, '.3f')} | "
+            f"{_fmt(h.ece, '.3f')} |"
+        )
         if cal.needs_clutter is None:
             check = "undefined (the executed grasps need both successes and failures)"
         elif cal.needs_clutter:
@@ -669,9 +714,12 @@ def results_markdown(summary: BenchSummary, records: Sequence[dict[str, Any]]) -
             check = f"AUC {cal.auc:.3f} >= {DOMAIN_AUC_MIN:.2f}: passed"
         lines += [
             "",
-            "F is the plan's predicted grasp probability `p_grasp`; the label is the executed "
-            "grasp's success (lifted and held at the end of the lift). ECE over 10 equal-width "
-            "bins; `reliability.png` is the reliability diagram (counts per bin). "
+            "F is the plan's predicted grasp probability `p_grasp`; *grasped*: the executed "
+            "grasp's success (lifted and held at the end of the lift); *held within "
+            "tolerance*: also held through the transfer and moved in the hand from the grasp "
+            "by at most the grasp trials' shift tolerance, the event F is trained to predict "
+            "(`executed_hold`). ECE over 10 equal-width bins; `reliability.png` is the "
+            "reliability diagram of both (counts per bin, grasped). "
             f"Domain check: {check}.",
             "",
         ]
@@ -751,6 +799,16 @@ def write_plots(
         marker="D",
         color="k",
         label=f"all (AUC {_fmt(cal.auc, '.2f')}, ECE {_fmt(cal.ece, '.2f')})",
+    )
+    hold = summary.hold_calibration or grasp_calibration(records, executed_hold)
+    held = [b for b in hold.bins if b.n]
+    ax.plot(
+        [b.mean_predicted for b in held],
+        [b.observed_rate for b in held],
+        marker="v",
+        color="tab:red",
+        label=f"all, held within tolerance (AUC {_fmt(hold.auc, '.2f')}, "
+        f"ECE {_fmt(hold.ece, '.2f')})",
     )
     for b in full:
         ax.annotate(
@@ -907,6 +965,7 @@ def run_benchmark(
         mean_run_wall_s=statistics.fmean(run_walls) if run_walls else None,
         files={},
         grasp_calibration=grasp_calibration(ordered),
+        hold_calibration=grasp_calibration(ordered, executed_hold),
     )
     files = write_plots(summary, ordered, out)
     md = out / "results.md"

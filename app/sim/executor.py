@@ -84,6 +84,7 @@ from app.sim.grasp_hand import (
     PRESHAPE_JOINTS,
     PROXIMAL_JOINTS,
     finger_targets,
+    in_hand_change,
     set_hand_drives,
 )
 from app.sim.physx import PhysxConfig
@@ -282,6 +283,10 @@ class ExecutionOutcome:
         upright: the final tilt is within its tolerance.
         T_world_others_start: per other object id, its ``(4, 4)`` true pose when the motion
             started (after settling).
+        grasp_shift_m, grasp_shift_deg: how far the object moved and turned in the hand from
+            the end of the approach (before the fingers close) to the end of the transfer
+            (:func:`app.sim.grasp_hand.in_hand_change`, the grasp trials' shift); None when it
+            was not held through the transfer.
     """
 
     grasp_success: bool
@@ -310,6 +315,8 @@ class ExecutionOutcome:
     on_target: bool = False
     upright: bool = False
     T_world_others_start: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
+    grasp_shift_m: float | None = None
+    grasp_shift_deg: float | None = None
 
     @property
     def success(self) -> bool:
@@ -697,6 +704,12 @@ class _WorldRun:
         lift_m = 0.0
         held_after_lift = False
         dropped_in: str | None = None
+        T_palm_obj_grasp: np.ndarray | None = None
+        shift: tuple[float, float] | None = None
+
+        def palm_obj() -> np.ndarray:
+            return np.linalg.inv(robot.link_pose(PALM_LINK)) @ world.pose(pick_id)
+
         for seg in motion.segments:
             w0 = time.perf_counter()
             s0 = self.steps * dt
@@ -725,12 +738,16 @@ class _WorldRun:
             set_fingers(*ramp_to)
             self.q_target = np.asarray(tr.q[-1], dtype=np.float64)
             robot.set_targets(self.q_target, np.zeros(7), ARM_JOINT_NAMES)
-            if seg.phase == "lift":
+            if seg.phase == "approach":
+                T_palm_obj_grasp = palm_obj()  # the in-hand pose before the fingers close
+            elif seg.phase == "lift":
                 lift_m = float(world.pose(pick_id)[2, 3] - T_pick[2, 3])
                 held_after_lift = held_now()
             elif seg.phase in ("transfer", "descend") and held_after_lift and dropped_in is None:
                 if not held_now():
                     dropped_in = seg.phase
+                elif seg.phase == "transfer" and T_palm_obj_grasp is not None:
+                    shift = in_hand_change(T_palm_obj_grasp, palm_obj(), centre_obj)
             timings.append(
                 PhaseTiming(
                     seg.phase, s0 - t_sim0, self.steps * dt - t_sim0, time.perf_counter() - w0
@@ -764,6 +781,7 @@ class _WorldRun:
             rec if record else None,
             sim_time,
             wall0,
+            shift,
         )
 
 
@@ -784,6 +802,7 @@ def _judge(
     rec: dict | None,
     sim_time: float,
     wall0: float,
+    shift: tuple[float, float] | None = None,
 ) -> ExecutionOutcome:
     """The checks of one executed motion (see the module docstring)."""
     c, world, scene = run.c, run.world, run.scene
@@ -904,6 +923,8 @@ def _judge(
         on_target=bool(on_target),
         upright=bool(upright),
         T_world_others_start=T_others0,
+        grasp_shift_m=None if shift is None else shift[0],
+        grasp_shift_deg=None if shift is None else shift[1],
     )
 
 

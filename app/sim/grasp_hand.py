@@ -44,6 +44,7 @@ __all__ = [
     "chain_angles",
     "finger_targets",
     "floating_hand_urdf",
+    "in_hand_change",
     "set_hand_drives",
     "write_floating_hand_urdf",
 ]
@@ -67,6 +68,19 @@ HAND_JOINTS: tuple[str, ...] = m.HAND_JOINT_NAMES
 HELD_MARGIN_M = 0.15
 #: The chain's last link: its frame is the palm frame.
 _CHAIN_END = "float_palm"
+
+
+def in_hand_change(
+    T_palm_obj_a: np.ndarray, T_palm_obj_b: np.ndarray, centre_obj: np.ndarray
+) -> tuple[float, float]:
+    """How far the object's centre moved (m) and how far the object turned (deg) in the palm
+    frame between two in-hand poses ``T_palm_obj`` ``(4, 4)``; ``centre_obj`` ``(3,)`` in the
+    object frame. The one measure of the trials' slip and shift and of the executor's shift."""
+    centre_a = T_palm_obj_a[:3, :3] @ centre_obj + T_palm_obj_a[:3, 3]
+    centre_b = T_palm_obj_b[:3, :3] @ centre_obj + T_palm_obj_b[:3, 3]
+    R = T_palm_obj_a[:3, :3].T @ T_palm_obj_b[:3, :3]
+    turn = math.degrees(math.acos(float(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0))))
+    return float(np.linalg.norm(centre_b - centre_a)), turn
 
 
 def set_hand_drives(robot, drives: HandDrives = HAND_DRIVES) -> None:

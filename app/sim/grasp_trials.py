@@ -55,6 +55,7 @@ from app.sim.grasp_hand import (
     FloatingHandConfig,
     chain_angles,
     finger_targets,
+    in_hand_change,
     set_hand_drives,
     write_floating_hand_urdf,
 )
@@ -218,20 +219,6 @@ def _check_pose(T: np.ndarray, field_name: str) -> np.ndarray:
     if np.abs(R.T @ R - np.eye(3)).max() > 1e-5 or np.linalg.det(R) < 0:
         raise InputError(field_name, "the rotation part is not a rotation matrix")
     return T
-
-
-def _rotation_deg(R: np.ndarray) -> float:
-    return math.degrees(math.acos(float(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0))))
-
-
-def _pose_change(
-    T_palm_obj_a: np.ndarray, T_palm_obj_b: np.ndarray, centre_obj: np.ndarray
-) -> tuple[float, float]:
-    """How far the object's centre moved (m) and how far it turned (deg) in the palm frame."""
-    centre_a = T_palm_obj_a[:3, :3] @ centre_obj + T_palm_obj_a[:3, 3]
-    centre_b = T_palm_obj_b[:3, :3] @ centre_obj + T_palm_obj_b[:3, 3]
-    turn = _rotation_deg(T_palm_obj_a[:3, :3].T @ T_palm_obj_b[:3, :3])
-    return float(np.linalg.norm(centre_b - centre_a)), turn
 
 
 def run_trial(
@@ -501,8 +488,10 @@ def run_trial(
 
     T_end = world.body_pose(obj)
     T_palm_obj_end = np.linalg.inv(robot.link_pose(PALM_LINK)) @ T_end
-    result["slip_m"], result["slip_deg"] = _pose_change(T_palm_obj_lift, T_palm_obj_end, centre_obj)
-    result["grasp_shift_m"], result["grasp_shift_deg"] = _pose_change(
+    result["slip_m"], result["slip_deg"] = in_hand_change(
+        T_palm_obj_lift, T_palm_obj_end, centre_obj
+    )
+    result["grasp_shift_m"], result["grasp_shift_deg"] = in_hand_change(
         T_palm_obj_grasp, T_palm_obj_end, centre_obj
     )
     held_end = held_now()

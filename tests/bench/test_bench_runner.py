@@ -12,6 +12,7 @@ from app.bench.failures import FAILURE_KINDS
 from app.bench.runner import (
     RUN_FORMAT,
     BenchConfig,
+    executed_hold,
     load_scene_dir,
     run_benchmark,
     run_file,
@@ -24,7 +25,7 @@ from app.errors import InputError, PnpError
 from app.planning.grasp_model import GraspModel
 from app.planning.optim import ALConfig, LBFGSConfig
 from app.planning.planner import PlannerConfig
-from app.sim.grasp_trials import REASONS
+from app.sim.grasp_trials import REASONS, TrialConfig
 
 METHODS = ("joint", "sequential", "sampling")
 SUMMARY_FIELDS = {
@@ -45,6 +46,9 @@ SUMMARY_FIELDS = {
     "grasp_auc",
     "grasp_ece",
     "n_grasp_scored",
+    "hold_auc",
+    "hold_ece",
+    "n_held",
     "paired",
 }
 RUN_FIELDS = {
@@ -154,6 +158,11 @@ def test_every_run_is_stored_with_every_field(bench) -> None:
             assert rec["grasp_success"] == o["grasp_success"]
             assert rec["failure"] not in ("infeasible", "no_motion")
             assert rec["grasp_success"] == (o["lifted"] and o["held_after_lift"])
+            # the in-hand shift from the grasp to the end of the transfer, when held that long
+            held_through = o["grasp_success"] and o["dropped_phase"] != "transfer"
+            assert (o["grasp_shift_m"] is not None) == held_through
+            if held_through:
+                assert o["grasp_shift_m"] >= 0.0 and 0.0 <= o["grasp_shift_deg"] <= 180.0
             if not o["lifted"]:
                 assert rec["failure"] in ("not_lifted", "arm_collision")
             # what the grasp replay needs: the planned palm pose and preshape, the true poses
@@ -190,6 +199,7 @@ def test_summary_json_and_report(bench) -> None:
             lo, hi = s[ci]
             assert 0.0 <= lo <= s[rate] <= hi <= 1.0 and hi - lo > 0.2  # 3 runs: wide
         assert s["n_grasp_scored"] == sum(r["status"] == "executed" for r in mine)
+        assert s["n_held"] == sum(executed_hold(r) for r in mine if r["status"] == "executed")
     paired = d["methods"]["joint"]["paired"]
     assert set(paired) == {"sequential", "sampling"}
     for b, c in paired.items():
@@ -205,6 +215,8 @@ def test_summary_json_and_report(bench) -> None:
     assert cal["n"] == sum(r["status"] == "executed" for r in seen)
     assert len(cal["bins"]) == 10 and sum(b["n"] for b in cal["bins"]) == cal["n"]
     assert cal["needs_clutter"] is None or cal["needs_clutter"] == (cal["auc"] < 0.80)
+    hold = d["hold_calibration"]
+    assert hold["n"] == cal["n"] and hold["n_success"] <= cal["n_success"]
     md = (out / "results.md").read_text()
     assert "| joint | 3 |" in md and "| sampling | 3 |" in md
     assert "infeasible" in md and "failure of both the grasp and the place" in md
@@ -214,6 +226,22 @@ def test_summary_json_and_report(bench) -> None:
     for name in ("success_rates.png", "p_place.png", "reliability.png"):
         assert (out / name).stat().st_size > 1000
         assert (out / name).read_bytes()[:4] == b"\x89PNG"
+
+
+def test_an_executed_hold_is_a_grasp_held_through_the_transfer_within_the_shift_tolerance():
+    tol = TrialConfig()
+
+    def rec(grasped=True, dropped=None, shift=(0.005, 3.0)):
+        o = {"dropped_phase": dropped, "grasp_shift_m": shift[0], "grasp_shift_deg": shift[1]}
+        return {"grasp_success": grasped, "outcome": o}
+
+    assert executed_hold(rec())
+    assert not executed_hold(rec(grasped=False))
+    assert not executed_hold(rec(dropped="transfer", shift=(None, None)))
+    assert not executed_hold(rec(shift=(tol.grasp_shift_tol_m + 0.005, 3.0)))
+    assert not executed_hold(rec(shift=(0.005, tol.grasp_shift_tol_deg + 1.0)))
+    # dropped on the way down: held through the transfer, shift measured there
+    assert executed_hold(rec(dropped="descend"))
 
 
 def test_resume_skips_stored_runs_and_reruns_missing_ones(bench) -> None:
