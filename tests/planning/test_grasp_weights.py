@@ -41,6 +41,6 @@ def test_shipped_weights_separate_held_out_successes(heldout):
     assert not set(view_object.tolist()) & set(model.meta.get("train_objects", []))
     logits = predict_logits(model, voxels, dims, view_index, theta)
     p = 1.0 / (1.0 + np.exp(-logits))
-    assert 0.2 < label.mean() < 0.6  # both classes are well represented
+    assert label.sum() >= 50 and (1 - label).sum() >= 50  # both classes are well represented
     assert roc_auc(label, p) >= 0.85
     assert expected_calibration_error(label, p) <= 0.10

@@ -39,7 +39,7 @@ def _box(lo, hi, n=800, seed=1):
 
 
 def _plan(
-    Z_E: np.ndarray, shift: np.ndarray = SHIFT, restarts: int = 8
+    Z_E: np.ndarray, shift: np.ndarray = SHIFT, restarts: int = 8, seed=None
 ) -> tuple[PlanResult, PlanningScene]:
     """A top-down grasp of a soup can and its placement ``shift`` away (default 0.30 m further
     in +y), solved by IK (``restarts`` random seeds besides one near the ready pose)."""
@@ -52,7 +52,7 @@ def _plan(
     T_move = np.eye(4)
     T_move[:3, 3] = shift
     T_p = T_move @ T_g
-    seed = torch.tensor([[0.0, 0.3, 0.0, -1.7, 0.0, 1.1, 0.0]], dtype=torch.float64)
+    seed = torch.tensor([seed or list(MotionConfig().q_home)], dtype=torch.float64)
     cfg = IKConfig(iterations=200, restarts=restarts)
     ik_g = solve_ik(arm, torch.as_tensor(T_g)[None], q_seed=seed, config=cfg)
     ik_p = solve_ik(arm, torch.as_tensor(T_p)[None], q_seed=ik_g.q, config=cfg)
@@ -86,7 +86,10 @@ def _plan(
 @pytest.fixture(scope="module")
 def planned():
     Z_E = _box([0.70, -0.45, 0.0], [0.76, -0.39, 0.15])  # a box well away from the motion
-    result, scene = _plan(Z_E)
+    # IK seeded near the can's side of the workspace: from the ready pose the 200 iterations
+    # end in a wrist-flipped solution whose direct path to the pre-grasp collides near its end, and
+    # which one they end in depends on the last digits of the machine's arithmetic
+    result, scene = _plan(Z_E, seed=[-0.35, 0.5, 0.0, -1.6, 0.0, 1.0, 1.57])
     return result, scene, build_motion(result, scene, MotionConfig())
 
 

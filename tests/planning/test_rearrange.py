@@ -285,9 +285,14 @@ def test_a_second_target_held_by_the_first_object_is_planned_in_an_order_that_wo
     assert plan.feasible, [p.result.reason or p.motion.reason for p in planned]
     first, second = plan.steps
     # The meat can left its spot before the gelatin box went there: the second task planned
-    # on the scene the first left, and the gelatin box lands near the meat can's old spot.
+    # on the scene the first left, and the gelatin box lands where it would overlap the meat
+    # can had the can stayed (centres closer than the can's radius plus the box's half width).
     x_p = second.result.place.x_p
-    assert np.hypot(x_p[0] - meat[0], x_p[1] - meat[1]) < 0.05
+    can_xy = scene.objects[0][:, :2]
+    can_radius = float(np.linalg.norm(can_xy - meat[:2], axis=1).max())
+    box_xy = scene.objects[4][:, :2]
+    box_half_width = 0.5 * float((box_xy.max(axis=0) - box_xy.min(axis=0)).min())
+    assert np.hypot(x_p[0] - meat[0], x_p[1] - meat[1]) < can_radius + box_half_width
     moved_meat = plan.scenes[1].objects[0]
     assert np.hypot(*(moved_meat.mean(axis=0)[:2] - first.result.place.x_p[:2])) < 1e-6
     env2 = plan.scenes[1].environment(4)
