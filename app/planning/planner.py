@@ -332,7 +332,8 @@ class PlannerConfig:
             feasibility (m on every length constraint, rad on upright and the joint limits) is
             a near miss: the restoration step projects it onto the constraints (the nearest
             feasible point in joint space, solved with ``restore_al``) before the plan is
-            reported infeasible.
+            reported infeasible; ``restore_rounds``: a start still a near miss after a round
+            gets another, at a ten times higher penalty (at most this many rounds).
         continuation_al, max_continuation_steps: the joint method at an alpha other than
             ``objective_alpha`` solves at ``objective_alpha`` first, then continues its batch
             along :func:`alpha_ladder` (at most ``max_continuation_steps`` steps), each step
@@ -372,6 +373,7 @@ class PlannerConfig:
     restore_length: float = 0.005
     restore_angle: float = 0.05
     restore_al: ALConfig = field(default_factory=_restore_budget)
+    restore_rounds: int = 2
     continuation_al: ALConfig = field(default_factory=_continuation_budget)
     max_continuation_steps: int = 3
     seed: int = 0
@@ -1309,12 +1311,50 @@ class JointPlanner:
         last: PlanIterate,
         t0: float,
     ) -> Iterator[PlanIterate | _Solved]:
+        """The restoration step in up to :attr:`PlannerConfig.restore_rounds` rounds
+        (:meth:`_restore_round`): a start still a near miss after a round (the 12 iterations
+        left it a fraction of a millimetre outside the tolerance) gets another from where it
+        ended, at the next penalty (``mu_initial * mu_growth``). A start made feasible in a
+        round is not touched again. Streams the rounds' iterates, then the :class:`_Solved`
+        batch (``restored``: made feasible by any round)."""
+        c = self.config
+        restored = torch.zeros(x.shape[0], dtype=torch.bool)
+        al = c.restore_al
+        for _ in range(max(1, c.restore_rounds)):
+            solved = None
+            for item in self._restore_round(prob, x, stage, bounds, last, t0, al):
+                if isinstance(item, PlanIterate):
+                    last = item
+                    yield item
+                else:
+                    solved = item
+            assert solved is not None
+            x = solved.x
+            restored = restored | solved.restored
+            left = near_misses(
+                prob.violations(x), c.feasibility_tol, c.restore_length, c.restore_angle
+            )
+            if not bool(left.any()):
+                break
+            al = replace(al, mu_initial=al.mu_initial * al.mu_growth)
+        yield _Solved(x, restored)
+
+    def _restore_round(
+        self,
+        prob: _Problem,
+        x: torch.Tensor,
+        stage: str,
+        bounds: tuple[torch.Tensor, torch.Tensor, torch.Tensor | None],
+        last: PlanIterate,
+        t0: float,
+        al: ALConfig,
+    ) -> Iterator[PlanIterate | _Solved]:
         """The restoration step: every start ``x (B, 15)`` that ends within ``restore_length``
         / ``restore_angle`` of feasibility (:func:`near_misses`) is projected onto the
         constraints: the nearest point in joint space that satisfies them (the objective
         ``||x - x_end||^2`` of the ``refine`` stage, every constraint of the stage, the same
-        pinned grasp), solved with :attr:`PlannerConfig.restore_al`, a higher penalty and more
-        outer iterations than the main solve. A start keeps its restored point where that
+        pinned grasp), solved with ``al`` (:attr:`PlannerConfig.restore_al` in the first
+        round), a higher penalty than the main solve. A start keeps its restored point where that
         violates less. Each start's restoration depends on that start alone (the batch
         independence the joint and sequential methods rely on). Streams iterates of stage
         ``"restore"`` (the whole batch: the other starts as ``last`` left them), then the
@@ -1338,7 +1378,7 @@ class JointPlanner:
         violation, feasible = last.violation.copy(), last.feasible.copy()
         ix = idx.numpy()
         final = None
-        for it in solve_augmented_lagrangian(problem, xs, c.restore_al):
+        for it in solve_augmented_lagrangian(problem, xs, al):
             final = it
             if it.done:
                 break

@@ -144,6 +144,53 @@ def test_a_nearly_feasible_solve_is_restored_to_a_plan_that_verify_accepts(clutt
     assert report.ok, report.failed
 
 
+def test_a_near_miss_left_by_one_restoration_round_gets_another(clutter_6a, model):
+    """The same near miss with a restoration round too short to finish it (two L-BFGS
+    iterations): one round leaves it a near miss; with more rounds allowed, another round runs
+    from where the first ended (its iterates streamed too), and the start ends no farther from
+    feasibility than after one."""
+    from dataclasses import replace
+
+    scene, target = clutter_6a
+    request = PlanRequest(target, 10.0, "joint")
+    plan = JointPlanner(model).plan(scene, request)
+    short = replace(
+        PlannerConfig().restore_al,
+        inner=replace(PlannerConfig().restore_al.inner, max_iterations=2),
+    )
+    out = {}
+    for rounds in (1, 3):
+        planner = JointPlanner(model, PlannerConfig(restore_al=short, restore_rounds=rounds))
+        prob = _Problem(
+            scene,
+            model.for_object(scene.Z_O),
+            GaussianTargetLikelihood(target, 10.0),
+            planner.arm,
+            planner.config,
+        )
+        x = _x(plan)
+        x[0, 13] += 0.004
+        x[0, 12] -= 0.003
+        t0 = time.perf_counter()
+        last = planner._snapshot(prob, x, "joint", 0, t0)
+        bounds = (prob.lo, prob.hi, torch.zeros(1, dtype=torch.bool))
+        items = list(planner._restore(prob, x, "joint", bounds, last, t0))
+        solved = items[-1]
+        worst = max(float(v[0]) for v in prob.violations(solved.x).values())
+        c = planner.config
+        left = bool(
+            near_misses(
+                prob.violations(solved.x), c.feasibility_tol, c.restore_length, c.restore_angle
+            )[0]
+        )
+        out[rounds] = (len(items) - 1, worst, left, [i.iteration for i in items[:-1]])
+    (n_one, worst_one, left_one, _), (n_more, worst_more, _, its) = out[1], out[3]
+    assert left_one  # one short round left it a near miss
+    assert n_more > n_one  # so another round ran
+    assert its == sorted(its)  # its iterates continue the numbering
+    assert worst_more <= worst_one + 1e-12
+
+
 def test_a_start_far_from_feasibility_is_not_a_near_miss():
     tol, length, angle = 2e-3, 5e-3, 0.05
     v = {
