@@ -139,15 +139,6 @@ def distinct_starts(
     return chosen
 
 
-def _carry_direction(T_grasp: np.ndarray, T_place: np.ndarray) -> tuple[float, float]:
-    """Heading of the palm's horizontal move and the sign of its turn about world z."""
-    d = T_place[:2, 3] - T_grasp[:2, 3]
-    heading = math.atan2(float(d[1]), float(d[0])) if np.hypot(*d) > 1e-6 else 0.0
-    R = T_place[:3, :3] @ T_grasp[:3, :3].T
-    turn = math.atan2(float(R[1, 0]), float(R[0, 0]))
-    return heading, -1.0 if turn < 0.0 else 1.0
-
-
 def _empty_chunk(max_points: int) -> dict[str, np.ndarray]:
     f32, f64 = np.float32, np.float64
     return {
@@ -180,6 +171,7 @@ def mine_scene(scene_path: Path, config: MiningConfig, planner) -> dict[str, np.
     """Plan one scene (joint, the shipped planner settings) and try its distinct feasible
     grasps; the chunk's arrays (empty when the scene is skipped). Trials also store
     ``p_grasp``, the planner's F of the grasp."""
+    from app.bench.replay import carry_direction
     from app.errors import CaptureError, PerceptionError
     from app.objects.library import build_object
     from app.pipeline import load_planning_inputs
@@ -223,12 +215,13 @@ def mine_scene(scene_path: Path, config: MiningConfig, planner) -> dict[str, np.
     rows: dict[str, list] = {k: [] for k in chunk if k not in _VIEW_KEYS}
     for b in chosen:
         T_palm = st.T_world_palm_grasp[b]
-        heading, turn_sign = _carry_direction(T_palm, st.T_world_palm_place[b])
+        preshape = float(np.clip(st.preshape[b], 0.0, np.pi / 2))
+        heading, turn_sign = carry_direction(T_palm, st.T_world_palm_place[b])
         r = run_trial(
             model.collision,
             T_world_obj,
             T_palm,
-            float(np.clip(st.preshape[b], 0.0, np.pi / 2)),
+            preshape,
             trial_config,
             object_density=model.density,
             carry_heading=heading,
@@ -237,7 +230,7 @@ def mine_scene(scene_path: Path, config: MiningConfig, planner) -> dict[str, np.
         values = {
             "view_index": 0,
             "T_world_palm": T_palm,
-            "preshape": float(np.clip(st.preshape[b], 0.0, np.pi / 2)),
+            "preshape": preshape,
             "kind": 0 if T_palm[2, 2] < -math.cos(math.radians(45.0)) else 1,
             "label": int(r.success),
             "reason": r.reason_code,

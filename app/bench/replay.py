@@ -36,6 +36,7 @@ __all__ = [
     "ReplayCase",
     "ReplayResult",
     "TrialSummary",
+    "carry_direction",
     "replay_cases",
     "replay_markdown",
     "replay_one",
@@ -149,7 +150,7 @@ def replay_cases(out: Path, methods: Sequence[str] | None = None) -> list[Replay
         if methods is not None and rec["method"] not in methods:
             continue
         o, g, pl = rec["outcome"], rec["plan"]["grasp"], rec["plan"]["place"]
-        heading, turn = _carry_direction(
+        heading, turn = carry_direction(
             np.asarray(g["T_world_palm"], dtype=np.float64),
             np.asarray(pl["T_world_palm"], dtype=np.float64),
         )
@@ -178,7 +179,7 @@ def replay_cases(out: Path, methods: Sequence[str] | None = None) -> list[Replay
     return cases
 
 
-def _carry_direction(T_grasp: np.ndarray, T_place: np.ndarray) -> tuple[float, float]:
+def carry_direction(T_grasp: np.ndarray, T_place: np.ndarray) -> tuple[float, float]:
     """Heading of the palm's horizontal move and the sign of its turn about world z."""
     d = T_place[:2, 3] - T_grasp[:2, 3]
     heading = math.atan2(float(d[1]), float(d[0])) if np.hypot(*d) > 1e-6 else 0.0

@@ -792,24 +792,20 @@ def write_plots(
         xs = [b.mean_predicted for b in bins if b.n]
         ys = [b.observed_rate for b in bins if b.n]
         ax.plot(xs, ys, marker="os^"[k % 3], linestyle=":", alpha=0.6, label=m)
-    full = [b for b in cal.bins if b.n]
-    ax.plot(
-        [b.mean_predicted for b in full],
-        [b.observed_rate for b in full],
-        marker="D",
-        color="k",
-        label=f"all (AUC {_fmt(cal.auc, '.2f')}, ECE {_fmt(cal.ece, '.2f')})",
-    )
     hold = summary.hold_calibration or grasp_calibration(records, executed_hold)
-    held = [b for b in hold.bins if b.n]
-    ax.plot(
-        [b.mean_predicted for b in held],
-        [b.observed_rate for b in held],
-        marker="v",
-        color="tab:red",
-        label=f"all, held within tolerance (AUC {_fmt(hold.auc, '.2f')}, "
-        f"ECE {_fmt(hold.ece, '.2f')})",
-    )
+    for c, name, marker, color in (
+        (cal, "all", "D", "k"),
+        (hold, "all, held within tolerance", "v", "tab:red"),
+    ):
+        shown = [b for b in c.bins if b.n]
+        ax.plot(
+            [b.mean_predicted for b in shown],
+            [b.observed_rate for b in shown],
+            marker=marker,
+            color=color,
+            label=f"{name} (AUC {_fmt(c.auc, '.2f')}, ECE {_fmt(c.ece, '.2f')})",
+        )
+    full = [b for b in cal.bins if b.n]
     for b in full:
         ax.annotate(
             str(b.n),

@@ -605,6 +605,19 @@ class _Solved:
 ANGULAR: tuple[str, ...] = ("upright", "joint_limits")
 
 
+def _relay(items: Iterator, last: PlanIterate | None = None):
+    """Yield the :class:`PlanIterate` items of a stage's stream; return ``(last iterate, its
+    final item)`` (``last`` as given when the stream has no iterate)."""
+    final = None
+    for item in items:
+        if isinstance(item, PlanIterate):
+            last = item
+            yield item
+        else:
+            final = item
+    return last, final
+
+
 def near_misses(
     violations: dict[str, torch.Tensor], tol: float, length: float, angle: float
 ) -> torch.Tensor:
@@ -1292,13 +1305,7 @@ class JointPlanner:
         """:meth:`_run` (with ``al``, default :attr:`PlannerConfig.al`), then :meth:`_restore`
         on its near misses; ``bounds`` = ``(lo, hi, grasp_fixed)`` of the problem. Yields the
         iterates of both, then the :class:`_Solved` batch."""
-        last, x = None, None
-        for item in self._run(prob, problem, x0, stage, t0, it_offset, al=al):
-            if isinstance(item, PlanIterate):
-                last = item
-                yield item
-            else:
-                x = item
+        last, x = yield from _relay(self._run(prob, problem, x0, stage, t0, it_offset, al=al))
         assert x is not None and last is not None
         yield from self._restore(prob, x, stage, bounds, last, t0)
 
@@ -1321,13 +1328,9 @@ class JointPlanner:
         restored = torch.zeros(x.shape[0], dtype=torch.bool)
         al = c.restore_al
         for _ in range(max(1, c.restore_rounds)):
-            solved = None
-            for item in self._restore_round(prob, x, stage, bounds, last, t0, al):
-                if isinstance(item, PlanIterate):
-                    last = item
-                    yield item
-                else:
-                    solved = item
+            last, solved = yield from _relay(
+                self._restore_round(prob, x, stage, bounds, last, t0, al), last
+            )
             assert solved is not None
             x = solved.x
             restored = restored | solved.restored

@@ -594,27 +594,23 @@ def merge_chunks(
         "carry_turn_sign",
         "wall_s",
     )
-    # per-trial arrays that only some producers write (the planner's F of a mined grasp): kept
-    # when every chunk has them
-    optional = []
-    for k in OPTIONAL_TRIAL_KEYS:
-        has = []
-        for f in files:
-            with np.load(f) as z:
-                has.append(k in z.files)
-        if all(has):
-            optional.append(k)
-    trial_keys = (*trial_keys, *optional)
-    acc: dict[str, list] = {k: [] for k in (*view_keys, *trial_keys, "view_index")}
+    acc: dict[str, list] = {k: [] for k in (*view_keys, *trial_keys, *OPTIONAL_TRIAL_KEYS)}
+    acc["view_index"] = []
     offset = 0
     for f in files:
         with np.load(f) as z:
-            for k in view_keys:
+            for k in (*view_keys, *trial_keys):
                 acc[k].append(z[k])
-            for k in trial_keys:
-                acc[k].append(z[k])
+            for k in OPTIONAL_TRIAL_KEYS:
+                if k in z.files:
+                    acc[k].append(z[k])
             acc["view_index"].append(z["view_index"].astype(np.int64) + offset)
             offset += len(z["view_object"])
+    # per-trial arrays that only some producers write (the planner's F of a mined grasp): kept
+    # when every chunk has them
+    for k in OPTIONAL_TRIAL_KEYS:
+        if len(acc[k]) != len(files):
+            del acc[k]
     merged = {k: np.concatenate(v) for k, v in acc.items()}
     n_views = len(merged["view_object"])
     voxels = np.zeros((n_views, 32, 32, 32), dtype=np.uint8)

@@ -102,6 +102,30 @@ def test_alpha_ladder_goes_by_decades_from_the_solver_alpha_and_nests():
         assert lb[: len(la)] == pytest.approx(la)
 
 
+def _pushed_near_miss(planner, plan, scene, target):
+    """``(problem, x)``: the plan's solution with the placement's wrist turned a few mrad
+    (joints 6 and 5 at the placement), so the object tilts and sinks: a near miss."""
+    prob = _Problem(
+        scene,
+        planner.model.for_object(scene.Z_O),
+        GaussianTargetLikelihood(target, 10.0),
+        planner.arm,
+        planner.config,
+    )
+    x = _x(plan)
+    x[0, 13] += 0.004  # joint 6 at the placement
+    x[0, 12] -= 0.003
+    return prob, x
+
+
+def _restore(planner, prob, x) -> list:
+    """The restoration step's stream on ``x`` (iterates, then the solved batch)."""
+    t0 = time.perf_counter()
+    last = planner._snapshot(prob, x, "joint", 0, t0)
+    bounds = (prob.lo, prob.hi, torch.zeros(1, dtype=torch.bool))
+    return list(planner._restore(prob, x, "joint", bounds, last, t0))
+
+
 def test_a_nearly_feasible_solve_is_restored_to_a_plan_that_verify_accepts(clutter_6a, model):
     """A feasible plan, pushed a few mm / mrad off its constraints (the placement's wrist
     turned, so the object tilts and sinks), is a near miss; the restoration step brings it
@@ -111,16 +135,7 @@ def test_a_nearly_feasible_solve_is_restored_to_a_plan_that_verify_accepts(clutt
     request = PlanRequest(target, 10.0, "joint")
     plan = planner.plan(scene, request)
     assert plan.feasible, plan.reason
-    prob = _Problem(
-        scene,
-        model.for_object(scene.Z_O),
-        GaussianTargetLikelihood(target, 10.0),
-        planner.arm,
-        planner.config,
-    )
-    x = _x(plan)
-    x[0, 13] += 0.004  # joint 6 at the placement
-    x[0, 12] -= 0.003
+    prob, x = _pushed_near_miss(planner, plan, scene, target)
     c = planner.config
     before = prob.violations(x)
     worst = max(float(v[0]) for v in before.values())
@@ -128,10 +143,7 @@ def test_a_nearly_feasible_solve_is_restored_to_a_plan_that_verify_accepts(clutt
         k: float(v[0]) for k, v in before.items()
     }
     assert worst > c.feasibility_tol
-    t0 = time.perf_counter()
-    last = planner._snapshot(prob, x, "joint", 0, t0)
-    bounds = (prob.lo, prob.hi, torch.zeros(1, dtype=torch.bool))
-    items = list(planner._restore(prob, x, "joint", bounds, last, t0))
+    items = _restore(planner, prob, x)
     iterates, solved = items[:-1], items[-1]
     assert iterates and all(i.stage == "restore" for i in iterates)
     assert bool(solved.restored[0])
@@ -161,20 +173,8 @@ def test_a_near_miss_left_by_one_restoration_round_gets_another(clutter_6a, mode
     out = {}
     for rounds in (1, 3):
         planner = JointPlanner(model, PlannerConfig(restore_al=short, restore_rounds=rounds))
-        prob = _Problem(
-            scene,
-            model.for_object(scene.Z_O),
-            GaussianTargetLikelihood(target, 10.0),
-            planner.arm,
-            planner.config,
-        )
-        x = _x(plan)
-        x[0, 13] += 0.004
-        x[0, 12] -= 0.003
-        t0 = time.perf_counter()
-        last = planner._snapshot(prob, x, "joint", 0, t0)
-        bounds = (prob.lo, prob.hi, torch.zeros(1, dtype=torch.bool))
-        items = list(planner._restore(prob, x, "joint", bounds, last, t0))
+        prob, x = _pushed_near_miss(planner, plan, scene, target)
+        items = _restore(planner, prob, x)
         solved = items[-1]
         worst = max(float(v[0]) for v in prob.violations(solved.x).values())
         c = planner.config
