@@ -266,8 +266,10 @@ class SessionView:
             "Method", ["joint", "sequential", "sampling"], initial_value=s.method
         )
         lo, hi = c.log_alpha_range
+        # The session's alpha may lie outside the slider's range (the API takes any alpha > 0):
+        # the slider stops at its end, the text below it shows the value in force.
         self.gui_alpha = g.add_slider(
-            "log10 alpha", min=lo, max=hi, step=0.05, initial_value=math.log10(s.alpha)
+            "log10 alpha", min=lo, max=hi, step=0.05, initial_value=self._slider_alpha(s.alpha)
         )
         self.gui_alpha_text = g.add_markdown(f"alpha = {s.alpha:.3g}")
         self.gui_target = g.add_markdown(self._target_text())
@@ -506,13 +508,17 @@ class SessionView:
                 job = self.session.latest_plan()
                 self.gui_commit.disabled = job is None or not self._commit_allowed(job.id)
 
+    def _slider_alpha(self, alpha: float) -> float:
+        """``log10(alpha)`` clipped to the slider's range."""
+        return float(np.clip(math.log10(alpha), *self.config.log_alpha_range))
+
     def _show_target(self, t: Any, alpha: float) -> None:
         h = self.session.scene.table_height
         self.gizmo.position = (t.x, t.y, h)
         self.gizmo.wxyz = yaw_wxyz(t.yaw)
         self.gui_target.content = self._target_text()
         self.gui_alpha_text.content = f"alpha = {alpha:.3g}"
-        la = float(np.clip(math.log10(alpha), *self.config.log_alpha_range))
+        la = self._slider_alpha(alpha)
         if abs(self.gui_alpha.value - la) > 1e-9:
             self.gui_alpha.value = la
 

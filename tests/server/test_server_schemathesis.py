@@ -67,6 +67,8 @@ def test_the_api_keeps_its_contract(live_server, idle, tmp_path):
         while any(not j.finished for j in jobs) and time.monotonic() - t0 < 120:
             time.sleep(0.2)
         idle.load_scene("clutter-5-a")  # the scene as loaded: its own pick and target
+        t = idle.target  # ... and the default alpha (the fuzzer sets any alpha > 0)
+        idle.set_target(t.x, t.y, t.yaw, alpha=1.0)
     out = proc.stdout
     assert proc.returncode == 0, out[-6000:] + proc.stderr[-2000:]
     m = re.search(r"(\d+) generated, (\d+) passed", out)

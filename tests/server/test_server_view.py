@@ -55,6 +55,25 @@ def test_view_serves_and_follows_the_session(session_view, idle):
     assert math.isclose(session_view.gui_alpha.value, 0.0)
 
 
+def test_an_alpha_beyond_the_slider_stops_it_at_its_end_and_is_kept(idle):
+    """The API takes any alpha > 0; a view started then shows it (the slider at its end) and
+    does not change it."""
+    session = idle
+    t = session.target
+    session.set_target(t.x, t.y, t.yaw, alpha=1.366e16)
+    view = SessionView(session, "127.0.0.1", _free_port())
+    try:
+        view.start()
+        lo, hi = view.config.log_alpha_range
+        assert math.isclose(view.gui_alpha.value, hi)
+        assert view.gui_alpha_text.content == "alpha = 1.37e+16"
+        session.set_target(t.x, t.y, t.yaw, alpha=1e-9)
+        assert math.isclose(view.gui_alpha.value, lo) and session.alpha == 1e-9
+    finally:
+        view.stop()
+        session.set_target(t.x, t.y, t.yaw, alpha=1.0)
+
+
 def test_view_streams_a_plan_and_replays_the_simulation(session_view, idle):
     session = idle
     job = session.submit_plan(method="joint")
