@@ -594,11 +594,13 @@ class PlanResult:
 
 @dataclass
 class _Solved:
-    """The end of a method's solve: ``x (B, 15)`` and which starts the restoration step made
-    feasible ``restored (B,)``."""
+    """The end of a method's solve: ``x (B, 15)``, which starts the restoration step made
+    feasible ``restored (B,)`` and which may be the plan ``eligible (B,)`` (None: all; the
+    alpha continuation excludes the points on the wrong side of the previous alpha's plan)."""
 
     x: torch.Tensor
     restored: torch.Tensor
+    eligible: torch.Tensor | None = None
 
 
 #: Constraints measured in radians (the others in metres).
@@ -640,12 +642,17 @@ def _continued_rows(prev: _Problem, prob: _Problem, a: _Solved, b: _Solved, tol:
     ranking; of two infeasible points the less violating) and, when the batch has a feasible
     plan at the previous alpha (its best feasible start by that alpha's ranking), where it is
     no farther from the target than that plan in ``||e||`` (the error the likelihood weighs,
-    ``-log H = alpha / 2 ||e||^2``: x, y in m and yaw in rad; no nearer, for a lower alpha).
-    A point that is farther and still better at a higher alpha would be better at the lower
-    one too (``F`` gains more than ``alpha / 2 ||e||^2`` loses): one the lower alpha's solve
-    missed, and taking it would move the plan away from the target as alpha rises; so it is
-    not taken. Ties keep ``a``. The violations, ``F`` and the placements do not depend on
-    alpha: each batch is evaluated once."""
+    ``-log H = alpha / 2 ||e||^2``: x, y in m and yaw in rad) nor in the (x, y) distance (what
+    the operator reads; no nearer in either, for a lower alpha). A point that is farther in
+    ``||e||`` and still better at a higher alpha would be better at the lower one too (``F``
+    gains more than ``alpha / 2 ||e||^2`` loses): one the lower alpha's solve missed, and
+    taking it would move the plan away from the target as alpha rises; so it is not taken.
+    Ties keep ``a``. A kept point can be nearer in ``||e||`` and yet farther in (x, y) (less
+    yaw error for more distance): it stays in the batch (later steps go on from it) but is not
+    ``eligible`` to be the plan at this alpha. The previous plan's own row always is (its
+    point, or a continued one that passed both tests), so the plan is never lost. The
+    violations, ``F`` and the placements do not depend on alpha: each batch is evaluated
+    once."""
     worst_a = torch.stack(list(prob.violations(a.x).values()), 1).amax(1)
     worst_b = torch.stack(list(prob.violations(b.x).values()), 1).amax(1)
     with torch.no_grad():
@@ -654,14 +661,30 @@ def _continued_rows(prev: _Problem, prob: _Problem, a: _Solved, b: _Solved, tol:
     sa = ta["log_F"] + prob.likelihood.log_prob(ta["x_p"])
     sb = tb["log_F"] + prob.likelihood.log_prob(tb["x_p"])
     take = (fb & ~fa) | (fa & fb & (sb > sa)) | (~fa & ~fb & (worst_b < worst_a))
+    eligible = None
     if bool(fa.any()):
+        ok_a = fa if a.eligible is None else fa & a.eligible
         s_prev = ta["log_F"] + prev.likelihood.log_prob(ta["x_p"])
-        plan = int(torch.argmax(torch.where(fa, s_prev, torch.full_like(s_prev, -torch.inf))))
-        e_plan = prev.likelihood.error(ta["x_p"][plan : plan + 1]).norm(dim=1)[0]
-        e_b = prob.likelihood.error(tb["x_p"]).norm(dim=1)
+        plan = int(torch.argmax(torch.where(ok_a, s_prev, torch.full_like(s_prev, -torch.inf))))
         up = prob.alpha > prev.alpha
-        take = take & ((e_b <= e_plan) if up else (e_b >= e_plan))
-    return _Solved(torch.where(take[:, None], b.x, a.x), torch.where(take, b.restored, a.restored))
+
+        def dist(t: dict) -> torch.Tensor:
+            """``(B, 2)``: ``||e||`` and the (x, y) distance to the target."""
+            e = prob.likelihood.error(t["x_p"])
+            return torch.stack([e.norm(dim=1), e[:, :2].norm(dim=1)], 1)
+
+        da, db = dist(ta), dist(tb)
+        d_plan = da[plan]
+
+        def on_side(d: torch.Tensor) -> torch.Tensor:
+            """No farther than the plan in both (no nearer, going down)."""
+            return ((d <= d_plan) if up else (d >= d_plan)).all(1)
+
+        take = take & on_side(db)
+        eligible = take | on_side(da)  # the plan's own row is, by equality
+    return _Solved(
+        torch.where(take[:, None], b.x, a.x), torch.where(take, b.restored, a.restored), eligible
+    )
 
 
 #: Constraints of the grasp alone, and those of the placement alone; the others (arm above
@@ -1620,7 +1643,12 @@ class JointPlanner:
             score = t["log_H"]
         else:
             score = log_joint
-        score = torch.where(feasible, score, torch.full_like(score, -torch.inf))
+        # Only an eligible start can be the plan (the alpha continuation's guard); the previous
+        # alpha's plan always is, so a feasible batch keeps a plan.
+        pick = feasible if solved.eligible is None else feasible & solved.eligible
+        if not bool(pick.any()):
+            pick = feasible
+        score = torch.where(pick, score, torch.full_like(score, -torch.inf))
         b = int(torch.argmax(score)) if bool(feasible.any()) else int(torch.argmin(worst))
         per = {k: float(v[b]) for k, v in viol.items()}
         ok = {k: v <= c.feasibility_tol for k, v in per.items()}

@@ -30,9 +30,15 @@ from app.types import SE2, PlaceRegion
 #: and 1000 before the continuation, and gen-s0-006, whose distance grew from alpha 1 to 10.
 #: Their plans may trade yaw error for (x, y) distance as alpha rises (gen-s0-006, alpha 10 ->
 #: 100: yaw error 0.47 -> 0.02 rad for 8 mm), which H, and so alpha, allows: their ||e|| falls.
-SWEEP_SCENES = ("clutter-6-a", "clutter-4-a", "clutter-7-a", "gen-s0-019", "gen-s0-006")
-#: Those whose (x, y) distance must not grow either (the others: ||e||, what H weighs).
-XY_MONOTONE = ("clutter-6-a", "clutter-4-a", "clutter-7-a")
+#: gen-s0-003: a plan that could trade yaw error for (x, y) distance as alpha rose.
+SWEEP_SCENES = (
+    "clutter-6-a",
+    "clutter-4-a",
+    "clutter-7-a",
+    "gen-s0-019",
+    "gen-s0-006",
+    "gen-s0-003",
+)
 ALPHAS = (1.0, 10.0, 100.0, 1000.0)
 
 
@@ -227,11 +233,11 @@ def _error(result, target: SE2) -> float:
 
 @pytest.mark.parametrize("name", SWEEP_SCENES)
 def test_raising_alpha_keeps_the_plan_and_never_moves_it_away_from_the_target(sweeps, name):
-    """alpha 1 -> 10 -> 100 -> 1000: a feasible plan stays feasible, its placement error
-    ``||e||`` never grows and, on the shipped scenes, neither does its (x, y) distance (5 mm:
-    the solver's own tolerances). The continuation makes the candidates of each alpha contain
-    those of the alpha nearer 10 (nested): the plan at the farther alpha is at least as good
-    there as the nearer alpha's plan."""
+    """alpha 1 -> 10 -> 100 -> 1000: a feasible plan stays feasible, and neither its
+    placement error ``||e||`` (what H weighs) nor its (x, y) distance to the target ever grows.
+    The continuation makes the candidates of each alpha contain those of the alpha nearer 10
+    (nested): the plan at the farther alpha is at least as good there as the nearer alpha's
+    plan."""
     target, results = sweeps[name]
     dist = [math.hypot(r.place.x_p[0] - target.x, r.place.x_p[1] - target.y) for r in results]
     err = [_error(r, target) for r in results]
@@ -239,18 +245,13 @@ def test_raising_alpha_keeps_the_plan_and_never_moves_it_away_from_the_target(sw
     assert feasible[0], results[0].reason
     for k in range(1, len(ALPHAS)):
         assert feasible[k], (ALPHAS[k], results[k].reason)
-        assert err[k] <= err[k - 1] + 0.005, (ALPHAS[k], err)
-        if name in XY_MONOTONE:
-            assert dist[k] <= dist[k - 1] + 0.005, (ALPHAS[k], dist)
+        assert err[k] <= err[k - 1] + 1e-9, (ALPHAS[k], err)
+        assert dist[k] <= dist[k - 1] + 1e-9, (ALPHAS[k], dist)
         # Nested candidates: alpha 1's contain alpha 10's, alpha 100's alpha 10's, alpha
         # 1000's alpha 100's.
         far, near = (k - 1, k) if ALPHAS[k] <= 10.0 else (k, k - 1)
         a = ALPHAS[far]
         assert _log_joint(results[far], target, a) >= _log_joint(results[near], target, a) - 1e-6
-    # And H does what alpha says: the placement error is nonincreasing overall.
-    assert err[-1] <= err[0] + 0.005
-    if name in XY_MONOTONE:
-        assert dist[-1] <= dist[0] + 0.005
 
 
 def test_the_sequential_placement_does_not_depend_on_alpha(clutter_6a, model):
