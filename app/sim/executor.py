@@ -85,6 +85,7 @@ from app.sim.grasp_hand import (
     PROXIMAL_JOINTS,
     finger_targets,
     in_hand_change,
+    release_start,
     set_hand_drives,
 )
 from app.sim.physx import PhysxConfig
@@ -629,6 +630,8 @@ class _WorldRun:
             self.dt,
         )
         robot_links, arm_idx, hand_idx = self.robot_links, self.arm_idx, self.hand_idx
+        prox_idx = [robot.joint_names.index(n) for n in PROXIMAL_JOINTS]
+        dist_idx = [robot.joint_names.index(n) for n in DISTAL_JOINTS]
         first = motion.segments[0]
         model = world.models[pick_id]
         bounds = np.asarray(model.visual.bounds, dtype=np.float64)
@@ -721,7 +724,9 @@ class _WorldRun:
                 duration = max(duration, c.hand.grip_s)
             elif seg.gripper == "open":
                 ramp_to, ramp_s = (0.0, 0.0), c.hand.open_s
-                if ramp_from != ramp_to:
+                if ramp_from != ramp_to:  # a closed hand: every finger lets go at once
+                    qpos = robot.qpos()
+                    ramp_from = release_start(qpos[prox_idx], qpos[dist_idx])
                     duration = max(duration, c.hand.open_s)
             else:
                 ramp_to, ramp_s = ramp_from, 0.0

@@ -106,14 +106,13 @@ def _smooth(s: float) -> tuple[float, float]:
     return 3 * s * s - 2 * s * s * s, 6 * s - 6 * s * s
 
 
-def finger_targets(
-    t: float, start: tuple[float, float], end: tuple[float, float], ramp_s: float
-) -> tuple[float, float, float, float]:
+def finger_targets(t: float, start: tuple, end: tuple, ramp_s: float) -> tuple:
     """The flex drive targets ``(proximal, distal, proximal rate, distal rate)`` at ``t`` seconds
-    into a gripper ramp from ``start`` to ``end`` (each ``(proximal, distal)``, rad) over
-    ``ramp_s`` (smoothstep, velocity feedforward; held at ``end`` after it). The trials and the
-    executor close (``HandDrives.close_s``, then squeeze) and open the hand with this, step for
-    step."""
+    into a gripper ramp from ``start`` to ``end`` (each ``(proximal, distal)``, rad: floats for
+    all three fingers alike, or ``(3,)`` arrays, one per finger) over ``ramp_s`` (smoothstep,
+    velocity feedforward; held at ``end`` after it). The trials and the executor close
+    (``HandDrives.close_s``, then squeeze) the hand with this, step for step; the executor opens
+    it with this from where each finger is (:func:`release_start`)."""
     if ramp_s <= 0.0:
         return end[0], end[1], 0.0, 0.0
     s, ds = _smooth(t / ramp_s)
@@ -123,6 +122,19 @@ def finger_targets(
         start[1] + (end[1] - start[1]) * s,
         (end[0] - start[0]) * rate,
         (end[1] - start[1]) * rate,
+    )
+
+
+def release_start(q_proximal: np.ndarray, q_distal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Where the opening ramp starts: each finger's measured flex ``(3,)`` (rad), not the closed
+    targets. A closed hand's targets lie far beyond the fingers the object stops (1.9 / 1.4 rad
+    against 0.0-0.3), so a ramp down from them frees the fingers one by one, each when the
+    target passes it, while the others still squeeze: the last ones shove the released object
+    (a box placed 5 mm above the table turned 20-30 deg). From the measured positions every
+    finger lets go at once."""
+    return (
+        np.asarray(q_proximal, dtype=np.float64).copy(),
+        np.asarray(q_distal, dtype=np.float64).copy(),
     )
 
 
