@@ -247,6 +247,20 @@ def test_known_good_plan_grasps_and_places(good_outcome: ExecutionOutcome) -> No
     print(f"good plan: {out.sim_time_s:.1f} s simulated in {out.wall_time_s:.2f} s wall")
 
 
+def test_the_hand_lets_go_with_every_finger_at_once(good_outcome: ExecutionOutcome) -> None:
+    """The opening ramp starts where each finger is: no finger closes further while the hand
+    opens (from the closed targets, the thumb flexed 0.29 rad more as the other fingers let go
+    first, and shoved the box)."""
+    r = good_outcome.recording
+    assert r is not None
+    opening = np.flatnonzero(np.array(r.phase) == "open")
+    flex = [i for i, n in enumerate(m.HAND_JOINT_NAMES) if "preshape" not in n]
+    q = r.hand_q[opening][:, flex]
+    assert len(opening) > 5
+    assert np.all(q.max(axis=0) - q[0] < 0.02), np.round(q.max(axis=0) - q[0], 3)
+    assert np.all(np.abs(q[-1]) < 0.02)  # and it ends open
+
+
 def test_recording_replays_the_run(good_outcome: ExecutionOutcome, good_plan) -> None:
     rec = good_outcome.recording
     assert rec is not None
