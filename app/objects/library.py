@@ -46,6 +46,7 @@ __all__ = [
     "build_object",
     "preset",
     "spec_from_dict",
+    "yaw_symmetry",
 ]
 
 
@@ -93,6 +94,30 @@ class ObjectModel:
     density: float
     center_of_mass: np.ndarray
     inertia: np.ndarray = field(repr=False)
+
+
+#: Footprint sides equal within this (m): a square box or brick, a round bottle (the spec's
+#: dimensions, not the mesh's extent, which a polygon makes unequal).
+_SQUARE_TOL_M = 1e-6
+
+
+def yaw_symmetry(model: ObjectModel) -> int:
+    """Order ``n`` of the object's rotational symmetry about its own z axis, standing upright:
+    it looks the same turned by ``2 pi / n``; 0 for every turn (a cylinder, a round bottle).
+    Boxes and bricks 2 (4 with a square footprint), an oval bottle 2, mugs and pitchers (the
+    handle) and meshes 1."""
+    spec = model.spec
+    if model.shape == "cylinder":
+        return 0
+    if model.shape == "brick" and spec.studs is not None:
+        square = spec.studs[0] == spec.studs[1]
+    elif model.shape in ("box", "brick", "bottle"):
+        square = abs(float(spec.size[0]) - float(spec.size[1])) <= _SQUARE_TOL_M
+    if model.shape == "bottle":
+        return 0 if square else 2
+    if model.shape in ("box", "brick"):
+        return 4 if square else 2
+    return 1
 
 
 def build_object(

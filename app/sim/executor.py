@@ -37,7 +37,9 @@ pose after release and settling:
 * position error: x/y distance between the object's true centre (centre of its mesh's bounding
   box in the object frame) at the predicted and at the final pose;
 * yaw error: angle about world z between a horizontal object axis at the predicted and final
-  poses (wrapped to [-180, 180] deg);
+  poses (wrapped to [-180, 180] deg), to the nearest pose that looks the same for an object
+  standing with a rotational symmetry (:func:`app.objects.library.yaw_symmetry`: a box turned
+  by 180 deg; a can by any angle, whose yaw error is 0);
 * tilt: angle between world z and the object axis that pointed up at pick (the same face must
   stay down, upright).
 
@@ -64,6 +66,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from app.errors import InputError
+from app.objects.library import ObjectModel, yaw_symmetry
 from app.robot.model import (
     ARM_DRIVE_DAMPING,
     ARM_DRIVE_STIFFNESS,
@@ -259,7 +262,8 @@ class ExecutionOutcome:
         others_undisturbed: no other object moved more than ``other_displacement_tol_m``.
         lift_m: the object's rise at the end of lift (m).
         position_error_m: x/y distance of the object's centre, predicted vs final (m).
-        yaw_error_deg: yaw of the final vs the predicted pose (deg, signed, wrapped).
+        yaw_error_deg: yaw of the final vs the predicted pose (deg, signed, wrapped; to the
+            nearest equivalent yaw of a symmetric object standing, 0 for a can).
         tilt_deg: angle of the pick-time up axis from world z at the end (deg).
         max_other_displacement_m: the largest motion of another object (m); 0 with none.
         other_displacements_m: per other object id, its motion (m).
@@ -481,6 +485,23 @@ def _interp(tr: JointTrajectory, t: float) -> tuple[np.ndarray, np.ndarray]:
     q = (1.0 - w) * tr.q[k] + w * tr.q[k + 1]
     qd = (1.0 - w) * tr.qd[k] + w * tr.qd[k + 1]
     return np.asarray(q, dtype=np.float64), np.asarray(qd, dtype=np.float64)
+
+
+def _standing_symmetry(model: ObjectModel, up_obj: np.ndarray) -> int:
+    """The pick object's yaw symmetry (:func:`app.objects.library.yaw_symmetry`) when it stands
+    on its base or its top (its own z axis vertical, within 1 deg), else 1 (lying on a side,
+    a turn about world z is a turn of the object)."""
+    if abs(float(up_obj[2])) < math.cos(math.radians(1.0)):
+        return 1
+    return yaw_symmetry(model)
+
+
+def _symmetric_yaw_error(yaw_error_deg: float, n: int) -> float:
+    """The yaw error to the nearest equivalent yaw of an object with ``n``-fold symmetry (deg,
+    in ``(-180/n, 180/n]``; 0 for a symmetry under every turn, ``n`` = 0)."""
+    if n == 0:
+        return 0.0
+    return _wrap_deg(n * yaw_error_deg) / n
 
 
 def _yaw_of(v: np.ndarray) -> float:
@@ -818,8 +839,9 @@ def _judge(
     c_final = T_final[:3, :3] @ centre_obj + T_final[:3, 3]
     position_error = float(np.hypot(*(c_final[:2] - c_pred[:2])))
     h_obj = _horizontal_axis(up_obj)
-    yaw_error = _wrap_deg(
-        math.degrees(_yaw_of(T_final[:3, :3] @ h_obj) - _yaw_of(T_pred[:3, :3] @ h_obj))
+    yaw_error = _symmetric_yaw_error(
+        _wrap_deg(math.degrees(_yaw_of(T_final[:3, :3] @ h_obj) - _yaw_of(T_pred[:3, :3] @ h_obj))),
+        _standing_symmetry(world.models[pick_id], up_obj),
     )
     up_final = T_final[:3, :3] @ up_obj
     tilt = math.degrees(math.acos(float(np.clip(up_final[2], -1.0, 1.0))))

@@ -17,6 +17,7 @@ from app.objects.library import (
     build_object,
     preset,
     spec_from_dict,
+    yaw_symmetry,
 )
 
 MM = 1e-3
@@ -181,6 +182,28 @@ def test_mass_density_inertia(models):
     can = build_object(ObjectSpec("cylinder", radius=0.03, height=0.1), config=cfg)
     assert can.mass == pytest.approx(1000.0 * can.visual.volume)
     assert can.mass == pytest.approx(1000.0 * np.pi * 0.03**2 * 0.1, rel=0.02)
+
+
+def test_yaw_symmetry_of_the_presets_and_of_square_and_round_variants(models):
+    """How often a standing object looks the same in one turn about its z (0: at every angle)."""
+    got = {name: yaw_symmetry(models[name]) for name in NOMINAL}
+    assert got == {
+        "cracker_box": 2,
+        "sugar_box": 2,
+        "mustard_bottle": 2,
+        "tomato_soup_can": 0,
+        "pitcher": 1,
+        "gelatin_box": 2,
+        "potted_meat_can": 2,
+        "bleach_bottle": 2,
+        "mug": 1,
+        "duplo_2x2": 4,
+        "duplo_2x4": 2,
+    }
+    square_box = build_object(ObjectSpec("box", size=(0.05, 0.05, 0.1)))
+    round_bottle = build_object(ObjectSpec("bottle", size=(0.06, 0.06), height=0.2))
+    brick = build_object(ObjectSpec("brick", size=(0.032, 0.032, 0.0192)))
+    assert [yaw_symmetry(m) for m in (square_box, round_bottle, brick)] == [4, 0, 4]
 
 
 def test_custom_primitives():

@@ -343,6 +343,16 @@ def test_wrong_planned_yaw_fails_the_place(scene, good_plan) -> None:
     assert classify_failure(out) == "placed_off_target"
 
 
+def test_a_turn_that_leaves_the_box_looking_the_same_is_no_yaw_error(scene, good_plan) -> None:
+    """The box (6 x 9 cm) looks the same turned by 180 deg: a plan that claims that turn, which
+    the motion does not make, places it; the yaw error is taken to the nearest equivalent yaw."""
+    motion, _ = good_plan
+    A = object_motion_from_se2(SE2(*BOX_XY, 0.0), SE2(*GOOD_PLACE, math.radians(180.0)))
+    out = execute_motion(scene, motion, "box", A)
+    assert out.place_success and out.on_target, out.reason
+    assert abs(out.yaw_error_deg) < 3.0
+
+
 def test_object_motion_helpers() -> None:
     T_g = se2_to_matrix(0.5, 0.1, 0.3, 0.2) @ np.diag([1.0, -1.0, -1.0, 1.0])
     T_p = se2_to_matrix(0.6, -0.1, 1.0, 0.25) @ np.diag([1.0, -1.0, -1.0, 1.0])
