@@ -11,7 +11,7 @@ approach    open    straight palm line, ``pregrasp_standoff`` along the approach
 close       close   hold at the grasp
 lift        hold    straight palm line up by ``lift_height``
 transfer    hold    joint path from the lifted grasp to the pre-place configuration
-descend     hold    straight palm line down to the placement
+descend     hold    straight palm line down to the placement, from ``descend_height`` above it
 open        open    hold at the placement
 retreat     open    straight palm line back along -approach by ``retreat_distance``
 =========== ======= ===================================================================
@@ -115,8 +115,9 @@ class MotionConfig:
         q_home: ``(7,)`` the ready pose the motion starts from: the palm about 0.42 m above the
             table at x = 0.5 m, pointing down.
         pregrasp_standoff: the pre-grasp palm is this far back along the approach (palm -z).
-        lift_height: the object is lifted straight up by this much; the pre-place pose is the
-            placement raised by the same height.
+        lift_height: the object is lifted straight up by this much (the grasp trials' lift).
+        descend_height: the pre-place pose is the placement raised by this much; the object
+            goes down into the placement straight from there.
         retreat_distance: after release the palm backs off along -approach by this much.
         cartesian_step: spacing of the IK waypoints of the straight-line phases.
         max_joint_step: largest joint change between neighbouring waypoints (rad).
@@ -153,6 +154,7 @@ class MotionConfig:
     # The planner keeps the ends of these lines within reach (PlannerConfig.lines).
     pregrasp_standoff: float = StraightLines().standoff
     lift_height: float = StraightLines().lift
+    descend_height: float = StraightLines().descend
     retreat_distance: float = StraightLines().retreat
     cartesian_step: float = 0.01
     max_joint_step: float = 0.2
@@ -766,7 +768,7 @@ def _build(
     q_pre_grasp = approach_path[0]
     lift_path = timed("lift", lambda: line_phase("lift", q_g, c.lift_height * up, False, 0))
     descend_path = timed(
-        "descend", lambda: line_phase("descend", q_p, c.lift_height * up, True, -1)
+        "descend", lambda: line_phase("descend", q_p, c.descend_height * up, True, -1)
     )
     retreat_dir = -T_p[:3, 2]
     retreat_path = timed(
@@ -806,7 +808,7 @@ def _build(
         MotionSegment("close", JointTrajectory.hold(q_g, c.close_duration, c.dt), "close", s),
         MotionSegment("lift", line(lift_path, c.lift_height), "hold", s),
         MotionSegment("transfer", carried(transfer_path), "hold", s),
-        MotionSegment("descend", line(descend_path, c.lift_height), "hold", s),
+        MotionSegment("descend", line(descend_path, c.descend_height), "hold", s),
         MotionSegment("open", JointTrajectory.hold(q_p, c.open_duration, c.dt), "open", s),
         MotionSegment("retreat", line(retreat_path, c.retreat_distance), "open", s),
     ]

@@ -194,19 +194,25 @@ def _distal_index(points_per_link: int) -> torch.Tensor:
 @dataclass(frozen=True)
 class StraightLines:
     """The straight palm lines the motion adds around the grasp and the placement (metres):
-    the approach from ``standoff`` back along the palm's approach axis, the lift and the
-    descent over ``lift``, the retreat by ``retreat`` back along the approach axis. The planner
-    keeps each line's far end within the arm's reach (wrist centre within ``reach_margin`` of
-    the shoulder-to-wrist range) and the open fingers' distal links (``sweep_points_per_link``
-    points along each) clear of the other objects by ``sweep_clearance`` at the grasp and halfway
-    along the approach, and at the placement (where the retreat starts), where the motion moves
-    the hand open; :class:`app.planning.motion.MotionConfig` builds the same lines."""
+    the approach from ``standoff`` back along the palm's approach axis, the lift over ``lift``,
+    the descent over ``descend``, the retreat by ``retreat`` back along the approach axis. The
+    planner keeps each line's far end within the arm's reach (wrist centre within
+    ``reach_margin`` of the shoulder-to-wrist range) and the open fingers' distal links
+    (``sweep_points_per_link`` points along each) clear of the other objects by
+    ``sweep_clearance`` at the grasp and halfway along the approach, and at the placement (where
+    the retreat starts), where the motion moves the hand open;
+    :class:`app.planning.motion.MotionConfig` builds the same lines."""
 
     # The open fingertips reach 0.126 m in front of the palm: from 0.15 m back they are clear of
     # the object, so the free-space path to the pre-grasp pose can keep the whole open hand off
     # the pick object (a shorter standoff leaves them straddling it, swept in from the side).
     standoff: float = 0.15
     lift: float = 0.15
+    # The targets lie in gaps between tall objects (the presets stand up to 0.25 m): from 0.25 m
+    # above the placement the carried object goes down into the gap straight, instead of being
+    # swung into it sideways at the end of the transfer, where the part of it the camera did not
+    # see (and any shift in the hand) met the gap's sides. The lift stays the grasp trials'.
+    descend: float = 0.25
     retreat: float = 0.10
     reach_margin: float = 0.02
     sweep_clearance: float = 0.003
@@ -891,7 +897,12 @@ class _Problem:
         z_g, z_p = frames[:, -1, :3, 2].split(B)  # palm approach axis
         up = torch.tensor([0.0, 0.0, 1.0], dtype=frames.dtype)
         ends = torch.stack(
-            [v_g - L.standoff * z_g, v_g + L.lift * up, v_p + L.lift * up, v_p - L.retreat * z_p],
+            [
+                v_g - L.standoff * z_g,
+                v_g + L.lift * up,
+                v_p + L.descend * up,
+                v_p - L.retreat * z_p,
+            ],
             1,
         )  # (B, 4, 3)
         r = torch.sqrt((ends * ends).sum(-1) + 1e-12)

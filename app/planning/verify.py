@@ -143,7 +143,7 @@ def _reach_check(
     ends = [
         W[0] - L.standoff * T_g[:3, 2] - S[0],
         W[0] + L.lift * up - S[0],
-        W[1] + L.lift * up - S[1],
+        W[1] + L.descend * up - S[1],
         W[1] - L.retreat * T_p[:3, 2] - S[1],
     ]
     r = np.linalg.norm(np.stack(ends), axis=1)

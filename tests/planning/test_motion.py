@@ -133,8 +133,10 @@ def test_straight_line_phases_move_the_palm_as_specified(planned):
     assert np.abs(approach[:, :2] - approach[-1, :2]).max() < 3e-3
     lift = palm(out.motion.phase("lift").trajectory.q)
     assert lift[-1] - lift[0] == pytest.approx([0, 0, 0.15], abs=2e-3)
+    # Straight down into the placement from above the tallest objects.
     descend = palm(out.motion.phase("descend").trajectory.q)
-    assert descend[0] - descend[-1] == pytest.approx([0, 0, 0.15], abs=2e-3)
+    assert descend[0] - descend[-1] == pytest.approx([0, 0, 0.25], abs=2e-3)
+    assert np.abs(descend[:, :2] - descend[-1, :2]).max() < 3e-3
     retreat = palm(out.motion.phase("retreat").trajectory.q)
     assert retreat[-1] - retreat[0] == pytest.approx([0, 0, 0.10], abs=2e-3)
     # Orientation is kept along the lines.
