@@ -376,7 +376,9 @@ class PlannerConfig:
     lines: StraightLines = field(default_factory=StraightLines)
     feasibility_tol: float = 2e-3
     objective_alpha: float = 10.0
-    restore_length: float = 0.005
+    # 10 mm: the 0.25 m descent's pre-place pose left the best start of gen-s0-006 and
+    # gen-s0-019 (joint, alpha 10) 5.6 / 6.9 mm out of reach; within 10 mm both are restored.
+    restore_length: float = 0.01
     restore_angle: float = 0.05
     restore_al: ALConfig = field(default_factory=_restore_budget)
     restore_rounds: int = 2
