@@ -246,8 +246,8 @@ def main() -> int:
             if args.dense and sweep_names.index(name) < n_shipped:
                 seq = planner.plan(scene, PlanRequest(target, alphas[-1], "sequential"))
                 # Only what could be nearer than the plan: the sampling stops at the first.
-                near = row["distance"][-1] + 1e-6
-                row["dense"] = dense_nearest(planner, scene, target, [last, seq], limit=near)
+                limit = row["distance"][-1] + 1e-6
+                row["dense"] = dense_nearest(planner, scene, target, [last, seq], limit=limit)
             sweep.append(row)
     elapsed = time.perf_counter() - t0
 
