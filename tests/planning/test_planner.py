@@ -191,10 +191,20 @@ def test_the_joint_search_contains_the_sequential_plan(scene_and_task, model):
     K = SMALL.grasp_first_rows
     place = [i for i in seq_its if i.stage == "place"]
     both = [i for i in joint_its if i.stage == "joint"]
-    assert len(place) == len(both) > 0
-    for a, b in zip(place, both, strict=True):
-        assert np.allclose(a.H, b.H[:K], rtol=0, atol=1e-9)
-        assert np.array_equal(a.feasible, b.feasible[:K])
+    assert 0 < len(place) <= len(both)
+    # Every sequential iterate is a joint iterate's first K rows, in order. The joint stream
+    # can have more: an inner loop ends once every start of its batch has converged, and while
+    # the joint batch's other starts go on, the K grasp-fixed rows stay where they converged.
+    j = 0
+    for a in place:
+        while j < len(both) and not (
+            np.allclose(a.H, both[j].H[:K], rtol=0, atol=1e-9)
+            and np.array_equal(a.feasible, both[j].feasible[:K])
+        ):
+            j += 1
+        assert j < len(both), f"sequential iterate {a.iteration} not in the joint stream"
+        j += 1
+    assert np.allclose(place[-1].H, both[-1].H[:K], rtol=0, atol=1e-9)
 
 
 @pytest.mark.parametrize(
