@@ -91,7 +91,10 @@ def test_operator_page_plans_in_the_browser(live_server, idle):
             expect(rows).to_have_count(2)
             expect(rows.nth(1)).to_contain_text("0.660, 0.300")
             page.click("#plan-sequence")
-            expect(page.locator("#sequence-result")).to_contain_text("order", timeout=240_000)
+            # "planning in the order ..." while it plans; the verdict once it has ended.
+            expect(page.locator("#sequence-result")).to_contain_text(
+                re.compile(r"sequence \S+: (feasible|infeasible), order"), timeout=240_000
+            )
             expect(page.locator("#plan-sequence")).to_be_enabled()
             first_plan = rows.nth(0).locator("td").nth(6)
             expect(first_plan).to_have_text(re.compile("feasible|infeasible|no motion"))
