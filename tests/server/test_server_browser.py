@@ -206,8 +206,11 @@ def test_click_an_object_in_the_view_then_plan_simulate_commit(session, make_set
                 page = browser.new_page(viewport={"width": 1280, "height": 1600})
                 errors: list[str] = []
                 page.on("pageerror", lambda e: errors.append(str(e)))
-                page.goto(f"http://127.0.0.1:{port}/", wait_until="networkidle")
-                expect(page.locator("#status")).to_contain_text("connected", timeout=15_000)
+                # "load", not "networkidle": the page embeds the 3-D view, whose client loads
+                # for a long while in a software-rendering browser on a busy machine (it has
+                # waited out 30 s); what the test needs is awaited below.
+                page.goto(f"http://127.0.0.1:{port}/", wait_until="load", timeout=90_000)
+                expect(page.locator("#status")).to_contain_text("connected", timeout=30_000)
                 expect(page.locator("#objects tbody tr.pick")).to_have_count(1)
                 frame = page.frame_locator("#viser")
                 expect(frame.locator("canvas").first).to_be_visible(timeout=60_000)
