@@ -620,6 +620,8 @@ class _WorldRun:
         robot.set_targets(np.zeros(3), joint_names=DISTAL_JOINTS)
         self.arm_idx = [robot.joint_names.index(n) for n in ARM_JOINT_NAMES]
         self.hand_idx = [robot.joint_names.index(n) for n in HAND_JOINT_NAMES]
+        self.prox_idx = [robot.joint_names.index(n) for n in PROXIMAL_JOINTS]
+        self.dist_idx = [robot.joint_names.index(n) for n in DISTAL_JOINTS]
         self.q_target = q_start
         self.steps = 0
         self.finger = {"prox": 0.0, "dist": 0.0}  # current flex targets (all fingers alike)
@@ -651,8 +653,6 @@ class _WorldRun:
             self.dt,
         )
         robot_links, arm_idx, hand_idx = self.robot_links, self.arm_idx, self.hand_idx
-        prox_idx = [robot.joint_names.index(n) for n in PROXIMAL_JOINTS]
-        dist_idx = [robot.joint_names.index(n) for n in DISTAL_JOINTS]
         first = motion.segments[0]
         model = world.models[pick_id]
         bounds = np.asarray(model.visual.bounds, dtype=np.float64)
@@ -747,7 +747,7 @@ class _WorldRun:
                 ramp_to, ramp_s = (0.0, 0.0), c.hand.open_s
                 if ramp_from != ramp_to:  # a closed hand: every finger lets go at once
                     qpos = robot.qpos()
-                    ramp_from = release_start(qpos[prox_idx], qpos[dist_idx])
+                    ramp_from = release_start(qpos[self.prox_idx], qpos[self.dist_idx])
                     duration = max(duration, c.hand.open_s)
             else:
                 ramp_to, ramp_s = ramp_from, 0.0
