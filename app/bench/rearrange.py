@@ -9,6 +9,11 @@ moved):
 * ``refill``: the first other graspable object (in id order) to where the pick object stands;
 * ``third`` (and on, for ``K > 3``): the next one to where the previous one stands.
 
+The other objects a sequence moves are those an operator could ask for: the camera sees them
+(a perceived cluster lies mostly on their pixels) and they stand as far from the robot base's
+axis as the arm can grasp them (:data:`PICK_DISTANCE`, 0.47-0.85 m), not in the far corners of
+the reach or next to the base, where a low object has no grasp the arm reaches.
+
 Each target but the first is occupied by an object that an earlier task of the chain moves, and
 the file lists the tasks in reverse (``third``, ``refill``, ``gap``) with ``order: auto``, so the
 planner must find the order. Targets are the objects' poses (x, y; the yaw of the footprint's
@@ -34,6 +39,7 @@ import sys
 import time
 import traceback
 from collections import Counter
+from collections.abc import Collection
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -45,8 +51,10 @@ from app.scenes.spec import SceneSpec, load_scene
 from app.types import PlaceRegion
 
 __all__ = [
+    "PICK_DISTANCE",
     "REARRANGE_FORMAT",
     "ROLES",
+    "in_pick_zone",
     "rearrange_benchmark",
     "run_sequence_scene",
     "sequence_scene",
@@ -57,6 +65,16 @@ REARRANGE_FORMAT = "pnp-bench-rearrange/1"
 ROLES = ("gap", "refill", "third")
 #: The place region of a sequence: the generator's reach (x 0.42..0.82, |y| <= 0.45).
 REACH_REGION = PlaceRegion((0.42, -0.45), (0.82, 0.45))
+#: How far from the robot base's axis (m) the objects a sequence moves stand: where the arm has
+#: grasps for every pick preset. In the benchmark of commit 5f0d942 (the whole reach, x
+#: 0.42..0.82 and |y| <= 0.45, corners 0.93 m away) every pick beyond 0.88 m or within 0.46 m
+#: had no plan or no motion, and picks up to 0.84 m were placed.
+PICK_DISTANCE = (0.47, 0.85)
+
+
+def in_pick_zone(x: float, y: float) -> bool:
+    """Whether a pose at ``(x, y)`` is within :data:`PICK_DISTANCE` of the base's axis."""
+    return PICK_DISTANCE[0] <= math.hypot(x, y) <= PICK_DISTANCE[1]
 
 
 def _role(i: int) -> str:
@@ -68,10 +86,17 @@ def sequence_scene(spec: SceneSpec) -> SceneSpec:
     return replace(spec, place_region=REACH_REGION, source=None)
 
 
-def sequence_tasks(spec: SceneSpec, k: int, alpha: float = 10.0) -> dict | None:
+def sequence_tasks(
+    spec: SceneSpec, k: int, alpha: float = 10.0, seen: Collection[str] | None = None
+) -> dict | None:
     """The task file's document of ``k`` chained tasks on ``spec`` (see the module docstring),
     listed in reverse, with ``roles`` (per listed task) and ``picks`` (object ids) beside the
-    tasks; None when the scene has fewer than ``k - 1`` movable objects besides the pick."""
+    tasks; None when the scene has fewer than ``k - 1`` movable objects besides the pick.
+
+    Args:
+        seen: the ids of the objects the camera sees (None: every object); the other objects a
+            sequence moves are chosen among these (the scene's own pick is always the first).
+    """
     from app.objects.library import build_object
 
     ids = list(spec.object_ids)
@@ -80,7 +105,11 @@ def sequence_tasks(spec: SceneSpec, k: int, alpha: float = 10.0) -> dict | None:
     movable = [
         o
         for o in spec.objects
-        if o.id != spec.pick and o.id not in flankers and o.spec.name in PICK_TYPES
+        if o.id != spec.pick
+        and o.id not in flankers
+        and o.spec.name in PICK_TYPES
+        and in_pick_zone(float(o.pose.x), float(o.pose.y))
+        and (seen is None or o.id in seen)
     ]
     movable.sort(key=lambda o: o.id)
     if len(movable) < k - 1:
@@ -124,7 +153,7 @@ def run_sequence_scene(scene_path: Path, k: int, config: BenchConfig) -> dict[st
 
     from app.bench.failures import classify_failure
     from app.errors import InputError
-    from app.pipeline import _inputs_of, run_rearrangement
+    from app.pipeline import _inputs_of, object_ids, run_rearrangement
     from app.planning.rearrange import OrderError, parse_sequence
     from app.scenes.catalog import SceneEntry
 
@@ -144,22 +173,26 @@ def run_sequence_scene(scene_path: Path, k: int, config: BenchConfig) -> dict[st
         "tasks": [],
         "reason": "",
     }
-    doc = sequence_tasks(spec, k, float(config.alpha))
-    if doc is None:
-        rec["status"] = "not_eligible"
-        rec["reason"] = f"fewer than {k - 1} movable objects besides the pick"
-        return rec
-    roles, picks = doc.pop("roles"), doc.pop("picks")
-    rec["tasks"] = [
-        {"task": i, "role": r, "pick_id": p, "target": t["target"]}
-        for i, (r, p, t) in enumerate(zip(roles, picks, doc["tasks"], strict=True))
-    ]
     try:
-        sequence = parse_sequence(doc)
-        planner = _planner(config)
         entry = SceneEntry(spec.name, "simulated", Path(scene_path))
         capture = load_capture_spec(spec, config.seed)
         inputs = _inputs_of(entry, capture, spec)
+        seen = {i for i in object_ids(inputs) if i is not None}
+        doc = sequence_tasks(spec, k, float(config.alpha), seen=seen)
+        if doc is None:
+            rec["status"] = "not_eligible"
+            rec["reason"] = (
+                f"fewer than {k - 1} movable objects besides the pick that the camera sees "
+                f"within the pick zone"
+            )
+            return rec
+        roles, picks = doc.pop("roles"), doc.pop("picks")
+        rec["tasks"] = [
+            {"task": i, "role": r, "pick_id": p, "target": t["target"]}
+            for i, (r, p, t) in enumerate(zip(roles, picks, doc["tasks"], strict=True))
+        ]
+        sequence = parse_sequence(doc)
+        planner = _planner(config)
         run = run_rearrangement(inputs, sequence, planner, seed=config.seed)
         s = run.summary()
         rec["order"] = s["order"]

@@ -2,15 +2,32 @@
 
 from __future__ import annotations
 
+import math
+
 import pytest
 
-from app.bench.rearrange import REACH_REGION, sequence_scene, sequence_tasks, summarize
+from app.bench.rearrange import (
+    PICK_DISTANCE,
+    REACH_REGION,
+    in_pick_zone,
+    sequence_scene,
+    sequence_tasks,
+    summarize,
+)
 from app.bench.scenes import PICK_TYPES, generate_scene
 from app.planning.rearrange import parse_sequence
 
 
+def _eligible_scene(k: int = 3):
+    for i in range(20):
+        spec = sequence_scene(generate_scene(0, i))
+        if sequence_tasks(spec, k) is not None:
+            return spec
+    raise AssertionError("no eligible scene among the first 20")
+
+
 def test_chained_tasks_each_target_where_the_previous_object_stands() -> None:
-    spec = sequence_scene(generate_scene(0, 0))
+    spec = _eligible_scene()
     assert spec.place_region == REACH_REGION
     doc = sequence_tasks(spec, 3)
     assert doc is not None
@@ -31,10 +48,30 @@ def test_chained_tasks_each_target_where_the_previous_object_stands() -> None:
     assert not set(chain) & set(spec.object_ids[:2])  # the gap's flankers stay
     for t in seq.tasks:
         assert REACH_REGION.contains(t.target.x, t.target.y)
+    for oid in chain[1:]:
+        pose = spec.object(oid).pose
+        assert PICK_DISTANCE[0] <= math.hypot(pose.x, pose.y) <= PICK_DISTANCE[1]
+
+
+def test_the_objects_moved_are_ones_the_camera_sees_within_the_arms_reach() -> None:
+    # Scene 0 has a gelatin box 0.92 m from the base's axis (beyond the arm's grasps) and one
+    # 0.51 m away: only the second may be moved, so three tasks are not possible, two are.
+    spec = sequence_scene(generate_scene(0, 0))
+    far = [o for o in spec.objects if not in_pick_zone(o.pose.x, o.pose.y)]
+    assert any(o.spec.name in PICK_TYPES and o.id != spec.pick for o in far)
+    assert sequence_tasks(spec, 3) is None
+    doc = sequence_tasks(spec, 2)
+    assert doc is not None
+    moved = doc["picks"][0]
+    assert in_pick_zone(spec.object(moved).pose.x, spec.object(moved).pose.y)
+    # An object the camera does not see is never asked for: without it, no second task.
+    seen = set(spec.object_ids) - {moved}
+    assert sequence_tasks(spec, 2, seen=seen) is None
+    assert sequence_tasks(spec, 2, seen=set(spec.object_ids)) == doc
 
 
 def test_a_scene_without_enough_movable_objects_is_not_eligible() -> None:
-    spec = sequence_scene(generate_scene(0, 0))
+    spec = _eligible_scene()
     assert sequence_tasks(spec, len(spec.object_ids) + 1) is None
 
 
