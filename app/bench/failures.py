@@ -22,10 +22,11 @@ went wrong in time*. The events and the time each is known at (seconds since the
   of the ``lift`` phase);
 * ``dropped_in_transfer``: held after the lift, found out of the hand at the end of
   ``transfer`` or ``descend`` (the carry; at the end of that phase);
-* ``toppled`` (tilt beyond tolerance), then ``placed_off_target`` (position or yaw beyond
-  tolerance), then ``other_object_moved`` (another object moved beyond tolerance): judged at the
-  end, in this order (a toppled object is usually also off target; a neighbour's motion has no
-  time of its own).
+* ``toppled`` (tilt beyond tolerance), then ``placed_off_target`` (position, yaw or height
+  beyond tolerance: an object the open hand did not let go of and carried off ends above its
+  place, :attr:`~app.sim.executor.ExecutionOutcome.released`), then ``other_object_moved``
+  (another object moved beyond tolerance): judged at the end, in this order (a toppled object
+  is usually also off target; a neighbour's motion has no time of its own).
 
 Events at the same time go in the order listed (a collision before the grasp verdict at the end
 of lift). The facts are the outcome's fields, never its reason text.

@@ -33,7 +33,8 @@ def outcome_summary(outcome: ExecutionOutcome) -> dict[str, Any]:
     Fields: grasp_success, place_success, success, failure (:func:`app.bench.failures.
     classify_failure`), collision_free, others_undisturbed, lift_m, lifted, held_after_lift,
     dropped_phase, grasp_shift_m / grasp_shift_deg (the object's move in the hand from the
-    approach's end to the transfer's, None when not held), on_target, upright,
+    approach's end to the transfer's, None when not held), on_target, upright, released /
+    height_error_m (the hand let go of the object where it put it; the height's error),
     position_error_m, yaw_error_deg, tilt_deg, max_other_displacement_m, other_displacements_m,
     contacts (list of {phase, link, body, impulse, t_first, collision, kind}), phases (list of
     {phase, sim_start_s, sim_end_s, wall_s}), reason, sim_time_s, wall_time_s,
@@ -55,6 +56,8 @@ def outcome_summary(outcome: ExecutionOutcome) -> dict[str, Any]:
         "grasp_shift_deg": None if outcome.grasp_shift_deg is None else _f(outcome.grasp_shift_deg),
         "on_target": bool(outcome.on_target),
         "upright": bool(outcome.upright),
+        "released": bool(outcome.released),
+        "height_error_m": _f(outcome.height_error_m),
         "position_error_m": _f(outcome.position_error_m),
         "yaw_error_deg": _f(outcome.yaw_error_deg),
         "tilt_deg": _f(outcome.tilt_deg),

@@ -142,6 +142,9 @@ class ExecutorConfig:
         held_margin_m: a held object's centre is within (half its largest extent + this) of
             the palm origin (``HELD_MARGIN_M``, the grasp trials' criterion).
         place_position_tol_m, place_yaw_tol_deg, place_tilt_tol_deg: placement tolerances.
+        place_height_tol_m: the object's centre ends at most this far above or below where the
+            plan puts it: the hand let go of it (an object wedged between the open fingers is
+            carried off by the retreat, its x/y still on target).
         other_displacement_tol_m: largest allowed motion of any other object (3-D, its origin).
         contact_impulse_min: a contact counts when its impulse over a step exceeds this (N s);
             pairs merely within the contact offset have impulse 0.
@@ -169,6 +172,7 @@ class ExecutorConfig:
     place_position_tol_m: float = 0.03
     place_yaw_tol_deg: float = 15.0
     place_tilt_tol_deg: float = 15.0
+    place_height_tol_m: float = 0.02
     other_displacement_tol_m: float = 0.02
     contact_impulse_min: float = 1e-4
     contact_check_every: int = 4
@@ -257,7 +261,7 @@ class ExecutionOutcome:
 
     Attributes:
         grasp_success: the object rose more than ``lift_success_m`` in the hand during lift.
-        place_success: the final pose is within the position, yaw and tilt tolerances.
+        place_success: the final pose is within the position, yaw, tilt and height tolerances.
         collision_free: no contact in :attr:`contacts` is a collision.
         others_undisturbed: no other object moved more than ``other_displacement_tol_m``.
         lift_m: the object's rise at the end of lift (m).
@@ -284,7 +288,8 @@ class ExecutionOutcome:
         dropped_phase: the phase at whose end the object was first found out of the hand after
             being held: ``"lift"`` (it rose but was not held at the end of lift), ``"transfer"``
             or ``"descend"``; None when it never left the hand (or was never lifted).
-        on_target: the final position and yaw are within their tolerances.
+        on_target: the final position, yaw and height are within their tolerances (the
+            height: the object was released where it was put).
         upright: the final tilt is within its tolerance.
         T_world_others_start: per other object id, its ``(4, 4)`` true pose when the motion
             started (after settling).
@@ -292,6 +297,9 @@ class ExecutionOutcome:
             the end of the approach (before the fingers close) to the end of the transfer
             (:func:`app.sim.grasp_hand.in_hand_change`, the grasp trials' shift); None when it
             was not held through the transfer.
+        height_error_m: the final height of the object's centre minus the planned one (m).
+        released: ``height_error_m`` within ``place_height_tol_m``: the object stayed where the
+            hand put it down (not carried off between the open fingers).
     """
 
     grasp_success: bool
@@ -322,6 +330,8 @@ class ExecutionOutcome:
     T_world_others_start: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
     grasp_shift_m: float | None = None
     grasp_shift_deg: float | None = None
+    height_error_m: float = 0.0
+    released: bool = True
 
     @property
     def success(self) -> bool:
@@ -838,6 +848,8 @@ def _judge(
     c_pred = T_pred[:3, :3] @ centre_obj + T_pred[:3, 3]
     c_final = T_final[:3, :3] @ centre_obj + T_final[:3, 3]
     position_error = float(np.hypot(*(c_final[:2] - c_pred[:2])))
+    height_error = float(c_final[2] - c_pred[2])
+    released = abs(height_error) <= c.place_height_tol_m
     h_obj = _horizontal_axis(up_obj)
     yaw_error = _symmetric_yaw_error(
         _wrap_deg(math.degrees(_yaw_of(T_final[:3, :3] @ h_obj) - _yaw_of(T_pred[:3, :3] @ h_obj))),
@@ -867,7 +879,11 @@ def _judge(
 
     lifted = lift_m > c.lift_success_m
     grasp_ok = lifted and held_after_lift
-    on_target = position_error <= c.place_position_tol_m and abs(yaw_error) <= c.place_yaw_tol_deg
+    on_target = (
+        position_error <= c.place_position_tol_m
+        and abs(yaw_error) <= c.place_yaw_tol_deg
+        and released
+    )
     upright = tilt <= c.place_tilt_tol_deg
     place_ok = grasp_ok and on_target and upright
     if lifted and not held_after_lift:
@@ -890,6 +906,13 @@ def _judge(
     else:
         if dropped_in is not None:
             reasons.append(f"{pick_id} dropped out of the hand during {dropped_in}")
+        if not released:
+            where = "above" if height_error > 0 else "below"
+            reasons.append(
+                f"place failed: {pick_id} ended {abs(height_error) * 100:.1f} cm {where} the "
+                f"planned place (tolerance {c.place_height_tol_m * 100:.1f} cm)"
+                + (": the open hand did not let go of it" if height_error > 0 else "")
+            )
         if position_error > c.place_position_tol_m:
             reasons.append(
                 f"place failed: {pick_id} ended {position_error * 100:.1f} cm from the planned "
@@ -952,6 +975,8 @@ def _judge(
         T_world_others_start=T_others0,
         grasp_shift_m=None if shift is None else shift[0],
         grasp_shift_deg=None if shift is None else shift[1],
+        height_error_m=height_error,
+        released=bool(released),
     )
 
 

@@ -466,3 +466,25 @@ def test_a_sequence_runs_task_after_task_in_one_world(scene, good_plan) -> None:
     with pytest.raises(InputError) as exc:
         execute_sequence(scene, [steps[0], SequenceStep(motion1, "nothing", A1)])
     assert exc.value.field == "steps[1].pick_id"
+
+
+def test_an_object_the_hand_does_not_let_go_of_is_not_placed(scene, good_plan) -> None:
+    """The x/y and yaw of an object carried off by the retreat can still be on target: the
+    object must end at the planned height (released), or the place fails."""
+    import dataclasses
+
+    motion, A = good_plan
+    kept = [
+        dataclasses.replace(seg, gripper="hold") if seg.gripper == "open" and i > 2 else seg
+        for i, seg in enumerate(motion.segments)
+    ]
+    assert kept != list(motion.segments)
+    out = execute_motion(scene, dataclasses.replace(motion, segments=tuple(kept)), "box", A)
+    assert out.grasp_success and not out.place_success
+    assert not out.released and out.height_error_m > 0.05
+    assert "the open hand did not let go of it" in out.reason
+    assert not out.on_target and classify_failure(out) == "placed_off_target"
+
+
+def test_a_placed_object_is_released_at_its_planned_height(good_outcome) -> None:
+    assert good_outcome.released and abs(good_outcome.height_error_m) < 0.02
