@@ -164,6 +164,9 @@ def _empty_chunk(max_points: int) -> dict[str, np.ndarray]:
         "carry_turn_sign": np.zeros(0, np.int8),
         "wall_s": np.zeros(0, f32),
         "p_grasp": np.zeros(0, f32),
+        "release_ran": np.zeros(0, bool),
+        "released": np.zeros(0, bool),
+        "release_rise_m": np.zeros(0, f32),
     }
 
 
@@ -245,6 +248,9 @@ def mine_scene(scene_path: Path, config: MiningConfig, planner) -> dict[str, np.
             "carry_turn_sign": turn_sign,
             "wall_s": r.wall_s,
             "p_grasp": float(st.p_grasp[b]),
+            "release_ran": r.release_ran,
+            "released": r.released,
+            "release_rise_m": r.release_rise_m,
         }
         for k, v in values.items():
             rows[k].append(v)

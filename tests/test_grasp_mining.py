@@ -59,6 +59,9 @@ def test_mining_tries_the_planners_grasps_on_the_perceived_view(mined):
     assert np.all((data["p_grasp"] > 0) & (data["p_grasp"] <= 1))
     assert set(data["reason"].tolist()) <= set(range(len(REASONS)))
     np.testing.assert_array_equal(data["label"] == 1, data["reason"] == 0)
+    assert np.all(data["released"][data["label"] == 1]) and len(data["release_ran"]) == len(
+        data["label"]
+    )
     # the view's cloud lies on the object at its true pose (within a few cm: it is its cloud)
     v = 0
     pts = data["cloud_world"][v, : data["cloud_size"][v]]

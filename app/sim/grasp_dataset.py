@@ -20,8 +20,10 @@ object frame + preshape, see :mod:`app.planning.grasp_model`), ``T_world_palm`` 
 the object moved in the hand during the carry, translation and rotation), ``grasp_shift_m``,
 ``grasp_shift_deg`` (how far it moved in the hand from the planned grasp to the end of the
 carry), ``carried`` (the carry
-ran), ``carry_heading``, ``carry_turn_sign`` (the carry's direction and turn); and
-``heldout_objects``, ``reasons``.
+ran), ``carry_heading``, ``carry_turn_sign`` (the carry's direction and turn), ``release_ran``,
+``released``, ``release_rise_m`` (the trial's put-down and release: whether the open hand let go;
+absent from data made before the release was part of the trial); and ``heldout_objects``,
+``reasons``.
 """
 
 from __future__ import annotations
@@ -91,7 +93,7 @@ _DEFAULT_WEIGHTS = {"duplo_2x2": 1 / 3, "duplo_2x4": 1 / 3, "duplo_1x2": 1 / 3, 
 DATASET_FILE = "grasps.npz"
 #: Per-trial arrays a chunk may add (kept by :func:`merge_chunks` when every chunk has them):
 #: ``p_grasp``, the planner's F of a grasp it chose (:mod:`app.grasp_mining`).
-OPTIONAL_TRIAL_KEYS: tuple[str, ...] = ("p_grasp",)
+OPTIONAL_TRIAL_KEYS: tuple[str, ...] = ("p_grasp", "release_ran", "released", "release_rise_m")
 MANIFEST_FILE = "manifest.json"
 _FORMAT = "pnp-grasp-dataset/2"
 
@@ -303,7 +305,7 @@ def generate_chunk(
     ``cloud_world`` (V, P, 3) NaN-padded, ``cloud_size``; trials: ``view_index``, ``T_world_palm``,
     ``preshape``, ``kind``, ``label``, ``reason``, ``rise_m``, ``push_m``, ``slip_m``, ``slip_deg``,
     ``grasp_shift_m``, ``grasp_shift_deg``, ``carried``, ``carry_heading``, ``carry_turn_sign``,
-    ``wall_s``).
+    ``wall_s``, ``release_ran``, ``released``, ``release_rise_m``).
     """
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), int(index)]))
     P = config.view.max_points
@@ -328,6 +330,9 @@ def generate_chunk(
             "carry_heading",
             "carry_turn_sign",
             "wall_s",
+            "release_ran",
+            "released",
+            "release_rise_m",
         )
     }
     done = 0
@@ -376,6 +381,9 @@ def generate_chunk(
             trials["carry_heading"].append(heading)
             trials["carry_turn_sign"].append(turn_sign)
             trials["wall_s"].append(r.wall_s)
+            trials["release_ran"].append(r.release_ran)
+            trials["released"].append(r.released)
+            trials["release_rise_m"].append(r.release_rise_m)
             if on_trial is not None:
                 on_trial()
         done += k
@@ -404,6 +412,9 @@ def generate_chunk(
         "carry_heading": np.array(trials["carry_heading"], dtype=np.float32),
         "carry_turn_sign": np.array(trials["carry_turn_sign"], dtype=np.int8),
         "wall_s": np.array(trials["wall_s"], dtype=np.float32),
+        "release_ran": np.array(trials["release_ran"], dtype=bool),
+        "released": np.array(trials["released"], dtype=bool),
+        "release_rise_m": np.array(trials["release_rise_m"], dtype=np.float32),
     }
     if out_dir is not None:
         write_chunk(out_dir, index, out)

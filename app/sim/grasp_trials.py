@@ -13,7 +13,10 @@ moves it (:data:`app.robot.model.CARRY_LIMITS`):
 4. lift ``lift_m`` straight up on the line profile (the motion's lift);
 5. carry: move ``carry_m`` horizontally while turning by ``carry_turn`` about the vertical, at
    the carrying limits (speed, acceleration, angular speed and acceleration: what the executed
-   transfer may reach), stop, hold ``carry_hold_s``.
+   transfer may reach), stop, hold ``carry_hold_s``;
+6. release (a trial that held through the carry): put the object down (straight down by the lift,
+   to ``release_height_m`` above where it was picked), open the hand from the fingers' measured
+   flex (the executor's release), retreat ``approach_m`` back along the approach axis, settle.
 
 The hand is driven through its 6-DoF chain with stiff PD drives, velocity feedforward and
 gravity compensation (as the executor compensates the arm and hand).
@@ -25,6 +28,9 @@ pose in the hand at the end of the lift, and within ``grasp_shift_tol_m`` and
 pose against the object at rest): the placement is planned with that pose, so an object that
 turns in the fingers while they close is placed off target even when it is held. Both changes
 (translation of the object's centre and rotation, in the palm frame) are measured either way.
+It must also be let go of: an object wider than the open hand's aperture across the closing axis
+stays wedged between the straight fingers and the retreat carries it off (``not_released``: its
+centre rose more than the executor's ``place_height_tol_m`` from where the open hand left it).
 A trial whose approach pushed the object (more than ``push_limit_m`` horizontally before
 closing), whose hand touched the object already at the pre-grasp pose, or whose hand hit the
 table or a neighbour object before the carry is a failure; ``reason`` says which. Motion is
@@ -56,6 +62,7 @@ from app.sim.grasp_hand import (
     chain_angles,
     finger_targets,
     in_hand_change,
+    release_start,
     set_hand_drives,
     write_floating_hand_urdf,
 )
@@ -83,6 +90,7 @@ REASONS: tuple[str, ...] = (
     "slipped",  # still in the hand after the carry, but moved beyond the slip tolerance
     "hit_neighbour",  # a hand link pressed on another object before the carry
     "shifted",  # held through the carry, but moved in the hand from the grasp beyond tolerance
+    "not_released",  # held and placed, but the open hand carried it off in the retreat
 )
 
 
@@ -95,6 +103,13 @@ class TrialConfig:
         settle_s, approach_m, lift_m: the script's settle time and line lengths.
         carry_m, carry_turn: the carry's horizontal distance and its turn about the vertical.
         carry_hold_s: still time at the end of the carry before judging.
+        release: run the release (step 6) for a trial that held through the carry; without it
+            a trial ends after the carry (and ``released`` stays False).
+        release_height_m: the object is put down this far above where it was picked (the
+            planner's ``place_lift``).
+        release_settle_s: still time after the retreat before the release is judged.
+        release_height_tol_m: the object's centre may rise this much between the end of the
+            opening and the end of the retreat (the executor's ``place_height_tol_m``).
         chain_stiffness, chain_damping, chain_force_limit: PD drives of the 6-DoF chain.
         drives: the hand's drives and gripper script (the robot's).
         carry: the palm's line profile and carrying limits (the executed motion's).
@@ -132,6 +147,10 @@ class TrialConfig:
     carry_m: float = 0.30
     carry_turn: float = math.radians(60.0)
     carry_hold_s: float = 0.5
+    release: bool = True
+    release_height_m: float = 0.005
+    release_settle_s: float = 0.25
+    release_height_tol_m: float = ExecutorConfig.place_height_tol_m
     chain_stiffness: float = 1e5
     chain_damping: float = 2e3
     chain_force_limit: float = 1e3
@@ -181,6 +200,11 @@ class GraspTrial:
             grasp (the planned palm pose against the object at rest) to the end (m); 0 when the
             carry did not run.
         grasp_shift_deg: the rotation of the object in the palm frame over the same time (deg).
+        release_ran: the release ran (the trial held through the carry within tolerance).
+        released: the release ran and the open hand left the object where it put it down.
+        release_rise_m: how far the object's centre rose from the end of the opening to the end
+            of the retreat (m): about 0 when let go, the retreat's rise when carried off; NaN
+            when the release did not run.
         T_world_obj_final: ``(4, 4)`` object pose at the end of the trial.
         sim_s: simulated seconds; wall_s: wall-clock seconds including the scene build.
     """
@@ -202,6 +226,9 @@ class GraspTrial:
     slip_deg: float = 0.0
     grasp_shift_m: float = 0.0
     grasp_shift_deg: float = 0.0
+    release_ran: bool = False
+    released: bool = False
+    release_rise_m: float = float("nan")
 
 
 def pregrasp_pose(T_world_palm: np.ndarray, standoff_m: float) -> np.ndarray:
@@ -340,6 +367,9 @@ def run_trial(
         "slip_deg": 0.0,
         "grasp_shift_m": 0.0,
         "grasp_shift_deg": 0.0,
+        "release_ran": False,
+        "released": False,
+        "release_rise_m": float("nan"),
     }
 
     def finish(reason: str, push_m: float, hit: bool, rise: float, held: bool) -> GraspTrial:
@@ -393,11 +423,18 @@ def run_trial(
     def hit_reason() -> str:
         return "hit_table" if hit else "hit_neighbour"
 
-    def move_line(origin: np.ndarray, direction: np.ndarray, length: float, watch: bool) -> bool:
-        """The palm along a straight line on the line profile; False when it stopped early."""
+    def move_line(
+        origin: np.ndarray,
+        direction: np.ndarray,
+        length: float,
+        watch: bool,
+        q_base: np.ndarray | None = None,
+    ) -> bool:
+        """The palm along a straight line on the line profile (its orientation that of
+        ``q_base``, the chain's targets, default the grasp's); False when it stopped early."""
         nonlocal push_m
         _, s, sd, _ = trapezoid_profile(length, c.carry.line_speed, c.carry.line_accel, dt)
-        q = q_chain.copy()
+        q = (q_chain if q_base is None else q_base).copy()
         qd = np.zeros(6)
         for i in range(1, len(s)):
             q[:3] = origin + s[i] * direction
@@ -510,4 +547,41 @@ def run_trial(
         reason = "shifted"
     else:
         reason = "success"
+    if reason == "success" and c.release:
+        # 6. release: down by the lift (to release_height_m above the pick), open from the
+        # fingers' measured flex, retreat along the approach axis, settle
+        p_carried = p_lifted + length * heading
+        down = c.lift_m - c.release_height_m
+        move_line(p_carried, -up, down, watch=False, q_base=q)
+        q[:3] = p_carried - down * up
+        qpos = robot.qpos()
+        prox_i = [robot.joint_names.index(j) for j in PROXIMAL_JOINTS]
+        dist_i = [robot.joint_names.index(j) for j in DISTAL_JOINTS]
+        ramp_from = release_start(qpos[prox_i], qpos[dist_i])
+        for i in range(steps(d.open_s)):
+            prox, dist, prox_d, dist_d = finger_targets(
+                (i + 1) * dt, ramp_from, (0.0, 0.0), d.open_s
+            )
+            robot.set_targets(np.broadcast_to(prox, 3), np.broadcast_to(prox_d, 3), PROXIMAL_JOINTS)
+            robot.set_targets(np.broadcast_to(dist, 3), np.broadcast_to(dist_d, 3), DISTAL_JOINTS)
+            step()
+        robot.set_targets(np.zeros(3), np.zeros(3), PROXIMAL_JOINTS)
+        robot.set_targets(np.zeros(3), np.zeros(3), DISTAL_JOINTS)
+
+        def centre_z() -> float:
+            T = world.body_pose(obj)
+            return float((T[:3, :3] @ centre_obj)[2] + T[2, 3])
+
+        z_open = centre_z()
+        back = -robot.link_pose(PALM_LINK)[:3, 2]  # the approach axis, reversed
+        move_line(q[:3].copy(), back, c.approach_m, watch=False, q_base=q)
+        for _ in range(steps(c.release_settle_s)):
+            step()
+        rise_release = centre_z() - z_open
+        result["release_ran"] = True
+        result["release_rise_m"] = rise_release
+        result["released"] = rise_release <= c.release_height_tol_m
+        if not result["released"]:
+            reason = "not_released"
+        held_end = held_now()
     return finish(reason, push_m, hit, rise, held_end)

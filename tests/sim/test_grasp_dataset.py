@@ -104,6 +104,11 @@ def test_tiny_run_writes_a_valid_dataset_and_resumes(tmp_path):
     assert set(np.unique(d["label"])) <= {0, 1}
     assert np.all((d["reason"] == 0) == (d["label"] == 1))
     assert d["reasons"].tolist() == list(REASONS)
+    # the release: run for the trials that held through the carry; a success was let go of
+    assert d["release_ran"].dtype == bool and len(d["released"]) == T
+    assert np.all(d["released"] <= d["release_ran"])
+    assert np.all(d["released"][d["label"] == 1])
+    assert np.all(np.isnan(d["release_rise_m"][~d["release_ran"]]))
     # theta is the palm pose in the view's object frame
     T_obj_palm = grasp_to_matrix(torch.as_tensor(d["theta"], dtype=torch.float64)).numpy()
     T_world_palm = d["T_world_objframe"][d["view_index"]] @ T_obj_palm

@@ -150,3 +150,38 @@ def test_a_hand_that_presses_on_a_neighbour_fails_the_trial():
     )
     assert not r.success
     assert r.reason in ("hit_neighbour", "pregrasp_collision", "pushed")
+
+
+def _cylinder(diameter: float, height: float = 0.15) -> list[trimesh.Trimesh]:
+    c = trimesh.creation.cylinder(radius=diameter / 2, height=height, sections=32)
+    c.apply_translation((0.0, 0.0, height / 2))
+    return [c]
+
+
+def test_a_grasp_the_open_hand_cannot_let_go_of_is_labelled_not_released():
+    # A light can 78 mm across, wider than the open hand's 74 mm: the fingers slide down over
+    # it and hold it through the carry, but open straight they still press on it, and the
+    # retreat carries it off. A 66 mm can is let go of where it was put down.
+    cfg = TrialConfig()
+    palm = _top_palm(0.6, 0.0, 0.15 + 0.03)
+    wide = run_trial(_cylinder(0.078), _object_pose(), palm, 0.0, object_density=100.0)
+    assert wide.carried and wide.release_ran and not wide.released and not wide.success
+    assert wide.reason == "not_released"
+    assert wide.release_rise_m > 0.05  # measured: it rose with the retreating hand
+    slim = run_trial(_cylinder(0.066), _object_pose(), palm, 0.0, object_density=100.0)
+    assert slim.success and slim.release_ran and slim.released
+    assert abs(slim.release_rise_m) < cfg.release_height_tol_m
+    # put down where the carry ended, on the table
+    moved = np.linalg.norm(slim.T_world_obj_final[:2, 3] - _object_pose()[:2, 3])
+    assert moved == pytest.approx(cfg.carry_m, abs=0.02)
+    assert abs(slim.T_world_obj_final[2, 3]) < 0.01
+
+
+def test_the_trial_puts_down_where_the_planner_places_and_judges_as_the_executor():
+    from app.planning.planner import PlannerConfig
+    from app.sim.executor import ExecutorConfig
+
+    cfg = TrialConfig()
+    assert cfg.release_height_m == PlannerConfig().place_lift
+    assert cfg.release_height_tol_m == ExecutorConfig().place_height_tol_m
+    assert REASONS.index("not_released") == len(REASONS) - 1  # codes of older data unchanged
