@@ -137,3 +137,55 @@ def test_fused_fk_equals_the_product_of_joint_transforms_in_value_and_gradient(a
     assert torch.autograd.gradcheck(
         lambda z: arm.frames_and_spheres(z, arm.sphere_set(idx)), (small,)
     )
+
+
+def _slab(width: float, n: int = 9, z=(0.03, 0.06, 0.09)) -> torch.Tensor:
+    """Points on the two faces ``x = +-width / 2`` of a box 8 cm deep in y (palm frame)."""
+    y = torch.linspace(-0.04, 0.04, n, dtype=torch.float64)
+    pts = [
+        torch.stack([torch.full_like(y, sx * width / 2), y, torch.full_like(y, h)], -1)
+        for sx in (-1.0, 1.0)
+        for h in z
+    ]
+    return torch.cat(pts, 0)
+
+
+def test_the_open_hands_free_width_is_the_aperture_less_the_object_width():
+    from app.planning.arm import open_finger_frames, open_hand_free_width
+
+    s = torch.zeros(1, dtype=torch.float64)
+    aperture = 2 * (m.HAND.finger_x - m.HAND.finger_thickness / 2)  # 74 mm
+    for d in (0.050, 0.066, 0.080):
+        w = open_hand_free_width(torch.eye(4, dtype=torch.float64)[None], s, _slab(d))
+        assert float(w[0]) == pytest.approx(aperture - d, abs=1e-5), d
+    # moved to one side it still does not fit: the width is what counts, not the offset
+    T = torch.eye(4, dtype=torch.float64)[None].clone()
+    T[0, 0, 3] = 0.004
+    assert float(open_hand_free_width(T, s, _slab(0.080))) < 0.0
+    # the frames are the open fingers' links: the chain's frames at flex 0
+    frames = open_finger_frames(torch.tensor([0.0, 0.8], dtype=torch.float64))
+    ref = hand_points_palm(
+        torch.tensor([0.0, 0.8], dtype=torch.float64),
+        proximal=0.0,
+        distal=0.0,
+        points_per_link=4,
+    )
+    block = 5 * 4
+    for k in range(6):
+        assert torch.allclose(frames[:, k, :3, 3], ref[:, 2 * 5 * 5 + k * block], atol=1e-9)
+
+
+def test_the_free_width_is_differentiable_in_the_palm_pose_and_preshape():
+    from app.planning.arm import open_hand_free_width
+
+    pts = _slab(0.07, n=5)
+
+    def f(xyz: torch.Tensor, s: torch.Tensor) -> torch.Tensor:
+        T = torch.eye(4, dtype=torch.float64).repeat(2, 1, 1)
+        T = T.clone()
+        T[:, :3, 3] = xyz
+        return open_hand_free_width(T, s, pts)
+
+    xyz = torch.tensor([[0.001, 0.002, 0.0], [-0.002, 0.001, 0.01]], dtype=torch.float64)
+    s = torch.tensor([0.1, 0.3], dtype=torch.float64)
+    assert torch.autograd.gradcheck(f, (xyz.requires_grad_(), s.requires_grad_()), atol=1e-6)
