@@ -403,3 +403,21 @@ def test_the_plans_grasp_fits_the_open_hand_so_it_can_let_go(model):
     )
     assert not result.feasible
     assert result.violations["release_fit"] > SMALL.feasibility_tol
+
+
+def test_the_open_fingers_of_a_low_grasp_stay_above_the_table(model):
+    """A brick 24 mm tall: the palm goes down until the fingers reach around it; opened
+    straight, the fingers (longer than the loosely closed hand the grasp clearance checks) must
+    still clear the table, at the grasp and at the placement."""
+    from app.planning.arm import hand_points_palm
+
+    brick = _box_faces((0.505, -0.33, 0.0), (0.537, -0.266, 0.024), step=0.004)
+    scene = PlanningScene.build(brick, np.zeros((0, 3)), 0.0, PlaceRegion((0.5, 0.1), (0.75, 0.4)))
+    result = JointPlanner(model, SMALL).plan(scene, PlanRequest(SE2(0.6, 0.25, 0.0), 10.0, "joint"))
+    assert result.feasible, result.reason
+    s = torch.tensor([result.grasp.preshape], dtype=torch.float64)
+    open_hand = hand_points_palm(s, proximal=0.0, distal=0.0, points_per_link=4)[0].numpy()
+    for T in (result.grasp.T_world_palm, result.place.T_world_palm):
+        T = np.asarray(T)
+        z = (open_hand @ T[:3, :3].T + T[:3, 3])[:, 2]
+        assert z.min() >= SMALL.lines.sweep_clearance - SMALL.feasibility_tol
