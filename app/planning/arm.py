@@ -387,21 +387,24 @@ def hand_points_palm(
     return A + sin * S + vers * C
 
 
+def _swivel_frame(finger: dict, preshape: torch.Tensor) -> torch.Tensor:
+    """``(B, 4, 4)``: a finger's base frame in the hand base at the preshapes ``(B,)`` (the
+    swivel of fingers 1 and 2; the identity for the thumb)."""
+    if finger["swivel_origin"] is None:
+        return torch.eye(4, dtype=preshape.dtype).expand(preshape.shape[0], 4, 4)
+    return finger["swivel_origin"] @ _rot_axis(finger["swivel_axis"], preshape)
+
+
 def open_finger_frames(preshape: torch.Tensor) -> torch.Tensor:
     """``(B, 6, 4, 4)`` palm-frame poses of the finger links of the open hand (flex 0) at the
     preshapes ``(B,)``: per finger (1, 2, 3) its proximal, then its distal link. In a link's frame
     the link is the box ``|x| <= finger_thickness / 2`` (the closing direction), ``|y| <=
     finger_width / 2``, ``0 <= z <= length`` (:data:`app.robot.model.HAND`)."""
     dtype = preshape.dtype
-    B = preshape.shape[0]
     k = _hand_constants(dtype, 2, 2)
     out = []
     for f in k["fingers"]:
-        if f["swivel_origin"] is not None:
-            T = f["swivel_origin"] @ _rot_axis(f["swivel_axis"], preshape)
-        else:
-            T = torch.eye(4, dtype=dtype).expand(B, 4, 4)
-        T = T @ f["flex_origin"]
+        T = _swivel_frame(f, preshape) @ f["flex_origin"]
         out.append(k["T_palm_base"] @ T)
         out.append(k["T_palm_base"] @ (T @ f["distal_origin"]))
     return torch.stack(out, 1)
@@ -465,11 +468,7 @@ def _hand_points_palm_chain(
     R_dist = _rot_axis(k["fingers"][0]["distal_axis"], q_flex_d)
     pts = []
     for f in k["fingers"]:
-        if f["swivel_origin"] is not None:
-            T = f["swivel_origin"] @ _rot_axis(f["swivel_axis"], preshape)
-        else:
-            T = torch.eye(4, dtype=dtype).expand(B, 4, 4)
-        T = T @ f["flex_origin"] @ R_prox
+        T = _swivel_frame(f, preshape) @ f["flex_origin"] @ R_prox
         pts.append(T @ k["proximal"].T)
         T = T @ f["distal_origin"] @ R_dist
         pts.append(T @ k["distal"].T)
