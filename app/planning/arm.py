@@ -24,9 +24,6 @@ __all__ = [
     "IKConfig",
     "IKResult",
     "hand_points_palm",
-    "open_finger_clearance",
-    "open_finger_frames",
-    "open_hand_free_width",
     "pose_error",
     "solve_ik",
 ]
@@ -387,69 +384,6 @@ def hand_points_palm(
     return A + sin * S + vers * C
 
 
-def _swivel_frame(finger: dict, preshape: torch.Tensor) -> torch.Tensor:
-    """``(B, 4, 4)``: a finger's base frame in the hand base at the preshapes ``(B,)`` (the
-    swivel of fingers 1 and 2; the identity for the thumb)."""
-    if finger["swivel_origin"] is None:
-        return torch.eye(4, dtype=preshape.dtype).expand(preshape.shape[0], 4, 4)
-    return finger["swivel_origin"] @ _rot_axis(finger["swivel_axis"], preshape)
-
-
-def open_finger_frames(preshape: torch.Tensor) -> torch.Tensor:
-    """``(B, 6, 4, 4)`` palm-frame poses of the finger links of the open hand (flex 0) at the
-    preshapes ``(B,)``: per finger (1, 2, 3) its proximal, then its distal link. In a link's frame
-    the link is the box ``|x| <= finger_thickness / 2`` (the closing direction), ``|y| <=
-    finger_width / 2``, ``0 <= z <= length`` (:data:`app.robot.model.HAND`)."""
-    dtype = preshape.dtype
-    k = _hand_constants(dtype, 2, 2)
-    out = []
-    for f in k["fingers"]:
-        T = _swivel_frame(f, preshape) @ f["flex_origin"]
-        out.append(k["T_palm_base"] @ T)
-        out.append(k["T_palm_base"] @ (T @ f["distal_origin"]))
-    return torch.stack(out, 1)
-
-
-def open_finger_clearance(
-    T_world_palm: torch.Tensor, preshape: torch.Tensor, points: torch.Tensor
-) -> torch.Tensor:
-    """``(B, 6, N)`` signed distance (m) of each world point ``(N, 3)`` to each finger link of
-    the open hand (:func:`open_finger_frames`' order) at the palm poses ``(B, 4, 4)`` and
-    preshapes ``(B,)``: negative inside the link."""
-    h = m.HAND
-    T = T_world_palm[:, None] @ open_finger_frames(preshape)  # (B, 6, 4, 4)
-    R, t = T[..., :3, :3], T[..., :3, 3]
-    d = points[None, None] - t[:, :, None]  # (B, 6, N, 3)
-    p = d @ R  # R^T d, row vectors
-    lengths = torch.tensor([h.proximal_length, h.distal_length] * 3, dtype=points.dtype)  # (6,)
-    half = torch.stack(
-        [
-            torch.full_like(lengths, h.finger_thickness / 2),
-            torch.full_like(lengths, h.finger_width / 2),
-            lengths / 2,
-        ],
-        -1,
-    )  # (6, 3)
-    centre = torch.zeros_like(half)
-    centre[:, 2] = lengths / 2
-    q = (p - centre[None, :, None]).abs() - half[None, :, None]
-    outside = torch.sqrt((q.clamp(min=0.0) ** 2).sum(-1) + 1e-12) - 1e-6
-    return outside + q.amax(-1).clamp(max=0.0)
-
-
-def open_hand_free_width(
-    T_world_palm: torch.Tensor, preshape: torch.Tensor, points: torch.Tensor
-) -> torch.Tensor:
-    """``(B,)`` how much wider (m) the open hand is than the object's points ``(N, 3)`` across
-    its closing direction: the points' least clearance to the open thumb plus their least
-    clearance to the open fingers 1 and 2 (negative when the points reach into both sides: the
-    object is wider than the aperture, 74 mm at preshape 0). A grasp that closes on such a width
-    cannot let go: the fingers slide down over the object on the approach and, straight again
-    when the hand opens, still press on it from both sides, so the retreat carries it off."""
-    d = open_finger_clearance(T_world_palm, preshape, points)  # (B, 6, N)
-    return d[:, :4].amin((1, 2)) + d[:, 4:].amin((1, 2))
-
-
 def _hand_points_palm_chain(
     preshape: torch.Tensor,
     proximal: float = 0.35,
@@ -468,7 +402,11 @@ def _hand_points_palm_chain(
     R_dist = _rot_axis(k["fingers"][0]["distal_axis"], q_flex_d)
     pts = []
     for f in k["fingers"]:
-        T = _swivel_frame(f, preshape) @ f["flex_origin"] @ R_prox
+        if f["swivel_origin"] is not None:
+            T = f["swivel_origin"] @ _rot_axis(f["swivel_axis"], preshape)
+        else:
+            T = torch.eye(4, dtype=dtype).expand(B, 4, 4)
+        T = T @ f["flex_origin"] @ R_prox
         pts.append(T @ k["proximal"].T)
         T = T @ f["distal_origin"] @ R_dist
         pts.append(T @ k["distal"].T)

@@ -59,13 +59,7 @@ import torch
 
 from app.errors import InputError, PnpError
 from app.planning import costs
-from app.planning.arm import (
-    ArmKinematics,
-    IKConfig,
-    hand_points_palm,
-    open_hand_free_width,
-    solve_ik,
-)
+from app.planning.arm import ArmKinematics, IKConfig, hand_points_palm, solve_ik
 from app.planning.grasp_model import GraspModel, ObjectGraspScorer
 from app.planning.optim import ALConfig, ConstrainedProblem, LBFGSConfig, solve_augmented_lagrangian
 from app.planning.place_starts import PlaceStartConfig, place_starts
@@ -100,7 +94,6 @@ CONSTRAINTS: tuple[str, ...] = (
     "object_clearance",
     "gripper_clearance",
     "grasp_clearance",
-    "release_fit",
     "arm_above_table",
     "arm_clearance",
     "reach",
@@ -317,12 +310,6 @@ class PlannerConfig:
             which trades F for H well beyond the F * H optimum.
         object_clearance, gripper_clearance: SDF thresholds at the placement (m).
         grasp_clearance: hand points clear of the neighbours and the table at the grasp (m).
-        release_fit: the open hand's free width around the object's whole cloud at the grasp
-            (m, :func:`~app.planning.arm.open_hand_free_width`): at least this, so the hand can
-            let go of it (an object wider than the 74 mm aperture across the closing direction
-            stays wedged between the straight fingers). A check on the solved starts (a plan's
-            start must pass it), not a term of the solver: its nearest points need the whole
-            cloud, too many for every evaluation.
         arm_clearance: arm spheres clear of the other objects at the grasp and the placement (m;
             slack for the straight approach and descent lines the motion adds around them).
         place_lift: the object is released this far above its pick height (m).
@@ -368,7 +355,6 @@ class PlannerConfig:
     object_clearance: float = 0.015
     gripper_clearance: float = 0.025
     grasp_clearance: float = 0.005
-    release_fit: float = 0.0
     arm_clearance: float = 0.02
     place_lift: float = 0.005
     limit_fraction: float = 0.9
@@ -627,9 +613,6 @@ class _Solved:
 
 #: Constraints measured in radians (the others in metres).
 ANGULAR: tuple[str, ...] = ("upright", "joint_limits")
-#: Checks the restoration's problem does not hold (not solver terms): a start that fails one is
-#: no near miss.
-UNRESTORED: tuple[str, ...] = ("release_fit",)
 
 
 def _relay(items: Iterator, last: PlanIterate | None = None):
@@ -654,10 +637,7 @@ def near_misses(
     worst = torch.stack(list(violations.values()), 1).amax(1)
     close = torch.ones_like(worst, dtype=torch.bool)
     for k, v in violations.items():
-        if k in UNRESTORED:
-            close = close & (v <= tol)
-        else:
-            close = close & (v <= (angle if k in ANGULAR else length))
+        close = close & (v <= (angle if k in ANGULAR else length))
     return (worst > tol) & close
 
 
@@ -717,7 +697,7 @@ def _continued_rows(prev: _Problem, prob: _Problem, a: _Solved, b: _Solved, tol:
 
 #: Constraints of the grasp alone, and those of the placement alone; the others (arm above
 #: the table, arm clearance, reach, line clearance, joint limits) hold at both.
-_GRASP_ONLY = ("grasp_clearance", "release_fit")
+_GRASP_ONLY = ("grasp_clearance",)
 _PLACE_ONLY = ("upright", "height", "place_region", "object_clearance", "gripper_clearance")
 _SIDES = {
     "arm_above_table": ("arm_above_table_g", "arm_above_table_p"),
@@ -1019,14 +999,6 @@ class _Problem:
 
     # -------------------------------------------------------------- checks
 
-    def release_fit(self, x: torch.Tensor) -> torch.Tensor:
-        """``(B,)`` the open hand's free width around the whole object cloud at the grasps of
-        ``x (B, 15)`` less :attr:`PlannerConfig.release_fit` (>= 0: it can let go)."""
-        with torch.no_grad():
-            T_g = self.arm.fk_palm(x[:, :7])
-            w = open_hand_free_width(T_g, x[:, 7], self.obj_points_full)
-        return w - self.config.release_fit
-
     def violations(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
         """Per constraint, the worst violation per start ``(B,)`` (0 = satisfied); the object
         clearance over the whole object cloud, not the solver's subsample."""
@@ -1048,7 +1020,6 @@ class _Problem:
             "object_clearance": neg(obj_clear),
             "gripper_clearance": neg(t["gripper_clearance"]),
             "grasp_clearance": neg(t["grasp_clearance"]),
-            "release_fit": torch.clamp(-self.release_fit(x), min=0.0),
             "arm_above_table": torch.maximum(
                 neg(t["arm_above_table_g"]), neg(t["arm_above_table_p"])
             ),
@@ -1147,7 +1118,6 @@ class JointPlanner:
             t = prob.terms(x, place=False)
             clear = (
                 (t["grasp_clearance"].amin(1) > -0.005)
-                & (prob.release_fit(x) > -0.005)
                 & (t["arm_above_table_g"].amin(1) > 0)
                 & (t["arm_clearance_g"].amin(1) > -0.005)
                 & (t["reach_g"].amin(1) > -0.005)
@@ -1233,14 +1203,12 @@ class JointPlanner:
 
     def _rank_grasps(self, prob: _Problem, x_grasp: torch.Tensor) -> torch.Tensor:
         """Grasp-stage solutions ``(G, 15)`` best first: feasible grasps (clear of the table and
-        the neighbours, the object fitting the open hand, their approach and lift within reach,
-        within the joint limits) by F,
+        the neighbours, their approach and lift within reach, within the joint limits) by F,
         then the others by F."""
         with torch.no_grad():
             t = prob.terms(x_grasp, place=False)
         parts = [
             t["grasp_clearance"],
-            prob.release_fit(x_grasp)[:, None],
             t["arm_above_table_g"],
             t["arm_clearance_g"],
             t["reach_g"],

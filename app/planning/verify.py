@@ -30,9 +30,6 @@ SAPIEN) instead of the solver's fast :class:`~app.planning.arm.ArmKinematics`:
 * ``line_clearance``: the open fingers' distal links clear of the other objects and the table
   where the motion moves the hand open: at the grasp, halfway along the approach and at the
   placement;
-* ``release_fit``: the object's cloud fits the open hand at the grasp (its least clearance to
-  the open thumb's links plus to the open fingers', the links' collision boxes): the hand can
-  let go of it;
 * ``joint_limits``: both arm configurations inside ``limit_fraction`` of the range, the preshape
   inside its range.
 
@@ -205,36 +202,6 @@ def _line_clearance_check(
         ">=",
         "least SDF of the open fingers at the grasp, halfway along the approach and at the "
         "placement (objects only)",
-    )
-
-
-def _release_fit_check(
-    kin: RobotKinematics, q: torch.Tensor, preshape: float, Z_O: np.ndarray, c: PlannerConfig
-) -> VerifyCheck:
-    """The object fits the open hand at the grasp (reference FK, every finger joint at 0; the
-    links' collision boxes): its cloud's least clearance to the open thumb plus its least
-    clearance to the open fingers 1 and 2."""
-    q_open = torch.as_tensor(m.hand_q(preshape, 0.0, 0.0))
-    shapes = hand_link_shapes()
-    links = [f"reflex_{p}_link_{i}" for i in (1, 2, 3) for p in ("proximal", "distal")]
-    with torch.no_grad():
-        poses = kin.link_poses(q[:1], q_open[None], links=links)
-    side = {"fingers": np.inf, "thumb": np.inf}
-    for link in links:
-        (_, dims, centre) = shapes[link][0]
-        T = poses[link][0].numpy()
-        p = (Z_O - T[:3, 3]) @ T[:3, :3] - np.asarray(centre)
-        d = np.abs(p) - 0.5 * np.asarray(dims)
-        sdf = np.linalg.norm(np.maximum(d, 0.0), axis=1) + np.minimum(d.max(axis=1), 0.0)
-        key = "thumb" if link.endswith("_3") else "fingers"
-        side[key] = min(side[key], float(sdf.min()))
-    return _check(
-        "release_fit",
-        side["fingers"] + side["thumb"],
-        c.release_fit - c.feasibility_tol,
-        ">=",
-        "the open hand's free width around the object's cloud at the grasp (least clearance "
-        "to the open thumb + to the open fingers 1-2)",
     )
 
 
@@ -471,7 +438,6 @@ def verify_plan(
     )
     add(_reach_check(kin, q, T_g, T_p, c))
     add(_line_clearance_check(kin, q, s, T_g, T_p, sdf, c))
-    add(_release_fit_check(kin, q, s, Z_O, c))
     q_min, q_max = kin.q_min.numpy(), kin.q_max.numpy()
     mid, half = 0.5 * (q_min + q_max), 0.5 * (q_max - q_min) * c.limit_fraction
     excess = float(np.max(np.abs(np.stack([q_g, q_p]) - mid) - half))

@@ -376,35 +376,6 @@ def _box_faces(lo, hi, step: float = 0.006) -> np.ndarray:
     return np.concatenate(faces)
 
 
-def test_the_plans_grasp_fits_the_open_hand_so_it_can_let_go(model):
-    """A box 5 cm one way and 9 cm the other (the open hand spans 74 mm): every grasp the
-    planner returns closes across the 5 cm, with the open hand's free width >= 0 on the whole
-    cloud; a 9 x 9 cm box fits no way and gets no plan, for the release fit."""
-    from app.planning.arm import open_hand_free_width
-
-    request = PlanRequest(SE2(0.6, 0.25, 0.0), 10.0, "joint")
-    region = PlaceRegion((0.5, 0.1), (0.75, 0.4))
-    slim = _box_faces((0.505, -0.345, 0.0), (0.555, -0.255, 0.14))
-    result = JointPlanner(model, SMALL).plan(
-        PlanningScene.build(slim, np.zeros((0, 3)), 0.0, region), request
-    )
-    assert result.feasible, result.reason
-    assert result.violations["release_fit"] <= SMALL.feasibility_tol
-    T = torch.as_tensor(result.grasp.T_world_palm, dtype=torch.float64)[None]
-    s = torch.tensor([result.grasp.preshape], dtype=torch.float64)
-    width = float(open_hand_free_width(T, s, torch.as_tensor(slim)))
-    assert width >= -SMALL.feasibility_tol
-    # the hand closes across the box's 5 cm (world x), not its 9 cm
-    closing = np.asarray(result.grasp.T_world_palm)[:3, 0]
-    assert abs(closing[0]) > abs(closing[1])
-    wide = _box_faces((0.485, -0.345, 0.0), (0.575, -0.255, 0.14))
-    result = JointPlanner(model, SMALL).plan(
-        PlanningScene.build(wide, np.zeros((0, 3)), 0.0, region), request
-    )
-    assert not result.feasible
-    assert result.violations["release_fit"] > SMALL.feasibility_tol
-
-
 def test_the_open_fingers_of_a_low_grasp_stay_above_the_table(model):
     """A brick 24 mm tall: the palm goes down until the fingers reach around it; opened
     straight, the fingers (longer than the loosely closed hand the grasp clearance checks) must
