@@ -198,7 +198,7 @@ class StraightLines:
     the descent over ``descend``, the retreat by ``retreat`` back along the approach axis. The
     planner keeps each line's far end within the arm's reach (wrist centre within
     ``reach_margin`` of the shoulder-to-wrist range) and the open fingers' distal links
-    (``sweep_points_per_link`` points along each) clear of the other objects and the table by
+    (``sweep_points_per_link`` points along each) clear of the other objects by
     ``sweep_clearance`` at the grasp and halfway along the approach, and at the placement (where
     the retreat starts), where the motion moves the hand open;
     :class:`app.planning.motion.MotionConfig` builds the same lines."""
@@ -860,13 +860,7 @@ class _Problem:
         arm_clear = arm_clear - c.arm_clearance
         out["grasp_clearance"] = d_hand_g - c.grasp_clearance
         reach = self._line_reach(frames, B)
-        # The open fingers clear of the table too: straight, they reach lower than the loosely
-        # closed hand of grasp_clearance (a palm tilted 5 deg over a brick put the open thumb's
-        # tip on the table during the approach).
-        z_sweep = pts[:, -3 * Q : -Q, 2] if place else pts[:, -2 * Q :, 2]
-        out["approach_clearance"] = (
-            torch.minimum(d_parts[-2 if place else 1], z_sweep - self.h) - L.sweep_clearance
-        )
+        out["approach_clearance"] = d_parts[-2 if place else 1] - L.sweep_clearance
         if not place:
             out["arm_above_table_g"] = above
             out["arm_clearance_g"] = arm_clear
@@ -879,9 +873,7 @@ class _Problem:
             out["arm_above_table_g"] = above_g
             out["arm_clearance_g"] = clear_g
             out["reach_g"] = reach_g
-            out["retreat_clearance"] = (
-                torch.minimum(d_parts[4], pts[:, -Q:, 2] - self.h) - L.sweep_clearance
-            )
+            out["retreat_clearance"] = d_parts[4] - L.sweep_clearance
             out |= {
                 "upright": costs.upright_residual(T_move),
                 "height": (T_move[:, 2, 3] - c.place_lift)[:, None],

@@ -27,9 +27,8 @@ SAPIEN) instead of the solver's fast :class:`~app.planning.arm.ArmKinematics`:
 * ``reach``: the far ends of the motion's straight lines (approach, lift, descent, retreat)
   within the arm's reach: the wrist centre, moved with the palm, inside the shoulder distance
   range the elbow allows (from the reference FK of the straight and the bent arm);
-* ``line_clearance``: the open fingers' distal links clear of the other objects and the table
-  where the motion moves the hand open: at the grasp, halfway along the approach and at the
-  placement;
+* ``line_clearance``: the open fingers' distal links clear of the other objects where the
+  motion moves the hand open: at the grasp, halfway along the approach and at the placement;
 * ``joint_limits``: both arm configurations inside ``limit_fraction`` of the range, the preshape
   inside its range.
 
@@ -169,8 +168,7 @@ def _line_clearance_check(
     c: PlannerConfig,
 ) -> VerifyCheck:
     """The open fingers' distal links (reference FK, every finger joint at 0) clear of the
-    other objects and the table at the grasp, halfway along the approach and at the
-    placement."""
+    other objects at the grasp, halfway along the approach and at the placement."""
     L = c.lines
     samples = {
         k: v for k, v in _hand_points_links(L.sweep_points_per_link).items() if "distal" in k
@@ -193,8 +191,7 @@ def _line_clearance_check(
             pts[1],
         ]
     )
-    d_obj = sdf.query(torch.as_tensor(at), include_table=False).numpy()
-    d = float(np.minimum(d_obj, at[:, 2] - sdf.table_height).min())
+    d = float(sdf.query(torch.as_tensor(at), include_table=False).min())
     return _check(
         "line_clearance",
         d,

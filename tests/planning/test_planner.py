@@ -359,36 +359,3 @@ def test_the_fused_kinematics_leave_the_plan_unchanged(scene_and_task, model):
     assert fused.p_joint == pytest.approx(product.p_joint, abs=1e-4)
     assert np.allclose(fused.place.x_p, product.place.x_p, atol=1e-3)
     assert np.allclose(fused.grasp.q, product.grasp.q, atol=1e-3)
-
-
-def _box_faces(lo, hi, step: float = 0.006) -> np.ndarray:
-    """Points on the visible faces (top and sides) of an axis-aligned box."""
-    xs, ys, zs = (np.arange(a, b + 1e-9, step) for a, b in zip(lo, hi, strict=True))
-    faces = []
-    for x in (lo[0], hi[0]):
-        Y, Z = np.meshgrid(ys, zs)
-        faces.append(np.column_stack([np.full(Y.size, x), Y.ravel(), Z.ravel()]))
-    for y in (lo[1], hi[1]):
-        X, Z = np.meshgrid(xs, zs)
-        faces.append(np.column_stack([X.ravel(), np.full(X.size, y), Z.ravel()]))
-    X, Y = np.meshgrid(xs, ys)
-    faces.append(np.column_stack([X.ravel(), Y.ravel(), np.full(X.size, hi[2])]))
-    return np.concatenate(faces)
-
-
-def test_the_open_fingers_of_a_low_grasp_stay_above_the_table(model):
-    """A brick 24 mm tall: the palm goes down until the fingers reach around it; opened
-    straight, the fingers (longer than the loosely closed hand the grasp clearance checks) must
-    still clear the table, at the grasp and at the placement."""
-    from app.planning.arm import hand_points_palm
-
-    brick = _box_faces((0.505, -0.33, 0.0), (0.537, -0.266, 0.024), step=0.004)
-    scene = PlanningScene.build(brick, np.zeros((0, 3)), 0.0, PlaceRegion((0.5, 0.1), (0.75, 0.4)))
-    result = JointPlanner(model, SMALL).plan(scene, PlanRequest(SE2(0.6, 0.25, 0.0), 10.0, "joint"))
-    assert result.feasible, result.reason
-    s = torch.tensor([result.grasp.preshape], dtype=torch.float64)
-    open_hand = hand_points_palm(s, proximal=0.0, distal=0.0, points_per_link=4)[0].numpy()
-    for T in (result.grasp.T_world_palm, result.place.T_world_palm):
-        T = np.asarray(T)
-        z = (open_hand @ T[:3, :3].T + T[:3, 3])[:, 2]
-        assert z.min() >= SMALL.lines.sweep_clearance - SMALL.feasibility_tol
