@@ -6,7 +6,8 @@ Prints the trials and success rate per object, the count per outcome reason, and
 trials that were carried (lifted and held at the end of the lift) the percentiles of the slip
 (end of lift to end of carry) and of the shift (planned grasp to end of carry) in the palm
 frame; for a mining run (``pnp grasp mine``) also the planner's mean F against the observed
-success rate.
+success rate; for data made with the trials' release, per object how many of the grasps that
+held through the carry the open hand let go of.
 """
 
 from __future__ import annotations
@@ -45,6 +46,16 @@ def summarize(data: dict[str, np.ndarray]) -> dict:
             out[f"{key}_p50_p90_p99"] = [float(v) for v in np.percentile(data[key][carried], q)]
     if "p_grasp" in data and len(label):
         out["mean_predicted_F"] = float(data["p_grasp"].mean())
+    if "release_ran" in data:
+        ran = data["release_ran"].astype(bool)
+        released = data["released"].astype(bool)
+        out["release"] = {
+            str(n): {
+                "ran": int((ran & (names == n)).sum()),
+                "released": int((released & (names == n)).sum()),
+            }
+            for n in sorted(set(names[ran].tolist()))
+        }
     return out
 
 
@@ -74,6 +85,10 @@ def main() -> int:
             unit = 1000.0 if key.endswith("_m") else 1.0
             vals = " / ".join(f"{unit * v:.1f}" for v in s[k])
             print(f"{key} (p50 / p90 / p99, {'mm' if unit > 1 else 'deg'}): {vals}")
+    if "release" in s:
+        print("| object | held through the carry | let go of (released) |\n| --- | ---: | ---: |")
+        for n, d in s["release"].items():
+            print(f"| {n} | {d['ran']} | {d['released']} |")
     return 0
 
 
