@@ -140,6 +140,8 @@ def distinct_starts(
 
 
 def _empty_chunk(max_points: int) -> dict[str, np.ndarray]:
+    from app.sim.grasp_dataset import TRIAL_OUTCOME_DTYPES
+
     f32, f64 = np.float32, np.float64
     return {
         "view_object": np.zeros(0, dtype="<U64"),
@@ -151,22 +153,10 @@ def _empty_chunk(max_points: int) -> dict[str, np.ndarray]:
         "T_world_palm": np.zeros((0, 4, 4), f64),
         "preshape": np.zeros(0, f64),
         "kind": np.zeros(0, np.int8),
-        "label": np.zeros(0, np.int8),
-        "reason": np.zeros(0, np.int8),
-        "rise_m": np.zeros(0, f32),
-        "push_m": np.zeros(0, f32),
-        "slip_m": np.zeros(0, f32),
-        "slip_deg": np.zeros(0, f32),
-        "grasp_shift_m": np.zeros(0, f32),
-        "grasp_shift_deg": np.zeros(0, f32),
-        "carried": np.zeros(0, bool),
         "carry_heading": np.zeros(0, f32),
         "carry_turn_sign": np.zeros(0, np.int8),
-        "wall_s": np.zeros(0, f32),
+        **{k: np.zeros(0, dt) for k, dt in TRIAL_OUTCOME_DTYPES.items()},
         "p_grasp": np.zeros(0, f32),
-        "release_ran": np.zeros(0, bool),
-        "released": np.zeros(0, bool),
-        "release_rise_m": np.zeros(0, f32),
     }
 
 
@@ -179,6 +169,7 @@ def mine_scene(scene_path: Path, config: MiningConfig, planner) -> dict[str, np.
     from app.objects.library import build_object
     from app.pipeline import load_planning_inputs
     from app.planning.planner import PlanRequest
+    from app.sim.grasp_dataset import trial_outcome
     from app.sim.grasp_trials import TrialConfig, run_trial
 
     chunk = _empty_chunk(config.max_points)
@@ -235,22 +226,10 @@ def mine_scene(scene_path: Path, config: MiningConfig, planner) -> dict[str, np.
             "T_world_palm": T_palm,
             "preshape": preshape,
             "kind": 0 if T_palm[2, 2] < -math.cos(math.radians(45.0)) else 1,
-            "label": int(r.success),
-            "reason": r.reason_code,
-            "rise_m": r.rise_m,
-            "push_m": r.push_m,
-            "slip_m": r.slip_m,
-            "slip_deg": r.slip_deg,
-            "grasp_shift_m": r.grasp_shift_m,
-            "grasp_shift_deg": r.grasp_shift_deg,
-            "carried": r.carried,
             "carry_heading": heading,
             "carry_turn_sign": turn_sign,
-            "wall_s": r.wall_s,
+            **trial_outcome(r),
             "p_grasp": float(st.p_grasp[b]),
-            "release_ran": r.release_ran,
-            "released": r.released,
-            "release_rise_m": r.release_rise_m,
         }
         for k, v in values.items():
             rows[k].append(v)

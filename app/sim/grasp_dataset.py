@@ -49,7 +49,7 @@ from app.sim.grasp_candidates import (
     rest_poses,
     sample_candidates,
 )
-from app.sim.grasp_trials import REASONS, TrialConfig, run_trial
+from app.sim.grasp_trials import REASONS, GraspTrial, TrialConfig, run_trial
 
 if TYPE_CHECKING:
     from app.distributed import RayConfig
@@ -94,6 +94,22 @@ DATASET_FILE = "grasps.npz"
 #: Per-trial arrays a chunk may add (kept by :func:`merge_chunks` when every chunk has them):
 #: ``p_grasp``, the planner's F of a grasp it chose (:mod:`app.grasp_mining`).
 OPTIONAL_TRIAL_KEYS: tuple[str, ...] = ("p_grasp", "release_ran", "released", "release_rise_m")
+#: The per-trial arrays read off a trial's outcome (:func:`trial_outcome`), with their dtypes.
+TRIAL_OUTCOME_DTYPES: dict[str, type] = {
+    "label": np.int8,
+    "reason": np.int8,
+    "rise_m": np.float32,
+    "push_m": np.float32,
+    "slip_m": np.float32,
+    "slip_deg": np.float32,
+    "grasp_shift_m": np.float32,
+    "grasp_shift_deg": np.float32,
+    "carried": bool,
+    "wall_s": np.float32,
+    "release_ran": bool,
+    "released": bool,
+    "release_rise_m": np.float32,
+}
 MANIFEST_FILE = "manifest.json"
 _FORMAT = "pnp-grasp-dataset/2"
 
@@ -290,6 +306,26 @@ def _chunk_path(out_dir: Path, index: int) -> Path:
     return Path(out_dir) / "chunks" / f"chunk_{index:05d}.npz"
 
 
+def trial_outcome(r: GraspTrial) -> dict[str, object]:
+    """The dataset's per-trial values of an outcome (the keys of :data:`TRIAL_OUTCOME_DTYPES`);
+    the sampled and the mined trials store the same."""
+    return {
+        "label": int(r.success),
+        "reason": r.reason_code,
+        "rise_m": r.rise_m,
+        "push_m": r.push_m,
+        "slip_m": r.slip_m,
+        "slip_deg": r.slip_deg,
+        "grasp_shift_m": r.grasp_shift_m,
+        "grasp_shift_deg": r.grasp_shift_deg,
+        "carried": r.carried,
+        "wall_s": r.wall_s,
+        "release_ran": r.release_ran,
+        "released": r.released,
+        "release_rise_m": r.release_rise_m,
+    }
+
+
 def generate_chunk(
     index: int,
     n_trials: int,
@@ -318,21 +354,9 @@ def generate_chunk(
             "T_world_palm",
             "preshape",
             "kind",
-            "label",
-            "reason",
-            "rise_m",
-            "push_m",
-            "slip_m",
-            "slip_deg",
-            "grasp_shift_m",
-            "grasp_shift_deg",
-            "carried",
             "carry_heading",
             "carry_turn_sign",
-            "wall_s",
-            "release_ran",
-            "released",
-            "release_rise_m",
+            *TRIAL_OUTCOME_DTYPES,
         )
     }
     done = 0
@@ -369,21 +393,10 @@ def generate_chunk(
             trials["T_world_palm"].append(cands.T_world_palm[j])
             trials["preshape"].append(cands.preshape[j])
             trials["kind"].append(cands.kind[j])
-            trials["label"].append(int(r.success))
-            trials["reason"].append(r.reason_code)
-            trials["rise_m"].append(r.rise_m)
-            trials["push_m"].append(r.push_m)
-            trials["slip_m"].append(r.slip_m)
-            trials["slip_deg"].append(r.slip_deg)
-            trials["grasp_shift_m"].append(r.grasp_shift_m)
-            trials["grasp_shift_deg"].append(r.grasp_shift_deg)
-            trials["carried"].append(r.carried)
             trials["carry_heading"].append(heading)
             trials["carry_turn_sign"].append(turn_sign)
-            trials["wall_s"].append(r.wall_s)
-            trials["release_ran"].append(r.release_ran)
-            trials["released"].append(r.released)
-            trials["release_rise_m"].append(r.release_rise_m)
+            for key, value in trial_outcome(r).items():
+                trials[key].append(value)
             if on_trial is not None:
                 on_trial()
         done += k
@@ -400,21 +413,9 @@ def generate_chunk(
         "T_world_palm": np.array(trials["T_world_palm"], dtype=np.float64),
         "preshape": np.array(trials["preshape"], dtype=np.float64),
         "kind": np.array(trials["kind"], dtype=np.int8),
-        "label": np.array(trials["label"], dtype=np.int8),
-        "reason": np.array(trials["reason"], dtype=np.int8),
-        "rise_m": np.array(trials["rise_m"], dtype=np.float32),
-        "push_m": np.array(trials["push_m"], dtype=np.float32),
-        "slip_m": np.array(trials["slip_m"], dtype=np.float32),
-        "slip_deg": np.array(trials["slip_deg"], dtype=np.float32),
-        "grasp_shift_m": np.array(trials["grasp_shift_m"], dtype=np.float32),
-        "grasp_shift_deg": np.array(trials["grasp_shift_deg"], dtype=np.float32),
-        "carried": np.array(trials["carried"], dtype=bool),
         "carry_heading": np.array(trials["carry_heading"], dtype=np.float32),
         "carry_turn_sign": np.array(trials["carry_turn_sign"], dtype=np.int8),
-        "wall_s": np.array(trials["wall_s"], dtype=np.float32),
-        "release_ran": np.array(trials["release_ran"], dtype=bool),
-        "released": np.array(trials["released"], dtype=bool),
-        "release_rise_m": np.array(trials["release_rise_m"], dtype=np.float32),
+        **{k: np.array(trials[k], dtype=dt) for k, dt in TRIAL_OUTCOME_DTYPES.items()},
     }
     if out_dir is not None:
         write_chunk(out_dir, index, out)

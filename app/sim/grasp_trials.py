@@ -352,6 +352,11 @@ def run_trial(
         robot.compensate_gravity()
         world.step()
 
+    def set_fingers(prox, dist, prox_d=0.0, dist_d=0.0) -> None:
+        """Flex targets of every finger: scalars, or ``(3,)`` per finger."""
+        robot.set_targets(np.broadcast_to(prox, 3), np.broadcast_to(prox_d, 3), PROXIMAL_JOINTS)
+        robot.set_targets(np.broadcast_to(dist, 3), np.broadcast_to(dist_d, 3), DISTAL_JOINTS)
+
     def hand_touches(others: set[str], min_impulse: float) -> bool:
         for a, b, imp in world.contact_pairs():
             if imp >= min_impulse and (
@@ -462,14 +467,11 @@ def run_trial(
     closed = (d.proximal_close, d.distal_close)
     n = steps(d.grip_s)
     for i in range(n):
-        prox, dist, prox_d, dist_d = finger_targets((i + 1) * dt, (0.0, 0.0), closed, d.close_s)
-        robot.set_targets(np.full(3, prox), np.full(3, prox_d), PROXIMAL_JOINTS)
-        robot.set_targets(np.full(3, dist), np.full(3, dist_d), DISTAL_JOINTS)
+        set_fingers(*finger_targets((i + 1) * dt, (0.0, 0.0), closed, d.close_s))
         step()
         if (i + 1) % c.contact_check_every == 0:
             check_hits()
-    robot.set_targets(np.full(3, closed[0]), np.zeros(3), PROXIMAL_JOINTS)
-    robot.set_targets(np.full(3, closed[1]), np.zeros(3), DISTAL_JOINTS)
+    set_fingers(*closed)
     if c.early_exit and (hit or result["hit_neighbour"]):
         return finish(hit_reason(), push_m, hit, 0.0, False)
 
@@ -559,14 +561,9 @@ def run_trial(
         dist_i = [robot.joint_names.index(j) for j in DISTAL_JOINTS]
         ramp_from = release_start(qpos[prox_i], qpos[dist_i])
         for i in range(steps(d.open_s)):
-            prox, dist, prox_d, dist_d = finger_targets(
-                (i + 1) * dt, ramp_from, (0.0, 0.0), d.open_s
-            )
-            robot.set_targets(np.broadcast_to(prox, 3), np.broadcast_to(prox_d, 3), PROXIMAL_JOINTS)
-            robot.set_targets(np.broadcast_to(dist, 3), np.broadcast_to(dist_d, 3), DISTAL_JOINTS)
+            set_fingers(*finger_targets((i + 1) * dt, ramp_from, (0.0, 0.0), d.open_s))
             step()
-        robot.set_targets(np.zeros(3), np.zeros(3), PROXIMAL_JOINTS)
-        robot.set_targets(np.zeros(3), np.zeros(3), DISTAL_JOINTS)
+        set_fingers(0.0, 0.0)
 
         def centre_z() -> float:
             T = world.body_pose(obj)
