@@ -51,6 +51,8 @@ def _cmd_gen(args: argparse.Namespace) -> int:
             raise PnpError(f"--objects: unknown {unknown}; valid: {', '.join(sorted(PRESETS))}")
         kw["objects"] = objects
         kw["heldout_objects"] = tuple(h for h in DatasetConfig().heldout_objects if h in objects)
+    if args.size_jitter is not None:
+        kw["size_jitter"] = args.size_jitter
     if args.heldout is not None:
         kw["heldout_objects"] = tuple(h.strip() for h in args.heldout.split(",") if h.strip())
     config = DatasetConfig(**kw)
@@ -215,6 +217,13 @@ def register(subparsers, parser_class: type[argparse.ArgumentParser] | None = No
         "--heldout",
         default=None,
         help="comma-separated held-out presets (default: sugar_box,tomato_soup_can)",
+    )
+    p.add_argument(
+        "--size-jitter",
+        type=float,
+        default=None,
+        help="object variety: each dimension of a view's preset scaled by a factor in "
+        "[1 - F, 1 + F] (F <= 0.3; default 0: the presets as they are)",
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     p.add_argument("--json", action="store_true")

@@ -117,6 +117,7 @@ def test_gen_train_eval_show(tmp_path, capsys):
     [
         ["grasp", "gen", "--out", "x", "--trials", "0"],
         ["grasp", "gen", "--out", "x", "--trials", "5", "--objects", "teapot"],
+        ["grasp", "gen", "--out", "x", "--trials", "5", "--size-jitter", "0.5"],
         ["grasp", "eval", "--data", "/nonexistent/grasps"],
         ["grasp", "show", "teapot", "--out", "x.png"],
     ],
@@ -124,4 +125,7 @@ def test_gen_train_eval_show(tmp_path, capsys):
 def test_user_errors_exit_2(tmp_path, capsys, argv, monkeypatch):
     monkeypatch.chdir(tmp_path)
     assert main(argv) == 2
-    assert "error:" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "error:" in err
+    if "--size-jitter" in argv:
+        assert "size_jitter" in err and "0.3" in err

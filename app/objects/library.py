@@ -27,7 +27,7 @@ returns fresh copies of the meshes.
 from __future__ import annotations
 
 import functools
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -46,6 +46,7 @@ __all__ = [
     "build_object",
     "preset",
     "spec_from_dict",
+    "vary_size",
     "yaw_symmetry",
 ]
 
@@ -118,6 +119,65 @@ def yaw_symmetry(model: ObjectModel) -> int:
     if model.shape in ("box", "brick"):
         return 4 if square else 2
     return 1
+
+
+#: Largest ``fraction`` of :func:`vary_size`: beyond it a preset stops being its type (a bottle
+#: or a pitcher may no longer be taller than wide).
+MAX_SIZE_FRACTION = 0.3
+
+
+def vary_size(spec: ObjectSpec, rng: np.random.Generator, fraction: float) -> ObjectSpec:
+    """A variant of ``spec`` with its dimensions scaled, for the object variety of the grasp
+    trials: each dimension gets its own factor drawn uniformly from ``[1 - fraction, 1 +
+    fraction]`` (a box's x, y, z; a brick's body x, y, z, its stud count kept; a cylinder's, a
+    mug's or a pitcher's radius and height; a bottle's footprint and height; a mesh's scale per
+    axis). A given ``mass`` is scaled with the volume (the density kept); ``name`` is kept (it
+    names the object type). ``fraction`` 0 returns ``spec`` and draws nothing from ``rng``.
+
+    Raises:
+        InputError: ``fraction`` outside ``[0, MAX_SIZE_FRACTION]``.
+    """
+    f = float(fraction)
+    if not 0.0 <= f <= MAX_SIZE_FRACTION:
+        raise InputError("fraction", f"must be within [0, {MAX_SIZE_FRACTION}], got {fraction!r}")
+    if f == 0.0:
+        return spec
+
+    def draw(n: int) -> np.ndarray:
+        return rng.uniform(1.0 - f, 1.0 + f, n)
+
+    changes: dict = {}
+    if spec.shape in ("box", "brick"):
+        k = draw(3)
+        if spec.size is not None:
+            body = spec.size
+        else:
+            body = (
+                spec.studs[0] * shapes.DUPLO_PITCH,
+                spec.studs[1] * shapes.DUPLO_PITCH,
+                shapes.DUPLO_HEIGHT,
+            )
+        changes["size"] = tuple(float(v) for v in np.asarray(body) * k)
+        volume = float(np.prod(k))
+    elif spec.shape == "bottle" and spec.size is not None:
+        k = draw(3)
+        changes["size"] = tuple(float(v) for v in np.asarray(spec.size) * k[:2])
+        changes["height"] = float(spec.height * k[2])
+        volume = float(np.prod(k))
+    elif spec.shape in ("cylinder", "bottle", "mug", "pitcher"):
+        k = draw(2)
+        changes["radius"] = float(spec.radius * k[0])
+        changes["height"] = float(spec.height * k[1])
+        volume = float(k[0] ** 2 * k[1])
+    elif spec.shape == "mesh":
+        k = draw(3)
+        changes["scale"] = tuple(float(v) for v in np.asarray(spec.scale or (1.0, 1.0, 1.0)) * k)
+        volume = float(np.prod(k))
+    else:  # pragma: no cover - every shape is handled above
+        raise InputError("shape", f"unknown shape {spec.shape!r}")
+    if spec.mass is not None:
+        changes["mass"] = spec.mass * volume
+    return replace(spec, **changes)
 
 
 def build_object(

@@ -130,6 +130,10 @@ class DatasetConfig:
         settle_s: seconds the object alone settles before its view is rendered.
         settle_limit_m, settle_limit_rad: a rest pose that moves more is rejected (upright used).
         friction_range: object friction (static = dynamic * 1.15) drawn per view.
+        size_jitter: object variety: per view, each dimension of the preset scaled by its own
+            factor in ``[1 - size_jitter, 1 + size_jitter]``
+            (:func:`app.objects.library.vary_size`; the mass with the volume); 0 = the presets
+            as they are.
         view, candidates, trial: the components' configs.
     """
 
@@ -145,6 +149,7 @@ class DatasetConfig:
     settle_limit_m: float = 0.005
     settle_limit_rad: float = np.deg2rad(3.0)
     friction_range: tuple[float, float] = (0.5, 1.0)
+    size_jitter: float = 0.0
     view: ViewConfig = field(default_factory=ViewConfig)
     candidates: CandidateConfig = field(default_factory=CandidateConfig)
     trial: TrialConfig = field(default_factory=TrialConfig)
@@ -160,6 +165,12 @@ class DatasetConfig:
             or sum(self.object_weights) <= 0
         ):
             raise InputError("object_weights", "need one non-negative weight per object")
+        from app.objects.library import MAX_SIZE_FRACTION
+
+        if not 0.0 <= self.size_jitter <= MAX_SIZE_FRACTION:
+            raise InputError(
+                "size_jitter", f"must be within [0, {MAX_SIZE_FRACTION}], got {self.size_jitter}"
+            )
         unknown = [h for h in self.heldout_objects if h not in self.objects]
         if unknown:
             raise InputError("heldout_objects", f"{unknown} are not among the objects")
@@ -173,8 +184,11 @@ class DatasetConfig:
         return w / w.sum()
 
     def fingerprint(self) -> dict:
-        """The settings that determine the data (compared when a run resumes)."""
+        """The settings that determine the data (compared when a run resumes). ``size_jitter``,
+        added after the format's first runs, is left out at 0 (so those runs still resume)."""
         d = asdict(self)
+        if d["size_jitter"] == 0.0:
+            del d["size_jitter"]
         return json.loads(json.dumps(d, default=float))
 
 
@@ -248,9 +262,9 @@ def _rotation_angle(R: np.ndarray) -> float:
 
 def _sample_view(name: str, config: DatasetConfig, rng: np.random.Generator):
     """One view of ``name``: rest pose, settled pose, camera, cloud. Returns a dict."""
-    from app.objects.library import PRESETS, build_object
+    from app.objects.library import PRESETS, build_object, vary_size
 
-    model = build_object(PRESETS[name])
+    model = build_object(vary_size(PRESETS[name], rng, config.size_jitter))
     mu = rng.uniform(*config.friction_range)
     friction = (min(1.15 * mu, 1.2), mu)
     poses = rest_poses(model.shape, model.visual)

@@ -17,6 +17,7 @@ from app.objects.library import (
     build_object,
     preset,
     spec_from_dict,
+    vary_size,
     yaw_symmetry,
 )
 
@@ -384,3 +385,39 @@ def test_error_messages_are_actionable():
     with pytest.raises(InputError) as e:
         ObjectSpec("box", size=(0.1, 0.1, 0.1), radius=0.1)
     assert e.value.field == "radius" and "not used by shape 'box'" in e.value.message
+
+
+def _volume(model) -> float:
+    return float(model.visual.volume)
+
+
+@pytest.mark.parametrize("name", ["gelatin_box", "mustard_bottle", "mug", "duplo_2x4", "pitcher"])
+def test_vary_size_scales_each_dimension_within_the_fraction_and_the_mass_with_the_volume(name):
+    spec = PRESETS[name]
+    base = build_object(spec)
+    lo_ext, hi_ext = np.inf, 0.0
+    for seed in range(6):
+        varied = vary_size(spec, np.random.default_rng(seed), 0.2)
+        assert varied.name == spec.name and varied.shape == spec.shape
+        model = build_object(varied)
+        ratio = model.visual.extents / base.visual.extents
+        # every extent within the fraction (a handle's reach follows the body it hangs on)
+        assert np.all(ratio > 0.8 - 1e-6) and np.all(ratio < 1.2 + 1e-6), ratio
+        lo_ext, hi_ext = min(lo_ext, ratio.min()), max(hi_ext, ratio.max())
+        # the preset's mass scales with the volume: the density is kept
+        assert varied.mass == pytest.approx(spec.mass * _volume(model) / _volume(base), rel=0.05)
+    assert lo_ext < 0.95 and hi_ext > 1.05  # the sizes do vary
+    # the same draw gives the same object; another draw another one
+    a = vary_size(spec, np.random.default_rng(1), 0.2)
+    assert a == vary_size(spec, np.random.default_rng(1), 0.2)
+    assert a != vary_size(spec, np.random.default_rng(2), 0.2)
+
+
+def test_vary_size_zero_is_the_preset_and_draws_nothing_and_the_fraction_is_bounded():
+    rng = np.random.default_rng(0)
+    state = rng.bit_generator.state
+    assert vary_size(PRESETS["mug"], rng, 0.0) is PRESETS["mug"]
+    assert rng.bit_generator.state == state
+    for bad in (-0.1, 0.31, 1.0):
+        with pytest.raises(InputError, match="fraction"):
+            vary_size(PRESETS["mug"], rng, bad)

@@ -16,7 +16,7 @@ from app.sim.grasp_candidates import (
     rest_poses,
     sample_candidates,
 )
-from app.sim.grasp_dataset import DatasetConfig, generate_dataset, load_dataset
+from app.sim.grasp_dataset import DatasetConfig, _sample_view, generate_dataset, load_dataset
 from app.sim.grasp_trials import REASONS
 
 TINY = DatasetConfig(
@@ -129,6 +129,26 @@ def test_tiny_run_writes_a_valid_dataset_and_resumes(tmp_path):
     # a rerun with other settings must not mix into this folder
     with pytest.raises(InputError):
         generate_dataset(out, 8, workers=1, seed=4, config=TINY, progress=False)
+
+
+def test_size_jitter_varies_the_objects_and_leaves_older_runs_resumable():
+    # at 0 the fingerprint is that of the runs made before the setting existed
+    assert "size_jitter" not in TINY.fingerprint()
+    varied = DatasetConfig(**{**TINY.__dict__, "size_jitter": 0.2})
+    assert varied.fingerprint()["size_jitter"] == 0.2
+    with pytest.raises(InputError, match="size_jitter"):
+        DatasetConfig(size_jitter=0.5)
+    # a varied view is of an object of another size than the preset (the trial gets that
+    # object: the view's model is what the hand grasps); a plain view is of the preset
+    preset_ext = build_object(PRESETS["cracker_box"]).visual.extents
+    for config, same in ((TINY, True), (varied, False)):
+        view = _sample_view("cracker_box", config, np.random.default_rng(5))
+        ext = view["model"].visual.extents
+        assert np.allclose(ext, preset_ext) == same
+        if not same:
+            assert np.all(np.abs(ext / preset_ext - 1.0) <= 0.2 + 1e-6)
+    # a varied run does not resume into a plain run's folder (the resume compares these)
+    assert varied.fingerprint() != TINY.fingerprint()
 
 
 def test_load_dataset_reports_missing_file(tmp_path):
