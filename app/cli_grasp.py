@@ -115,11 +115,13 @@ def _cmd_mine(args: argparse.Namespace) -> int:
 def _cmd_train(args: argparse.Namespace) -> int:
     from app.planning.grasp_training import TrainConfig
     from app.sim.grasp_dataset import concat_datasets, load_dataset
-    from app.sim.grasp_learning import split_dataset, train_on_dataset
+    from app.sim.grasp_learning import split_dataset, train_on_dataset, with_heldout
 
     if args.epochs < 1:
         raise PnpError(f"--epochs: must be >= 1, got {args.epochs}")
     data = concat_datasets([load_dataset(Path(d)) for d in args.data])
+    if args.heldout is not None:
+        data = with_heldout(data, [h.strip() for h in args.heldout.split(",") if h.strip()])
     split = split_dataset(data, seed=args.seed)
     config = TrainConfig(
         epochs=args.epochs, seed=args.seed, num_threads=args.threads, mirror=args.mirror
@@ -249,6 +251,12 @@ def register(subparsers, parser_class: type[argparse.ArgumentParser] | None = No
         help="dataset folders (or their grasps.npz), e.g. the sampled trials and a mining run",
     )
     p.add_argument("--out", required=True, help="weights file to write (.pt)")
+    p.add_argument(
+        "--heldout",
+        default=None,
+        help="comma-separated object types kept out of training (default: the data's, "
+        'sugar_box,tomato_soup_can; "" trains on every type)',
+    )
     p.add_argument("--epochs", type=int, default=30)
     p.add_argument("--seed", type=int, default=0, help="seeds the split and the training")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads")

@@ -11,7 +11,7 @@ Splits (:func:`split_dataset`):
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -26,6 +26,7 @@ __all__ = [
     "plot_evaluation",
     "split_dataset",
     "train_on_dataset",
+    "with_heldout",
 ]
 
 #: Where the shipped weights live.
@@ -39,6 +40,23 @@ class DatasetSplit:
     train: np.ndarray
     heldout_trials: np.ndarray
     heldout_objects: np.ndarray
+
+
+def with_heldout(data: dict[str, np.ndarray], names: Sequence[str]) -> dict[str, np.ndarray]:
+    """``data`` with other held-out object types than those it was generated with (a shallow
+    copy): ``names`` empty trains on every type (a model to ship, whose held-out ranking is
+    measured by one trained with the types held out).
+
+    Raises:
+        InputError: (field ``heldout``) a name that is no object type of ``data``.
+    """
+    types = set(data["view_object"].tolist())
+    unknown = [n for n in names if n not in types]
+    if unknown:
+        raise InputError(
+            "heldout", f"{unknown} are not object types of the data; its types: {sorted(types)}"
+        )
+    return {**data, "heldout_objects": np.asarray(list(names), dtype=data["view_object"].dtype)}
 
 
 def split_dataset(

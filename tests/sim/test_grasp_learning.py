@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 
+from app.errors import InputError
 from app.objects.library import PRESETS, build_object
 from app.planning.grasp_model import GraspModel
 from app.sim.grasp_candidates import random_camera, render_object_cloud
-from app.sim.grasp_learning import DEFAULT_WEIGHTS, split_dataset
+from app.sim.grasp_learning import DEFAULT_WEIGHTS, split_dataset, with_heldout
 
 
 def test_split_keeps_heldout_objects_and_views_apart():
@@ -25,6 +27,23 @@ def test_split_keeps_heldout_objects_and_views_apart():
     assert "c" not in set(names[vi[s.train]]) | set(names[vi[s.heldout_trials]])
     assert not set(vi[s.train]) & set(vi[s.heldout_trials])  # split by view
     assert len(set(vi[s.heldout_trials])) == 4  # 20 % of the 20 views of a and b
+
+
+def test_other_held_out_types_or_none():
+    names = np.array(["a", "b", "c"] * 4)
+    data = {
+        "view_object": names,
+        "heldout_objects": np.array(["c"]),
+        "view_index": np.repeat(np.arange(len(names)), 2),
+    }
+    every = split_dataset(with_heldout(data, []), heldout_view_fraction=0.25, seed=0)
+    assert len(every.heldout_objects) == 0
+    assert set(names[data["view_index"][every.train]]) == {"a", "b", "c"}
+    b_out = split_dataset(with_heldout(data, ["b"]), heldout_view_fraction=0.25, seed=0)
+    assert set(names[data["view_index"][b_out.heldout_objects]]) == {"b"}
+    assert data["heldout_objects"].tolist() == ["c"]  # the data itself is left as it was
+    with pytest.raises(InputError, match=r"heldout.*teapot"):
+        with_heldout(data, ["teapot"])
 
 
 def test_shipped_weights_prefer_a_grasp_on_the_object_to_one_beside_it():
