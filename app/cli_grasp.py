@@ -32,6 +32,11 @@ from app.errors import PnpError
 __all__ = ["main", "register"]
 
 
+def _names(text: str) -> tuple[str, ...]:
+    """A comma-separated list of names (``--objects``, ``--heldout``); "" is none."""
+    return tuple(n.strip() for n in text.split(",") if n.strip())
+
+
 def _cmd_gen(args: argparse.Namespace) -> int:
     from app.sim.grasp_dataset import DatasetConfig, generate_dataset
 
@@ -45,7 +50,7 @@ def _cmd_gen(args: argparse.Namespace) -> int:
     if args.objects:
         from app.objects.library import PRESETS
 
-        objects = tuple(o.strip() for o in args.objects.split(",") if o.strip())
+        objects = _names(args.objects)
         unknown = [o for o in objects if o not in PRESETS]
         if unknown:
             raise PnpError(f"--objects: unknown {unknown}; valid: {', '.join(sorted(PRESETS))}")
@@ -54,7 +59,7 @@ def _cmd_gen(args: argparse.Namespace) -> int:
     if args.size_jitter is not None:
         kw["size_jitter"] = args.size_jitter
     if args.heldout is not None:
-        kw["heldout_objects"] = tuple(h.strip() for h in args.heldout.split(",") if h.strip())
+        kw["heldout_objects"] = _names(args.heldout)
     config = DatasetConfig(**kw)
     summary = generate_dataset(
         Path(args.out),
@@ -121,7 +126,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         raise PnpError(f"--epochs: must be >= 1, got {args.epochs}")
     data = concat_datasets([load_dataset(Path(d)) for d in args.data])
     if args.heldout is not None:
-        data = with_heldout(data, [h.strip() for h in args.heldout.split(",") if h.strip()])
+        data = with_heldout(data, _names(args.heldout))
     split = split_dataset(data, seed=args.seed)
     config = TrainConfig(
         epochs=args.epochs, seed=args.seed, num_threads=args.threads, mirror=args.mirror

@@ -149,14 +149,7 @@ def vary_size(spec: ObjectSpec, rng: np.random.Generator, fraction: float) -> Ob
     changes: dict = {}
     if spec.shape in ("box", "brick"):
         k = draw(3)
-        if spec.size is not None:
-            body = spec.size
-        else:
-            body = (
-                spec.studs[0] * shapes.DUPLO_PITCH,
-                spec.studs[1] * shapes.DUPLO_PITCH,
-                shapes.DUPLO_HEIGHT,
-            )
+        body = spec.size if spec.shape == "box" else _brick_body(spec)[0]
         changes["size"] = tuple(float(v) for v in np.asarray(body) * k)
         volume = float(np.prod(k))
     elif spec.shape == "bottle" and spec.size is not None:
@@ -253,6 +246,17 @@ def _union(parts: list[trimesh.Trimesh]) -> trimesh.Trimesh:
     return trimesh.boolean.union(parts, engine="manifold")
 
 
+def _brick_body(spec: ObjectSpec) -> tuple[tuple[float, ...], tuple[int, ...]]:
+    """A brick's body size ``(x, y, z)`` (without studs) and its stud counts ``(nx, ny)``: the
+    given size, or the studs' pitch and the duplo height; the given studs, or those the size
+    holds."""
+    if spec.size is not None:
+        studs = spec.studs or tuple(max(1, round(s / shapes.DUPLO_PITCH)) for s in spec.size[:2])
+        return spec.size, studs
+    nx, ny = spec.studs
+    return (nx * shapes.DUPLO_PITCH, ny * shapes.DUPLO_PITCH, shapes.DUPLO_HEIGHT), spec.studs
+
+
 def _primitive_parts(spec: ObjectSpec, config: LibraryConfig) -> shapes.Parts:
     n, k = config.sections, config.handle_segments
     if spec.shape == "box":
@@ -267,19 +271,7 @@ def _primitive_parts(spec: ObjectSpec, config: LibraryConfig) -> shapes.Parts:
     if spec.shape == "pitcher":
         return shapes.pitcher_parts(spec.radius, spec.height, n, k)
     if spec.shape == "brick":
-        if spec.size is not None:
-            body = spec.size
-            studs = spec.studs or tuple(
-                max(1, round(s / shapes.DUPLO_PITCH)) for s in spec.size[:2]
-            )
-        else:
-            studs = spec.studs
-            body = (
-                studs[0] * shapes.DUPLO_PITCH,
-                studs[1] * shapes.DUPLO_PITCH,
-                shapes.DUPLO_HEIGHT,
-            )
-        return shapes.brick_parts(body, studs, n)
+        return shapes.brick_parts(*_brick_body(spec), n)
     raise InputError("shape", f"unknown shape {spec.shape!r}")  # pragma: no cover
 
 
