@@ -205,6 +205,45 @@ class GraspCalibration:
         return None if self.auc is None else self.auc < DOMAIN_AUC_MIN
 
 
+#: The steps of a run's wall time (``timings`` of a run record) that :func:`run_time_summary`
+#: reports; ``total`` is the whole run, from reading the scene file to the judged execution.
+RUN_TIME_STEPS = ("render_perceive", "plan", "motion", "simulate", "total")
+
+
+@dataclass(frozen=True)
+class RunTimes:
+    """Wall time of one step over the executed runs (seconds).
+
+    Attributes:
+        n: runs; median, p95 (nearest rank), max.
+    """
+
+    n: int
+    median: float
+    p95: float
+    max: float
+
+
+def run_time_summary(records: Sequence[dict[str, Any]]) -> dict[str, RunTimes]:
+    """Per step of :data:`RUN_TIME_STEPS`, the wall time over the executed runs among
+    ``records`` (the runs that went through every step; a run stopped early would shorten the
+    distribution). Steps no executed run timed are left out."""
+    rs = [r for r in records if r.get("status") == "executed"]
+    out: dict[str, RunTimes] = {}
+    for step in RUN_TIME_STEPS:
+        values = sorted(float(r["timings"][step]) for r in rs if step in r.get("timings", {}))
+        if not values:
+            continue
+        rank = max(1, math.ceil(0.95 * len(values)))  # nearest-rank 95th percentile
+        out[step] = RunTimes(
+            n=len(values),
+            median=statistics.median(values),
+            p95=values[rank - 1],
+            max=values[-1],
+        )
+    return out
+
+
 def executed_hold(record: dict[str, Any]) -> bool:
     """The executed counterpart of the grasp trials' label, the event F predicts: lifted, held
     through the transfer, and moved in the hand from the grasp by at most the trials' shift
@@ -260,6 +299,7 @@ class BenchSummary:
     files: dict[str, str]
     grasp_calibration: GraspCalibration | None = None
     hold_calibration: GraspCalibration | None = None
+    run_times: dict[str, RunTimes] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         cal = self.grasp_calibration
@@ -279,6 +319,7 @@ class BenchSummary:
             "runs_resumed": self.runs_resumed,
             "wall_s": self.wall_s,
             "mean_run_wall_s": self.mean_run_wall_s,
+            "run_times": {k: asdict(v) for k, v in self.run_times.items()},
             "files": self.files,
         }
 
@@ -723,6 +764,24 @@ def results_markdown(summary: BenchSummary, records: Sequence[dict[str, Any]]) -
             f"Domain check: {check}.",
             "",
         ]
+    if summary.run_times:
+        lines += [
+            "## Time per run",
+            "",
+            "| step | runs | median (s) | p95 (s) | max (s) |",
+            "|---|---:|---:|---:|---:|",
+        ]
+        for step, t in summary.run_times.items():
+            lines.append(f"| {step} | {t.n} | {t.median:.2f} | {t.p95:.2f} | {t.max:.2f} |")
+        lines += [
+            "",
+            "Wall time of the executed runs (all methods), each run in one process on one torch "
+            "thread: `render_perceive` the simulated capture and its perception, `plan` the "
+            "planner, `motion` the whole motion, `simulate` the SAPIEN execution and its "
+            "judgement, `total` the run from reading its scene file. They depend on the "
+            "machine and on what else runs on it.",
+            "",
+        ]
     return "\n".join(lines)
 
 
@@ -962,6 +1021,7 @@ def run_benchmark(
         files={},
         grasp_calibration=grasp_calibration(ordered),
         hold_calibration=grasp_calibration(ordered, executed_hold),
+        run_times=run_time_summary(ordered),
     )
     files = write_plots(summary, ordered, out)
     md = out / "results.md"

@@ -12,10 +12,12 @@ from app.bench.failures import FAILURE_KINDS
 from app.bench.runner import (
     RUN_FORMAT,
     BenchConfig,
+    RunTimes,
     executed_hold,
     load_scene_dir,
     run_benchmark,
     run_file,
+    run_time_summary,
     summarize,
     write_scenes,
 )
@@ -217,8 +219,21 @@ def test_summary_json_and_report(bench) -> None:
     assert cal["needs_clutter"] is None or cal["needs_clutter"] == (cal["auc"] < 0.80)
     hold = d["hold_calibration"]
     assert hold["n"] == cal["n"] and hold["n_success"] <= cal["n_success"]
+    executed = [r for r in seen if r["status"] == "executed"]
+    times = d["run_times"]
+    assert set(times) == (
+        {"render_perceive", "plan", "motion", "simulate", "total"} if executed else set()
+    )
+    for step, t in times.items():
+        values = [r["timings"][step] for r in executed]
+        assert t["n"] == len(executed)
+        assert min(values) <= t["median"] <= t["p95"] <= t["max"] == max(values)
+    for r in executed:  # the steps lie within the run
+        steps = sum(r["timings"][k] for k in ("render_perceive", "plan", "motion", "simulate"))
+        assert steps <= r["timings"]["total"]
     md = (out / "results.md").read_text()
     assert "| joint | 3 |" in md and "| sampling | 3 |" in md
+    assert ("## Time per run" in md) == bool(executed)
     assert "infeasible" in md and "failure of both the grasp and the place" in md
     assert "## Failures" in md and "| method | none | infeasible |" in md
     assert "| joint vs sequential |" in md and "| joint vs sampling |" in md
@@ -242,6 +257,22 @@ def test_an_executed_hold_is_a_grasp_held_through_the_transfer_within_the_shift_
     assert not executed_hold(rec(shift=(0.005, tol.grasp_shift_tol_deg + 1.0)))
     # dropped on the way down: held through the transfer, shift measured there
     assert executed_hold(rec(dropped="descend"))
+
+
+def test_run_times_are_over_the_executed_runs_with_a_nearest_rank_p95() -> None:
+    def rec(status, total, plan=None):
+        timings = {"render_perceive": 0.5, "total": total}
+        if plan is not None:
+            timings["plan"] = plan
+        return {"status": status, "timings": timings}
+
+    records = [rec("executed", float(t), plan=0.1 * t) for t in range(1, 21)]
+    records += [rec("infeasible", 100.0), rec("no_motion", 50.0)]  # not through every step
+    t = run_time_summary(records)
+    assert set(t) == {"render_perceive", "plan", "total"}  # no executed run timed the rest
+    assert t["total"] == RunTimes(n=20, median=10.5, p95=19.0, max=20.0)
+    assert t["plan"].p95 == pytest.approx(1.9) and t["render_perceive"].median == 0.5
+    assert run_time_summary([rec("error", 1.0)]) == {}
 
 
 def test_resume_skips_stored_runs_and_reruns_missing_ones(bench) -> None:
