@@ -672,6 +672,7 @@ class _WorldRun:
         T_pick = world.pose(pick_id)
         T_others0 = {oid: world.pose(oid) for oid in others}
         up_obj = T_pick[:3, :3].T @ np.array([0.0, 0.0, 1.0])
+        watched = frozenset(robot_links | {pick_id})  # the contacts that can matter
 
         # ------------------------------------------------------------ stepping
         contacts: dict[tuple[str, str, str], list] = {}
@@ -683,7 +684,7 @@ class _WorldRun:
             k = self.steps
             t_now = k * dt
             if k % c.contact_check_every == 0:
-                for con in px.contacts():
+                for con in px.contacts(involving=watched):
                     if con.impulse <= c.contact_impulse_min:
                         continue
                     a, b = con.name_a, con.name_b

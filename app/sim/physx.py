@@ -17,7 +17,7 @@ Facts this module relies on (measured, see ``shared/notes/sapien.md``):
 from __future__ import annotations
 
 import warnings
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -352,29 +352,40 @@ class PhysxWorld:
 
     # ---------------------------------------------------------------- contacts
 
-    def contacts(self) -> list[Contact]:
+    def contacts(self, involving: Collection[str] | None = None) -> list[Contact]:
         """Every pair of shapes in contact (or within the contact offset) after the last step,
-        merged per body pair."""
+        merged per body pair; with ``involving``, only the pairs with a body of those names (the
+        others are skipped before their contact points are read)."""
         merged: dict[tuple[str, str], list] = {}
         for c in self._scene.get_contacts():
-            a, b = (_component_name(x) for x in c.bodies)
+            body_a, body_b = c.bodies
+            a, b = _component_name(body_a), _component_name(body_b)
+            if involving is not None and a not in involving and b not in involving:
+                continue
+            points = c.points
+            if not points:
+                continue
             key = (a, b) if a <= b else (b, a)
-            acc = merged.setdefault(key, [np.zeros(3), np.inf, 0])
-            for p in c.points:
-                acc[0] = acc[0] + np.asarray(p.impulse, dtype=np.float64)
-                acc[1] = min(acc[1], float(p.separation))
-                acc[2] += 1
+            acc = merged.get(key)
+            if acc is None:
+                acc = merged[key] = [np.zeros(3), np.inf, 0]
+            impulses = np.asarray([p.impulse for p in points], dtype=np.float64)
+            acc[0] = acc[0] + impulses.sum(axis=0)
+            acc[1] = min(acc[1], min(float(p.separation) for p in points))
+            acc[2] += len(points)
         return [
             Contact(a, b, float(np.linalg.norm(v[0])), float(v[1]), int(v[2]))
             for (a, b), v in sorted(merged.items())
-            if v[2] > 0
         ]
 
-    def contact_pairs(self) -> list[tuple[str, str, float]]:
-        """``(name_a, name_b, impulse)`` per touching body pair after the last step, names sorted
-        within a pair; ``impulse`` is the norm of the summed contact impulse (N s). A pair whose
-        impulse is 0 is near but not pressing (within the contact offset)."""
-        return [(c.name_a, c.name_b, c.impulse) for c in self.contacts()]
+    def contact_pairs(
+        self, involving: Collection[str] | None = None
+    ) -> list[tuple[str, str, float]]:
+        """``(name_a, name_b, impulse)`` per touching body pair after the last step (with
+        ``involving``: pairs with a body of those names), names sorted within a pair;
+        ``impulse`` is the norm of the summed contact impulse (N s). A pair whose impulse is 0
+        is near but not pressing (within the contact offset)."""
+        return [(c.name_a, c.name_b, c.impulse) for c in self.contacts(involving)]
 
     # ---------------------------------------------------------------- robots
 
@@ -513,7 +524,9 @@ class Robot:
         self.joint_names: list[str] = [j.name for j in self._joints]
         self._links = {link.name: link for link in articulation.get_links()}
         self.link_names: list[str] = list(self._links)
+        self._link_name_set = frozenset(self.link_names)
         self._index = {n: i for i, n in enumerate(self.joint_names)}
+        self._joint_lists: dict[tuple[str, ...] | None, list] = {}
 
     @property
     def dof(self) -> int:
@@ -533,7 +546,7 @@ class Robot:
         v = np.asarray(values, dtype=np.float64)
         if v.ndim == 0:
             v = np.full(n, float(v))
-        if v.shape != (n,) or not np.all(np.isfinite(v)):
+        if v.shape != (n,) or not np.isfinite(v).all():
             raise InputError(field, f"expected {n} finite values, got shape {v.shape}")
         return v
 
@@ -578,12 +591,16 @@ class Robot:
     ) -> None:
         """Drive position targets ``q`` (and velocity targets ``qd``, a feedforward that removes
         most tracking lag) for all joints or the named ones."""
-        idx = self._indices(joint_names)
-        qv = self._vector(q, len(idx), "q")
-        qdv = np.zeros(len(idx)) if qd is None else self._vector(qd, len(idx), "qd")
-        for j, i in enumerate(idx):
-            self._joints[i].set_drive_target(float(qv[j]))
-            self._joints[i].set_drive_velocity_target(float(qdv[j]))
+        key = None if joint_names is None else tuple(joint_names)
+        joints = self._joint_lists.get(key)
+        if joints is None:  # once per list of names: executions set targets every step
+            joints = self._joint_lists[key] = [self._joints[i] for i in self._indices(key)]
+        n = len(joints)
+        qv = self._vector(q, n, "q").tolist()
+        qdv = [0.0] * n if qd is None else self._vector(qd, n, "qd").tolist()
+        for joint, target, velocity in zip(joints, qv, qdv, strict=True):
+            joint.set_drive_target(target)
+            joint.set_drive_velocity_target(velocity)
 
     def link_pose(self, name: str) -> np.ndarray:
         """``(4, 4)`` pose of a link frame (the URDF link frame) in the world."""
@@ -630,5 +647,4 @@ class Robot:
 
     def contacts(self) -> list[Contact]:
         """Contacts of the world that involve a link of this robot."""
-        names = set(self.link_names)
-        return [c for c in self._world.contacts() if c.name_a in names or c.name_b in names]
+        return self._world.contacts(involving=self._link_name_set)

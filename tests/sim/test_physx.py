@@ -38,6 +38,23 @@ def test_box_dropped_on_table_settles_at_the_right_height() -> None:
     assert not any("ground" in (a, b) for a, b, _ in pairs)
 
 
+def test_contacts_involving_some_bodies_are_those_of_all_contacts_with_them() -> None:
+    world = PhysxWorld()
+    world.add_static_box("table", [0.5, 0.5, 0.2], _T(0.0, 0.0, 0.2))
+    for i, (x, z) in enumerate(((-0.2, 0.43), (0.0, 0.43), (0.2, 0.43), (0.2, 0.49))):
+        world.add_rigid(f"box{i}", [trimesh.creation.box((0.06, 0.06, 0.06))], _T(x, 0.0, z))
+    world.step(120)  # box3 rests on box2, the others on the table
+    every = world.contacts()
+    assert {(c.name_a, c.name_b) for c in every} >= {("box0", "table"), ("box2", "box3")}
+    for names in ({"box2"}, {"box0", "box3"}, {"nothing"}):
+        mine = world.contacts(involving=names)
+        assert mine == [c for c in every if c.name_a in names or c.name_b in names]
+    assert world.contact_pairs(involving={"box3"}) == [
+        (c.name_a, c.name_b, c.impulse) for c in every if "box3" in (c.name_a, c.name_b)
+    ]
+    assert all(c.n_points > 0 for c in every)
+
+
 def test_multi_piece_body_and_ground_height() -> None:
     world = PhysxWorld(PhysxConfig(gravity=(0.0, 0.0, -9.81)))
     world.add_ground(height=0.1)
