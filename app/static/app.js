@@ -26,12 +26,28 @@ async function api(method, path, body) {
   return data;
 }
 
-function setTargetFields(t) {
-  $("target-x").value = fmt(t.x, 3);
-  $("target-y").value = fmt(t.y, 3);
-  $("target-yaw").value = fmt((t.yaw * 180) / Math.PI, 1);
-  $("alpha").value = Number(t.alpha).toPrecision(3);
-  $("alpha-slider").value = Math.log10(t.alpha);
+const TARGET_FIELDS = ["target-x", "target-y", "target-yaw", "alpha"];
+
+// What the target fields hold now (to tell later whether the operator typed meanwhile).
+function targetFieldValues() {
+  return Object.fromEntries(TARGET_FIELDS.map((id) => [id, $(id).value]));
+}
+
+// Show the session's target in the fields. With `unlessChangedFrom` (the fields' values when a
+// request was sent), a field the operator has typed into since keeps what was typed: the
+// server's answer to the earlier request must not overwrite it.
+function setTargetFields(t, unlessChangedFrom) {
+  const text = {
+    "target-x": fmt(t.x, 3),
+    "target-y": fmt(t.y, 3),
+    "target-yaw": fmt((t.yaw * 180) / Math.PI, 1),
+    alpha: Number(t.alpha).toPrecision(3),
+  };
+  for (const id of TARGET_FIELDS) {
+    if (unlessChangedFrom && $(id).value !== unlessChangedFrom[id]) continue;
+    $(id).value = text[id];
+    if (id === "alpha") $("alpha-slider").value = Math.log10(t.alpha);
+  }
 }
 
 async function loadSession() {
@@ -150,8 +166,9 @@ function readAlpha() {
 async function setTarget() {
   showMessage("");
   try {
+    const sent = targetFieldValues();
     const t = await api("PUT", "/api/session/target", { ...readTarget(), alpha: readAlpha() });
-    setTargetFields(t);
+    setTargetFields(t, sent);
   } catch (e) { showMessage(e.message); }
 }
 
@@ -481,8 +498,9 @@ async function addTask() {
     const scene = state.session && state.session.scene;
     if (!scene || !scene.pick) throw new Error("pick: choose the object to move first");
     if (state.queue.length >= MAX_TASKS) throw new Error("tasks: at most " + MAX_TASKS + " per sequence");
+    const sent = targetFieldValues();
     const t = await api("PUT", "/api/session/target", { ...readTarget(), alpha: readAlpha() });
-    setTargetFields(t);
+    setTargetFields(t, sent);
     state.session.target = t;
     state.queue.push({ pick: { index: scene.pick.index }, target: [t.x, t.y, t.yaw], alpha: t.alpha });
     state.sequence = null;
