@@ -38,13 +38,14 @@ def main() -> int:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--alpha", type=float, default=10.0)
+    parser.add_argument("--weights", default=None, help="grasp model weights (default: shipped)")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
 
     from app.pipeline import load_grasp_model
 
-    model = load_grasp_model()
+    model = load_grasp_model(args.weights)
     planner = JointPlanner(model)
     # The sequential baseline with twice the placement starts in its second stage (32 rather
     # than grasp_first_rows = 16): how much the baseline gains from them, and whether the joint

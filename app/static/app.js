@@ -134,7 +134,7 @@ async function followSession() {
     const now = s.scene;
     if (!was || !now || was.name !== now.name) { await loadSession(); return; }
     const changed = JSON.stringify(was.pick) !== JSON.stringify(now.pick);
-    const editing = ["target-x", "target-y", "target-yaw", "alpha", "method"]
+    const editing = [...TARGET_FIELDS, "method"]
       .includes(document.activeElement && document.activeElement.id);
     const t = s.target, w = state.session && state.session.target;
     if (!editing && (!w || t.x !== w.x || t.y !== w.y || t.yaw !== w.yaw || t.alpha !== w.alpha)) {
