@@ -5,7 +5,8 @@ Plans the shipped simulated scenes and the first ``--generate`` scenes of the be
 cached in the same ``--cache``) with every method at ``--alpha`` and writes, per scene and
 method, the predicted F, H, F * H, feasibility and the plan time as JSON (``--out``). With
 ``--against OLD.json`` it compares: per method, the plans whose feasibility changed and whose
-predicted F * H dropped by more than ``--tol``, and the mean F * H of both runs.
+predicted F * H dropped by more than ``--tol``, the mean F * H of both runs and their solver
+iterations.
 
     .venv/bin/python scripts/plan_quality.py --out runs/quality-new.json \\
         [--against runs/quality-old.json] [--generate 20] [--alpha 10]
@@ -34,11 +35,13 @@ def compare(old: dict, new: dict, tol: float) -> dict:
     ``new``."""
     out = {}
     for m in METHODS:
-        lost, gained, dropped, pairs = [], [], [], []
+        lost, gained, dropped, pairs, its = [], [], [], [], []
         for scene, row in new["scenes"].items():
             a, b = old["scenes"].get(scene, {}).get(m), row.get(m)
             if a is None or b is None:
                 continue
+            if "iterations" in a and "iterations" in b:
+                its.append((a["iterations"], b["iterations"]))
             if a["feasible"] and not b["feasible"]:
                 lost.append(scene)
             if b["feasible"] and not a["feasible"]:
@@ -54,6 +57,9 @@ def compare(old: dict, new: dict, tol: float) -> dict:
             "mean_fh_old": statistics.mean(p[0] for p in pairs) if pairs else None,
             "mean_fh_new": statistics.mean(p[1] for p in pairs) if pairs else None,
             "n_both_feasible": len(pairs),
+            # solver iterations summed over the scenes both runs planned (when both recorded)
+            "iterations_old": sum(i[0] for i in its) if its else None,
+            "iterations_new": sum(i[1] for i in its) if its else None,
         }
     return out
 
@@ -90,6 +96,8 @@ def main() -> int:
                 "p_place": float(r.p_place),
                 "p_joint": float(r.p_joint),
                 "time_s": float(r.timings["total"]),
+                "iterations": int(r.iterations),
+                "n_restored": int(r.n_restored),
             }
         result["scenes"][p.stem] = row
         print(f"{p.stem}: done", file=sys.stderr)

@@ -31,6 +31,9 @@ from app.types import SE2, PlaceRegion
 #: Their plans may trade yaw error for (x, y) distance as alpha rises (gen-s0-006, alpha 10 ->
 #: 100: yaw error 0.47 -> 0.02 rad for 8 mm), which H, and so alpha, allows: their ||e|| falls.
 #: gen-s0-003: a plan that could trade yaw error for (x, y) distance as alpha rose.
+#: gen-s0-019's pick is a gelatin box lying flat, which the weights shipped since 2026-12-19
+#: rate below 0.01 in every grasp: no feasible plan at alpha 1 or 10 (a near miss of 7 mm),
+#: one from alpha 100 on. For it the sweep checks what a plan keeps where there is one.
 SWEEP_SCENES = (
     "clutter-6-a",
     "clutter-4-a",
@@ -40,6 +43,8 @@ SWEEP_SCENES = (
     "gen-s0-003",
 )
 ALPHAS = (1.0, 10.0, 100.0, 1000.0)
+#: Sweep scenes with a feasible plan at every alpha (the others: see SWEEP_SCENES).
+FEASIBLE_AT_EVERY_ALPHA = frozenset(SWEEP_SCENES) - {"gen-s0-019"}
 
 
 def _planning_scene(name: str, folder=None) -> tuple[PlanningScene, SE2]:
@@ -197,6 +202,37 @@ def test_a_near_miss_left_by_one_restoration_round_gets_another(clutter_6a, mode
     assert worst_more <= worst_one + 1e-12
 
 
+def test_only_near_misses_that_could_be_the_plan_are_restored(clutter_6a, model):
+    """Beside a feasible start, a near miss is restored only while its score could still beat
+    that start's (within ``restore_margin``); alone, it is restored whatever the margin."""
+    from dataclasses import replace
+
+    scene, target = clutter_6a
+    plan = JointPlanner(model).plan(scene, PlanRequest(target, 10.0, "joint"))
+    assert plan.feasible, plan.reason
+
+    def restore(margin: float, with_plan: bool):
+        planner = JointPlanner(model, replace(PlannerConfig(), restore_margin=margin))
+        prob, near = _pushed_near_miss(planner, plan, scene, target)
+        x = torch.cat([_x(plan), near], 0) if with_plan else near
+        t0 = time.perf_counter()
+        last = planner._snapshot(prob, x, "joint", 0, t0)
+        bounds = (prob.lo, prob.hi, torch.zeros(x.shape[0], dtype=torch.bool))
+        items = list(planner._restore(prob, x, "joint", bounds, last, t0))
+        return items[:-1], items[-1], x
+
+    # The pushed start's F * H is within a factor 2 of the plan's: it could be the plan.
+    iterates, solved, _ = restore(math.log(2.0), with_plan=True)
+    assert iterates and bool(solved.restored[1]) and not bool(solved.restored[0])
+    # Asked to beat the plan by a factor e, it cannot: left as it was, no iterations spent.
+    iterates, solved, x = restore(-1.0, with_plan=True)
+    assert not iterates and not bool(solved.restored.any())
+    assert torch.equal(solved.x, x)
+    # Without a feasible start beside it, it is restored whatever the margin.
+    iterates, solved, _ = restore(-1.0, with_plan=False)
+    assert iterates and bool(solved.restored[0])
+
+
 def test_a_start_far_from_feasibility_is_not_a_near_miss():
     tol, length, angle = 2e-3, 5e-3, 0.05
     v = {
@@ -242,14 +278,22 @@ def test_raising_alpha_keeps_the_plan_and_never_moves_it_away_from_the_target(sw
     dist = [math.hypot(r.place.x_p[0] - target.x, r.place.x_p[1] - target.y) for r in results]
     err = [_error(r, target) for r in results]
     feasible = [r.feasible for r in results]
-    assert feasible[0], results[0].reason
+    if name in FEASIBLE_AT_EVERY_ALPHA:
+        assert all(feasible), [
+            (a, r.reason) for a, r in zip(ALPHAS, results, strict=True) if not r.feasible
+        ]
+    else:  # it still has a plan where alpha weighs the target most
+        assert feasible[-1], results[-1].reason
     for k in range(1, len(ALPHAS)):
-        assert feasible[k], (ALPHAS[k], results[k].reason)
+        # The pair (the alpha nearer 10, the farther one): alpha 1's contains alpha 10's,
+        # alpha 100's alpha 10's, alpha 1000's alpha 100's (nested candidates).
+        far, near = (k - 1, k) if ALPHAS[k] <= 10.0 else (k, k - 1)
+        if not feasible[near]:
+            continue  # no plan to keep
+        assert feasible[far], (ALPHAS[far], results[far].reason)
+        # Never farther from the target at the higher alpha.
         assert err[k] <= err[k - 1] + 1e-9, (ALPHAS[k], err)
         assert dist[k] <= dist[k - 1] + 1e-9, (ALPHAS[k], dist)
-        # Nested candidates: alpha 1's contain alpha 10's, alpha 100's alpha 10's, alpha
-        # 1000's alpha 100's.
-        far, near = (k - 1, k) if ALPHAS[k] <= 10.0 else (k, k - 1)
         a = ALPHAS[far]
         assert _log_joint(results[far], target, a) >= _log_joint(results[near], target, a) - 1e-6
 
