@@ -339,12 +339,7 @@ class PlannerConfig:
             a near miss: the restoration step projects it onto the constraints (the nearest
             feasible point in joint space, solved with ``restore_al``) before the plan is
             reported infeasible; ``restore_rounds``: a start still a near miss after a round
-            gets another, at a ten times higher penalty (at most this many rounds);
-            ``restore_margin``: once the batch has a feasible start, only the near misses
-            that could still be the plan are restored: those whose score (the result's
-            ranking, ``log F + log H``, ``log H`` for the sequential placement) is within
-            this of the best feasible start's (the few mm a restoration moves a start change
-            its score by far less; the others cannot become the plan).
+            gets another, at a ten times higher penalty (at most this many rounds).
         continuation_al, max_continuation_steps: the joint method at an alpha other than
             ``objective_alpha`` solves at ``objective_alpha`` first, then continues its batch
             along :func:`alpha_ladder` (at most ``max_continuation_steps`` steps), each step
@@ -387,8 +382,6 @@ class PlannerConfig:
     restore_angle: float = 0.05
     restore_al: ALConfig = field(default_factory=_restore_budget)
     restore_rounds: int = 2
-    # log 2: a near miss is left alone only when a feasible start is twice as good in F * H.
-    restore_margin: float = 0.6931471805599453
     continuation_al: ALConfig = field(default_factory=_continuation_budget)
     max_continuation_steps: int = 3
     seed: int = 0
@@ -1365,10 +1358,8 @@ class JointPlanner:
         (:meth:`_restore_round`): a start still a near miss after a round (the 12 iterations
         left it a fraction of a millimetre outside the tolerance) gets another from where it
         ended, at the next penalty (``mu_initial * mu_growth``). A start made feasible in a
-        round is not touched again, nor is one that could no longer be the plan
-        (:meth:`_could_lead`: a round made another start feasible and better). Streams the
-        rounds' iterates, then the :class:`_Solved` batch (``restored``: made feasible by any
-        round)."""
+        round is not touched again. Streams the rounds' iterates, then the :class:`_Solved`
+        batch (``restored``: made feasible by any round)."""
         c = self.config
         restored = torch.zeros(x.shape[0], dtype=torch.bool)
         al = c.restore_al
@@ -1379,31 +1370,13 @@ class JointPlanner:
             assert solved is not None
             x = solved.x
             restored = restored | solved.restored
-            viol = prob.violations(x)
-            left = near_misses(viol, c.feasibility_tol, c.restore_length, c.restore_angle)
-            if not bool((left & self._could_lead(prob, x, stage, viol)).any()):
+            left = near_misses(
+                prob.violations(x), c.feasibility_tol, c.restore_length, c.restore_angle
+            )
+            if not bool(left.any()):
                 break
             al = replace(al, mu_initial=al.mu_initial * al.mu_growth)
         yield _Solved(x, restored)
-
-    def _could_lead(
-        self, prob: _Problem, x: torch.Tensor, stage: str, violations: dict[str, torch.Tensor]
-    ) -> torch.Tensor:
-        """``(B,)`` the starts of ``x (B, 15)`` that could still be the plan: every start while
-        the batch has no feasible one, else those whose score (the result's ranking: ``log H``
-        in the sequential placement stage, ``log F + log H`` otherwise) is at least the best
-        feasible start's less :attr:`PlannerConfig.restore_margin`. ``violations``: those of
-        ``x``."""
-        c = self.config
-        worst = torch.stack(list(violations.values()), 1).amax(1)
-        feasible = worst <= c.feasibility_tol
-        if not bool(feasible.any()):
-            return torch.ones_like(feasible)
-        with torch.no_grad():
-            t = prob.terms(x)
-        score = t["log_H"] if stage == "place" else t["log_F"] + t["log_H"]
-        best = float(score[feasible].max())
-        return score >= best - c.restore_margin
 
     def _restore_round(
         self,
@@ -1420,18 +1393,15 @@ class JointPlanner:
         constraints: the nearest point in joint space that satisfies them (the objective
         ``||x - x_end||^2`` of the ``refine`` stage, every constraint of the stage, the same
         pinned grasp), solved with ``al`` (:attr:`PlannerConfig.restore_al` in the first
-        round), a higher penalty than the main solve, but only where it could still be the plan
-        (:meth:`_could_lead`). A start keeps its restored point where that violates less. Each
-        restored start's path depends on that start alone; which starts are restored depends
-        on the best feasible one (a near miss far below it is left as it is: it could not be
-        the plan). Streams iterates of stage
+        round), a higher penalty than the main solve. A start keeps its restored point where that
+        violates less. Each start's restoration depends on that start alone (the batch
+        independence the joint and sequential methods rely on). Streams iterates of stage
         ``"restore"`` (the whole batch: the other starts as ``last`` left them), then the
         :class:`_Solved` batch."""
         c = self.config
         lo, hi, fixed = bounds
         before = prob.violations(x)
         rows = near_misses(before, c.feasibility_tol, c.restore_length, c.restore_angle)
-        rows = rows & self._could_lead(prob, x, stage, before)
         if not bool(rows.any()):
             yield _Solved(x, torch.zeros(x.shape[0], dtype=torch.bool))
             return

@@ -202,37 +202,6 @@ def test_a_near_miss_left_by_one_restoration_round_gets_another(clutter_6a, mode
     assert worst_more <= worst_one + 1e-12
 
 
-def test_only_near_misses_that_could_be_the_plan_are_restored(clutter_6a, model):
-    """Beside a feasible start, a near miss is restored only while its score could still beat
-    that start's (within ``restore_margin``); alone, it is restored whatever the margin."""
-    from dataclasses import replace
-
-    scene, target = clutter_6a
-    plan = JointPlanner(model).plan(scene, PlanRequest(target, 10.0, "joint"))
-    assert plan.feasible, plan.reason
-
-    def restore(margin: float, with_plan: bool):
-        planner = JointPlanner(model, replace(PlannerConfig(), restore_margin=margin))
-        prob, near = _pushed_near_miss(planner, plan, scene, target)
-        x = torch.cat([_x(plan), near], 0) if with_plan else near
-        t0 = time.perf_counter()
-        last = planner._snapshot(prob, x, "joint", 0, t0)
-        bounds = (prob.lo, prob.hi, torch.zeros(x.shape[0], dtype=torch.bool))
-        items = list(planner._restore(prob, x, "joint", bounds, last, t0))
-        return items[:-1], items[-1], x
-
-    # The pushed start's F * H is within a factor 2 of the plan's: it could be the plan.
-    iterates, solved, _ = restore(math.log(2.0), with_plan=True)
-    assert iterates and bool(solved.restored[1]) and not bool(solved.restored[0])
-    # Asked to beat the plan by a factor e, it cannot: left as it was, no iterations spent.
-    iterates, solved, x = restore(-1.0, with_plan=True)
-    assert not iterates and not bool(solved.restored.any())
-    assert torch.equal(solved.x, x)
-    # Without a feasible start beside it, it is restored whatever the margin.
-    iterates, solved, _ = restore(-1.0, with_plan=False)
-    assert iterates and bool(solved.restored[0])
-
-
 def test_a_start_far_from_feasibility_is_not_a_near_miss():
     tol, length, angle = 2e-3, 5e-3, 0.05
     v = {
