@@ -81,6 +81,19 @@ def test_target_lies_in_a_gap_between_two_objects(batch) -> None:
         assert ds[0] + ds[1] <= 0.085, (s.name, ds[:2])
 
 
+def test_a_flanker_that_would_overhang_the_table_is_laid_out_again() -> None:
+    """Scene 158 of seed 4 first drew a flanker (a pitcher) 0.445 m to the side, its handle over
+    the table's edge; the generator draws again instead of producing a scene the scene loader
+    refuses, and every object of it stands on the table."""
+    s = generate_scene(158, seed=4)
+    c = GeneratorConfig()
+    lo = np.subtract(c.table_center, np.divide(c.table_size, 2))
+    hi = np.add(c.table_center, np.divide(c.table_size, 2))
+    for o in s.objects:
+        fp = footprint_xy(o.spec, o.pose)
+        assert np.all(fp >= lo) and np.all(fp <= hi), (o.id, fp.min(0), fp.max(0))
+
+
 def test_deterministic_and_prefix_stable() -> None:
     a = generate_scenes(3, seed=5)
     b = generate_scenes(5, seed=5)
