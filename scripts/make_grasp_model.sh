@@ -22,20 +22,17 @@ mkdir -p runs
 [ -f data/grasps/mineB/grasps.npz ] ||
   "$PNP" grasp mine --out data/grasps/mineB --weights runs/w-run3-mineA.pt --scenes 300 --seed 1 --workers 2
 
-data=(data/grasps/run5 data/grasps/mineB)
-prev=runs/w5B-all.pt
-[ -f "$prev" ] || "$PNP" grasp train --data "${data[@]}" --out "$prev" --epochs 12 --threads 2 --heldout ""
+# Rounds 2 and 3: each mined with the model trained on everything before it (every type).
+[ -f runs/w5B-all.pt ] ||
+  "$PNP" grasp train --data data/grasps/run5 data/grasps/mineB --out runs/w5B-all.pt --epochs 12 --threads 2 --heldout ""
+[ -f data/grasps/mineD/grasps.npz ] ||
+  "$PNP" grasp mine --out data/grasps/mineD --weights runs/w5B-all.pt --scenes 300 --seed 2 --workers 2
+[ -f runs/w5BD-all.pt ] ||
+  "$PNP" grasp train --data data/grasps/run5 data/grasps/mineB data/grasps/mineD --out runs/w5BD-all.pt --epochs 12 --threads 2 --heldout ""
+[ -f data/grasps/mineE/grasps.npz ] ||
+  "$PNP" grasp mine --out data/grasps/mineE --weights runs/w5BD-all.pt --scenes 300 --seed 3 --workers 2
 
-for round in D E; do
-  seed=$([ "$round" = D ] && echo 2 || echo 3)
-  [ -f "data/grasps/mine$round/grasps.npz" ] ||
-    "$PNP" grasp mine --out "data/grasps/mine$round" --weights "$prev" --scenes 300 --seed "$seed" --workers 2
-  data+=("data/grasps/mine$round")
-  [ "$round" = E ] && break
-  prev=runs/w5BD-all.pt
-  [ -f "$prev" ] || "$PNP" grasp train --data "${data[@]}" --out "$prev" --epochs 12 --threads 2 --heldout ""
-done
-
+data=(data/grasps/run5 data/grasps/mineB data/grasps/mineD data/grasps/mineE)
 # The shipped model trains on every object type; its companion keeps the default held-out
 # types (sugar_box, tomato_soup_can) out, for the held-out measures and tests.
 "$PNP" grasp train --data "${data[@]}" --out "$W/grasp_model.pt" --epochs 12 --threads 2 --heldout "" --json

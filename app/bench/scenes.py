@@ -27,7 +27,7 @@ import numpy as np
 
 from app.errors import InputError
 from app.objects.library import PRESETS, ObjectSpec, build_object
-from app.scenes.spec import SceneSpec, footprint_xy, scene_from_dict
+from app.scenes.spec import SceneSpec, TableSpec, footprint_xy, scene_from_dict
 from app.types import SE2
 
 __all__ = [
@@ -214,26 +214,21 @@ def _try_scene(rng: np.random.Generator, name: str, c: GeneratorConfig) -> dict 
         pose = SE2(float(pos[0]), float(pos[1]), float(f_yaw))
         placed.append(_Placed(f"{ftype}_{k + 1}", ftype, pose, _footprint(ftype, pose)))
 
-    tmin = np.subtract(c.table_center, np.divide(c.table_size, 2))
-    tmax = np.add(c.table_center, np.divide(c.table_size, 2))
+    table = TableSpec(c.table_center, c.table_size, c.table_height)
 
-    def on_table(fp: np.ndarray) -> bool:
-        return not (np.any(fp < tmin) or np.any(fp > tmax))
+    def standable(fp: np.ndarray, pose: SE2) -> bool:
+        """Within reach and wholly on the table (the scene loader's check, without slack)."""
+        reach = c.reach_x[0] <= pose.x <= c.reach_x[1] and abs(pose.y) < c.reach_abs_y
+        return reach and table.contains(fp, slack=0.0)
 
     def ok(fp: np.ndarray, pose: SE2, gap: float) -> bool:
-        if not (c.reach_x[0] <= pose.x <= c.reach_x[1] and abs(pose.y) < c.reach_abs_y):
-            return False
-        if not on_table(fp):
-            return False
-        if polygon_distance(fp, ghost) < c.min_gap:
+        if not standable(fp, pose) or polygon_distance(fp, ghost) < c.min_gap:
             return False
         return all(polygon_distance(fp, p.footprint) >= gap for p in placed)
 
-    for p in placed:  # flankers within reach and on the table (the gap faces are theirs)
-        if not (c.reach_x[0] <= p.pose.x <= c.reach_x[1] and abs(p.pose.y) < c.reach_abs_y):
-            return None
-        if not on_table(p.footprint):
-            return None
+    # The flankers (their gap faces are theirs by construction).
+    if not all(standable(p.footprint, p.pose) for p in placed):
+        return None
     if polygon_distance(placed[0].footprint, placed[1].footprint) < c.min_gap:
         return None
 

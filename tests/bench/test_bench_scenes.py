@@ -86,12 +86,9 @@ def test_a_flanker_that_would_overhang_the_table_is_laid_out_again() -> None:
     the table's edge; the generator draws again instead of producing a scene the scene loader
     refuses, and every object of it stands on the table."""
     s = generate_scene(158, seed=4)
-    c = GeneratorConfig()
-    lo = np.subtract(c.table_center, np.divide(c.table_size, 2))
-    hi = np.add(c.table_center, np.divide(c.table_size, 2))
     for o in s.objects:
         fp = footprint_xy(o.spec, o.pose)
-        assert np.all(fp >= lo) and np.all(fp <= hi), (o.id, fp.min(0), fp.max(0))
+        assert s.table.contains(fp, slack=0.0), (o.id, fp.min(0), fp.max(0))
 
 
 def test_deterministic_and_prefix_stable() -> None:
