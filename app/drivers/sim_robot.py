@@ -173,7 +173,8 @@ class SimulatedRobotDriver:
             names = robot.joint_names
             self._arm_idx = [names.index(n) for n in ARM_JOINT_NAMES]
             self._pre_idx = [names.index(n) for n in _PRESHAPE_JOINTS]
-            robot.set_qpos(np.r_[q0, hand_q(s0)], list(ARM_JOINT_NAMES + HAND_JOINT_NAMES))
+            q_hand0 = hand_q(s0, c.hand.proximal_open)
+            robot.set_qpos(np.r_[q0, q_hand0], list(ARM_JOINT_NAMES + HAND_JOINT_NAMES))
             robot.set_drive(
                 c.arm_stiffness,
                 c.arm_damping,
@@ -378,7 +379,9 @@ class SimulatedRobotDriver:
 
     def _flex(self) -> tuple[float, float]:
         c = self.config
-        return (c.hand.proximal_close, c.hand.distal_close) if self._closed else (0.0, 0.0)
+        if self._closed:
+            return (c.hand.proximal_close, c.hand.distal_close)
+        return (c.hand.proximal_open, 0.0)
 
     def gripper_preshape(self, s: float) -> None:
         s = check_preshape(s)

@@ -609,7 +609,9 @@ def phase_checkers(
     g = _Geometry(
         idx_all=torch.tensor(all_idx, dtype=torch.long),
         idx_arm=torch.tensor(arm_only, dtype=torch.long),
-        hand_open=hand_points_palm(pre, proximal=0.0, distal=0.0, points_per_link=ppl)[0],
+        hand_open=hand_points_palm(
+            pre, proximal=HAND_DRIVES.proximal_open, distal=0.0, points_per_link=ppl
+        )[0],
         hand_closed=hand_points_palm(pre, points_per_link=ppl)[0],
         obj_palm=torch.as_tensor(obj_world @ T_palm_world_g[:3, :3].T + T_palm_world_g[:3, 3]),
         occ_env=OccupiedClearance(sdf_env),

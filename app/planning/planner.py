@@ -65,6 +65,7 @@ from app.planning.optim import ALConfig, ConstrainedProblem, LBFGSConfig, solve_
 from app.planning.place_starts import PlaceStartConfig, place_starts
 from app.planning.placement import GaussianTargetLikelihood, PlacementLikelihood
 from app.planning.sdf import SceneSDF, SDFConfig
+from app.robot.model import HAND_DRIVES
 from app.types import SE2, PlaceRegion
 
 __all__ = [
@@ -829,7 +830,11 @@ class _Problem:
         # the approach, and at the placement, where the motion moves the hand open: the palm
         # keeps its orientation along a line, the points translate.
         open_hand = hand_points_palm(
-            s, proximal=0.0, distal=0.0, points_per_link=L.sweep_points_per_link, palm_grid=2
+            s,
+            proximal=HAND_DRIVES.proximal_open,
+            distal=0.0,
+            points_per_link=L.sweep_points_per_link,
+            palm_grid=2,
         )[:, _distal_index(L.sweep_points_per_link)]
         Q = open_hand.shape[1]
         open_g = costs.transform_points(T_g, open_hand)

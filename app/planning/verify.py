@@ -167,13 +167,13 @@ def _line_clearance_check(
     sdf: SceneSDF,
     c: PlannerConfig,
 ) -> VerifyCheck:
-    """The open fingers' distal links (reference FK, every finger joint at 0) clear of the
+    """The open fingers' distal links (reference FK, the open hand's flex) clear of the
     other objects at the grasp, halfway along the approach and at the placement."""
     L = c.lines
     samples = {
         k: v for k, v in _hand_points_links(L.sweep_points_per_link).items() if "distal" in k
     }
-    q_open = torch.as_tensor(m.hand_q(preshape, 0.0, 0.0))
+    q_open = torch.as_tensor(m.hand_q(preshape, m.HAND_DRIVES.proximal_open, 0.0))
     with torch.no_grad():
         poses = kin.link_poses(q, q_open, links=list(samples))
     pts = np.concatenate(

@@ -29,7 +29,14 @@ Hand (Reflex TakkTile 2, modelled from primitives)
 * Each finger: a flex joint ``reflex_proximal_i`` 0.010 m above the palm surface, a proximal link
   of 0.076 m (flex axis to distal joint), a distal joint ``reflex_distal_i`` and a 0.040 m distal
   link. At flex 0 the fingers point straight along the palm normal (+z); a positive flex closes
-  the finger toward the palm normal axis through the palm centre (toward the opposing finger).
+  the finger toward the palm normal axis through the palm centre (toward the opposing finger),
+  a negative one spreads it outward. The real fingers open beyond straight: RightHand Robotics'
+  description of the hand (``reflex-ros-pkg``, ``reflex_visualizer/urdf/full_reflex_model.urdf
+  .xacro``) puts the proximal links at the driver's zero, the open hand, along the palm plane.
+  This model keeps the flex in [0, 2.8] and opens the hand straight (``HAND_DRIVES
+  .proximal_open`` 0), the hand every grasp dataset and the shipped grasp weights were made
+  with; a spread open hand (``proximal_open < 0`` with a range below 0) is compared in the grasp
+  trials by ``scripts/open_hand_trials.py`` (README, "The open hand").
 * Preshape: ``reflex_preshape_1`` and ``reflex_preshape_2`` swivel fingers 1 and 2 about axes
   parallel to the palm normal, in [0, pi/2]. Sign convention: for the same value ``s``, finger 1
   turns by ``+s`` about palm +z and finger 2 by ``-s`` (its URDF axis is -z). At ``s = 0`` fingers
@@ -78,6 +85,7 @@ __all__ = [
     "HandDrives",
     "HandGeometry",
     "JointSpec",
+    "hand_joints",
     "hand_q",
 ]
 
@@ -263,7 +271,7 @@ HAND_JOINT_NAMES: tuple[str, ...] = (
 ALL_JOINT_NAMES: tuple[str, ...] = ARM_JOINT_NAMES + HAND_JOINT_NAMES
 
 
-def _hand_joints(h: HandGeometry) -> tuple[JointSpec, ...]:
+def hand_joints(h: HandGeometry) -> tuple[JointSpec, ...]:
     depth = h.palm_size[2]
     y = h.swivel_separation / 2
     joints = [
@@ -325,7 +333,7 @@ def _hand_joints(h: HandGeometry) -> tuple[JointSpec, ...]:
     return tuple(joints)
 
 
-HAND_JOINTS: tuple[JointSpec, ...] = _hand_joints(HAND)
+HAND_JOINTS: tuple[JointSpec, ...] = hand_joints(HAND)
 HAND_LINK_NAMES: tuple[str, ...] = (
     HAND_BASE_LINK,
     PALM_LINK,
@@ -373,6 +381,9 @@ class HandDrives:
         finger_force_limit, thumb_force_limit: proximal flex torque limits of fingers 1+2 and
             of the thumb (with equal limits fingers 1 and 2 overpower the thumb).
         distal_force_scale: distal torque limits as a fraction of the proximal ones.
+        proximal_open: proximal flex target of the open hand (before the grasp and at the
+            release; the distal flex opens to 0): 0 = every finger straight along the palm
+            normal, negative spreads them outward (within ``HandGeometry.proximal_range``).
         proximal_close, distal_close: flex targets of a closed hand.
         close_s: the closing ramp (smoothstep, velocity feedforward); squeeze_s: the closed
             hold that follows it before the hand may move; open_s: the opening ramp.
@@ -388,6 +399,7 @@ class HandDrives:
     finger_force_limit: float = 2.0
     thumb_force_limit: float = 4.0
     distal_force_scale: float = 0.5
+    proximal_open: float = 0.0
     proximal_close: float = 1.9
     distal_close: float = 1.4
     close_s: float = 0.6

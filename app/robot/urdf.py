@@ -201,6 +201,7 @@ def hand_urdf_lines(
     visuals: bool = False,
     mount_parent: str = m.FLANGE_LINK,
     mount_xyz: tuple[float, float, float] | None = None,
+    hand: m.HandGeometry = m.HAND,
 ) -> list[str]:
     """The Reflex's links and joints as URDF lines (no ``<robot>`` element): every hand link with
     its inertial and primitive shapes, every hand joint with its axis and limits, and the fixed
@@ -213,8 +214,10 @@ def hand_urdf_lines(
             declared by the caller).
         mount_parent: the link the hand is bolted to.
         mount_xyz: ``reflex_base``'s origin in ``mount_parent`` (default: the flange's).
+        hand: the hand's dimensions and limits (default: the robot's, :data:`app.robot.model.HAND`;
+            another is for comparing a variant of the hand in the grasp trials).
     """
-    h = m.HAND
+    h = hand
     lines: list[str] = []
     for link, shapes in hand_link_shapes(h).items():
         lines.append(f'  <link name="{link}">')
@@ -226,7 +229,7 @@ def hand_urdf_lines(
                 lines += _geometry_element("visual", geom, xyz, mat)
             lines += _geometry_element("collision", geom, xyz)
         lines.append("  </link>")
-    for j in m.HAND_JOINTS:
+    for j in m.HAND_JOINTS if h == m.HAND else m.hand_joints(h):
         if j.name == "reflex_mount":
             j = replace(j, parent=mount_parent, xyz=j.xyz if mount_xyz is None else mount_xyz)
         lines += _joint(j)

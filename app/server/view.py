@@ -31,7 +31,7 @@ from viser import uplot
 from viser.extras import ViserUrdf
 
 from app.errors import PnpError
-from app.robot.model import ARM_JOINT_NAMES, HAND_JOINT_NAMES, hand_q
+from app.robot.model import ARM_JOINT_NAMES, HAND_DRIVES, HAND_JOINT_NAMES, hand_q
 from app.robot.urdf import default_urdf_path
 from app.server.session import PlanJob, SceneState, Session
 from app.types import matrix_from_quat_wxyz, pose_from_matrix
@@ -559,7 +559,7 @@ class SessionView:
         grasp, place = (
             (self.final_grasp, self.final_place) if final else (self.robot_grasp, self.robot_place)
         )
-        grasp.set(q_g, hand_q(s))
+        grasp.set(q_g, hand_q(s, HAND_DRIVES.proximal_open))
         place.set(q_p, hand_q(s, 1.0, 0.6))
         grasp.visible = place.visible = True
         ghosts = (self.robot_grasp, self.robot_place)

@@ -14,9 +14,9 @@ segment under joint drives:
   swivels) follows each segment's ``preshape``. The finger flex targets ramp
   (:func:`app.sim.grasp_hand.finger_targets`: smoothstep, velocity feedforward) to closed in a
   ``"close"`` segment, then squeeze, step for step as the grasp trials close; stay where they are
-  in ``"hold"``; ramp back to open (0) in an ``"open"`` segment. A gripper segment lasts at least
-  as long as its ramp (``grip_s`` or ``open_s``): when its trajectory is shorter, the arm holds
-  the trajectory's last point for the rest.
+  in ``"hold"``; ramp back to open (``HAND_DRIVES.proximal_open``) in an ``"open"`` segment. A
+  gripper segment lasts at least as long as its ramp (``grip_s`` or ``open_s``): when its
+  trajectory is shorter, the arm holds the trajectory's last point for the rest.
 * After the last segment the arm holds still for ``settle_after_release_s`` and the outcome is
   judged.
 
@@ -87,6 +87,7 @@ from app.sim.grasp_hand import (
     PRESHAPE_JOINTS,
     PROXIMAL_JOINTS,
     finger_targets,
+    grip_targets,
     in_hand_change,
     release_start,
     set_hand_drives,
@@ -626,7 +627,8 @@ class _WorldRun:
         set_hand_drives(robot, c.hand)
         robot.set_targets(q_start, np.zeros(7), ARM_JOINT_NAMES)
         robot.set_targets([seg0.preshape] * 2, joint_names=PRESHAPE_JOINTS)
-        robot.set_targets(np.zeros(3), joint_names=PROXIMAL_JOINTS)
+        robot.set_qpos(np.full(3, c.hand.proximal_open), PROXIMAL_JOINTS)
+        robot.set_targets(np.full(3, c.hand.proximal_open), joint_names=PROXIMAL_JOINTS)
         robot.set_targets(np.zeros(3), joint_names=DISTAL_JOINTS)
         self.arm_idx = [robot.joint_names.index(n) for n in ARM_JOINT_NAMES]
         self.hand_idx = [robot.joint_names.index(n) for n in HAND_JOINT_NAMES]
@@ -634,7 +636,8 @@ class _WorldRun:
         self.dist_idx = [robot.joint_names.index(n) for n in DISTAL_JOINTS]
         self.q_target = q_start
         self.steps = 0
-        self.finger = {"prox": 0.0, "dist": 0.0}  # current flex targets (all fingers alike)
+        # current flex targets (all fingers alike)
+        self.finger = {"prox": c.hand.proximal_open, "dist": 0.0}
 
         # Objects settle under a robot holding still at its start (it should touch nothing).
         n_settle = max(0, round(c.settle_before_s / self.dt))
@@ -745,17 +748,19 @@ class _WorldRun:
         def palm_obj() -> np.ndarray:
             return np.linalg.inv(robot.link_pose(PALM_LINK)) @ world.pose(pick_id)
 
+        opened = (c.hand.proximal_open, 0.0)
         for seg in motion.segments:
             w0 = time.perf_counter()
             s0 = self.steps * dt
             tr = seg.trajectory
             duration = tr.duration
             ramp_from = (finger["prox"], finger["dist"])
+            grip = seg.gripper == "close" and ramp_from == opened  # the trials' grip
             if seg.gripper == "close":
                 ramp_to, ramp_s = (c.hand.proximal_close, c.hand.distal_close), c.hand.close_s
                 duration = max(duration, c.hand.grip_s)
             elif seg.gripper == "open":
-                ramp_to, ramp_s = (0.0, 0.0), c.hand.open_s
+                ramp_to, ramp_s = opened, c.hand.open_s
                 if ramp_from != ramp_to:  # a closed hand: every finger lets go at once
                     qpos = robot.qpos()
                     ramp_from = release_start(qpos[self.prox_idx], qpos[self.dist_idx])
@@ -768,7 +773,9 @@ class _WorldRun:
                 t = duration * (k + 1) / n
                 q, qd = _interp(tr, t)
                 robot.set_targets(q, qd, ARM_JOINT_NAMES)
-                if ramp_s > 0.0:
+                if grip:
+                    set_fingers(*grip_targets(t, c.hand))
+                elif ramp_s > 0.0:
                     set_fingers(*finger_targets(t, ramp_from, ramp_to, ramp_s))
                 step(seg.phase)
             finger["prox"], finger["dist"] = ramp_to

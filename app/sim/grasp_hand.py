@@ -44,6 +44,7 @@ __all__ = [
     "chain_angles",
     "finger_targets",
     "floating_hand_urdf",
+    "grip_targets",
     "in_hand_change",
     "set_hand_drives",
     "write_floating_hand_urdf",
@@ -125,6 +126,14 @@ def finger_targets(t: float, start: tuple, end: tuple, ramp_s: float) -> tuple:
     )
 
 
+def grip_targets(t: float, drives: HandDrives = HAND_DRIVES) -> tuple:
+    """The flex drive targets (as :func:`finger_targets`) at ``t`` seconds into the grip: the
+    closing ramp from the open hand (``proximal_open``) over ``close_s``, then held closed (the
+    squeeze). The trials and the executor close the hand with this, step for step."""
+    d = drives
+    return finger_targets(t, (d.proximal_open, 0.0), (d.proximal_close, d.distal_close), d.close_s)
+
+
 def release_start(q_proximal: np.ndarray, q_distal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Where the opening ramp starts: each finger's measured flex ``(3,)`` (rad), not the closed
     targets. A closed hand's targets lie far beyond the fingers the object stops (1.9 / 1.4 rad
@@ -145,10 +154,13 @@ class FloatingHandConfig:
     Attributes:
         chain_link_mass: mass of each of the chain's massless-in-spirit links (PhysX needs one).
         travel: range of each prismatic joint (+-) around the chain's base.
+        geometry: the hand on the chain: the robot's (:data:`app.robot.model.HAND`), or a
+            variant of it to compare in the trials.
     """
 
     chain_link_mass: float = 0.05
     travel: float = 1.0
+    geometry: m.HandGeometry = m.HAND
 
 
 def _empty_link(name: str, mass: float) -> str:
@@ -196,8 +208,10 @@ def floating_hand_urdf(config: FloatingHandConfig = FloatingHandConfig()) -> str
                 c.travel if prismatic else 2.0 * math.pi,
             )
         )
-    depth = m.HAND.palm_size[2]
-    lines += hand_urdf_lines(visuals=False, mount_parent=_CHAIN_END, mount_xyz=(0.0, 0.0, -depth))
+    depth = c.geometry.palm_size[2]
+    lines += hand_urdf_lines(
+        visuals=False, mount_parent=_CHAIN_END, mount_xyz=(0.0, 0.0, -depth), hand=c.geometry
+    )
     lines.append("</robot>")
     return "\n".join(lines) + "\n"
 

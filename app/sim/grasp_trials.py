@@ -61,6 +61,7 @@ from app.sim.grasp_hand import (
     FloatingHandConfig,
     chain_angles,
     finger_targets,
+    grip_targets,
     in_hand_change,
     release_start,
     set_hand_drives,
@@ -340,7 +341,8 @@ def run_trial(
     robot.set_qpos([preshape, preshape], PRESHAPE_JOINTS)
     robot.set_targets([preshape, preshape], joint_names=PRESHAPE_JOINTS)
     robot.set_targets(q_chain, np.zeros(6), CHAIN_JOINTS)
-    robot.set_targets(np.zeros(3), joint_names=PROXIMAL_JOINTS)
+    robot.set_qpos(np.full(3, d.proximal_open), PROXIMAL_JOINTS)
+    robot.set_targets(np.full(3, d.proximal_open), joint_names=PROXIMAL_JOINTS)
     robot.set_targets(np.zeros(3), joint_names=DISTAL_JOINTS)
 
     dt = c.timestep
@@ -464,10 +466,10 @@ def run_trial(
         return finish(hit_reason(), push_m, hit, 0.0, False)
 
     # 3. close with the hand's ramp, then squeeze (the executor's close, step for step)
-    closed = (d.proximal_close, d.distal_close)
+    opened, closed = (d.proximal_open, 0.0), (d.proximal_close, d.distal_close)
     n = steps(d.grip_s)
     for i in range(n):
-        set_fingers(*finger_targets((i + 1) * dt, (0.0, 0.0), closed, d.close_s))
+        set_fingers(*grip_targets((i + 1) * dt, d))
         step()
         if (i + 1) % c.contact_check_every == 0:
             check_hits()
@@ -561,9 +563,9 @@ def run_trial(
         dist_i = [robot.joint_names.index(j) for j in DISTAL_JOINTS]
         ramp_from = release_start(qpos[prox_i], qpos[dist_i])
         for i in range(steps(d.open_s)):
-            set_fingers(*finger_targets((i + 1) * dt, ramp_from, (0.0, 0.0), d.open_s))
+            set_fingers(*finger_targets((i + 1) * dt, ramp_from, opened, d.open_s))
             step()
-        set_fingers(0.0, 0.0)
+        set_fingers(*opened)
 
         def centre_z() -> float:
             T = world.body_pose(obj)

@@ -3,6 +3,8 @@ limits, drives and friction, compared as PhysX built them, shape by shape."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -13,6 +15,7 @@ from app.sim.grasp_hand import (
     CHAIN_JOINTS,
     chain_angles,
     finger_targets,
+    grip_targets,
     set_hand_drives,
     write_floating_hand_urdf,
 )
@@ -121,3 +124,29 @@ def test_the_gripper_ramp_closes_smoothly_and_holds():
     mid = (ts > 0.05) & (ts < HAND_DRIVES.close_s - 0.05)
     num = np.gradient(vals[:, 0], ts)
     assert np.allclose(num[mid], vals[mid, 2], rtol=0.05, atol=0.05)
+
+
+def test_the_grip_closes_from_the_open_hand_as_the_ramp_does():
+    closed = (HAND_DRIVES.proximal_close, HAND_DRIVES.distal_close)
+    spread = replace(HAND_DRIVES, proximal_open=-0.2)
+    for d in (HAND_DRIVES, spread):
+        opened = (d.proximal_open, 0.0)
+        assert grip_targets(0.0, d)[:2] == pytest.approx(opened)
+        assert grip_targets(d.close_s, d)[:2] == pytest.approx(closed)
+        for t in np.linspace(0.0, d.grip_s, 30):
+            assert grip_targets(t, d) == pytest.approx(finger_targets(t, opened, closed, d.close_s))
+
+
+def test_a_hand_variant_for_the_trials_changes_only_its_limits():
+    from app.robot.model import HAND
+    from app.robot.urdf import joint_limits_from_urdf
+    from app.sim.grasp_hand import FloatingHandConfig, floating_hand_urdf
+
+    wide = replace(HAND, proximal_range=(-0.2, HAND.proximal_range[1]))
+    base = joint_limits_from_urdf(floating_hand_urdf())
+    variant = joint_limits_from_urdf(floating_hand_urdf(FloatingHandConfig(geometry=wide)))
+    for name, (lo, hi) in variant.items():
+        if name.startswith("reflex_proximal_"):
+            assert (lo, hi) == pytest.approx((-0.2, base[name][1]))
+        else:
+            assert (lo, hi) == base[name]

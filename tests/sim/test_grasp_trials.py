@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import trimesh
 
 from app.errors import InputError
-from app.sim.grasp_hand import HAND_JOINTS, PALM_LINK, floating_hand_urdf
+from app.robot.model import HAND, HAND_DRIVES
+from app.sim.grasp_hand import HAND_JOINTS, PALM_LINK, FloatingHandConfig, floating_hand_urdf
 from app.sim.grasp_trials import REASONS, TrialConfig, run_trial
 
 BOX_SIZE = (0.06, 0.09, 0.15)  # narrow side along x
@@ -185,3 +188,18 @@ def test_the_trial_puts_down_where_the_planner_places_and_judges_as_the_executor
     assert cfg.release_height_m == PlannerConfig().place_lift
     assert cfg.release_height_tol_m == ExecutorConfig().place_height_tol_m
     assert REASONS.index("not_released") == len(REASONS) - 1  # codes of older data unchanged
+
+
+def test_a_spread_open_hand_lets_go_of_what_the_straight_hand_carries_off():
+    # The 78 mm can of the test above, the hand opening its fingers to -0.2 rad (its open stop):
+    # the fingers clear it at the release and it stays where it was put down.
+    geometry = replace(HAND, proximal_range=(-0.2, HAND.proximal_range[1]))
+    cfg = replace(
+        TrialConfig(),
+        hand=FloatingHandConfig(geometry=geometry),
+        drives=replace(HAND_DRIVES, proximal_open=-0.2),
+    )
+    palm = _top_palm(0.6, 0.0, 0.15 + 0.03)
+    r = run_trial(_cylinder(0.078), _object_pose(), palm, 0.0, cfg, object_density=100.0)
+    assert r.carried and r.release_ran and r.released and r.success
+    assert abs(r.release_rise_m) < cfg.release_height_tol_m
