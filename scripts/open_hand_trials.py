@@ -1,6 +1,6 @@
-"""The open hand: the same views and grasp candidates tried with the robot model's hand, whose
-fingers open straight (flex 0), and with a spread open hand (``--open`` rad, the flex range
-stopped at ``--low``, default ``--open``: a finger held open by its tendon does not give way
+"""The open hand: the same views and grasp candidates tried with the fingers opening straight
+(flex 0 with its stop there: the robot model's hand) and spread (``--open`` rad, default -0.2;
+its stop at ``--low``, default ``--open``: a finger its tendon holds open does not give way
 outward).
 
     .venv/bin/python scripts/open_hand_trials.py [--objects mug,gelatin_box] [--chunks 50]
@@ -29,20 +29,19 @@ HANDS = ("straight", "spread")
 KEYS = ("object", "view", "label", "reason")
 
 
-def _config(hand: str, objects: tuple[str, ...], spread: dict, low: float):
+def _config(hand: str, objects: tuple[str, ...], spread: float, low: float):
     from app.robot.model import HAND, HAND_DRIVES
     from app.sim.grasp_dataset import DatasetConfig
     from app.sim.grasp_hand import FloatingHandConfig
     from app.sim.grasp_trials import TrialConfig
 
-    trial = TrialConfig()
-    if hand == "spread":  # the fingers may open below flex 0, down to ``low``
-        geometry = replace(HAND, proximal_range=(low, HAND.proximal_range[1]))
-        trial = replace(
-            trial,
-            hand=FloatingHandConfig(geometry=geometry),
-            drives=replace(HAND_DRIVES, **spread),
-        )
+    flex_open, low = (0.0, 0.0) if hand == "straight" else (spread, low)
+    geometry = replace(HAND, proximal_range=(low, HAND.proximal_range[1]))
+    trial = replace(
+        TrialConfig(),
+        hand=FloatingHandConfig(geometry=geometry),
+        drives=replace(HAND_DRIVES, proximal_open=flex_open),
+    )
     return DatasetConfig(objects=objects, heldout_objects=(), trial=trial)
 
 
@@ -77,7 +76,7 @@ def main() -> int:
 
     objects = tuple(args.objects.split(","))
     low = args.open if args.low is None else args.low
-    spread = {"proximal_open": args.open}
+    spread = args.open
     jobs = [
         (hand, objects, i, args.trials_per_chunk, args.seed, spread, low)
         for hand in HANDS
