@@ -229,7 +229,7 @@ def hand_urdf_lines(
                 lines += _geometry_element("visual", geom, xyz, mat)
             lines += _geometry_element("collision", geom, xyz)
         lines.append("  </link>")
-    for j in m.HAND_JOINTS if h == m.HAND else m.hand_joints(h):
+    for j in m.hand_joints(h):
         if j.name == "reflex_mount":
             j = replace(j, parent=mount_parent, xyz=j.xyz if mount_xyz is None else mount_xyz)
         lines += _joint(j)

@@ -87,7 +87,6 @@ from app.sim.grasp_hand import (
     PRESHAPE_JOINTS,
     PROXIMAL_JOINTS,
     finger_targets,
-    grip_targets,
     in_hand_change,
     release_start,
     set_hand_drives,
@@ -755,7 +754,6 @@ class _WorldRun:
             tr = seg.trajectory
             duration = tr.duration
             ramp_from = (finger["prox"], finger["dist"])
-            grip = seg.gripper == "close" and ramp_from == opened  # the trials' grip
             if seg.gripper == "close":
                 ramp_to, ramp_s = (c.hand.proximal_close, c.hand.distal_close), c.hand.close_s
                 duration = max(duration, c.hand.grip_s)
@@ -773,9 +771,7 @@ class _WorldRun:
                 t = duration * (k + 1) / n
                 q, qd = _interp(tr, t)
                 robot.set_targets(q, qd, ARM_JOINT_NAMES)
-                if grip:
-                    set_fingers(*grip_targets(t, c.hand))
-                elif ramp_s > 0.0:
+                if ramp_s > 0.0:
                     set_fingers(*finger_targets(t, ramp_from, ramp_to, ramp_s))
                 step(seg.phase)
             finger["prox"], finger["dist"] = ramp_to

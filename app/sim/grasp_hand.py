@@ -129,7 +129,8 @@ def finger_targets(t: float, start: tuple, end: tuple, ramp_s: float) -> tuple:
 def grip_targets(t: float, drives: HandDrives = HAND_DRIVES) -> tuple:
     """The flex drive targets (as :func:`finger_targets`) at ``t`` seconds into the grip: the
     closing ramp from the open hand (``proximal_open``) over ``close_s``, then held closed (the
-    squeeze). The trials and the executor close the hand with this, step for step."""
+    squeeze): the trials' grip, and the executor's ``"close"`` segment from the open hand
+    (:func:`finger_targets` with the same ends), step for step."""
     d = drives
     return finger_targets(t, (d.proximal_open, 0.0), (d.proximal_close, d.distal_close), d.close_s)
 
