@@ -12,8 +12,8 @@ The table prints per task (in planning order) ``feasible``, ``p_grasp``, ``p_pla
 ``p_joint`` and ``success`` (executed in simulation), then the overall ``order``, ``success``
 and ``time_s``; ``--json`` prints the same as one object (plus the dependencies, the scene
 updates' times, the reasons). ``--out DIR`` writes ``DIR/sequence.json`` (the sequence plan,
-``pnp-sequence/1``, with its content hash) and, per planned task, ``DIR/step<k>.json`` (a
-``pnp-plan/1`` plan file of that task, made on the scene the earlier tasks leave).
+``pnp-sequence/2``, with its content hash) and, per planned task, ``DIR/step<k>.json`` (a
+``pnp-plan/2`` plan file of that task, made on the scene the earlier tasks leave).
 
 Exit codes: 0 every task planned and (simulated scenes) the sequence succeeded in simulation;
 2 bad input (the task file's field is named: ``tasks[1].target: ...``; a cycle of targets);

@@ -1,15 +1,16 @@
-"""The plan file (JSON, ``format: "pnp-plan/1"``): what a plan is, for the later stages.
+"""The plan file (JSON, ``format: "pnp-plan/2"``): what a plan is, for the later stages.
 
 Fields::
 
-    format          "pnp-plan/1"
+    format          "pnp-plan/2" (1: before the open hand's flex was a plan's own)
     scene           scene name;  scene_kind  "simulated" | "recorded"
     capture_digest  sha256 of the capture's sensor data (app.pipeline.capture_digest)
     pick_id         the object to move, when known (capture truth / scene file), else null
     request         {"method", "target": [x, y, yaw], "alpha"}
     result          PlanResult.summary()
     T_move          4x4 nested list: the rigid motion applied to the object
-    motion          {"segments": [{"phase", "gripper", "preshape", "t", "q", "qd", "qdd"}]}
+    motion          {"segments": [{"phase", "gripper", "preshape", "open_flex", "t", "q", "qd",
+                    "qdd"}]}
                     or null; motion_reason says why when null
     created         ISO 8601 UTC timestamp
     content_hash    sha256 of the canonical JSON of every other field
@@ -33,6 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from app.errors import InputError
+from app.robot.model import check_open_flex
 from app.types import (
     MOTION_PHASES,
     SE2,
@@ -43,7 +45,7 @@ from app.types import (
 
 __all__ = ["PLAN_FORMAT", "PlanFile", "content_hash", "plan_document", "read_plan", "write_plan"]
 
-PLAN_FORMAT = "pnp-plan/1"
+PLAN_FORMAT = "pnp-plan/2"
 GRIPPER_COMMANDS = ("open", "close", "hold")
 _KEYS = (
     "format",
@@ -112,6 +114,7 @@ def _motion_doc(motion: PickPlaceMotion) -> dict:
                 "phase": s.phase,
                 "gripper": s.gripper,
                 "preshape": float(s.preshape),
+                "open_flex": float(s.open_flex),
                 "t": np.asarray(s.trajectory.t, dtype=np.float64).tolist(),
                 "q": np.asarray(s.trajectory.q, dtype=np.float64).tolist(),
                 "qd": np.asarray(s.trajectory.qd, dtype=np.float64).tolist(),
@@ -263,7 +266,7 @@ def _from_doc(doc: dict, path: Path | None) -> PlanFile:
             f = f"motion.segments[{i}]"
             if not isinstance(s, dict):
                 raise InputError(f, "expected an object")
-            for k in ("phase", "gripper", "preshape", "t", "q", "qd", "qdd"):
+            for k in ("phase", "gripper", "preshape", "open_flex", "t", "q", "qd", "qdd"):
                 if k not in s:
                     raise InputError(f"{f}.{k}", "missing")
             if s["phase"] not in MOTION_PHASES:
@@ -274,8 +277,13 @@ def _from_doc(doc: dict, path: Path | None) -> PlanFile:
             n = t.shape[0]
             arrays = [_array(s[k], (n, 7), f"{f}.{k}") for k in ("q", "qd", "qdd")]
             preshape = float(_array(s["preshape"], (), f"{f}.preshape"))
+            open_flex = check_open_flex(
+                _array(s["open_flex"], (), f"{f}.open_flex"), f"{f}.open_flex"
+            )
             segments.append(
-                MotionSegment(s["phase"], JointTrajectory(t, *arrays), s["gripper"], preshape)
+                MotionSegment(
+                    s["phase"], JointTrajectory(t, *arrays), s["gripper"], preshape, open_flex
+                )
             )
         motion = PickPlaceMotion(segments)
     return PlanFile(

@@ -1,5 +1,5 @@
 """The task file (what to rearrange) and the sequence plan file (JSON, ``format:
-"pnp-sequence/1"``), with the commit gate of a sequence.
+"pnp-sequence/2"``), with the commit gate of a sequence.
 
 Task file (YAML or JSON)::
 
@@ -10,7 +10,7 @@ Task file (YAML or JSON)::
 
 Sequence plan fields::
 
-    format          "pnp-sequence/1"
+    format          "pnp-sequence/2"
     scene, scene_kind, capture_digest, seed
     request         the task file's document (tasks, order)
     order           the task numbers in planning order; needed_order, conflicts, dependencies
@@ -53,7 +53,7 @@ __all__ = [
     "write_sequence",
 ]
 
-SEQUENCE_FORMAT = "pnp-sequence/1"
+SEQUENCE_FORMAT = "pnp-sequence/2"
 
 
 class SequenceCommitRefused(PnpError):
@@ -205,7 +205,7 @@ def sequence_motions(doc: Mapping) -> list:
     Raises:
         InputError: a step without a motion (``steps[k].motion``, with its reason).
     """
-    from app.plan_file import _from_doc
+    from app.plan_file import PLAN_FORMAT, _from_doc
 
     out = []
     for k, s in enumerate(doc.get("steps", [])):
@@ -217,7 +217,7 @@ def sequence_motions(doc: Mapping) -> list:
         # The plan file's reader validates a motion document; reuse it on a one-step plan.
         plan = _from_doc(
             {
-                "format": "pnp-plan/1",
+                "format": PLAN_FORMAT,
                 "scene": doc.get("scene"),
                 "scene_kind": doc.get("scene_kind"),
                 "capture_digest": doc.get("capture_digest"),

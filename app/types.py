@@ -17,6 +17,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from app.robot.model import HAND_DRIVES
+
 __all__ = [
     "MOTION_PHASES",
     "SE2",
@@ -287,12 +289,15 @@ class MotionSegment:
         gripper: the hand command during this phase: ``"open"`` (preshaped, fingers open),
             ``"close"`` or ``"hold"`` (keep closed).
         preshape: the finger spread (rad) during this phase.
+        open_flex: the proximal flex of the open fingers (rad): ``HAND_DRIVES.proximal_open``
+            (straight) or ``HAND_DRIVES.proximal_spread`` (spread), the plan's grasp's.
     """
 
     phase: str
     trajectory: JointTrajectory
     gripper: str
     preshape: float
+    open_flex: float = HAND_DRIVES.proximal_open
 
 
 @dataclass

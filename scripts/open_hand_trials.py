@@ -1,10 +1,10 @@
 """The open hand: the same views and grasp candidates tried with the fingers opening straight
-(flex 0 with its stop there: the robot model's hand) and spread (``--open`` rad, default -0.2;
-its stop at ``--low``, default ``--open``: a finger its tendon holds open does not give way
+(flex 0) and spread (``--open`` rad, default -0.2), each with the fingers' open stop at its open
+flex (``app.sim.grasp_hand.set_open_stop``: a finger its tendon holds open does not give way
 outward).
 
     .venv/bin/python scripts/open_hand_trials.py [--objects mug,gelatin_box] [--chunks 50]
-        [--trials-per-chunk 20] [--seed 11] [--workers 2] [--open -0.2] [--low LOW] [--json]
+        [--trials-per-chunk 20] [--seed 11] [--workers 2] [--open -0.2] [--json]
 
 Each chunk renders views of the objects and samples the grasp dataset's candidates
 (:func:`app.sim.grasp_dataset.generate_chunk`, seeded by ``(seed, chunk)``): both hands get the
@@ -29,27 +29,21 @@ HANDS = ("straight", "spread")
 KEYS = ("object", "view", "label", "reason")
 
 
-def _config(hand: str, objects: tuple[str, ...], spread: float, low: float):
-    from app.robot.model import HAND, HAND_DRIVES
+def _config(hand: str, objects: tuple[str, ...], spread: float):
+    from app.robot.model import HAND_DRIVES
     from app.sim.grasp_dataset import DatasetConfig
-    from app.sim.grasp_hand import FloatingHandConfig
     from app.sim.grasp_trials import TrialConfig
 
-    flex_open, low = (0.0, 0.0) if hand == "straight" else (spread, low)
-    geometry = replace(HAND, proximal_range=(low, HAND.proximal_range[1]))
-    trial = replace(
-        TrialConfig(),
-        hand=FloatingHandConfig(geometry=geometry),
-        drives=replace(HAND_DRIVES, proximal_open=flex_open),
-    )
+    flex_open = HAND_DRIVES.proximal_open if hand == "straight" else spread
+    trial = replace(TrialConfig(), drives=replace(HAND_DRIVES, proximal_open=flex_open))
     return DatasetConfig(objects=objects, heldout_objects=(), trial=trial)
 
 
 def _chunk(args: tuple) -> dict:
     from app.sim.grasp_dataset import generate_chunk
 
-    hand, objects, index, n, seed, spread, low = args
-    ch = generate_chunk(index, n, seed, _config(hand, objects, spread, low))
+    hand, objects, index, n, seed, spread = args
+    ch = generate_chunk(index, n, seed, _config(hand, objects, spread))
     return {
         "hand": hand,
         "object": ch["view_object"][ch["view_index"]].tolist(),
@@ -67,18 +61,14 @@ def main() -> int:
     parser.add_argument("--seed", type=int, default=11)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--open", type=float, default=-0.2, help="spread open flex (rad)")
-    parser.add_argument(
-        "--low", type=float, default=None, help="the flex range's lower end (default: --open)"
-    )
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
     from app.sim.grasp_trials import REASONS
 
     objects = tuple(args.objects.split(","))
-    low = args.open if args.low is None else args.low
     spread = args.open
     jobs = [
-        (hand, objects, i, args.trials_per_chunk, args.seed, spread, low)
+        (hand, objects, i, args.trials_per_chunk, args.seed, spread)
         for hand in HANDS
         for i in range(args.chunks)
     ]

@@ -45,7 +45,7 @@ def _motion() -> PickPlaceMotion:
     q = np.zeros(7)
     for i, phase in enumerate(MOTION_PHASES):
         tr = JointTrajectory.hold(q + 0.01 * i, 0.1 + 0.05 * i)
-        segs.append(MotionSegment(phase, tr, grip.get(phase, "open"), 0.3))
+        segs.append(MotionSegment(phase, tr, grip.get(phase, "open"), 0.3, -0.2))
     return PickPlaceMotion(segs)
 
 
@@ -74,6 +74,7 @@ def test_round_trip_rebuilds_the_motion_and_the_request(tmp_path):
     assert [s.phase for s in pf.motion.segments] == list(MOTION_PHASES)
     for a, b in zip(pf.motion.segments, motion.segments, strict=True):
         assert a.gripper == b.gripper and a.preshape == b.preshape
+        assert a.open_flex == b.open_flex == -0.2
         for k in ("t", "q", "qd", "qdd"):
             assert np.array_equal(getattr(a.trajectory, k), getattr(b.trajectory, k))
     doc = json.loads((tmp_path / "plan.json").read_text())
@@ -112,7 +113,7 @@ def test_a_modified_file_is_refused(tmp_path):
 @pytest.mark.parametrize(
     ("change", "field", "words"),
     [
-        (lambda d: d.update(format="pnp-plan/0"), "format", "pnp-plan/1"),
+        (lambda d: d.update(format="pnp-plan/1"), "format", "pnp-plan/2"),
         (lambda d: d.pop("T_move"), "T_move", "no 'T_move'"),
         (lambda d: d.update(T_move=[[1, 0, 0], [0, 1, 0]]), "T_move", "4x4"),
         (
@@ -126,6 +127,16 @@ def test_a_modified_file_is_refused(tmp_path):
             "wiggle",
         ),
         (lambda d: d["request"].pop("alpha"), "request.alpha", "missing"),
+        (
+            lambda d: d["motion"]["segments"][0].pop("open_flex"),
+            "motion.segments[0].open_flex",
+            "missing",
+        ),
+        (
+            lambda d: d["motion"]["segments"][3].update(open_flex=-0.6),
+            "motion.segments[3].open_flex",
+            "outside",
+        ),
     ],
 )
 def test_broken_files_name_the_field(tmp_path, change, field, words):

@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from app.bench.stats import wilson_interval
+from app.robot.model import HAND_DRIVES
 
 __all__ = [
     "ReplayCase",
@@ -57,6 +58,8 @@ class ReplayCase:
         arm_grasp_success: the executed grasp (c); arm_carried: grasped and still in the hand
             after the transfer and the descent; arm_failure: the run's failure kind.
         p_grasp: the plan's predicted grasp probability F.
+        open_flex: the open hand's proximal flex of the plan's grasp (rad; records made before
+            plans had their own are the straight hand's).
         carry_heading: direction (rad, about world z) of the planned transfer, grasp palm to
             place palm; carry_turn_sign: +1 when the palm turns counter-clockwise (from above)
             on the way, -1 clockwise.
@@ -77,6 +80,7 @@ class ReplayCase:
     p_grasp: float | None
     carry_heading: float = 0.0
     carry_turn_sign: float = 1.0
+    open_flex: float = HAND_DRIVES.proximal_open
 
 
 @dataclass(frozen=True)
@@ -163,6 +167,7 @@ def replay_cases(out: Path, methods: Sequence[str] | None = None) -> list[Replay
                 scene_file=_scene_file(out, rec),
                 T_world_palm=np.asarray(g["T_world_palm"], dtype=np.float64),
                 preshape=float(g["preshape"]),
+                open_flex=float(g.get("open_flex", HAND_DRIVES.proximal_open)),
                 T_world_obj=np.asarray(o["T_world_obj_pick"], dtype=np.float64),
                 neighbours={
                     k: np.asarray(v, dtype=np.float64) for k, v in o["T_world_others_start"].items()
@@ -190,12 +195,14 @@ def carry_direction(T_grasp: np.ndarray, T_place: np.ndarray) -> tuple[float, fl
 
 def trial_config_for(case: ReplayCase, base=None):
     """The trial settings of a case: ``base`` (default ``TrialConfig()``) on the scene's table
-    height."""
+    height, the hand opening to the case's ``open_flex``."""
     from app.scenes.spec import load_scene
     from app.sim.grasp_trials import TrialConfig
 
     spec = load_scene(case.scene_file)
-    return replace(base or TrialConfig(), table_height=float(spec.table.height))
+    c = base or TrialConfig()
+    drives = replace(c.drives, proximal_open=float(case.open_flex))
+    return replace(c, table_height=float(spec.table.height), drives=drives)
 
 
 def case_key(case: ReplayCase, config) -> str:

@@ -22,7 +22,14 @@ import numpy as np
 
 from app.drivers.guard import LimitGuard
 from app.errors import InputError, PnpError
-from app.robot.model import ARM_HOME_Q, ARM_JOINT_NAMES, ARM_Q_MAX, ARM_Q_MIN, HAND
+from app.robot.model import (
+    ARM_HOME_Q,
+    ARM_JOINT_NAMES,
+    ARM_Q_MAX,
+    ARM_Q_MIN,
+    HAND,
+    check_open_flex,
+)
 from app.types import MOTION_PHASES, JointTrajectory, PickPlaceMotion
 
 __all__ = [
@@ -69,6 +76,8 @@ class RobotState:
         qd: ``(7,)`` arm joint velocities (rad/s).
         preshape: finger spread of the hand (rad, in [0, pi/2]).
         gripper_closed: the last hand command was a close.
+        open_flex: the proximal flex the hand opens to (rad: ``HAND_DRIVES.proximal_open``
+            straight, down to ``HAND_DRIVES.proximal_spread`` spread), the last one commanded.
         connected: :meth:`RobotDriver.connect` succeeded and :meth:`RobotDriver.close` was not
             called since.
         busy: a trajectory is being executed.
@@ -80,6 +89,7 @@ class RobotState:
     qd: np.ndarray
     preshape: float
     gripper_closed: bool
+    open_flex: float
     connected: bool
     busy: bool
     time: float
@@ -202,8 +212,10 @@ class RobotDriver(Protocol):
     def gripper_close(self) -> None:
         """Close the fingers."""
 
-    def gripper_open(self) -> None:
-        """Open the fingers (keeping the preshape)."""
+    def gripper_open(self, open_flex: float | None = None) -> None:
+        """Open the fingers to the proximal flex ``open_flex`` (rad, checked by
+        :func:`app.robot.model.check_open_flex`; ``None``: the last one commanded), keeping the
+        preshape."""
 
     def close(self) -> None:
         """Stop and release everything; the driver is disconnected afterwards."""
@@ -273,6 +285,7 @@ def _validate_motion(motion: PickPlaceMotion, start_q: np.ndarray, guard: LimitG
                 f"unknown gripper command {seg.gripper!r}; known: {GRIPPER_COMMANDS}",
             )
         check_preshape(seg.preshape, f"{f}.preshape")
+        check_open_flex(seg.open_flex, f"{f}.open_flex")
         guard.check(seg.trajectory, q_prev, field=f"{f}.trajectory ({seg.phase})")
         q_prev = np.asarray(seg.trajectory.q, dtype=np.float64)[-1]
 
@@ -290,7 +303,8 @@ def execute_motion(
     Every segment's trajectory is guarded first (limits, and each segment starting where the
     previous one ends, the first where the robot is), so a bad segment is refused before the arm
     moves at all. Then, per segment, the gripper command is issued before its trajectory runs:
-    ``"open"`` opens a closed hand and sets the segment's preshape (so the preshape is in place
+    ``"open"`` opens a closed hand (or one open to another flex) to the segment's ``open_flex``
+    and sets the segment's preshape (so the preshape is in place
     before the approach), ``"close"`` closes the hand, ``"hold"`` keeps it closed.
 
     Args:
@@ -318,8 +332,8 @@ def execute_motion(
     for i, seg in enumerate(motion.segments):
         state = driver.state()
         if seg.gripper == "open":
-            if state.gripper_closed:
-                driver.gripper_open()
+            if state.gripper_closed or abs(state.open_flex - seg.open_flex) > 1e-6:
+                driver.gripper_open(seg.open_flex)
             if abs(preshape - seg.preshape) > 1e-3:
                 driver.gripper_preshape(seg.preshape)
                 preshape = seg.preshape

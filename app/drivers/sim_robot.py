@@ -39,6 +39,7 @@ from app.robot.model import (
     HAND_DRIVES,
     HAND_JOINT_NAMES,
     HandDrives,
+    check_open_flex,
     hand_q,
 )
 from app.sim.grasp_hand import (
@@ -47,6 +48,7 @@ from app.sim.grasp_hand import (
     PROXIMAL_JOINTS,
     finger_targets,
     set_hand_drives,
+    set_open_stop,
 )
 from app.sim.physx import PhysxConfig, PhysxWorld
 from app.types import JointTrajectory
@@ -149,6 +151,8 @@ class SimulatedRobotDriver:
         self._q_hold = self._q.copy()
         self._preshape = float(c.initial_preshape)
         self._preshape_target = float(c.initial_preshape)
+        self._open_flex = c.hand.proximal_open
+        self._open_stop = c.hand.proximal_open
         self._closed = False
         self._thread: threading.Thread | None = None
         self._handle: ExecutionHandle | None = None
@@ -173,7 +177,7 @@ class SimulatedRobotDriver:
             names = robot.joint_names
             self._arm_idx = [names.index(n) for n in ARM_JOINT_NAMES]
             self._pre_idx = [names.index(n) for n in _PRESHAPE_JOINTS]
-            q_hand0 = hand_q(s0, c.hand.proximal_open)
+            q_hand0 = hand_q(s0, self._open_flex)
             robot.set_qpos(np.r_[q0, q_hand0], list(ARM_JOINT_NAMES + HAND_JOINT_NAMES))
             robot.set_drive(
                 c.arm_stiffness,
@@ -181,10 +185,14 @@ class SimulatedRobotDriver:
                 ARM_EFFORT_LIMITS * c.arm_force_scale,
                 ARM_JOINT_NAMES,
             )
-            set_hand_drives(robot, c.hand)
+            set_hand_drives(robot, c.hand, self._open_flex)
             robot.set_targets(q0, np.zeros(7), ARM_JOINT_NAMES)
             robot.set_targets([s0, s0], np.zeros(2), _PRESHAPE_JOINTS)
-            robot.set_targets(np.zeros(6), np.zeros(6), _PROXIMAL_JOINTS + _DISTAL_JOINTS)
+            robot.set_targets(
+                np.r_[np.full(3, self._open_flex), np.zeros(3)],
+                np.zeros(6),
+                _PROXIMAL_JOINTS + _DISTAL_JOINTS,
+            )
             self._world, self._robot = world, robot
             self._q_hold = q0.copy()
             self._preshape_target = s0
@@ -324,6 +332,7 @@ class SimulatedRobotDriver:
             qd=self._qd.copy(),
             preshape=self._preshape,
             gripper_closed=self._closed,
+            open_flex=self._open_flex,
             connected=self._world is not None,
             busy=busy,
             time=self._world.time if self._world is not None else 0.0,
@@ -381,7 +390,7 @@ class SimulatedRobotDriver:
         c = self.config
         if self._closed:
             return (c.hand.proximal_close, c.hand.distal_close)
-        return (c.hand.proximal_open, 0.0)
+        return (self._open_flex, 0.0)
 
     def gripper_preshape(self, s: float) -> None:
         s = check_preshape(s)
@@ -398,9 +407,18 @@ class SimulatedRobotDriver:
             self._hand_moving = True
         self._move_hand(self._preshape_target, self._flex())
 
-    def gripper_open(self) -> None:
+    def gripper_open(self, open_flex: float | None = None) -> None:
+        flex = self._open_flex if open_flex is None else check_open_flex(open_flex)
         with self._lock:
             self._require_idle("open the gripper")
             self._closed = False
+            self._open_flex = flex
             self._hand_moving = True
+            if flex < self._open_stop:  # room for the wider hand before it opens
+                set_open_stop(self._robot, flex)
+                self._open_stop = flex
         self._move_hand(self._preshape_target, self._flex())
+        with self._lock:
+            if flex > self._open_stop:  # the stop follows a narrower open hand
+                set_open_stop(self._robot, flex)
+                self._open_stop = flex

@@ -44,7 +44,7 @@ from app.drivers.base import (
 )
 from app.drivers.guard import GuardConfig, LimitGuard
 from app.errors import InputError
-from app.robot.model import ARM_JOINT_NAMES
+from app.robot.model import ARM_JOINT_NAMES, HAND_DRIVES, check_open_flex
 from app.types import JointTrajectory
 
 __all__ = ["TrajectoryFileConfig", "TrajectoryFileDriver", "ros_duration", "trajectory_message"]
@@ -126,6 +126,7 @@ class TrajectoryFileDriver:
         self._seq = 0
         self._q = np.asarray(self.config.initial_q, dtype=np.float64)
         self._preshape = float(self.config.initial_preshape)
+        self._open_flex = HAND_DRIVES.proximal_open
         self._closed = False
         self._time = 0.0
         self.written: list[Path] = []
@@ -178,6 +179,7 @@ class TrajectoryFileDriver:
             qd=np.zeros(7),
             preshape=self._preshape,
             gripper_closed=self._closed,
+            open_flex=self._open_flex,
             connected=self._connected,
             busy=False,
             time=self._time,
@@ -223,7 +225,11 @@ class TrajectoryFileDriver:
 
     def _gripper(self, command: str) -> None:
         self._command(
-            "gripper", command, preshape=self._preshape, joint_names=list(_PRESHAPE_JOINTS)
+            "gripper",
+            command,
+            preshape=self._preshape,
+            joint_names=list(_PRESHAPE_JOINTS),
+            open_flex=self._open_flex,
         )
 
     def gripper_preshape(self, s: float) -> None:
@@ -236,8 +242,10 @@ class TrajectoryFileDriver:
         self._closed = True
         self._gripper("close")
 
-    def gripper_open(self) -> None:
+    def gripper_open(self, open_flex: float | None = None) -> None:
         self._require("open the gripper")
+        if open_flex is not None:
+            self._open_flex = check_open_flex(open_flex)
         self._closed = False
         self._gripper("open")
 

@@ -24,8 +24,10 @@ __all__ = [
     "IKConfig",
     "IKResult",
     "hand_points_palm",
+    "open_flex_for",
     "pose_error",
     "solve_ik",
+    "straight_finger_depth",
 ]
 
 
@@ -382,6 +384,83 @@ def hand_points_palm(
     sin = torch.sin(preshape)[:, None, None]
     vers = (1.0 - torch.cos(preshape))[:, None, None]
     return A + sin * S + vers * C
+
+
+#: How deep (m) the grasped object's perceived points must reach into a straight open finger's
+#: cross-section for the grasp to open spread (:func:`open_flex_for`). Measured on the
+#: benchmark's executed grasps, straight against spread (``scripts/open_hand_depth.py``; README,
+#: "The open hand"): up to 2 mm the two hands place alike, from 2 mm on the straight one fails
+#: most grasps and the spread one holds them.
+OPEN_SPREAD_DEPTH_M = 0.002
+
+
+def straight_finger_depth(points_palm: torch.Tensor, preshape: torch.Tensor) -> torch.Tensor:
+    """How deep the object reaches into a straight open finger (every flex 0).
+
+    A straight finger stands along the palm normal over its flex axis (fingers 1 and 2 at
+    ``(finger_x, +-swivel_separation / 2)``, turned by the preshape about it; the thumb at
+    ``(-finger_x, 0)``), its cross-section ``finger_thickness`` along its closing direction and
+    ``finger_width`` across it; the approach moves the hand along the palm normal, so the finger
+    passes through every point of its column, from the palm up to its tip.
+
+    Args:
+        points_palm: ``(B, N, 3)`` the grasped object's perceived points in each grasp's palm
+            frame.
+        preshape: ``(B,)`` each grasp's finger spread (rad).
+    Returns:
+        ``(B,)`` metres: the largest depth of a point inside a finger's cross-section within its
+        column (the smaller of its two distances to the section's edges), negative: the
+        clearance of the nearest point (``-inf`` without any point at the fingers' height).
+    """
+    h = m.HAND
+    dt = points_palm.dtype
+    y = h.swivel_separation / 2
+    axes = torch.tensor([[h.finger_x, y], [h.finger_x, -y], [-h.finger_x, 0.0]], dtype=dt)
+    c, s = torch.cos(preshape), torch.sin(preshape)
+    one, zero = torch.ones_like(c), torch.zeros_like(c)
+    # (B, 3, 2) closing directions: fingers 1 / 2 toward the thumb at s = 0, toward each other
+    # at pi/2; the thumb toward fingers 1 and 2.
+    close = torch.stack(
+        [torch.stack([-c, -s], -1), torch.stack([-c, s], -1), torch.stack([one, zero], -1)], 1
+    )
+    across = torch.stack([-close[..., 1], close[..., 0]], -1)
+    rel = points_palm[:, :, None, :2] - axes  # (B, N, 3, 2)
+    a = (rel * close[:, None]).sum(-1).abs()
+    b = (rel * across[:, None]).sum(-1).abs()
+    depth = torch.minimum(0.5 * h.finger_thickness - a, 0.5 * h.finger_width - b)  # (B, N, 3)
+    tip = h.flex_height + h.proximal_length + h.distal_length
+    z = points_palm[..., 2]
+    at_height = ((z > 0.0) & (z < tip))[..., None]
+    depth = torch.where(at_height, depth, torch.full_like(depth, -torch.inf))
+    return depth.amax(dim=(1, 2))
+
+
+def open_flex_for(
+    T_world_palm: torch.Tensor,
+    preshape: torch.Tensor,
+    points_world: torch.Tensor,
+    drives: m.HandDrives = m.HAND_DRIVES,
+    depth_m: float = OPEN_SPREAD_DEPTH_M,
+) -> torch.Tensor:
+    """The open hand of each grasp: straight (``drives.proximal_open``) unless the object
+    reaches more than ``depth_m`` into a straight finger (:func:`straight_finger_depth`), then
+    spread (``drives.proximal_spread``).
+
+    Args:
+        T_world_palm: ``(B, 4, 4)`` grasp palm poses; preshape: ``(B,)`` their spreads (rad).
+        points_world: ``(N, 3)`` the grasped object's perceived points.
+    Returns:
+        ``(B,)`` proximal flex of the open hand (rad).
+    """
+    R = T_world_palm[:, :3, :3]
+    p = (points_world[None] - T_world_palm[:, None, :3, 3]) @ R  # (B, N, 3) in the palm frame
+    spread = straight_finger_depth(p, preshape) > depth_m
+    dt = T_world_palm.dtype
+    return torch.where(
+        spread,
+        torch.tensor(drives.proximal_spread, dtype=dt),
+        torch.tensor(drives.proximal_open, dtype=dt),
+    )
 
 
 def _hand_points_palm_chain(

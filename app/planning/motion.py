@@ -610,7 +610,7 @@ def phase_checkers(
         idx_all=torch.tensor(all_idx, dtype=torch.long),
         idx_arm=torch.tensor(arm_only, dtype=torch.long),
         hand_open=hand_points_palm(
-            pre, proximal=HAND_DRIVES.proximal_open, distal=0.0, points_per_link=ppl
+            pre, proximal=float(result.grasp.open_flex), distal=0.0, points_per_link=ppl
         )[0],
         hand_closed=hand_points_palm(pre, points_per_link=ppl)[0],
         obj_palm=torch.as_tensor(obj_world @ T_palm_world_g[:3, :3].T + T_palm_world_g[:3, 3]),
@@ -695,6 +695,7 @@ def _build(
     q_g = np.asarray(result.grasp.q, dtype=np.float64)
     q_p = np.asarray(result.place.q, dtype=np.float64)
     s = float(result.grasp.preshape)
+    f = float(result.grasp.open_flex)
     q_home = np.asarray(c.q_home, dtype=np.float64)
     if q_home.shape != (7,):
         raise ValueError(f"q_home must have 7 joints, got {q_home.shape}")
@@ -805,14 +806,14 @@ def _build(
 
     ts = time.perf_counter()
     segments = [
-        MotionSegment("pre_grasp", param(pre_grasp_path, 1.0), "open", s),
-        MotionSegment("approach", line(approach_path, c.pregrasp_standoff), "open", s),
-        MotionSegment("close", JointTrajectory.hold(q_g, c.close_duration, c.dt), "close", s),
-        MotionSegment("lift", line(lift_path, c.lift_height), "hold", s),
-        MotionSegment("transfer", carried(transfer_path), "hold", s),
-        MotionSegment("descend", line(descend_path, c.descend_height), "hold", s),
-        MotionSegment("open", JointTrajectory.hold(q_p, c.open_duration, c.dt), "open", s),
-        MotionSegment("retreat", line(retreat_path, c.retreat_distance), "open", s),
+        MotionSegment("pre_grasp", param(pre_grasp_path, 1.0), "open", s, f),
+        MotionSegment("approach", line(approach_path, c.pregrasp_standoff), "open", s, f),
+        MotionSegment("close", JointTrajectory.hold(q_g, c.close_duration, c.dt), "close", s, f),
+        MotionSegment("lift", line(lift_path, c.lift_height), "hold", s, f),
+        MotionSegment("transfer", carried(transfer_path), "hold", s, f),
+        MotionSegment("descend", line(descend_path, c.descend_height), "hold", s, f),
+        MotionSegment("open", JointTrajectory.hold(q_p, c.open_duration, c.dt), "open", s, f),
+        MotionSegment("retreat", line(retreat_path, c.retreat_distance), "open", s, f),
     ]
     timings["time_parameterize"] = time.perf_counter() - ts
     return segments

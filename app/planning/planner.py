@@ -59,7 +59,7 @@ import torch
 
 from app.errors import InputError, PnpError
 from app.planning import costs
-from app.planning.arm import ArmKinematics, IKConfig, hand_points_palm, solve_ik
+from app.planning.arm import ArmKinematics, IKConfig, hand_points_palm, open_flex_for, solve_ik
 from app.planning.grasp_model import GraspModel, ObjectGraspScorer
 from app.planning.optim import ALConfig, ConstrainedProblem, LBFGSConfig, solve_augmented_lagrangian
 from app.planning.place_starts import PlaceStartConfig, place_starts
@@ -402,9 +402,14 @@ class PlannerConfig:
 
 @dataclass
 class GraspSolution:
+    """The grasp of a plan: arm joints ``q (7,)``, the finger spread ``preshape`` (rad), the
+    palm pose ``T_world_palm (4, 4)`` and the open hand's proximal flex ``open_flex`` (rad:
+    straight or spread, :func:`app.planning.arm.open_flex_for`)."""
+
     q: np.ndarray  # (7,)
     preshape: float
     T_world_palm: np.ndarray  # (4, 4)
+    open_flex: float = HAND_DRIVES.proximal_open
 
 
 @dataclass
@@ -587,6 +592,7 @@ class PlanResult:
             "grasp": {
                 "q": [float(v) for v in self.grasp.q],
                 "preshape": float(self.grasp.preshape),
+                "open_flex": float(self.grasp.open_flex),
                 "T_world_palm": np.asarray(self.grasp.T_world_palm).tolist(),
             },
             "place": {
@@ -829,13 +835,22 @@ class _Problem:
         # The open fingers' distal links (they reach farthest) at the grasp and halfway along
         # the approach, and at the placement, where the motion moves the hand open: the palm
         # keeps its orientation along a line, the points translate.
-        open_hand = hand_points_palm(
-            s,
-            proximal=HAND_DRIVES.proximal_open,
-            distal=0.0,
-            points_per_link=L.sweep_points_per_link,
-            palm_grid=2,
-        )[:, _distal_index(L.sweep_points_per_link)]
+        # Each grasp's open hand: straight, or spread where the object does not fit between
+        # straight fingers (constant between switches: no gradient through the choice).
+        open_flex = open_flex_for(T_g.detach(), s.detach(), self.obj_points_full)
+        out["open_flex"] = open_flex
+        open_hands = [
+            hand_points_palm(
+                s,
+                proximal=flex,
+                distal=0.0,
+                points_per_link=L.sweep_points_per_link,
+                palm_grid=2,
+            )[:, _distal_index(L.sweep_points_per_link)]
+            for flex in (HAND_DRIVES.proximal_open, HAND_DRIVES.proximal_spread)
+        ]
+        spread = (open_flex != HAND_DRIVES.proximal_open)[:, None, None]
+        open_hand = torch.where(spread, open_hands[1], open_hands[0])
         Q = open_hand.shape[1]
         open_g = costs.transform_points(T_g, open_hand)
         sweep = [open_g, open_g - 0.5 * L.standoff * T_g[:, None, :3, 2]]
@@ -1688,7 +1703,12 @@ class JointPlanner:
             method=request.method,
             feasible=is_feasible,
             reason=reason,
-            grasp=GraspSolution(xb[:7].copy(), float(xb[7]), t["T_g"][b].numpy().copy()),
+            grasp=GraspSolution(
+                xb[:7].copy(),
+                float(xb[7]),
+                t["T_g"][b].numpy().copy(),
+                float(t["open_flex"][b]),
+            ),
             place=PlaceSolution(
                 xb[8:].copy(), t["x_p"][b].numpy().copy(), t["T_p"][b].numpy().copy()
             ),

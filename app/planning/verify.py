@@ -27,8 +27,9 @@ SAPIEN) instead of the solver's fast :class:`~app.planning.arm.ArmKinematics`:
 * ``reach``: the far ends of the motion's straight lines (approach, lift, descent, retreat)
   within the arm's reach: the wrist centre, moved with the palm, inside the shoulder distance
   range the elbow allows (from the reference FK of the straight and the bent arm);
-* ``line_clearance``: the open fingers' distal links clear of the other objects where the
-  motion moves the hand open: at the grasp, halfway along the approach and at the placement;
+* ``line_clearance``: the open fingers' distal links (at the plan's ``open_flex``) clear of the
+  other objects where the motion moves the hand open: at the grasp, halfway along the approach
+  and at the placement;
 * ``joint_limits``: both arm configurations inside ``limit_fraction`` of the range, the preshape
   inside its range.
 
@@ -162,18 +163,19 @@ def _line_clearance_check(
     kin: RobotKinematics,
     q: torch.Tensor,
     preshape: float,
+    open_flex: float,
     T_g: np.ndarray,
     T_p: np.ndarray,
     sdf: SceneSDF,
     c: PlannerConfig,
 ) -> VerifyCheck:
-    """The open fingers' distal links (reference FK, the open hand's flex) clear of the
-    other objects at the grasp, halfway along the approach and at the placement."""
+    """The open fingers' distal links (reference FK, the plan's open hand ``open_flex``) clear
+    of the other objects at the grasp, halfway along the approach and at the placement."""
     L = c.lines
     samples = {
         k: v for k, v in _hand_points_links(L.sweep_points_per_link).items() if "distal" in k
     }
-    q_open = torch.as_tensor(m.hand_q(preshape, m.HAND_DRIVES.proximal_open, 0.0))
+    q_open = torch.as_tensor(m.hand_q(preshape, open_flex, 0.0))
     with torch.no_grad():
         poses = kin.link_poses(q, q_open, links=list(samples))
     pts = np.concatenate(
@@ -434,7 +436,7 @@ def verify_plan(
         )
     )
     add(_reach_check(kin, q, T_g, T_p, c))
-    add(_line_clearance_check(kin, q, s, T_g, T_p, sdf, c))
+    add(_line_clearance_check(kin, q, s, float(result.grasp.open_flex), T_g, T_p, sdf, c))
     q_min, q_max = kin.q_min.numpy(), kin.q_max.numpy()
     mid, half = 0.5 * (q_min + q_max), 0.5 * (q_max - q_min) * c.limit_fraction
     excess = float(np.max(np.abs(np.stack([q_g, q_p]) - mid) - half))

@@ -33,10 +33,14 @@ Hand (Reflex TakkTile 2, modelled from primitives)
   a negative one spreads it outward. The real fingers open beyond straight: RightHand Robotics'
   description of the hand (``reflex-ros-pkg``, ``reflex_visualizer/urdf/full_reflex_model.urdf
   .xacro``) puts the proximal links at the driver's zero, the open hand, along the palm plane.
-  This model keeps the flex in [0, 2.8] and opens the hand straight (``HAND_DRIVES
-  .proximal_open`` 0), the hand every grasp dataset and the shipped grasp weights were made
-  with; a spread open hand (``proximal_open < 0`` with a range below 0) is compared in the grasp
-  trials by ``scripts/open_hand_trials.py`` (README, "The open hand").
+  This model's flex range is [-0.2, 2.8]. A grasp opens its hand one of two ways (its
+  ``open_flex``): straight (``HAND_DRIVES.proximal_open``, 0: a 74 mm gap between the thumb
+  and fingers 1/2, the hand every grasp dataset and the shipped grasp weights were made with) or
+  spread (``HAND_DRIVES.proximal_spread``, -0.2 rad: the fingertips 23 mm further out each),
+  the spread one where the object does not fit between straight fingers
+  (:func:`app.planning.arm.open_flex_for`). In simulation the open flex is also the fingers'
+  lower stop (the tendon holds an open finger where its spool left it:
+  :func:`app.sim.grasp_hand.set_hand_drives`); README, "The open hand".
 * Preshape: ``reflex_preshape_1`` and ``reflex_preshape_2`` swivel fingers 1 and 2 about axes
   parallel to the palm normal, in [0, pi/2]. Sign convention: for the same value ``s``, finger 1
   turns by ``+s`` about palm +z and finger 2 by ``-s`` (its URDF axis is -z). At ``s = 0`` fingers
@@ -85,6 +89,7 @@ __all__ = [
     "HandDrives",
     "HandGeometry",
     "JointSpec",
+    "check_open_flex",
     "hand_joints",
     "hand_q",
 ]
@@ -243,7 +248,7 @@ class HandGeometry:
     proximal_mass: float = 0.05
     distal_mass: float = 0.03
     preshape_range: tuple[float, float] = (0.0, np.pi / 2)
-    proximal_range: tuple[float, float] = (0.0, 2.8)
+    proximal_range: tuple[float, float] = (-0.2, 2.8)
     distal_range: tuple[float, float] = (0.0, 1.5)
     preshape_velocity: float = 2.0  # rad/s
     flex_velocity: float = 4.0  # rad/s
@@ -381,9 +386,11 @@ class HandDrives:
         finger_force_limit, thumb_force_limit: proximal flex torque limits of fingers 1+2 and
             of the thumb (with equal limits fingers 1 and 2 overpower the thumb).
         distal_force_scale: distal torque limits as a fraction of the proximal ones.
-        proximal_open: proximal flex target of the open hand (before the grasp and at the
+        proximal_open: proximal flex of the straight open hand (before the grasp and at the
             release; the distal flex opens to 0): 0 = every finger straight along the palm
-            normal, negative spreads them outward (within ``HandGeometry.proximal_range``).
+            normal.
+        proximal_spread: proximal flex of the spread open hand (negative: outward, the lower
+            end of ``HandGeometry.proximal_range``); a grasp's ``open_flex`` is one of the two.
         proximal_close, distal_close: flex targets of a closed hand.
         close_s: the closing ramp (smoothstep, velocity feedforward); squeeze_s: the closed
             hold that follows it before the hand may move; open_s: the opening ramp.
@@ -400,6 +407,7 @@ class HandDrives:
     thumb_force_limit: float = 4.0
     distal_force_scale: float = 0.5
     proximal_open: float = 0.0
+    proximal_spread: float = -0.2
     proximal_close: float = 1.9
     distal_close: float = 1.4
     close_s: float = 0.6
@@ -414,6 +422,22 @@ class HandDrives:
 
 
 HAND_DRIVES = HandDrives()
+
+
+def check_open_flex(value, field: str = "open_flex") -> float:
+    """``value`` as the proximal flex of an open hand (rad), between the spread and the
+    straight open hand (``[HAND_DRIVES.proximal_spread, HAND_DRIVES.proximal_open]``), or a
+    :class:`app.errors.InputError` naming ``field``."""
+    from app.errors import InputError
+
+    lo, hi = HAND_DRIVES.proximal_spread, HAND_DRIVES.proximal_open
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise InputError(field, f"expected a number (rad), got {value!r}") from None
+    if not np.isfinite(v) or v < lo - 1e-9 or v > hi + 1e-9:
+        raise InputError(field, f"open flex {v:.3f} rad is outside [{lo:.3f}, {hi:.3f}] rad")
+    return float(np.clip(v, lo, hi))
 
 
 @dataclass(frozen=True)

@@ -14,7 +14,7 @@ Endpoints (all JSON; errors answer ``{"detail": "<what to do>"}`` with a 4xx sta
 * ``POST /api/sequences {"tasks": [{"pick", "target": [x, y, yaw], "alpha"}, ...], "order"?}``
   -> 202 ``{"id"}`` (a rearrangement: each task planned jointly on the scene the previous ones
   leave); ``GET /api/sequences/{id}`` (state, per task results); ``GET /api/sequences/{id}/file``
-  (the ``pnp-sequence/1`` document with its content hash); ``GET /api/sequences/{id}/events``
+  (the ``pnp-sequence/2`` document with its content hash); ``GET /api/sequences/{id}/events``
   (Server-Sent Events: ``sequence`` with the order, per task ``task_started``, its ``iterate`` s
   and ``task_planned``, then ``result``, ``cancelled`` or ``error``);
   ``POST /api/sequences/{id}/cancel``; ``POST /api/sequences/{id}/simulate`` (every task in one
@@ -530,7 +530,7 @@ def create_app(
     @app.get(
         "/api/plans/{plan_id}/file",
         tags=["plans"],
-        summary="The plan file (pnp-plan/1 JSON with its content hash)",
+        summary="The plan file (pnp-plan/2 JSON with its content hash)",
         operation_id="get_plan_file",
         responses=_errors(404, 409, 422),
     )
@@ -634,7 +634,7 @@ def create_app(
     @app.get(
         "/api/sequences/{sequence_id}/file",
         tags=["sequences"],
-        summary="The sequence file (pnp-sequence/1 JSON with its content hash)",
+        summary="The sequence file (pnp-sequence/2 JSON with its content hash)",
         operation_id="get_sequence_file",
         responses=_errors(404, 409, 422),
     )

@@ -1312,6 +1312,7 @@ class Session:
             "q": _fl(st.q),
             "preshape": _f(st.preshape),
             "gripper_closed": bool(st.gripper_closed),
+            "open_flex": _f(st.open_flex),
             "connected": bool(st.connected),
             "busy": bool(st.busy),
             "time": _f(st.time),

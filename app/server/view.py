@@ -549,17 +549,24 @@ class SessionView:
             self.robot_replay,
         )
 
-    def show_iterate(self, job: PlanJob, best_x: np.ndarray, final: bool = False) -> None:
-        """Draw the best iterate: the arm at the grasp (blue ghost) and at the place (orange
-        ghost) with the ghost object in the hand; ``final``: the plan's result, arms and object
-        in the final colour (green) instead."""
+    def show_iterate(
+        self,
+        job: PlanJob,
+        best_x: np.ndarray,
+        final: bool = False,
+        open_flex: float = HAND_DRIVES.proximal_open,
+    ) -> None:
+        """Draw the best iterate: the arm at the grasp (blue ghost, the hand open to
+        ``open_flex``) and at the place (orange ghost) with the ghost object in the hand;
+        ``final``: the plan's result (with its own open hand), arms and object in the final
+        colour (green) instead."""
         ev = job.last_iterate or {}
         x = np.asarray(best_x, dtype=np.float64)
         q_g, s, q_p = x[:7], float(x[7]), x[8:15]
         grasp, place = (
             (self.final_grasp, self.final_place) if final else (self.robot_grasp, self.robot_place)
         )
-        grasp.set(q_g, hand_q(s, HAND_DRIVES.proximal_open))
+        grasp.set(q_g, hand_q(s, open_flex))
         place.set(q_p, hand_q(s, 1.0, 0.6))
         grasp.visible = place.visible = True
         ghosts = (self.robot_grasp, self.robot_place)
@@ -602,10 +609,11 @@ class SessionView:
         if job.status == "done" and job.result is not None:
             r = job.result
             x = np.concatenate([r.grasp.q, [r.grasp.preshape], r.place.q])
-            self.show_iterate(job, x, final=True)
+            self.show_iterate(job, x, final=True, open_flex=r.grasp.open_flex)
+            hand = "straight" if r.grasp.open_flex == HAND_DRIVES.proximal_open else "spread"
             self.gui_numbers.content = (
                 f"plan {job.id}: **{'feasible' if r.feasible else 'infeasible'}** "
-                f"({r.method}), F {r.p_grasp:.3f}, H {r.p_place:.3f}, "
+                f"({r.method}), F {r.p_grasp:.3f}, H {r.p_place:.3f}, {hand} open hand, "
                 f"{r.iterations} iterates, {r.timings.get('total', 0):.1f} s  \n"
                 f"x_p = ({r.place.x_p[0]:.3f}, {r.place.x_p[1]:.3f}, "
                 f"{math.degrees(r.place.x_p[2]):.1f} deg)  \n"

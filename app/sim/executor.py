@@ -14,7 +14,9 @@ segment under joint drives:
   swivels) follows each segment's ``preshape``. The finger flex targets ramp
   (:func:`app.sim.grasp_hand.finger_targets`: smoothstep, velocity feedforward) to closed in a
   ``"close"`` segment, then squeeze, step for step as the grasp trials close; stay where they are
-  in ``"hold"``; ramp back to open (``HAND_DRIVES.proximal_open``) in an ``"open"`` segment. A
+  in ``"hold"``; ramp back to open (the segment's ``open_flex``: straight or spread, the
+  fingers' open stop moved with it, :func:`app.sim.grasp_hand.set_open_stop`) in an ``"open"``
+  segment. A
   gripper segment lasts at least as long as its ramp (``grip_s`` or ``open_s``): when its
   trajectory is shorter, the arm holds the trajectory's last point for the rest.
 * After the last segment the arm holds still for ``settle_after_release_s`` and the outcome is
@@ -78,6 +80,7 @@ from app.robot.model import (
     HAND_JOINT_NAMES,
     PALM_LINK,
     HandDrives,
+    check_open_flex,
 )
 from app.robot.urdf import default_urdf_path
 from app.scenes.spec import SceneSpec
@@ -90,6 +93,7 @@ from app.sim.grasp_hand import (
     in_hand_change,
     release_start,
     set_hand_drives,
+    set_open_stop,
 )
 from app.sim.physx import PhysxConfig
 from app.sim.world import SceneWorld, WorldConfig, build_world
@@ -435,6 +439,7 @@ def _check_motion(motion: PickPlaceMotion, config: ExecutorConfig) -> None:
             raise InputError(f"{f}.gripper", f"expected one of {GRIPPER_COMMANDS}, got {s.gripper}")
         if not (np.isfinite(s.preshape) and -1e-6 <= s.preshape <= math.pi / 2 + 1e-6):
             raise InputError(f"{f}.preshape", f"must be in [0, pi/2], got {s.preshape}")
+        check_open_flex(s.open_flex, f"{f}.open_flex")
         _check_trajectory(s.trajectory, f"{f}.trajectory")
         if i:
             gap = np.abs(np.asarray(s.trajectory.q[0]) - np.asarray(segs[i - 1].trajectory.q[-1]))
@@ -623,11 +628,11 @@ class _WorldRun:
         robot.set_qpos(q_start, ARM_JOINT_NAMES)
         robot.set_qpos([seg0.preshape, seg0.preshape], PRESHAPE_JOINTS)
         robot.set_drive(c.arm_stiffness, c.arm_damping, c.arm_force_limits, ARM_JOINT_NAMES)
-        set_hand_drives(robot, c.hand)
+        set_hand_drives(robot, c.hand, seg0.open_flex)
         robot.set_targets(q_start, np.zeros(7), ARM_JOINT_NAMES)
         robot.set_targets([seg0.preshape] * 2, joint_names=PRESHAPE_JOINTS)
-        robot.set_qpos(np.full(3, c.hand.proximal_open), PROXIMAL_JOINTS)
-        robot.set_targets(np.full(3, c.hand.proximal_open), joint_names=PROXIMAL_JOINTS)
+        robot.set_qpos(np.full(3, seg0.open_flex), PROXIMAL_JOINTS)
+        robot.set_targets(np.full(3, seg0.open_flex), joint_names=PROXIMAL_JOINTS)
         robot.set_targets(np.zeros(3), joint_names=DISTAL_JOINTS)
         self.arm_idx = [robot.joint_names.index(n) for n in ARM_JOINT_NAMES]
         self.hand_idx = [robot.joint_names.index(n) for n in HAND_JOINT_NAMES]
@@ -636,7 +641,8 @@ class _WorldRun:
         self.q_target = q_start
         self.steps = 0
         # current flex targets (all fingers alike)
-        self.finger = {"prox": c.hand.proximal_open, "dist": 0.0}
+        self.finger = {"prox": seg0.open_flex, "dist": 0.0}
+        self.open_stop = seg0.open_flex
 
         # Objects settle under a robot holding still at its start (it should touch nothing).
         n_settle = max(0, round(c.settle_before_s / self.dt))
@@ -747,7 +753,6 @@ class _WorldRun:
         def palm_obj() -> np.ndarray:
             return np.linalg.inv(robot.link_pose(PALM_LINK)) @ world.pose(pick_id)
 
-        opened = (c.hand.proximal_open, 0.0)
         for seg in motion.segments:
             w0 = time.perf_counter()
             s0 = self.steps * dt
@@ -758,8 +763,11 @@ class _WorldRun:
                 ramp_to, ramp_s = (c.hand.proximal_close, c.hand.distal_close), c.hand.close_s
                 duration = max(duration, c.hand.grip_s)
             elif seg.gripper == "open":
-                ramp_to, ramp_s = opened, c.hand.open_s
-                if ramp_from != ramp_to:  # a closed hand: every finger lets go at once
+                ramp_to, ramp_s = (seg.open_flex, 0.0), c.hand.open_s
+                if seg.open_flex < self.open_stop:  # room for a wider open hand first
+                    set_open_stop(robot, seg.open_flex)
+                    self.open_stop = seg.open_flex
+                if ramp_from != ramp_to:  # a closed hand (or another open one): let go at once
                     qpos = robot.qpos()
                     ramp_from = release_start(qpos[self.prox_idx], qpos[self.dist_idx])
                     duration = max(duration, c.hand.open_s)
@@ -776,6 +784,9 @@ class _WorldRun:
                 step(seg.phase)
             finger["prox"], finger["dist"] = ramp_to
             set_fingers(*ramp_to)
+            if seg.gripper == "open" and seg.open_flex > self.open_stop:  # the stop follows
+                set_open_stop(robot, seg.open_flex)
+                self.open_stop = seg.open_flex
             self.q_target = np.asarray(tr.q[-1], dtype=np.float64)
             robot.set_targets(self.q_target, np.zeros(7), ARM_JOINT_NAMES)
             if seg.phase == "approach":

@@ -47,6 +47,7 @@ __all__ = [
     "grip_targets",
     "in_hand_change",
     "set_hand_drives",
+    "set_open_stop",
     "write_floating_hand_urdf",
 ]
 
@@ -84,9 +85,13 @@ def in_hand_change(
     return float(np.linalg.norm(centre_b - centre_a)), turn
 
 
-def set_hand_drives(robot, drives: HandDrives = HAND_DRIVES) -> None:
+def set_hand_drives(
+    robot, drives: HandDrives = HAND_DRIVES, open_flex: float | None = None
+) -> None:
     """The PD drives of the Reflex joints of ``robot`` (an ``app.sim.physx.Robot``: the floating
-    hand or the iiwa + Reflex) from ``drives``: the one place the hand's drives are set."""
+    hand or the iiwa + Reflex) from ``drives``, and the fingers' open stop at ``open_flex``
+    (default ``drives.proximal_open``; :func:`set_open_stop`): the one place the hand's drives
+    are set."""
     d = drives
     robot.set_drive(
         d.preshape_stiffness, d.preshape_damping, d.preshape_force_limit, PRESHAPE_JOINTS
@@ -99,6 +104,18 @@ def set_hand_drives(robot, drives: HandDrives = HAND_DRIVES) -> None:
         [f * d.distal_force_scale for f in f_prox],
         DISTAL_JOINTS,
     )
+    set_open_stop(robot, d.proximal_open if open_flex is None else open_flex)
+
+
+def set_open_stop(robot, open_flex: float) -> None:
+    """The proximal joints' lower limit at ``open_flex`` (rad): an open finger is held where the
+    tendon's spool left it and pushing on it does not bend it further open (a PD drive alone
+    lets a spread finger yield outward, and a spread hand then holds far fewer grasps: README,
+    "The open hand"). ``open_flex`` must lie in ``HandGeometry.proximal_range``."""
+    lo, hi = m.HAND.proximal_range
+    if not (lo - 1e-9 <= open_flex <= hi):
+        raise ValueError(f"open_flex {open_flex} is outside the flex range [{lo}, {hi}]")
+    robot.set_limits(open_flex, hi, PROXIMAL_JOINTS)
 
 
 def _smooth(s: float) -> tuple[float, float]:
@@ -126,13 +143,17 @@ def finger_targets(t: float, start: tuple, end: tuple, ramp_s: float) -> tuple:
     )
 
 
-def grip_targets(t: float, drives: HandDrives = HAND_DRIVES) -> tuple:
+def grip_targets(
+    t: float, drives: HandDrives = HAND_DRIVES, open_flex: float | None = None
+) -> tuple:
     """The flex drive targets (as :func:`finger_targets`) at ``t`` seconds into the grip: the
-    closing ramp from the open hand (``proximal_open``) over ``close_s``, then held closed (the
-    squeeze): the trials' grip, and the executor's ``"close"`` segment from the open hand
-    (:func:`finger_targets` with the same ends), step for step."""
+    closing ramp from the open hand (``open_flex``, default ``drives.proximal_open``) over
+    ``close_s``, then held closed (the squeeze): the trials' grip, and the executor's
+    ``"close"`` segment from the open hand (:func:`finger_targets` with the same ends), step for
+    step."""
     d = drives
-    return finger_targets(t, (d.proximal_open, 0.0), (d.proximal_close, d.distal_close), d.close_s)
+    start = d.proximal_open if open_flex is None else open_flex
+    return finger_targets(t, (start, 0.0), (d.proximal_close, d.distal_close), d.close_s)
 
 
 def release_start(q_proximal: np.ndarray, q_distal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -583,6 +583,21 @@ class Robot:
         for j, i in enumerate(idx):
             self._joints[i].set_drive_properties(float(k[j]), float(d[j]), float(f[j]), "force")
 
+    def set_limits(
+        self,
+        lower: float | Sequence[float],
+        upper: float | Sequence[float],
+        joint_names: Sequence[str] | None = None,
+    ) -> None:
+        """Position limits (rad or m) of the joints (all, or the named ones); scalars broadcast."""
+        idx = self._indices(joint_names)
+        lo = self._vector(lower, len(idx), "lower")
+        hi = self._vector(upper, len(idx), "upper")
+        if np.any(lo > hi):
+            raise InputError("set_limits", "every lower limit must be <= its upper limit")
+        for j, i in enumerate(idx):
+            self._joints[i].set_limits(np.array([[lo[j], hi[j]]], dtype=np.float32))
+
     def set_targets(
         self,
         q: np.ndarray,

@@ -18,6 +18,7 @@ from app.drivers.base import (
 )
 from app.drivers.guard import LimitViolation
 from app.drivers.sim_robot import SimRobotConfig, SimulatedRobotDriver, sample_trajectory
+from app.robot.model import HAND_JOINT_NAMES
 from app.types import JointTrajectory, MotionSegment, PickPlaceMotion
 
 DQ = np.array([0.4, -0.25, 0.35, 0.45, -0.3, 0.3, 0.5])
@@ -147,7 +148,7 @@ def test_refuses_bad_trajectories(driver):
         SimulatedRobotDriver().execute(trapezoid(HOME, HOME + DQ))  # not connected
 
 
-def _motion(preshape: float) -> PickPlaceMotion:
+def _motion(preshape: float, open_flex: float = 0.0) -> PickPlaceMotion:
     q_pre = HOME + np.array([0.3, 0.1, 0.0, 0.2, 0.0, -0.1, 0.2])
     q_grasp = q_pre + np.array([0.0, 0.1, 0.0, 0.1, 0.0, 0.0, 0.0])
     q_place = q_pre + np.array([-0.6, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
@@ -160,7 +161,7 @@ def _motion(preshape: float) -> PickPlaceMotion:
         ("open", JointTrajectory.hold(q_place, 0.1), "open"),
         ("retreat", trapezoid(q_place, HOME), "open"),
     ]
-    return PickPlaceMotion([MotionSegment(p, tr, g, preshape) for p, tr, g in segs])
+    return PickPlaceMotion([MotionSegment(p, tr, g, preshape, open_flex) for p, tr, g in segs])
 
 
 def test_execute_motion_runs_segments_with_gripper():
@@ -200,5 +201,27 @@ def test_execute_motion_runs_segments_with_gripper():
             execute_motion(d, bad)
         assert "segments[4]" in info.value.field and info.value.kind == "start"
         assert d.state().time == t0
+    finally:
+        d.close()
+
+
+def test_execute_motion_opens_the_hand_to_the_segments_flex():
+    from app.robot.model import HAND_DRIVES
+
+    d = SimulatedRobotDriver(SimRobotConfig(real_time_factor=None))
+    d.connect()
+    try:
+        f = HAND_DRIVES.proximal_spread
+        res = execute_motion(d, _motion(0.8, f))
+        assert res.ok, res.reason
+        st = d.state()
+        assert not st.gripper_closed and st.open_flex == pytest.approx(f)
+        robot = d._robot
+        prox = [robot.joint_names.index(n) for n in HAND_JOINT_NAMES[2:5]]
+        assert np.allclose(robot.qpos()[prox], f, atol=0.02)
+        # and back to a straight open hand: the stop follows
+        d.gripper_open(HAND_DRIVES.proximal_open)
+        assert np.allclose(robot.qpos()[prox], HAND_DRIVES.proximal_open, atol=0.02)
+        assert robot.joint_info(HAND_JOINT_NAMES[2]).lower == pytest.approx(0.0)
     finally:
         d.close()

@@ -161,6 +161,36 @@ def test_execute_motion_writes_commands_in_order(tmp_path):
     assert len(list(tmp_path.glob("*.json"))) == n
 
 
+def test_a_spread_open_hand_is_commanded_before_the_approach_and_at_the_release(tmp_path):
+    from dataclasses import replace
+
+    from app.robot.model import HAND_DRIVES
+
+    d = TrajectoryFileDriver(tmp_path)
+    d.connect()
+    q1, q2 = HOME + 0.5 * DQ, HOME + DQ
+    f = HAND_DRIVES.proximal_spread
+    segs = [
+        MotionSegment("pre_grasp", trapezoid(HOME, q1), "open", 0.6, f),
+        MotionSegment("approach", trapezoid(q1, q2), "open", 0.6, f),
+        MotionSegment("close", JointTrajectory.hold(q2, 0.2), "close", 0.6, f),
+        MotionSegment("open", JointTrajectory.hold(q2, 0.2), "open", 0.6, f),
+        MotionSegment("retreat", trapezoid(q2, HOME), "open", 0.6, f),
+    ]
+    assert execute_motion(d, PickPlaceMotion(segs)).ok
+    grips = [json.loads(p.read_text()) for p in sorted(tmp_path.glob("*-gripper.json"))]
+    assert [g["command"] for g in grips] == ["open", "preshape", "close", "open"]
+    assert all(g["open_flex"] == pytest.approx(f) for g in grips)
+    assert d.state().open_flex == pytest.approx(f)
+    # Out of the hand's open range: refused before anything is written, naming the segment.
+    n = len(list(tmp_path.glob("*.json")))
+    bad = [replace(segs[0], open_flex=0.3)]
+    with pytest.raises(InputError) as info:
+        execute_motion(d, PickPlaceMotion(bad))
+    assert info.value.field == "motion.segments[0].open_flex"
+    assert len(list(tmp_path.glob("*.json"))) == n
+
+
 def test_bad_config(tmp_path):
     with pytest.raises(InputError) as info:
         TrajectoryFileDriver(tmp_path, TrajectoryFileConfig(initial_q=(0.0,) * 6)).connect()

@@ -137,3 +137,65 @@ def test_fused_fk_equals_the_product_of_joint_transforms_in_value_and_gradient(a
     assert torch.autograd.gradcheck(
         lambda z: arm.frames_and_spheres(z, arm.sphere_set(idx)), (small,)
     )
+
+
+def _ring(radius: float, z: tuple[float, float], n: int = 72) -> torch.Tensor:
+    """``(1, N, 3)`` points on a vertical cylinder about the palm normal (a mug's wall)."""
+    a = torch.linspace(0.0, 2 * np.pi, n, dtype=torch.float64)[:-1]
+    zs = torch.linspace(*z, 5, dtype=torch.float64)
+    A, Z = torch.meshgrid(a, zs, indexing="ij")
+    pts = torch.stack([radius * torch.cos(A), radius * torch.sin(A), Z], -1).reshape(-1, 3)
+    return pts[None]
+
+
+def test_a_straight_open_finger_reaches_into_an_object_wider_than_its_gap():
+    from app.planning.arm import straight_finger_depth
+
+    # The straight fingers' inner faces are 37 mm from the palm axis (the thumb's closing
+    # direction +x, fingers 1/2 at preshape 0 toward it): an 80 mm mug's wall lies 3 mm inside
+    # them, a 50 mm can's 12 mm short of them; a wide wall beyond the fingertips is not met.
+    h = m.HAND
+    tip = h.flex_height + h.proximal_length + h.distal_length
+    mug, can = _ring(0.040, (0.03, 0.09), n=721), _ring(0.025, (0.03, 0.09), n=721)
+    beyond = _ring(0.045, (tip + 0.005, tip + 0.05))
+    zero = torch.zeros(1, dtype=torch.float64)
+    inner = h.finger_x - h.finger_thickness / 2
+    assert float(straight_finger_depth(mug, zero)) == pytest.approx(0.040 - inner, abs=2e-4)
+    assert float(straight_finger_depth(can, zero)) == pytest.approx(0.025 - inner, abs=2e-4)
+    assert float(straight_finger_depth(beyond, zero)) == -np.inf
+
+    # The preshape turns fingers 1 and 2 about their own axes: a 32 x 16 mm brick pinched
+    # between them (preshape pi/2, its long side along x, centred at x = finger_x) is 10 mm
+    # clear of both; a 60 mm bar along y there runs through both sections whatever the spread.
+    def bar(half_x: float, half_y: float) -> torch.Tensor:
+        xs = torch.linspace(-half_x, half_x, 33, dtype=torch.float64)
+        ys = torch.linspace(-half_y, half_y, 61, dtype=torch.float64)
+        X, Y = torch.meshgrid(xs, ys, indexing="ij")
+        return torch.stack([h.finger_x + X, Y, torch.full_like(X, 0.10)], -1).reshape(1, -1, 3)
+
+    pinch = torch.tensor([np.pi / 2], dtype=torch.float64)
+    clear = h.swivel_separation / 2 - h.finger_thickness / 2 - 0.008
+    assert float(straight_finger_depth(bar(0.016, 0.008), pinch)) == pytest.approx(-clear)
+    for s in (zero, pinch):
+        depth = float(straight_finger_depth(bar(0.008, 0.030), s))
+        assert depth == pytest.approx(h.finger_thickness / 2, abs=1e-3)
+
+
+def test_open_flex_for_sees_the_object_in_each_grasp_palm_frame():
+    from app.planning.arm import OPEN_SPREAD_DEPTH_M, open_flex_for
+
+    # A mug standing at (0.6, 0.1) on the table; two top grasps: over it (the straight fingers
+    # would land 3 mm into its rim: spread) and 20 cm beside it (nothing in the way: straight).
+    assert OPEN_SPREAD_DEPTH_M < 0.003
+    mug = _ring(0.040, (0.0, 0.09), n=721)[0]
+    mug_world = torch.stack([0.6 + mug[:, 0], 0.1 + mug[:, 1], mug[:, 2]], -1)
+    T = torch.eye(4, dtype=torch.float64).repeat(2, 1, 1)
+    T[:, :3, :3] = torch.diag(torch.tensor([1.0, -1.0, -1.0], dtype=torch.float64))  # palm down
+    T[0, :3, 3] = torch.tensor([0.6, 0.1, 0.12])
+    T[1, :3, 3] = torch.tensor([0.6, 0.3, 0.12])
+    d = m.HAND_DRIVES
+    got = open_flex_for(T, torch.zeros(2, dtype=torch.float64), mug_world)
+    assert got.tolist() == [d.proximal_spread, d.proximal_open]
+    # a threshold beyond the mug's 3 mm: straight
+    deep = open_flex_for(T, torch.zeros(2, dtype=torch.float64), mug_world, depth_m=0.005)
+    assert deep.tolist() == [d.proximal_open, d.proximal_open]

@@ -110,6 +110,17 @@ def test_motion_has_every_phase_in_order_and_joins_exactly(planned):
     assert set(out.timings) >= {"approach", "pre_grasp", "transfer", "total"}
 
 
+def test_every_segment_opens_the_hand_of_the_plan(planned):
+    from dataclasses import replace
+
+    result, scene, out = planned
+    assert {s.open_flex for s in out.motion.segments} == {result.grasp.open_flex}
+    spread = replace(result, grasp=replace(result.grasp, open_flex=HAND_DRIVES.proximal_spread))
+    out_spread = build_motion(spread, scene, MotionConfig())
+    assert out_spread.success, out_spread.reason
+    assert {s.open_flex for s in out_spread.motion.segments} == {HAND_DRIVES.proximal_spread}
+
+
 def test_every_segment_passes_the_driver_limit_guard(planned):
     _, _, out = planned
     guard = LimitGuard()

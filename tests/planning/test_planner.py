@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from app.errors import InputError
-from app.planning.arm import ArmKinematics
+from app.planning.arm import ArmKinematics, open_flex_for
 from app.planning.grasp_model import GraspModel
 from app.planning.optim import ALConfig, LBFGSConfig
 from app.planning.placement import GaussianTargetLikelihood
@@ -23,6 +23,7 @@ from app.planning.planner import (
     PlanResult,
     _Problem,
 )
+from app.robot import model as m
 from app.types import SE2, PlaceRegion
 
 SMALL = PlannerConfig(
@@ -149,6 +150,48 @@ def test_joint_plan_streams_iterates_then_a_result_that_honours_the_constraints(
     best = int(np.argmax(np.where(st.feasible, st.p_grasp * st.p_place, -1.0)))
     np.testing.assert_allclose(st.T_world_palm_grasp[best], result.grasp.T_world_palm)
     assert st.p_grasp[best] == pytest.approx(result.p_grasp)
+    # The grasp opens the hand the object needs: spread where it does not fit between straight
+    # fingers (and it is in the summary the plan file keeps).
+    T_g = torch.as_tensor(result.grasp.T_world_palm)[None]
+    pre = torch.tensor([result.grasp.preshape], dtype=torch.float64)
+    want = float(open_flex_for(T_g, pre, torch.as_tensor(np.asarray(scene.Z_O)))[0])
+    assert result.grasp.open_flex == want
+    assert result.summary()["grasp"]["open_flex"] == want
+
+
+def test_the_open_hand_of_each_start_is_the_one_its_object_needs(scene_and_task, model):
+    # Two top grasps of the pick object: the thumb over its centre (its straight column runs
+    # through the object: spread) and 20 cm nearer the robot (straight). The approach clearance of
+    # each is the one of its own open hand's fingertips.
+    from app.planning.arm import IKConfig, hand_points_palm, solve_ik
+    from app.planning.costs import transform_points
+    from app.planning.planner import _distal_index
+
+    scene, task = scene_and_task
+    prob = _problem(scene, task, model, JointPlanner(model, SMALL))
+    Z_O = np.asarray(scene.Z_O)
+    c = Z_O.mean(0)
+    T = torch.eye(4, dtype=torch.float64).repeat(2, 1, 1)
+    T[:, :3, :3] = torch.diag(torch.tensor([1.0, -1.0, -1.0], dtype=torch.float64))
+    for i, dx in enumerate((m.HAND.finger_x, -0.2)):
+        T[i, :3, 3] = torch.tensor([c[0] + dx, c[1], Z_O[:, 2].max() + 0.03])
+    ik = solve_ik(prob.arm, T, config=IKConfig(restarts=16))
+    assert bool(ik.success.all())
+    s = torch.full((2, 1), 0.3, dtype=torch.float64)
+    x = torch.cat([ik.q, s, ik.q], 1)
+    with torch.no_grad():
+        t = prob.terms(x)
+    d = m.HAND_DRIVES
+    assert t["open_flex"].tolist() == [d.proximal_spread, d.proximal_open]
+    L = prob.config.lines
+    for i, flex in enumerate(t["open_flex"].tolist()):
+        tips = hand_points_palm(
+            s[i], proximal=flex, distal=0.0, points_per_link=L.sweep_points_per_link, palm_grid=2
+        )[:, _distal_index(L.sweep_points_per_link)]
+        at = transform_points(t["T_g"][i : i + 1], tips)
+        sweep = torch.cat([at, at - 0.5 * L.standoff * t["T_g"][i, None, None, :3, 2]], 1)
+        want = prob.sdf.query(sweep, include_table=False) - L.sweep_clearance
+        torch.testing.assert_close(t["approach_clearance"][i : i + 1], want)
 
 
 def test_iteration_can_be_cancelled_midway(scene_and_task, model):

@@ -195,7 +195,7 @@ def _plan_stream_simulate_commit(client):
     doc = client.get(f"/api/plans/{pid}/file").json()
     from app.plan_file import content_hash
 
-    assert doc["format"] == "pnp-plan/1" and doc["content_hash"] == plan["digest"]
+    assert doc["format"] == "pnp-plan/2" and doc["content_hash"] == plan["digest"]
     assert content_hash(doc) == plan["digest"]
     # A replay of the stream gives the same events.
     assert [e for e, _ in read_sse(client, pid)] == kinds

@@ -141,7 +141,7 @@ def _plan_stream_simulate_commit(client, session, view):
     doc = client.get(f"/api/sequences/{sid}/file").json()
     from app.plan_file import content_hash
 
-    assert doc["format"] == "pnp-sequence/1" and doc["content_hash"] == seq["digest"]
+    assert doc["format"] == "pnp-sequence/2" and doc["content_hash"] == seq["digest"]
     assert content_hash(doc) == seq["digest"] and len(doc["steps"]) == 2
     # A replay of the stream gives the same events.
     assert [e for e, _ in read_sequence_events(client, sid)] == kinds

@@ -261,6 +261,28 @@ def test_the_hand_lets_go_with_every_finger_at_once(good_outcome: ExecutionOutco
     assert np.all(np.abs(q[-1]) < 0.02)  # and it ends open
 
 
+def test_a_spread_open_hand_opens_and_lets_go_to_its_flex(scene, good_plan) -> None:
+    from dataclasses import replace
+
+    motion, A = good_plan
+    spread = m.HAND_DRIVES.proximal_spread
+    wide = PickPlaceMotion([replace(s, open_flex=spread) for s in motion.segments])
+    out = execute_motion(scene, wide, "box", A, record=True, seed=3)
+    assert out.success, out.reason
+    r = out.recording
+    prox = [i for i, n in enumerate(m.HAND_JOINT_NAMES) if "proximal" in n]
+    phase = np.array(r.phase)
+    before = r.hand_q[phase == "approach"][:, prox]
+    assert np.allclose(before, spread, atol=0.01)  # spread on the way in, held at its stop
+    assert np.all(r.hand_q[:, prox] > spread - 0.005)
+    assert np.allclose(r.hand_q[-1, prox], spread, atol=0.02)  # and open to it again at the end
+    # A flex outside the hand's open range is refused, naming the segment.
+    bad = PickPlaceMotion([replace(s, open_flex=-0.5) for s in motion.segments])
+    with pytest.raises(InputError) as exc:
+        execute_motion(scene, bad, "box", A)
+    assert exc.value.field == "motion.segments[0].open_flex"
+
+
 def test_recording_replays_the_run(good_outcome: ExecutionOutcome, good_plan) -> None:
     rec = good_outcome.recording
     assert rec is not None

@@ -112,6 +112,27 @@ def test_the_chain_holds_any_palm_orientation():
         assert np.allclose(T[:3, 3], q[:3], atol=1e-6)
 
 
+def test_the_open_flex_is_the_fingers_open_stop():
+    from app.robot.model import HAND
+    from app.sim.grasp_hand import PROXIMAL_JOINTS, set_hand_drives, set_open_stop
+
+    world = _world(1.0)
+    hand = world.load_robot(write_floating_hand_urdf())
+    for open_flex, want in ((None, HAND_DRIVES.proximal_open), (-0.2, -0.2)):
+        set_hand_drives(hand, open_flex=open_flex)
+        for name in PROXIMAL_JOINTS:
+            info = hand.joint_info(name)
+            assert (info.lower, info.upper) == pytest.approx((want, HAND.proximal_range[1]))
+    # A finger pushed outward stops at it: a straight finger driven to spread stays straight.
+    set_open_stop(hand, HAND_DRIVES.proximal_open)
+    hand.set_targets(np.full(3, -0.2), joint_names=PROXIMAL_JOINTS)
+    world.step(200)
+    idx = [hand.joint_names.index(n) for n in PROXIMAL_JOINTS]
+    assert np.all(hand.qpos()[idx] > -0.01)
+    with pytest.raises(ValueError, match="open_flex"):
+        set_open_stop(hand, HAND.proximal_range[0] - 0.1)
+
+
 def test_the_gripper_ramp_closes_smoothly_and_holds():
     closed = (HAND_DRIVES.proximal_close, HAND_DRIVES.distal_close)
     ts = np.linspace(0.0, HAND_DRIVES.grip_s, 50)
@@ -142,11 +163,11 @@ def test_a_hand_variant_for_the_trials_changes_only_its_limits():
     from app.robot.urdf import joint_limits_from_urdf
     from app.sim.grasp_hand import FloatingHandConfig, floating_hand_urdf
 
-    wide = replace(HAND, proximal_range=(-0.2, HAND.proximal_range[1]))
+    wide = replace(HAND, proximal_range=(-0.4, HAND.proximal_range[1]))
     base = joint_limits_from_urdf(floating_hand_urdf())
     variant = joint_limits_from_urdf(floating_hand_urdf(FloatingHandConfig(geometry=wide)))
     for name, (lo, hi) in variant.items():
         if name.startswith("reflex_proximal_"):
-            assert (lo, hi) == pytest.approx((-0.2, base[name][1]))
+            assert (lo, hi) == pytest.approx((-0.4, base[name][1]))
         else:
             assert (lo, hi) == base[name]
