@@ -58,6 +58,7 @@ def _cmd_gen(args: argparse.Namespace) -> int:
         kw["heldout_objects"] = tuple(h for h in DatasetConfig().heldout_objects if h in objects)
     if args.size_jitter is not None:
         kw["size_jitter"] = args.size_jitter
+    kw["open_hand"] = args.open_hand
     if args.heldout is not None:
         kw["heldout_objects"] = _names(args.heldout)
     config = DatasetConfig(**kw)
@@ -231,6 +232,13 @@ def register(subparsers, parser_class: type[argparse.ArgumentParser] | None = No
         default=None,
         help="object variety: each dimension of a view's preset scaled by a factor in "
         "[1 - F, 1 + F] (F <= 0.3; default 0: the presets as they are)",
+    )
+    p.add_argument(
+        "--open-hand",
+        choices=("per_grasp", "straight"),
+        default="per_grasp",
+        help="how each trial opens the hand: as the robot does, straight or spread per grasp "
+        "(default), or every trial straight (the datasets made before the per-grasp open hand)",
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     p.add_argument("--json", action="store_true")

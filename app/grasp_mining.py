@@ -152,6 +152,7 @@ def _empty_chunk(max_points: int) -> dict[str, np.ndarray]:
         "view_index": np.zeros(0, np.int32),
         "T_world_palm": np.zeros((0, 4, 4), f64),
         "preshape": np.zeros(0, f64),
+        "open_flex": np.zeros(0, f32),
         "kind": np.zeros(0, np.int8),
         "carry_heading": np.zeros(0, f32),
         "carry_turn_sign": np.zeros(0, np.int8),
@@ -211,12 +212,14 @@ def mine_scene(scene_path: Path, config: MiningConfig, planner) -> dict[str, np.
         T_palm = st.T_world_palm_grasp[b]
         preshape = float(np.clip(st.preshape[b], 0.0, np.pi / 2))
         heading, turn_sign = carry_direction(T_palm, st.T_world_palm_place[b])
+        # the hand opens as the robot would open it for this plan
+        drives = replace(trial_config.drives, proximal_open=float(st.open_flex[b]))
         r = run_trial(
             model.collision,
             T_world_obj,
             T_palm,
             preshape,
-            trial_config,
+            replace(trial_config, drives=drives),
             object_density=model.density,
             carry_heading=heading,
             carry_turn_sign=turn_sign,
@@ -225,6 +228,7 @@ def mine_scene(scene_path: Path, config: MiningConfig, planner) -> dict[str, np.
             "view_index": 0,
             "T_world_palm": T_palm,
             "preshape": preshape,
+            "open_flex": float(st.open_flex[b]),
             "kind": 0 if T_palm[2, 2] < -math.cos(math.radians(45.0)) else 1,
             "carry_heading": heading,
             "carry_turn_sign": turn_sign,

@@ -67,6 +67,14 @@ def test_mining_tries_the_planners_grasps_on_the_perceived_view(mined):
     pts = data["cloud_world"][v, : data["cloud_size"][v]]
     assert np.linalg.norm(pts.mean(axis=0)[:2] - data["T_world_obj"][v, :2, 3]) < 0.06
     assert summary.successes == int(data["label"].sum())
+    # each trial opened the hand as the plan's start would (straight or spread)
+    from app.robot.model import HAND_DRIVES
+
+    f = data["open_flex"]
+    assert len(f) == len(data["label"])
+    assert np.all(
+        np.isclose(f, HAND_DRIVES.proximal_open) | np.isclose(f, HAND_DRIVES.proximal_spread)
+    )
 
 
 def test_a_mining_run_resumes_and_refuses_other_settings(mined):

@@ -429,6 +429,7 @@ class StartSolutions:
         T_world_palm_place: ``(B, 4, 4)`` palm pose of each start's placement.
         p_grasp, p_place: ``(B,)`` F and H of each start.
         feasible: ``(B,)`` each start satisfies every constraint.
+        open_flex: ``(B,)`` each start's open hand (proximal flex, rad).
     """
 
     T_world_palm_grasp: np.ndarray
@@ -437,6 +438,7 @@ class StartSolutions:
     p_grasp: np.ndarray
     p_place: np.ndarray
     feasible: np.ndarray
+    open_flex: np.ndarray
 
 
 #: What the operator can change when there is no plan (:attr:`Infeasibility.remedies`).
@@ -1734,5 +1736,6 @@ class JointPlanner:
                 p_grasp=torch.exp(t["log_F"]).detach().numpy().copy(),
                 p_place=torch.exp(t["log_H"]).detach().numpy().copy(),
                 feasible=feasible.numpy().copy(),
+                open_flex=t["open_flex"].detach().numpy().copy(),
             ),
         )

@@ -22,8 +22,9 @@ the object moved in the hand during the carry, translation and rotation), ``gras
 carry), ``carried`` (the carry
 ran), ``carry_heading``, ``carry_turn_sign`` (the carry's direction and turn), ``release_ran``,
 ``released``, ``release_rise_m`` (the trial's put-down and release: whether the open hand let go;
-absent from data made before the release was part of the trial); and ``heldout_objects``,
-``reasons``.
+absent from data made before the release was part of the trial), ``open_flex`` (the open hand
+of the trial, proximal flex in rad: :attr:`DatasetConfig.open_hand`; absent from data made
+before the per-grasp open hand, all straight); and ``heldout_objects``, ``reasons``.
 """
 
 from __future__ import annotations
@@ -84,6 +85,8 @@ DEFAULT_OBJECTS: tuple[str, ...] = (
     "duplo_1x2",
 )
 #: Object types kept out of training entirely (a box and a can; boxes and round objects remain).
+#: How the trials open the hand (:attr:`DatasetConfig.open_hand`).
+OPEN_HANDS: tuple[str, ...] = ("per_grasp", "straight")
 DEFAULT_HELDOUT: tuple[str, ...] = ("sugar_box", "tomato_soup_can")
 
 #: Default sampling weights (others 1): the three brick presets count as one object type, the
@@ -93,7 +96,13 @@ _DEFAULT_WEIGHTS = {"duplo_2x2": 1 / 3, "duplo_2x4": 1 / 3, "duplo_1x2": 1 / 3, 
 DATASET_FILE = "grasps.npz"
 #: Per-trial arrays a chunk may add (kept by :func:`merge_chunks` when every chunk has them):
 #: ``p_grasp``, the planner's F of a grasp it chose (:mod:`app.grasp_mining`).
-OPTIONAL_TRIAL_KEYS: tuple[str, ...] = ("p_grasp", "release_ran", "released", "release_rise_m")
+OPTIONAL_TRIAL_KEYS: tuple[str, ...] = (
+    "p_grasp",
+    "release_ran",
+    "released",
+    "release_rise_m",
+    "open_flex",
+)
 #: The per-trial arrays read off a trial's outcome (:func:`trial_outcome`), with their dtypes.
 TRIAL_OUTCOME_DTYPES: dict[str, type] = {
     "label": np.int8,
@@ -134,6 +143,11 @@ class DatasetConfig:
             factor in ``[1 - size_jitter, 1 + size_jitter]``
             (:func:`app.objects.library.vary_size`; the mass with the volume); 0 = the presets
             as they are.
+        open_hand: how each trial opens the hand: ``"per_grasp"`` as the robot does
+            (:func:`app.planning.arm.open_flex_for` on the view's cloud: straight, or spread
+            where the object reaches into a straight finger; stored per trial as
+            ``open_flex``), or ``"straight"`` (every trial ``trial.drives.proximal_open``: the
+            hand of the datasets made before the per-grasp open hand).
         view, candidates, trial: the components' configs.
     """
 
@@ -150,6 +164,7 @@ class DatasetConfig:
     settle_limit_rad: float = np.deg2rad(3.0)
     friction_range: tuple[float, float] = (0.5, 1.0)
     size_jitter: float = 0.0
+    open_hand: str = "per_grasp"
     view: ViewConfig = field(default_factory=ViewConfig)
     candidates: CandidateConfig = field(default_factory=CandidateConfig)
     trial: TrialConfig = field(default_factory=TrialConfig)
@@ -159,6 +174,8 @@ class DatasetConfig:
             raise InputError("grasps_per_view", "must be >= 1")
         if self.chunk_trials < 1:
             raise InputError("chunk_trials", "must be >= 1")
+        if self.open_hand not in OPEN_HANDS:
+            raise InputError("open_hand", f"expected one of {OPEN_HANDS}, got {self.open_hand!r}")
         if self.object_weights is not None and (
             len(self.object_weights) != len(self.objects)
             or min(self.object_weights) < 0
@@ -184,11 +201,14 @@ class DatasetConfig:
         return w / w.sum()
 
     def fingerprint(self) -> dict:
-        """The settings that determine the data (compared when a run resumes). ``size_jitter``,
-        added after the format's first runs, is left out at 0 (so those runs still resume)."""
+        """The settings that determine the data (compared when a run resumes). ``size_jitter``
+        and ``open_hand``, added after the format's first runs, are left out at 0 and
+        ``"straight"`` (so those runs still resume, as what they were made with)."""
         d = asdict(self)
         if d["size_jitter"] == 0.0:
             del d["size_jitter"]
+        if d["open_hand"] == "straight":
+            del d["open_hand"]
         return json.loads(json.dumps(d, default=float))
 
 
@@ -340,6 +360,25 @@ def trial_outcome(r: GraspTrial) -> dict[str, object]:
     }
 
 
+def _open_flex(
+    T_world_palm: np.ndarray, preshape: np.ndarray, cloud: np.ndarray, config: DatasetConfig
+) -> list[float]:
+    """Each candidate's open hand (proximal flex, rad) by ``config.open_hand``."""
+    if config.open_hand == "straight":
+        return [float(config.trial.drives.proximal_open)] * len(preshape)
+    import torch
+
+    from app.planning.arm import open_flex_for
+
+    flex = open_flex_for(
+        torch.as_tensor(np.asarray(T_world_palm, dtype=np.float64)),
+        torch.as_tensor(np.asarray(preshape, dtype=np.float64)),
+        torch.as_tensor(np.asarray(cloud, dtype=np.float64)),
+        config.trial.drives,
+    )
+    return [float(f) for f in flex]
+
+
 def generate_chunk(
     index: int,
     n_trials: int,
@@ -353,7 +392,8 @@ def generate_chunk(
     Written atomically to ``out_dir/chunks/chunk_XXXXX.npz`` when ``out_dir`` is given.
     Returns the chunk's arrays (views: ``view_object``, ``T_world_obj``, ``T_world_camera``,
     ``cloud_world`` (V, P, 3) NaN-padded, ``cloud_size``; trials: ``view_index``, ``T_world_palm``,
-    ``preshape``, ``kind``, ``label``, ``reason``, ``rise_m``, ``push_m``, ``slip_m``, ``slip_deg``,
+    ``preshape``, ``open_flex``, ``kind``, ``label``, ``reason``, ``rise_m``, ``push_m``,
+    ``slip_m``, ``slip_deg``,
     ``grasp_shift_m``, ``grasp_shift_deg``, ``carried``, ``carry_heading``, ``carry_turn_sign``,
     ``wall_s``, ``release_ran``, ``released``, ``release_rise_m``).
     """
@@ -367,6 +407,7 @@ def generate_chunk(
             "view_index",
             "T_world_palm",
             "preshape",
+            "open_flex",
             "kind",
             "carry_heading",
             "carry_turn_sign",
@@ -388,6 +429,7 @@ def generate_chunk(
         cands = sample_candidates(
             view["cloud"], k, rng, config.candidates, config.trial.table_height
         )
+        flex = _open_flex(cands.T_world_palm[:k], cands.preshape[:k], view["cloud"], config)
         for j in range(k):
             # the carry goes in any horizontal direction, turning either way
             heading = float(rng.uniform(0.0, 2.0 * math.pi))
@@ -397,7 +439,7 @@ def generate_chunk(
                 view["T_world_obj"],
                 cands.T_world_palm[j],
                 float(cands.preshape[j]),
-                config.trial,
+                replace(config.trial, drives=replace(config.trial.drives, proximal_open=flex[j])),
                 object_friction=view["friction"],
                 object_density=view["model"].density,
                 carry_heading=heading,
@@ -406,6 +448,7 @@ def generate_chunk(
             trials["view_index"].append(v)
             trials["T_world_palm"].append(cands.T_world_palm[j])
             trials["preshape"].append(cands.preshape[j])
+            trials["open_flex"].append(flex[j])
             trials["kind"].append(cands.kind[j])
             trials["carry_heading"].append(heading)
             trials["carry_turn_sign"].append(turn_sign)
@@ -426,6 +469,7 @@ def generate_chunk(
         "view_index": np.array(trials["view_index"], dtype=np.int32),
         "T_world_palm": np.array(trials["T_world_palm"], dtype=np.float64),
         "preshape": np.array(trials["preshape"], dtype=np.float64),
+        "open_flex": np.array(trials["open_flex"], dtype=np.float32),
         "kind": np.array(trials["kind"], dtype=np.int8),
         "carry_heading": np.array(trials["carry_heading"], dtype=np.float32),
         "carry_turn_sign": np.array(trials["carry_turn_sign"], dtype=np.int8),

@@ -109,6 +109,15 @@ def test_tiny_run_writes_a_valid_dataset_and_resumes(tmp_path):
     assert np.all(d["released"] <= d["release_ran"])
     assert np.all(d["released"][d["label"] == 1])
     assert np.all(np.isnan(d["release_rise_m"][~d["release_ran"]]))
+    # each trial opened the hand as the robot would for that grasp on that view's cloud
+    from app.planning.arm import open_flex_for
+
+    for t in range(T):
+        v = d["view_index"][t]
+        cloud = torch.as_tensor(d["cloud_world"][v, : d["cloud_size"][v]], dtype=torch.float64)
+        T_palm = torch.as_tensor(d["T_world_palm"][t : t + 1])
+        pre = torch.as_tensor(d["preshape"][t : t + 1])
+        assert d["open_flex"][t] == pytest.approx(float(open_flex_for(T_palm, pre, cloud)[0]))
     # theta is the palm pose in the view's object frame
     T_obj_palm = grasp_to_matrix(torch.as_tensor(d["theta"], dtype=torch.float64)).numpy()
     T_world_palm = d["T_world_objframe"][d["view_index"]] @ T_obj_palm
@@ -149,6 +158,16 @@ def test_size_jitter_varies_the_objects_and_leaves_older_runs_resumable():
             assert np.all(np.abs(ext / preset_ext - 1.0) <= 0.2 + 1e-6)
     # a varied run does not resume into a plain run's folder (the resume compares these)
     assert varied.fingerprint() != TINY.fingerprint()
+
+
+def test_the_open_hand_setting_keeps_straight_runs_resumable():
+    # "straight" is what every run made before the setting was: its fingerprint leaves it out
+    straight = DatasetConfig(**{**TINY.__dict__, "open_hand": "straight"})
+    assert "open_hand" not in straight.fingerprint()
+    assert TINY.fingerprint()["open_hand"] == "per_grasp"
+    with pytest.raises(InputError) as exc:
+        DatasetConfig(open_hand="wide")
+    assert exc.value.field == "open_hand"
 
 
 def test_load_dataset_reports_missing_file(tmp_path):
