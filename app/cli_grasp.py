@@ -94,6 +94,7 @@ def _cmd_mine(args: argparse.Namespace) -> int:
         scenes=args.scenes,
         seed=args.seed,
         grasps_per_scene=args.per_scene,
+        open_hand=args.open_hand,
         workers=args.workers,
     )
 
@@ -252,6 +253,12 @@ def register(subparsers, parser_class: type[argparse.ArgumentParser] | None = No
     p.add_argument("--scenes", type=int, default=400, help="generated scenes (default 400)")
     p.add_argument("--seed", type=int, default=1, help="scene seed (the benchmark's is 0)")
     p.add_argument("--per-scene", type=int, default=8, help="distinct grasps per scene")
+    p.add_argument(
+        "--open-hand",
+        choices=("per_grasp", "straight"),
+        default="per_grasp",
+        help="each trial opens the hand as its plan would (default) or straight",
+    )
     p.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_cmd_mine)

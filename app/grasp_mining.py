@@ -55,6 +55,9 @@ class MiningConfig:
         heldout_objects: pick objects whose scenes are skipped (kept out of training, as in
             :data:`app.sim.grasp_dataset.DEFAULT_HELDOUT`).
         max_points: the stored view cloud is subsampled to at most this many points.
+        open_hand: ``"per_grasp"``: each trial opens the hand as the robot would for its plan's
+            start (its ``open_flex``); ``"straight"``: every trial straight (the mining rounds
+            made before the per-grasp open hand).
         workers: worker processes (one torch thread each).
     """
 
@@ -67,6 +70,7 @@ class MiningConfig:
     alpha: float = 10.0
     heldout_objects: tuple[str, ...] = ("sugar_box", "tomato_soup_can")
     max_points: int = 4096
+    open_hand: str = "per_grasp"
     workers: int = 2
 
     def validate(self) -> None:
@@ -76,10 +80,18 @@ class MiningConfig:
                 raise InputError(name, f"must be an integer >= 1, got {v!r}")
         if not (math.isfinite(self.alpha) and self.alpha > 0):
             raise InputError("alpha", f"must be a finite number > 0, got {self.alpha}")
+        from app.sim.grasp_dataset import OPEN_HANDS
+
+        if self.open_hand not in OPEN_HANDS:
+            raise InputError("open_hand", f"expected one of {OPEN_HANDS}, got {self.open_hand!r}")
 
     def fingerprint(self) -> dict:
+        """The settings a resumed run must match (``open_hand`` left out at ``"straight"``,
+        what the runs made before the setting were)."""
         d = asdict(self)
         d.pop("workers")
+        if d["open_hand"] == "straight":
+            del d["open_hand"]
         return json.loads(json.dumps(d, default=float))
 
 
@@ -212,8 +224,11 @@ def mine_scene(scene_path: Path, config: MiningConfig, planner) -> dict[str, np.
         T_palm = st.T_world_palm_grasp[b]
         preshape = float(np.clip(st.preshape[b], 0.0, np.pi / 2))
         heading, turn_sign = carry_direction(T_palm, st.T_world_palm_place[b])
-        # the hand opens as the robot would open it for this plan
-        drives = replace(trial_config.drives, proximal_open=float(st.open_flex[b]))
+        # the hand opens as the robot would open it for this plan (or straight)
+        flex = trial_config.drives.proximal_open
+        if config.open_hand == "per_grasp":
+            flex = float(st.open_flex[b])
+        drives = replace(trial_config.drives, proximal_open=flex)
         r = run_trial(
             model.collision,
             T_world_obj,
@@ -228,7 +243,7 @@ def mine_scene(scene_path: Path, config: MiningConfig, planner) -> dict[str, np.
             "view_index": 0,
             "T_world_palm": T_palm,
             "preshape": preshape,
-            "open_flex": float(st.open_flex[b]),
+            "open_flex": flex,
             "kind": 0 if T_palm[2, 2] < -math.cos(math.radians(45.0)) else 1,
             "carry_heading": heading,
             "carry_turn_sign": turn_sign,

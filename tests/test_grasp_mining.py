@@ -118,3 +118,11 @@ def test_scenes_whose_pick_is_held_out_are_skipped(tmp_path):
     assert summary.scenes == 1 and summary.skipped == 1 and summary.trials == 0
     data = load_dataset(tmp_path)
     assert len(data["view_object"]) == 0 and len(data["label"]) == 0
+
+
+def test_the_open_hand_setting_keeps_straight_mining_runs_resumable():
+    assert "open_hand" not in MiningConfig(open_hand="straight").fingerprint()
+    assert MiningConfig().fingerprint()["open_hand"] == "per_grasp"
+    with pytest.raises(InputError) as exc:
+        MiningConfig(open_hand="wide").validate()
+    assert exc.value.field == "open_hand"

@@ -200,8 +200,8 @@ class StraightLines:
     planner keeps each line's far end within the arm's reach (wrist centre within
     ``reach_margin`` of the shoulder-to-wrist range) and the open fingers' distal links
     (``sweep_points_per_link`` points along each) clear of the other objects by
-    ``sweep_clearance`` at the grasp and halfway along the approach, and at the placement (where
-    the retreat starts), where the motion moves the hand open;
+    ``sweep_clearance`` where the motion moves the hand open: at the grasp and at the placement,
+    and at the ``sweep_fractions`` of the approach and of the retreat from them;
     :class:`app.planning.motion.MotionConfig` builds the same lines."""
 
     # The open fingertips reach 0.126 m in front of the palm: from 0.15 m back they are clear of
@@ -218,6 +218,10 @@ class StraightLines:
     reach_margin: float = 0.02
     sweep_clearance: float = 0.003
     sweep_points_per_link: int = 2
+    # A spread open hand's fingertips lean 23 mm outward: a quarter of the way up the retreat
+    # they pass the top edge of a neighbour beside the placement that they clear at the
+    # release itself.
+    sweep_fractions: tuple[float, ...] = (0.0, 0.25, 0.5)
 
 
 def _solver_budget(outer_iterations: int) -> ALConfig:
@@ -853,13 +857,14 @@ class _Problem:
         ]
         spread = (open_flex != HAND_DRIVES.proximal_open)[:, None, None]
         open_hand = torch.where(spread, open_hands[1], open_hands[0])
-        Q = open_hand.shape[1]
+        nQ = open_hand.shape[1] * len(L.sweep_fractions)
         open_g = costs.transform_points(T_g, open_hand)
-        sweep = [open_g, open_g - 0.5 * L.standoff * T_g[:, None, :3, 2]]
+        sweep = [open_g - f * L.standoff * T_g[:, None, :3, 2] for f in L.sweep_fractions]
         if place:
             hand_pts = costs.transform_points(T_both, torch.cat([hand, hand], 0))  # (2B, P, 3)
             obj_place = costs.transform_points(T_move, self.obj_points)  # (B, No, 3)
-            sweep.append(costs.transform_points(T_p, open_hand))
+            open_p = costs.transform_points(T_p, open_hand)
+            sweep += [open_p - f * L.retreat * T_p[:, None, :3, 2] for f in L.sweep_fractions]
             pts = torch.cat([*hand_pts.split(B), obj_place, *sweep], 1)
             sph = sph_both
         else:
@@ -873,7 +878,7 @@ class _Problem:
         ).split([n_pts, sph.shape[0] * sph.shape[1]])
         d = d_pts.reshape(pts.shape[:2])
         No = self.obj_points.shape[0] if place else 0
-        sizes = [P, P, No, 2 * Q, Q] if place else [P, 2 * Q]
+        sizes = [P, P, No, nQ, nQ] if place else [P, nQ]
         d_parts = d.split(sizes, 1)
         d_hand_g = torch.minimum(d_parts[0], pts[:, :P, 2] - self.h)
         above = costs.above_table(sph, self.sphere_r, self.h)
@@ -882,7 +887,7 @@ class _Problem:
         arm_clear = arm_clear - c.arm_clearance
         out["grasp_clearance"] = d_hand_g - c.grasp_clearance
         reach = self._line_reach(frames, B)
-        out["approach_clearance"] = d_parts[-2 if place else 1] - L.sweep_clearance
+        out["approach_clearance"] = d_parts[3 if place else 1] - L.sweep_clearance
         if not place:
             out["arm_above_table_g"] = above
             out["arm_clearance_g"] = arm_clear

@@ -28,8 +28,8 @@ SAPIEN) instead of the solver's fast :class:`~app.planning.arm.ArmKinematics`:
   within the arm's reach: the wrist centre, moved with the palm, inside the shoulder distance
   range the elbow allows (from the reference FK of the straight and the bent arm);
 * ``line_clearance``: the open fingers' distal links (at the plan's ``open_flex``) clear of the
-  other objects where the motion moves the hand open: at the grasp, halfway along the approach
-  and at the placement;
+  other objects where the motion moves the hand open: at the grasp and at the placement and at
+  ``StraightLines.sweep_fractions`` of the approach and the retreat from them;
 * ``joint_limits``: both arm configurations inside ``limit_fraction`` of the range, the preshape
   inside its range.
 
@@ -170,7 +170,8 @@ def _line_clearance_check(
     c: PlannerConfig,
 ) -> VerifyCheck:
     """The open fingers' distal links (reference FK, the plan's open hand ``open_flex``) clear
-    of the other objects at the grasp, halfway along the approach and at the placement."""
+    of the other objects at the grasp and the placement and along the approach and the retreat
+    (``StraightLines.sweep_fractions``)."""
     L = c.lines
     samples = {
         k: v for k, v in _hand_points_links(L.sweep_points_per_link).items() if "distal" in k
@@ -187,11 +188,8 @@ def _line_clearance_check(
         axis=1,
     )  # (2, Q, 3)
     at = np.concatenate(
-        [
-            pts[0],
-            pts[0] - 0.5 * L.standoff * T_g[:3, 2],
-            pts[1],
-        ]
+        [pts[0] - f * L.standoff * T_g[:3, 2] for f in L.sweep_fractions]
+        + [pts[1] - f * L.retreat * T_p[:3, 2] for f in L.sweep_fractions]
     )
     d = float(sdf.query(torch.as_tensor(at), include_table=False).min())
     return _check(
@@ -199,8 +197,8 @@ def _line_clearance_check(
         d,
         L.sweep_clearance - c.feasibility_tol,
         ">=",
-        "least SDF of the open fingers at the grasp, halfway along the approach and at the "
-        "placement (objects only)",
+        "least SDF of the open fingers at the grasp and the placement and along the approach "
+        "and the retreat from them (objects only)",
     )
 
 

@@ -162,7 +162,8 @@ def test_joint_plan_streams_iterates_then_a_result_that_honours_the_constraints(
 def test_the_open_hand_of_each_start_is_the_one_its_object_needs(scene_and_task, model):
     # Two top grasps of the pick object: the thumb over its centre (its straight column runs
     # through the object: spread) and 20 cm nearer the robot (straight). The approach clearance of
-    # each is the one of its own open hand's fingertips.
+    # each is the one of its own open hand's fingertips along the approach, and so is the
+    # retreat's at the placement.
     from app.planning.arm import IKConfig, hand_points_palm, solve_ik
     from app.planning.costs import transform_points
     from app.planning.planner import _distal_index
@@ -189,9 +190,16 @@ def test_the_open_hand_of_each_start_is_the_one_its_object_needs(scene_and_task,
             s[i], proximal=flex, distal=0.0, points_per_link=L.sweep_points_per_link, palm_grid=2
         )[:, _distal_index(L.sweep_points_per_link)]
         at = transform_points(t["T_g"][i : i + 1], tips)
-        sweep = torch.cat([at, at - 0.5 * L.standoff * t["T_g"][i, None, None, :3, 2]], 1)
+        z = t["T_g"][i, None, None, :3, 2]
+        sweep = torch.cat([at - f * L.standoff * z for f in L.sweep_fractions], 1)
         want = prob.sdf.query(sweep, include_table=False) - L.sweep_clearance
         torch.testing.assert_close(t["approach_clearance"][i : i + 1], want)
+        # and at the placement, up the retreat
+        at_p = transform_points(t["T_p"][i : i + 1], tips)
+        z_p = t["T_p"][i, None, None, :3, 2]
+        sweep_p = torch.cat([at_p - f * L.retreat * z_p for f in L.sweep_fractions], 1)
+        want_p = prob.sdf.query(sweep_p, include_table=False) - L.sweep_clearance
+        torch.testing.assert_close(t["retreat_clearance"][i : i + 1], want_p)
 
 
 def test_iteration_can_be_cancelled_midway(scene_and_task, model):
