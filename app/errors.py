@@ -7,7 +7,7 @@ constraint. The CLI and the server print the message, never a traceback.
 
 from __future__ import annotations
 
-__all__ = ["CaptureError", "InputError", "PerceptionError", "PnpError"]
+__all__ = ["CaptureError", "InputError", "PerceptionError", "PnpError", "check_range"]
 
 
 class PnpError(Exception):
@@ -21,6 +21,20 @@ class InputError(PnpError, ValueError):
         self.field = field
         self.message = message
         super().__init__(f"{field}: {message}" if field else message)
+
+
+def check_range(value, lo: float, hi: float, field: str, what: str, unit: str = "rad") -> float:
+    """``value`` as a finite float within ``[lo, hi]`` (clipped to it from within 1e-9), or an
+    :class:`InputError` naming ``field`` and saying what ``what`` is and may be."""
+    import math
+
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise InputError(field, f"expected a number ({unit}), got {value!r}") from None
+    if not math.isfinite(v) or v < lo - 1e-9 or v > hi + 1e-9:
+        raise InputError(field, f"{what} {v:.3f} {unit} is outside [{lo:.3f}, {hi:.3f}] {unit}")
+    return min(max(v, lo), hi)
 
 
 class CaptureError(PnpError):

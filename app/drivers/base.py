@@ -21,7 +21,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 
 from app.drivers.guard import LimitGuard
-from app.errors import InputError, PnpError
+from app.errors import InputError, PnpError, check_range
 from app.robot.model import (
     ARM_HOME_Q,
     ARM_JOINT_NAMES,
@@ -223,14 +223,7 @@ class RobotDriver(Protocol):
 
 def check_preshape(s: float, field: str = "preshape") -> float:
     """``s`` as a float within the hand's preshape range, or an InputError."""
-    lo, hi = HAND.preshape_range
-    try:
-        v = float(s)
-    except (TypeError, ValueError):
-        raise InputError(field, f"expected a number (rad), got {s!r}") from None
-    if not np.isfinite(v) or v < lo - 1e-9 or v > hi + 1e-9:
-        raise InputError(field, f"preshape {v:.3f} rad is outside [{lo:.3f}, {hi:.3f}] rad")
-    return float(np.clip(v, lo, hi))
+    return check_range(s, *HAND.preshape_range, field, "preshape")
 
 
 def check_arm_q(q, field: str = "q") -> np.ndarray:

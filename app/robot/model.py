@@ -428,16 +428,10 @@ def check_open_flex(value, field: str = "open_flex") -> float:
     """``value`` as the proximal flex of an open hand (rad), between the spread and the
     straight open hand (``[HAND_DRIVES.proximal_spread, HAND_DRIVES.proximal_open]``), or a
     :class:`app.errors.InputError` naming ``field``."""
-    from app.errors import InputError
+    from app.errors import check_range
 
-    lo, hi = HAND_DRIVES.proximal_spread, HAND_DRIVES.proximal_open
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise InputError(field, f"expected a number (rad), got {value!r}") from None
-    if not np.isfinite(v) or v < lo - 1e-9 or v > hi + 1e-9:
-        raise InputError(field, f"open flex {v:.3f} rad is outside [{lo:.3f}, {hi:.3f}] rad")
-    return float(np.clip(v, lo, hi))
+    d = HAND_DRIVES
+    return check_range(value, d.proximal_spread, d.proximal_open, field, "open flex")
 
 
 @dataclass(frozen=True)
