@@ -155,9 +155,9 @@ def test_malformed_json(client):
 
 
 def test_plan_stream_simulate_commit(client, idle):
-    # clutter-4-a: a scene whose plan (this small planner, seeded) simulates successfully, so the
-    # whole flow runs to a completed commit.
-    r = client.post("/api/session/scene", json={"name": "clutter-4-a"})
+    # clutter-6-a: a scene whose plan (this small planner, seeded) simulates successfully, so the
+    # whole flow runs to a completed commit (its grasp opens the hand spread).
+    r = client.post("/api/session/scene", json={"name": "clutter-6-a"})
     assert r.status_code == 200, r.text
     try:
         _plan_stream_simulate_commit(client)
@@ -191,6 +191,13 @@ def _plan_stream_simulate_commit(client):
     assert plan["status"] == "done" and plan["n_iterates"] == len(its)
     assert plan["motion"]["available"] and plan["motion"]["time_s"] == built["time_s"]
     assert plan["result"]["iterations"] == its[-1]
+    # the grasp's open hand is the plan's: one of the hand's two
+    from app.robot.model import HAND_DRIVES
+
+    assert plan["result"]["grasp"]["open_flex"] in (
+        HAND_DRIVES.proximal_open,
+        HAND_DRIVES.proximal_spread,
+    )
     assert len(plan["digest"]) == 64
     doc = client.get(f"/api/plans/{pid}/file").json()
     from app.plan_file import content_hash

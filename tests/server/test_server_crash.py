@@ -38,7 +38,7 @@ class Server:
             "PNP_DB": str(db),
             "PNP_VISER": "false",
             "PNP_WARMUP": "false",
-            "PNP_SCENE": "clutter-4-a",
+            "PNP_SCENE": "clutter-6-a",
             "PNP_N_STARTS": "8",
             "PNP_OUTER_ITERATIONS": "3",
             "PNP_INNER_ITERATIONS": "8",
