@@ -213,6 +213,14 @@ function drawPlot() {
 
 // Why there is no plan: the binding constraint of the best start, its value and what the
 // operator can change (the result's typed infeasibility field); a restored near miss says so.
+// The grasp's open hand: straight (flex 0) or spread (the fingers opened outward, for an object
+// that does not fit between straight fingers).
+function openHandText(r) {
+  if (!r.grasp || r.grasp.open_flex === undefined) return "";
+  const f = r.grasp.open_flex;
+  return "<br>open hand " + (f < 0 ? "spread (" + fmt(f, 2) + " rad)" : "straight");
+}
+
 function whyText(r) {
   const why = r.infeasibility;
   if (why) {
@@ -270,7 +278,7 @@ function showResult(p) {
   div.innerHTML = "plan " + p.id + ": " + verdict + " (" + r.method + "), F " + fmt(r.p_grasp) +
     ", H " + fmt(r.p_place) + ", " + r.iterations + " iterates, " + fmt(r.time_s, 1) + " s<br>" +
     "placement x " + fmt(r.x_p[0]) + ", y " + fmt(r.x_p[1]) + ", yaw " +
-    fmt((r.x_p[2] * 180) / Math.PI, 1) + " deg" + whyText(r) +
+    fmt((r.x_p[2] * 180) / Math.PI, 1) + " deg" + openHandText(r) + whyText(r) +
     (p.motion && !p.motion.available ? "<br>" + p.motion.reason : "") +
     (p.motion && p.motion.time_s !== undefined ? "<br>" + motionText(p.motion) : "") +
     (p.digest ? '<br><span class="muted">content sha256 ' + p.digest.slice(0, 16) + "</span>" : "");

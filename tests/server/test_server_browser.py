@@ -65,6 +65,9 @@ def test_operator_page_plans_in_the_browser(live_server, idle):
             page.click("#plan")
             expect(page.locator("#it-iteration")).not_to_have_text("-", timeout=120_000)
             expect(page.locator("#result")).to_contain_text("feasible", timeout=240_000)
+            # the grasp's open hand is named
+            hand = re.compile(r"open hand (straight|spread)")
+            expect(page.locator("#result")).to_contain_text(hand)
             expect(page.locator("#plan")).to_be_enabled()
             assert page.locator("#it-F").inner_text() != "-"
             expect(page.locator("#history tbody tr").first).to_contain_text("done")
@@ -132,7 +135,7 @@ def _screen_point(p, pos, look, fov_deg: float, width: float, height: float):
 
 @pytest.mark.slow
 def test_click_an_object_in_the_view_then_plan_simulate_commit(session, make_settings):
-    """clutter-4-a (its plan passes simulation with the test planner): the 3-D view in the page,
+    """clutter-6-a (its plan passes simulation with the test planner): the 3-D view in the page,
     a click on another object makes it the pick, a click back on the first makes that the pick
     again; then plan, simulate and commit in the page. Screenshots in artifacts/server/."""
     import threading
@@ -161,7 +164,7 @@ def test_click_an_object_in_the_view_then_plan_simulate_commit(session, make_set
             time.sleep(0.1)
 
     wait_idle()
-    session.load_scene("clutter-4-a")
+    session.load_scene("clutter-6-a")
     view = SessionView(session, "127.0.0.1", free_port())
     view.start()
     settings = make_settings(session.settings.db, viser=True, viser_port=view.port)
