@@ -47,6 +47,7 @@ from app.sim.grasp_hand import (
     PRESHAPE_JOINTS,
     PROXIMAL_JOINTS,
     finger_targets,
+    make_room_to_open,
     set_hand_drives,
     set_open_stop,
 )
@@ -152,7 +153,6 @@ class SimulatedRobotDriver:
         self._preshape = float(c.initial_preshape)
         self._preshape_target = float(c.initial_preshape)
         self._open_flex = c.hand.proximal_open
-        self._open_stop = c.hand.proximal_open
         self._closed = False
         self._thread: threading.Thread | None = None
         self._handle: ExecutionHandle | None = None
@@ -414,11 +414,7 @@ class SimulatedRobotDriver:
             self._closed = False
             self._open_flex = flex
             self._hand_moving = True
-            if flex < self._open_stop:  # room for the wider hand before it opens
-                set_open_stop(self._robot, flex)
-                self._open_stop = flex
+            make_room_to_open(self._robot, flex)
         self._move_hand(self._preshape_target, self._flex())
         with self._lock:
-            if flex > self._open_stop:  # the stop follows a narrower open hand
-                set_open_stop(self._robot, flex)
-                self._open_stop = flex
+            set_open_stop(self._robot, flex)

@@ -413,26 +413,22 @@ def straight_finger_depth(points_palm: torch.Tensor, preshape: torch.Tensor) -> 
         clearance of the nearest point (``-inf`` without any point at the fingers' height).
     """
     h = m.HAND
-    dt = points_palm.dtype
-    y = h.swivel_separation / 2
-    axes = torch.tensor([[h.finger_x, y], [h.finger_x, -y], [-h.finger_x, 0.0]], dtype=dt)
-    c, s = torch.cos(preshape), torch.sin(preshape)
-    one, zero = torch.ones_like(c), torch.zeros_like(c)
-    # (B, 3, 2) closing directions: fingers 1 / 2 toward the thumb at s = 0, toward each other
-    # at pi/2; the thumb toward fingers 1 and 2.
-    close = torch.stack(
-        [torch.stack([-c, -s], -1), torch.stack([-c, s], -1), torch.stack([one, zero], -1)], 1
-    )
-    across = torch.stack([-close[..., 1], close[..., 0]], -1)
-    rel = points_palm[:, :, None, :2] - axes  # (B, N, 3, 2)
-    a = (rel * close[:, None]).sum(-1).abs()
-    b = (rel * across[:, None]).sum(-1).abs()
-    depth = torch.minimum(0.5 * h.finger_thickness - a, 0.5 * h.finger_width - b)  # (B, N, 3)
+    y0 = h.swivel_separation / 2
+    c, s = torch.cos(preshape)[:, None], torch.sin(preshape)[:, None]
+    # Each finger's axis and closing direction: fingers 1 / 2 toward the thumb at s = 0, toward
+    # each other at pi/2; the thumb toward fingers 1 and 2.
+    fingers = ((h.finger_x, y0, -c, -s), (h.finger_x, -y0, -c, s), (-h.finger_x, 0.0, 1.0, 0.0))
+    x, y, z = points_palm.unbind(-1)  # (B, N) each
+    depth = None
+    for ax, ay, cx, cy in fingers:
+        dx, dy = x - ax, y - ay
+        along = (dx * cx + dy * cy).abs()
+        across = (dy * cx - dx * cy).abs()
+        d = torch.minimum(0.5 * h.finger_thickness - along, 0.5 * h.finger_width - across)
+        depth = d if depth is None else torch.maximum(depth, d)
     tip = h.flex_height + h.proximal_length + h.distal_length
-    z = points_palm[..., 2]
-    at_height = ((z > 0.0) & (z < tip))[..., None]
-    depth = torch.where(at_height, depth, torch.full_like(depth, -torch.inf))
-    return depth.amax(dim=(1, 2))
+    depth = depth.masked_fill(~((z > 0.0) & (z < tip)), -torch.inf)
+    return depth.amax(dim=1)
 
 
 def open_flex_for(

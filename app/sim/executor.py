@@ -91,6 +91,7 @@ from app.sim.grasp_hand import (
     PROXIMAL_JOINTS,
     finger_targets,
     in_hand_change,
+    make_room_to_open,
     release_start,
     set_hand_drives,
     set_open_stop,
@@ -642,7 +643,6 @@ class _WorldRun:
         self.steps = 0
         # current flex targets (all fingers alike)
         self.finger = {"prox": seg0.open_flex, "dist": 0.0}
-        self.open_stop = seg0.open_flex
 
         # Objects settle under a robot holding still at its start (it should touch nothing).
         n_settle = max(0, round(c.settle_before_s / self.dt))
@@ -764,9 +764,7 @@ class _WorldRun:
                 duration = max(duration, c.hand.grip_s)
             elif seg.gripper == "open":
                 ramp_to, ramp_s = (seg.open_flex, 0.0), c.hand.open_s
-                if seg.open_flex < self.open_stop:  # room for a wider open hand first
-                    set_open_stop(robot, seg.open_flex)
-                    self.open_stop = seg.open_flex
+                make_room_to_open(robot, seg.open_flex)
                 if ramp_from != ramp_to:  # a closed hand (or another open one): let go at once
                     qpos = robot.qpos()
                     ramp_from = release_start(qpos[self.prox_idx], qpos[self.dist_idx])
@@ -784,9 +782,8 @@ class _WorldRun:
                 step(seg.phase)
             finger["prox"], finger["dist"] = ramp_to
             set_fingers(*ramp_to)
-            if seg.gripper == "open" and seg.open_flex > self.open_stop:  # the stop follows
+            if seg.gripper == "open":
                 set_open_stop(robot, seg.open_flex)
-                self.open_stop = seg.open_flex
             self.q_target = np.asarray(tr.q[-1], dtype=np.float64)
             robot.set_targets(self.q_target, np.zeros(7), ARM_JOINT_NAMES)
             if seg.phase == "approach":

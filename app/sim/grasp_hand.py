@@ -46,6 +46,7 @@ __all__ = [
     "floating_hand_urdf",
     "grip_targets",
     "in_hand_change",
+    "make_room_to_open",
     "set_hand_drives",
     "set_open_stop",
     "write_floating_hand_urdf",
@@ -141,6 +142,14 @@ def finger_targets(t: float, start: tuple, end: tuple, ramp_s: float) -> tuple:
         (end[0] - start[0]) * rate,
         (end[1] - start[1]) * rate,
     )
+
+
+def make_room_to_open(robot, open_flex: float) -> None:
+    """Before the hand opens to ``open_flex``: where that is wider than the fingers' open stop
+    now, the stop goes there first (the fingers need the room while they open); once the hand
+    is open, :func:`set_open_stop` puts the stop at ``open_flex``."""
+    if open_flex < robot.joint_info(PROXIMAL_JOINTS[0]).lower:
+        set_open_stop(robot, open_flex)
 
 
 def grip_targets(
