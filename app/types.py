@@ -290,7 +290,8 @@ class MotionSegment:
             ``"close"`` or ``"hold"`` (keep closed).
         preshape: the finger spread (rad) during this phase.
         open_flex: the proximal flex of the open fingers (rad): ``HAND_DRIVES.proximal_open``
-            (straight) or ``HAND_DRIVES.proximal_spread`` (spread), the plan's grasp's.
+            (straight) or ``HAND_DRIVES.proximal_spread`` (spread); the plan's grasp's up to the
+            release, ``HAND_DRIVES.proximal_release`` from it.
     """
 
     phase: str

@@ -16,6 +16,10 @@ open        open    hold at the placement
 retreat     open    straight palm line back along -approach by ``retreat_distance``
 =========== ======= ===================================================================
 
+The hand opens to the grasp's ``open_flex`` (straight or spread) before the grasp and to the
+release's (``HAND_DRIVES.proximal_release``, spread) at the placement: the open and retreat
+segments carry it, and the retreat is checked with that hand.
+
 Straight-line phases are solved by IK per waypoint (``cartesian_step`` apart), each predicted
 from its neighbour and then all solved in one batch, starting from the exact grasp / place
 configuration (so the approach ends exactly at ``q_g`` and the descent exactly at ``q_p``); a
@@ -566,6 +570,7 @@ class _Geometry:
     idx_all: torch.Tensor
     idx_arm: torch.Tensor
     hand_open: torch.Tensor
+    hand_release: torch.Tensor
     hand_closed: torch.Tensor
     obj_palm: torch.Tensor
     occ_env: OccupiedClearance
@@ -611,6 +616,9 @@ def phase_checkers(
         idx_arm=torch.tensor(arm_only, dtype=torch.long),
         hand_open=hand_points_palm(
             pre, proximal=float(result.grasp.open_flex), distal=0.0, points_per_link=ppl
+        )[0],
+        hand_release=hand_points_palm(
+            pre, proximal=HAND_DRIVES.proximal_release, distal=0.0, points_per_link=ppl
         )[0],
         hand_closed=hand_points_palm(pre, points_per_link=ppl)[0],
         obj_palm=torch.as_tensor(obj_world @ T_palm_world_g[:3, :3].T + T_palm_world_g[:3, 3]),
@@ -669,7 +677,7 @@ def phase_checkers(
     contact_post = checker(
         sphere_idx=g.idx_arm,
         sdf_arm=g.occ_env,
-        hand_points=g.hand_open,
+        hand_points=g.hand_release,
         hand_margin=0.0,
         hand_table=False,
         table_margin=0.0,
@@ -696,6 +704,7 @@ def _build(
     q_p = np.asarray(result.place.q, dtype=np.float64)
     s = float(result.grasp.preshape)
     f = float(result.grasp.open_flex)
+    f_rel = HAND_DRIVES.proximal_release  # every hand releases spread
     q_home = np.asarray(c.q_home, dtype=np.float64)
     if q_home.shape != (7,):
         raise ValueError(f"q_home must have 7 joints, got {q_home.shape}")
@@ -812,8 +821,8 @@ def _build(
         MotionSegment("lift", line(lift_path, c.lift_height), "hold", s, f),
         MotionSegment("transfer", carried(transfer_path), "hold", s, f),
         MotionSegment("descend", line(descend_path, c.descend_height), "hold", s, f),
-        MotionSegment("open", JointTrajectory.hold(q_p, c.open_duration, c.dt), "open", s, f),
-        MotionSegment("retreat", line(retreat_path, c.retreat_distance), "open", s, f),
+        MotionSegment("open", JointTrajectory.hold(q_p, c.open_duration, c.dt), "open", s, f_rel),
+        MotionSegment("retreat", line(retreat_path, c.retreat_distance), "open", s, f_rel),
     ]
     timings["time_parameterize"] = time.perf_counter() - ts
     return segments

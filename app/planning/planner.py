@@ -192,6 +192,25 @@ def _distal_index(points_per_link: int) -> torch.Tensor:
     return torch.cat([torch.arange(a, a + per_link) for a in start])
 
 
+def _release_hand(
+    preshape: torch.Tensor, open_hands: list[torch.Tensor], points_per_link: int
+) -> torch.Tensor:
+    """``(B, Q, 3)`` the distal links' sweep points (palm frame) of the hand open at the release
+    (``HAND_DRIVES.proximal_release``); ``open_hands`` are those of the straight and the spread
+    hand, reused where the release is one of them."""
+    d = HAND_DRIVES
+    for flex, pts in zip((d.proximal_open, d.proximal_spread), open_hands, strict=True):
+        if d.proximal_release == flex:
+            return pts
+    return hand_points_palm(
+        preshape,
+        proximal=d.proximal_release,
+        distal=0.0,
+        points_per_link=points_per_link,
+        palm_grid=2,
+    )[:, _distal_index(points_per_link)]
+
+
 @dataclass(frozen=True)
 class StraightLines:
     """The straight palm lines the motion adds around the grasp and the placement (metres):
@@ -200,9 +219,13 @@ class StraightLines:
     planner keeps each line's far end within the arm's reach (wrist centre within
     ``reach_margin`` of the shoulder-to-wrist range) and the open fingers' distal links
     (``sweep_points_per_link`` points along each) clear of the other objects by
-    ``sweep_clearance`` where the motion moves the hand open: at the grasp and at the placement,
-    and at the ``sweep_fractions`` of the approach and of the retreat from them;
-    :class:`app.planning.motion.MotionConfig` builds the same lines."""
+    ``sweep_clearance`` (along the approach, of the table as well: the open fingertips reach
+    lower than the closed hand) where the motion moves the hand open: at the grasp and at the
+    placement,
+    and at the ``sweep_fractions`` of the approach and of the retreat from them (the approach
+    with the grasp's open hand, the retreat with the release's,
+    ``HAND_DRIVES.proximal_release``); :class:`app.planning.motion.MotionConfig` builds the same
+    lines and checks them with as many points per link."""
 
     # The open fingertips reach 0.126 m in front of the palm: from 0.15 m back they are clear of
     # the object, so the free-space path to the pre-grasp pose can keep the whole open hand off
@@ -217,11 +240,15 @@ class StraightLines:
     retreat: float = 0.10
     reach_margin: float = 0.02
     sweep_clearance: float = 0.003
-    sweep_points_per_link: int = 2
+    # As dense as the motion's check (``MotionConfig.hand_points_per_link``): with 2 points per
+    # link a distal link that the solver kept 1 mm clear at the placement of gen-s0-016 was
+    # 1.7 mm into a neighbour between its points, and the motion refused the retreat.
+    sweep_points_per_link: int = 4
     # A spread open hand's fingertips lean 23 mm outward: a quarter of the way up the retreat
     # they pass the top edge of a neighbour beside the placement that they clear at the
-    # release itself.
-    sweep_fractions: tuple[float, ...] = (0.0, 0.25, 0.5)
+    # release itself; on gen-s0-033 one came within 0.4 mm of an overhang 8 cm up. The whole
+    # line is checked.
+    sweep_fractions: tuple[float, ...] = (0.0, 0.25, 0.5, 0.75, 1.0)
 
 
 def _solver_budget(outer_iterations: int) -> ALConfig:
@@ -863,7 +890,9 @@ class _Problem:
         if place:
             hand_pts = costs.transform_points(T_both, torch.cat([hand, hand], 0))  # (2B, P, 3)
             obj_place = costs.transform_points(T_move, self.obj_points)  # (B, No, 3)
-            open_p = costs.transform_points(T_p, open_hand)
+            # Every hand releases the same way (HAND_DRIVES.proximal_release).
+            release_hand = _release_hand(s, open_hands, L.sweep_points_per_link)
+            open_p = costs.transform_points(T_p, release_hand)
             sweep += [open_p - f * L.retreat * T_p[:, None, :3, 2] for f in L.sweep_fractions]
             pts = torch.cat([*hand_pts.split(B), obj_place, *sweep], 1)
             sph = sph_both
@@ -887,7 +916,11 @@ class _Problem:
         arm_clear = arm_clear - c.arm_clearance
         out["grasp_clearance"] = d_hand_g - c.grasp_clearance
         reach = self._line_reach(frames, B)
-        out["approach_clearance"] = d_parts[3 if place else 1] - L.sweep_clearance
+        # The open fingertips reach lower than the closed hand: along the approach they clear
+        # the table too (the grasp's closed hand has ``grasp_clearance`` for it).
+        z_app = torch.cat([p[..., 2] for p in sweep[: len(L.sweep_fractions)]], 1)
+        d_app = torch.minimum(d_parts[3 if place else 1], z_app - self.h)
+        out["approach_clearance"] = d_app - L.sweep_clearance
         if not place:
             out["arm_above_table_g"] = above
             out["arm_clearance_g"] = arm_clear

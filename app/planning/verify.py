@@ -27,9 +27,10 @@ SAPIEN) instead of the solver's fast :class:`~app.planning.arm.ArmKinematics`:
 * ``reach``: the far ends of the motion's straight lines (approach, lift, descent, retreat)
   within the arm's reach: the wrist centre, moved with the palm, inside the shoulder distance
   range the elbow allows (from the reference FK of the straight and the bent arm);
-* ``line_clearance``: the open fingers' distal links (at the plan's ``open_flex``) clear of the
-  other objects where the motion moves the hand open: at the grasp and at the placement and at
-  ``StraightLines.sweep_fractions`` of the approach and the retreat from them;
+* ``line_clearance``: the open fingers' distal links clear of the other objects where the
+  motion moves the hand open: at the grasp and at ``StraightLines.sweep_fractions`` of the
+  approach (the plan's ``open_flex``; of the table too), at the placement and at those of the
+  retreat (the release's, ``HAND_DRIVES.proximal_release``);
 * ``joint_limits``: both arm configurations inside ``limit_fraction`` of the range, the preshape
   inside its range.
 
@@ -169,14 +170,22 @@ def _line_clearance_check(
     sdf: SceneSDF,
     c: PlannerConfig,
 ) -> VerifyCheck:
-    """The open fingers' distal links (reference FK, the plan's open hand ``open_flex``) clear
-    of the other objects at the grasp and the placement and along the approach and the retreat
-    (``StraightLines.sweep_fractions``)."""
+    """The open fingers' distal links (reference FK) clear of the other objects at the grasp
+    and along the approach (the plan's open hand ``open_flex``), and at the placement and along
+    the retreat (the release's, ``HAND_DRIVES.proximal_release``), at the
+    ``StraightLines.sweep_fractions``."""
     L = c.lines
     samples = {
         k: v for k, v in _hand_points_links(L.sweep_points_per_link).items() if "distal" in k
     }
-    q_open = torch.as_tensor(m.hand_q(preshape, open_flex, 0.0))
+    q_open = torch.as_tensor(
+        np.stack(
+            [
+                m.hand_q(preshape, open_flex, 0.0),
+                m.hand_q(preshape, m.HAND_DRIVES.proximal_release, 0.0),
+            ]
+        )
+    )
     with torch.no_grad():
         poses = kin.link_poses(q, q_open, links=list(samples))
     pts = np.concatenate(
@@ -187,18 +196,18 @@ def _line_clearance_check(
         ],
         axis=1,
     )  # (2, Q, 3)
-    at = np.concatenate(
-        [pts[0] - f * L.standoff * T_g[:3, 2] for f in L.sweep_fractions]
-        + [pts[1] - f * L.retreat * T_p[:3, 2] for f in L.sweep_fractions]
-    )
-    d = float(sdf.query(torch.as_tensor(at), include_table=False).min())
+    at_g = np.concatenate([pts[0] - f * L.standoff * T_g[:3, 2] for f in L.sweep_fractions])
+    at_p = np.concatenate([pts[1] - f * L.retreat * T_p[:3, 2] for f in L.sweep_fractions])
+    d_objects = sdf.query(torch.as_tensor(np.concatenate([at_g, at_p])), include_table=False)
+    # the approach's open fingertips clear of the table too
+    d = min(float(d_objects.min()), float(at_g[:, 2].min()) - sdf.table_height)
     return _check(
         "line_clearance",
         d,
         L.sweep_clearance - c.feasibility_tol,
         ">=",
         "least SDF of the open fingers at the grasp and the placement and along the approach "
-        "and the retreat from them (objects only)",
+        "and the retreat from them (the objects; along the approach, the table too)",
     )
 
 

@@ -38,7 +38,8 @@ Hand (Reflex TakkTile 2, modelled from primitives)
   and fingers 1/2, the hand every grasp dataset and the shipped grasp weights were made with) or
   spread (``HAND_DRIVES.proximal_spread``, -0.2 rad: the fingertips 23 mm further out each),
   the spread one where the object does not fit between straight fingers
-  (:func:`app.planning.arm.open_flex_for`). In simulation the open flex is also the fingers'
+  (:func:`app.planning.arm.open_flex_for`). Every hand releases spread
+  (``HAND_DRIVES.proximal_release``). In simulation the open flex is also the fingers'
   lower stop (the tendon holds an open finger where its spool left it:
   :func:`app.sim.grasp_hand.set_hand_drives`); README, "The open hand".
 * Preshape: ``reflex_preshape_1`` and ``reflex_preshape_2`` swivel fingers 1 and 2 about axes
@@ -386,11 +387,15 @@ class HandDrives:
         finger_force_limit, thumb_force_limit: proximal flex torque limits of fingers 1+2 and
             of the thumb (with equal limits fingers 1 and 2 overpower the thumb).
         distal_force_scale: distal torque limits as a fraction of the proximal ones.
-        proximal_open: proximal flex of the straight open hand (before the grasp and at the
-            release; the distal flex opens to 0): 0 = every finger straight along the palm
+        proximal_open: proximal flex of the straight open hand (before the grasp; the distal
+            flex opens to 0): 0 = every finger straight along the palm
             normal.
         proximal_spread: proximal flex of the spread open hand (negative: outward, the lower
             end of ``HandGeometry.proximal_range``); a grasp's ``open_flex`` is one of the two.
+        proximal_release: proximal flex the hand opens to at the release, whatever its grasp
+            opened to: spread. A hand opened straight can keep the object it carried wedged
+            between its fingers (on the benchmark a can and a mug rose with the retreating
+            hand; opened spread, both were let go and placed).
         proximal_close, distal_close: flex targets of a closed hand.
         close_s: the closing ramp (smoothstep, velocity feedforward); squeeze_s: the closed
             hold that follows it before the hand may move; open_s: the opening ramp.
@@ -408,6 +413,7 @@ class HandDrives:
     distal_force_scale: float = 0.5
     proximal_open: float = 0.0
     proximal_spread: float = -0.2
+    proximal_release: float = -0.2
     proximal_close: float = 1.9
     distal_close: float = 1.4
     close_s: float = 0.6

@@ -110,15 +110,26 @@ def test_motion_has_every_phase_in_order_and_joins_exactly(planned):
     assert set(out.timings) >= {"approach", "pre_grasp", "transfer", "total"}
 
 
-def test_every_segment_opens_the_hand_of_the_plan(planned):
+def _open_flex_by_phase(motion) -> dict[str, float]:
+    return {s.phase: s.open_flex for s in motion.segments}
+
+
+def test_segments_open_the_grasps_hand_until_the_release_and_the_releases_from_it(planned):
     from dataclasses import replace
 
     result, scene, out = planned
-    assert {s.open_flex for s in out.motion.segments} == {result.grasp.open_flex}
+    release = {"open", "retreat"}
+    flex = _open_flex_by_phase(out.motion)
+    assert result.grasp.open_flex == HAND_DRIVES.proximal_open
+    assert {flex[p] for p in MOTION_PHASES if p not in release} == {result.grasp.open_flex}
+    assert {flex[p] for p in release} == {HAND_DRIVES.proximal_release}
+    # A grasp that opens spread keeps it from the pre-grasp on.
     spread = replace(result, grasp=replace(result.grasp, open_flex=HAND_DRIVES.proximal_spread))
     out_spread = build_motion(spread, scene, MotionConfig())
     assert out_spread.success, out_spread.reason
-    assert {s.open_flex for s in out_spread.motion.segments} == {HAND_DRIVES.proximal_spread}
+    flex = _open_flex_by_phase(out_spread.motion)
+    assert {flex[p] for p in MOTION_PHASES if p not in release} == {HAND_DRIVES.proximal_spread}
+    assert {flex[p] for p in release} == {HAND_DRIVES.proximal_release}
 
 
 def test_every_segment_passes_the_driver_limit_guard(planned):

@@ -162,8 +162,9 @@ def test_joint_plan_streams_iterates_then_a_result_that_honours_the_constraints(
 def test_the_open_hand_of_each_start_is_the_one_its_object_needs(scene_and_task, model):
     # Two top grasps of the pick object: the thumb over its centre (its straight column runs
     # through the object: spread) and 20 cm nearer the robot (straight). The approach clearance of
-    # each is the one of its own open hand's fingertips along the approach, and so is the
-    # retreat's at the placement.
+    # each is the one of its own open hand's fingertips along the approach; the retreat's, at a
+    # placement with the fingertips down in a neighbour, is the release's hand's, whichever
+    # hand the grasp opened.
     from app.planning.arm import IKConfig, hand_points_palm, solve_ik
     from app.planning.costs import transform_points
     from app.planning.planner import _distal_index
@@ -174,12 +175,19 @@ def test_the_open_hand_of_each_start_is_the_one_its_object_needs(scene_and_task,
     c = Z_O.mean(0)
     T = torch.eye(4, dtype=torch.float64).repeat(2, 1, 1)
     T[:, :3, :3] = torch.diag(torch.tensor([1.0, -1.0, -1.0], dtype=torch.float64))
-    for i, dx in enumerate((m.HAND.finger_x, -0.2)):
-        T[i, :3, 3] = torch.tensor([c[0] + dx, c[1], Z_O[:, 2].max() + 0.03])
+    # The second one low over the table: its open fingertips go 2.6 cm into it.
+    for i, (dx, z) in enumerate(((m.HAND.finger_x, Z_O[:, 2].max() + 0.03), (-0.2, 0.10))):
+        T[i, :3, 3] = torch.tensor([c[0] + dx, c[1], scene.table_height * (i == 1) + z])
     ik = solve_ik(prob.arm, T, config=IKConfig(restarts=16))
     assert bool(ik.success.all())
+    Z_E = np.asarray(scene.Z_E)
+    top = Z_E[np.argmax(Z_E[:, 2])]
+    T_place = T.clone()
+    T_place[:, :3, 3] = torch.tensor([top[0], top[1], top[2] + 0.03])
+    ik_p = solve_ik(prob.arm, T_place, config=IKConfig(restarts=16))
+    assert bool(ik_p.success.all())
     s = torch.full((2, 1), 0.3, dtype=torch.float64)
-    x = torch.cat([ik.q, s, ik.q], 1)
+    x = torch.cat([ik.q, s, ik_p.q], 1)
     with torch.no_grad():
         t = prob.terms(x)
     d = m.HAND_DRIVES
@@ -192,14 +200,31 @@ def test_the_open_hand_of_each_start_is_the_one_its_object_needs(scene_and_task,
         at = transform_points(t["T_g"][i : i + 1], tips)
         z = t["T_g"][i, None, None, :3, 2]
         sweep = torch.cat([at - f * L.standoff * z for f in L.sweep_fractions], 1)
-        want = prob.sdf.query(sweep, include_table=False) - L.sweep_clearance
+        # clear of the objects, and of the table too
+        d_objects = prob.sdf.query(sweep, include_table=False)
+        want = torch.minimum(d_objects, sweep[..., 2] - scene.table_height) - L.sweep_clearance
         torch.testing.assert_close(t["approach_clearance"][i : i + 1], want)
-        # and at the placement, up the retreat
-        at_p = transform_points(t["T_p"][i : i + 1], tips)
+        if i == 1:
+            assert float(t["approach_clearance"][i].min()) < -0.02
+        # and at the placement, up the retreat, with the hand the release opens (every grasp's)
+        release_tips = hand_points_palm(
+            s[i],
+            proximal=d.proximal_release,
+            distal=0.0,
+            points_per_link=L.sweep_points_per_link,
+            palm_grid=2,
+        )[:, _distal_index(L.sweep_points_per_link)]
+        at_p = transform_points(t["T_p"][i : i + 1], release_tips)
         z_p = t["T_p"][i, None, None, :3, 2]
         sweep_p = torch.cat([at_p - f * L.retreat * z_p for f in L.sweep_fractions], 1)
         want_p = prob.sdf.query(sweep_p, include_table=False) - L.sweep_clearance
         torch.testing.assert_close(t["retreat_clearance"][i : i + 1], want_p)
+        assert float(t["retreat_clearance"][i].min()) < 0.0  # the tips are in the neighbour
+        if flex != d.proximal_release:  # not the grasp's own open hand
+            at_own = transform_points(t["T_p"][i : i + 1], tips)
+            own = torch.cat([at_own - f * L.retreat * z_p for f in L.sweep_fractions], 1)
+            d_own = prob.sdf.query(own, include_table=False) - L.sweep_clearance
+            assert not torch.allclose(t["retreat_clearance"][i : i + 1], d_own)
 
 
 def test_iteration_can_be_cancelled_midway(scene_and_task, model):
