@@ -16,7 +16,8 @@ moves it (:data:`app.robot.model.CARRY_LIMITS`):
    transfer may reach), stop, hold ``carry_hold_s``;
 6. release (a trial that held through the carry): put the object down (straight down by the lift,
    to ``release_height_m`` above where it was picked), open the hand from the fingers' measured
-   flex (the executor's release), retreat ``approach_m`` back along the approach axis, settle.
+   flex to the release's open hand (``drives.proximal_release``, spread: the executor's
+   release), retreat ``approach_m`` back along the approach axis, settle.
 
 The hand is driven through its 6-DoF chain with stiff PD drives, velocity feedforward and
 gravity compensation (as the executor compensates the arm and hand).
@@ -28,9 +29,10 @@ pose in the hand at the end of the lift, and within ``grasp_shift_tol_m`` and
 pose against the object at rest): the placement is planned with that pose, so an object that
 turns in the fingers while they close is placed off target even when it is held. Both changes
 (translation of the object's centre and rotation, in the palm frame) are measured either way.
-It must also be let go of: an object wider than the open hand's aperture across the closing axis
-stays wedged between the straight fingers and the retreat carries it off (``not_released``: its
-centre rose more than the executor's ``place_height_tol_m`` from where the open hand left it).
+It must also be let go of: an object wedged between the open fingers is carried off by the
+retreat (``not_released``: its centre rose more than the executor's ``place_height_tol_m`` from
+where the open hand left it; before the release opened spread, objects wider than the straight
+hand's aperture across the closing axis were).
 A trial whose approach pushed the object (more than ``push_limit_m`` horizontally before
 closing), whose hand touched the object already at the pre-grasp pose, or whose hand hit the
 table or a neighbour object before the carry is a failure; ``reason`` says which. Motion is
@@ -63,8 +65,10 @@ from app.sim.grasp_hand import (
     finger_targets,
     grip_targets,
     in_hand_change,
+    make_room_to_open,
     release_start,
     set_hand_drives,
+    set_open_stop,
     write_floating_hand_urdf,
 )
 from app.sim.physx import PhysxConfig, PhysxWorld
@@ -466,7 +470,7 @@ def run_trial(
         return finish(hit_reason(), push_m, hit, 0.0, False)
 
     # 3. close with the hand's ramp, then squeeze (the executor's close, step for step)
-    opened, closed = (d.proximal_open, 0.0), (d.proximal_close, d.distal_close)
+    closed = (d.proximal_close, d.distal_close)
     n = steps(d.grip_s)
     for i in range(n):
         set_fingers(*grip_targets((i + 1) * dt, d))
@@ -562,10 +566,14 @@ def run_trial(
         prox_i = [robot.joint_names.index(j) for j in PROXIMAL_JOINTS]
         dist_i = [robot.joint_names.index(j) for j in DISTAL_JOINTS]
         ramp_from = release_start(qpos[prox_i], qpos[dist_i])
+        # to the release's open hand (spread), as the executor opens it
+        opened = (d.proximal_release, 0.0)
+        make_room_to_open(robot, d.proximal_release)
         for i in range(steps(d.open_s)):
             set_fingers(*finger_targets((i + 1) * dt, ramp_from, opened, d.open_s))
             step()
         set_fingers(*opened)
+        set_open_stop(robot, d.proximal_release)
 
         def centre_z() -> float:
             T = world.body_pose(obj)

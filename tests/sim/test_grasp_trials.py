@@ -162,22 +162,35 @@ def _cylinder(diameter: float, height: float = 0.15) -> list[trimesh.Trimesh]:
 
 
 def test_a_grasp_the_open_hand_cannot_let_go_of_is_labelled_not_released():
-    # A light can 78 mm across, wider than the open hand's 74 mm: the fingers slide down over
-    # it and hold it through the carry, but open straight they still press on it, and the
-    # retreat carries it off. A 66 mm can is let go of where it was put down.
-    cfg = TrialConfig()
+    # A light can 78 mm across, wider than the straight open hand's 74 mm: the fingers slide
+    # down over it and hold it through the carry; a hand that released straight would still
+    # press on it, and the retreat carries it off. A 66 mm can is let go of where it was put
+    # down.
+    cfg = TrialConfig(drives=replace(HAND_DRIVES, proximal_release=HAND_DRIVES.proximal_open))
     palm = _top_palm(0.6, 0.0, 0.15 + 0.03)
-    wide = run_trial(_cylinder(0.078), _object_pose(), palm, 0.0, object_density=100.0)
+    wide = run_trial(_cylinder(0.078), _object_pose(), palm, 0.0, cfg, object_density=100.0)
     assert wide.carried and wide.release_ran and not wide.released and not wide.success
     assert wide.reason == "not_released"
     assert wide.release_rise_m > 0.05  # measured: it rose with the retreating hand
-    slim = run_trial(_cylinder(0.066), _object_pose(), palm, 0.0, object_density=100.0)
+    slim = run_trial(_cylinder(0.066), _object_pose(), palm, 0.0, cfg, object_density=100.0)
     assert slim.success and slim.release_ran and slim.released
     assert abs(slim.release_rise_m) < cfg.release_height_tol_m
     # put down where the carry ended, on the table
     moved = np.linalg.norm(slim.T_world_obj_final[:2, 3] - _object_pose()[:2, 3])
     assert moved == pytest.approx(cfg.carry_m, abs=0.02)
     assert abs(slim.T_world_obj_final[2, 3]) < 0.01
+
+
+def test_the_release_opens_spread_and_lets_go_of_the_wide_can():
+    # The trial releases as the executor does, spread (HAND_DRIVES.proximal_release), whatever
+    # the hand opened to before the grasp: the 78 mm can above, grasped with the straight hand,
+    # stays where it was put down.
+    cfg = TrialConfig()
+    assert cfg.drives.proximal_release == HAND_DRIVES.proximal_spread
+    palm = _top_palm(0.6, 0.0, 0.15 + 0.03)
+    r = run_trial(_cylinder(0.078), _object_pose(), palm, 0.0, cfg, object_density=100.0)
+    assert r.carried and r.release_ran and r.released and r.success
+    assert abs(r.release_rise_m) < cfg.release_height_tol_m
 
 
 def test_the_trial_puts_down_where_the_planner_places_and_judges_as_the_executor():
