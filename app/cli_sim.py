@@ -272,6 +272,11 @@ def _bench_rearrange(args: argparse.Namespace, scene_paths, out: Path, config) -
     rows = [
         ["sequence success", str(s["sequence_success"]["n"]), pct(s["sequence_success"])],
         ["task place success", str(s["task_place_success"]["n"]), pct(s["task_place_success"])],
+        [
+            "task place success (executed)",
+            str(s["task_place_success_executed"]["n"]),
+            pct(s["task_place_success_executed"]),
+        ],
     ]
     for role, v in s["by_role"].items():
         rows.append(

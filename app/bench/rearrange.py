@@ -285,9 +285,11 @@ def _rate(n_ok: int, n: int) -> dict[str, Any]:
 
 
 def summarize(records: list[dict], k: int, reference: Path | None = None) -> dict[str, Any]:
-    """Rates over the eligible scenes (every listed task counts; unplanned ones fail)."""
+    """Rates over the eligible scenes (every listed task counts; unplanned ones fail), and the
+    place success of the tasks that were executed (``task_place_success_executed``)."""
     runs = [r for r in records if r["status"] != "not_eligible"]
     tasks = [t for r in runs for t in r["tasks"]]
+    executed = [t for t in tasks if t.get("executed")]
     out: dict[str, Any] = {
         "k": k,
         "scenes": len(records),
@@ -299,6 +301,10 @@ def summarize(records: list[dict], k: int, reference: Path | None = None) -> dic
         "sequence_success": _rate(sum(bool(r["success"]) for r in runs), len(runs)),
         "task_grasp_success": _rate(sum(bool(t.get("grasp_success")) for t in tasks), len(tasks)),
         "task_place_success": _rate(sum(bool(t.get("place_success")) for t in tasks), len(tasks)),
+        # A failed task ends its sequence: the tasks after it are never executed.
+        "task_place_success_executed": _rate(
+            sum(bool(t.get("place_success")) for t in executed), len(executed)
+        ),
         "task_feasible": _rate(
             sum(bool(t.get("feasible")) and t.get("motion_ok") is not False for t in tasks),
             len(tasks),
@@ -364,6 +370,8 @@ def results_markdown(s: dict[str, Any]) -> str:
         f"| per-task feasible (plan and motion) | {pct(s['task_feasible'])} |",
         f"| per-task grasp success | {pct(s['task_grasp_success'])} |",
         f"| per-task place success | {pct(s['task_place_success'])} |",
+        f"| per-task place success of the tasks executed (a failed task ends its sequence) | "
+        f"{pct(s['task_place_success_executed'])} |",
     ]
     for role, v in s["by_role"].items():
         lines.append(f"| place success, task `{role}` | {pct(v['place_success'])} |")

@@ -10,6 +10,7 @@ from app.bench.rearrange import (
     PICK_DISTANCE,
     REACH_REGION,
     in_pick_zone,
+    results_markdown,
     sequence_scene,
     sequence_tasks,
     summarize,
@@ -83,6 +84,7 @@ def test_the_summary_counts_unplanned_tasks_as_failures() -> None:
             "grasp_success": placed,
             "feasible": placed,
             "motion_ok": placed,
+            "executed": failure not in ("not_planned", "no_motion", "not_executed"),
             "failure": failure,
         }
 
@@ -126,4 +128,8 @@ def test_the_summary_counts_unplanned_tasks_as_failures() -> None:
     lo, hi = s["sequence_success"]["ci95"]
     assert lo < 0.5 < hi
     assert s["task_place_success"]["successes"] == 4 and s["task_place_success"]["n"] == 6
+    # of the tasks executed: scene a's three
+    executed = s["task_place_success_executed"]
+    assert executed["successes"] == 3 and executed["n"] == 3
+    assert "of the tasks executed" in results_markdown(s)
     assert s["by_role"]["third"]["failures"] == {"none": 1, "not_planned": 1}
