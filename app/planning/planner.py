@@ -247,8 +247,10 @@ class StraightLines:
     # A spread open hand's fingertips lean 23 mm outward: a quarter of the way up the retreat
     # they pass the top edge of a neighbour beside the placement that they clear at the
     # release itself; on gen-s0-033 one came within 0.4 mm of an overhang 8 cm up. The whole
-    # line is checked.
-    sweep_fractions: tuple[float, ...] = (0.0, 0.25, 0.5, 0.75, 1.0)
+    # line is checked, every eighth of it: at every quarter, the fingertips of gen-s0-042 were
+    # clear at 0.75 and 1 of the retreat and 1 mm into a neighbour at 0.9, where the motion
+    # checks them (its waypoints are 1 cm apart).
+    sweep_fractions: tuple[float, ...] = tuple(i / 8 for i in range(9))
 
 
 def _solver_budget(outer_iterations: int) -> ALConfig:
