@@ -8,7 +8,9 @@
 #
 # OPEN_HAND=straight (the default) remakes the shipped weights: every trial opens the hand
 # straight (run5, mineB, mineD, mineE), round 1 mined with the weights shipped before them
-# (commit 1273f83, read from git), the models written to app/planning/weights/.
+# (commit 1273f83, read from git), the models written to app/planning/weights/. Since
+# 2026-12-20 the trials release spread, as the robot does; the shipped weights' trials released
+# straight, so a remake labels their wedged grasps (mugs, mostly) as let go of.
 # OPEN_HAND=per_grasp makes the same steps with every trial opening the hand as the robot
 # does (straight or spread per grasp: README, "The open hand"), into data/grasps/*-pg and
 # runs/*-pg.pt, round 1 mined with the weights shipped now; the models go to runs/ (benchmark
