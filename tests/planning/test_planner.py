@@ -227,6 +227,58 @@ def test_the_open_hand_of_each_start_is_the_one_its_object_needs(scene_and_task,
             assert not torch.allclose(t["retreat_clearance"][i : i + 1], d_own)
 
 
+def test_verify_checks_the_open_fingers_as_the_planner_does(scene_and_task, model):
+    # verify's line_clearance (reference FK) is the least of the planner's approach and retreat
+    # clearances: row 0 clears the approach and puts the release's fingertips into a neighbour
+    # (the retreat binds: the release's hand, not the grasp's straight one), row 1 has the open
+    # fingertips below the table at the grasp and a free placement (the approach binds: the
+    # table counts).
+    from app.planning.arm import IKConfig, solve_ik
+    from app.planning.kinematics import RobotKinematics
+    from app.planning.verify import _line_clearance_check
+
+    scene, task = scene_and_task
+    prob = _problem(scene, task, model, JointPlanner(model, SMALL))
+    Z_O, Z_E = np.asarray(scene.Z_O), np.asarray(scene.Z_E)
+    c, top = Z_O.mean(0), Z_E[np.argmax(Z_E[:, 2])]
+    h = scene.table_height
+    high = [c[0] - 0.2, c[1], Z_O[:, 2].max() + 0.03]
+    poses = [  # (grasp, placement) palm positions, palm facing down
+        (high, [top[0], top[1], top[2] + 0.03]),
+        ([c[0] - 0.2, c[1], h + 0.10], high),
+    ]
+    T = torch.eye(4, dtype=torch.float64).repeat(4, 1, 1)
+    T[:, :3, :3] = torch.diag(torch.tensor([1.0, -1.0, -1.0], dtype=torch.float64))
+    for i, (g, p) in enumerate(poses):
+        T[i, :3, 3], T[2 + i, :3, 3] = torch.tensor(g), torch.tensor(p)
+    ik = solve_ik(prob.arm, T, config=IKConfig(restarts=16))
+    assert bool(ik.success.all())
+    s = torch.full((2, 1), 0.3, dtype=torch.float64)
+    x = torch.cat([ik.q[:2], s, ik.q[2:]], 1)
+    with torch.no_grad():
+        t = prob.terms(x)
+    d = m.HAND_DRIVES
+    assert t["open_flex"].tolist() == [d.proximal_open, d.proximal_open]
+    approach = t["approach_clearance"].amin(1)
+    retreat = t["retreat_clearance"].amin(1)
+    assert retreat[0] < approach[0] and approach[1] < retreat[1]
+    kin = RobotKinematics()
+    L = SMALL.lines
+    for i in range(2):
+        check = _line_clearance_check(
+            kin,
+            torch.stack([x[i, :7], x[i, 8:]]),
+            0.3,
+            float(t["open_flex"][i]),
+            t["T_g"][i].numpy(),
+            t["T_p"][i].numpy(),
+            prob.sdf,
+            SMALL,
+        )
+        want = float(min(approach[i], retreat[i])) + L.sweep_clearance
+        assert check.value == pytest.approx(want, abs=1e-6), i
+
+
 def test_iteration_can_be_cancelled_midway(scene_and_task, model):
     scene, task = scene_and_task
     planner = JointPlanner(model, SMALL)
