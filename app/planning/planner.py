@@ -221,9 +221,8 @@ class StraightLines:
     (``sweep_points_per_link`` points along each) clear of the other objects by
     ``sweep_clearance`` (along the approach, of the table as well: the open fingertips reach
     lower than the closed hand) where the motion moves the hand open: at the grasp and at the
-    placement,
-    and at the ``sweep_fractions`` of the approach and of the retreat from them (the approach
-    with the grasp's open hand, the retreat with the release's,
+    placement, and at the ``sweep_fractions`` of the approach and of the retreat from them (the
+    approach with the grasp's open hand, the retreat with the release's,
     ``HAND_DRIVES.proximal_release``); :class:`app.planning.motion.MotionConfig` builds the same
     lines and checks them with as many points per link."""
 
