@@ -58,8 +58,13 @@ def main(argv: list[str] | None = None) -> int:
         )
         for label, mo in (("as built", m), (f"release {flex:+.2f}", swapped)):
             out = execute_motion(
-                spec, mo, spec.pick, result.T_move, truth=inputs.capture.truth,
-                config=cfg.executor, seed=cfg.seed,
+                spec,
+                mo,
+                spec.pick,
+                result.T_move,
+                truth=inputs.capture.truth,
+                config=cfg.executor,
+                seed=cfg.seed,
             )
             print(f"  {label}: success {out.success}, {out.reason}")
     return 0
