@@ -4,10 +4,14 @@ For each held-out object type of the grasp dataset and ``--poses`` random rest p
 settle the object alone on the table in SAPIEN, render one simulated D455 view of it, sample
 ``--candidates`` grasp candidates from that partial-view cloud (the generator's sampler) plus
 samples of the model's MDN prior, score them all with the classifier, and run the single
-top-scored grasp as a fresh SAPIEN trial. Prints the success rate per object and overall
+top-scored grasp as a fresh SAPIEN trial, its hand opened as the robot opens it
+(``--open-hand per_grasp``, the default: straight or spread by
+:func:`app.planning.arm.open_flex_for` on the view's cloud; ``straight``: every grasp straight,
+the hand of the data made before 2026-12-20). Prints the success rate per object and overall
 (``--json``: one object).
 
     .venv/bin/python scripts/bench_grasp_top1.py [--poses 25] [--candidates 200] [--seed 1]
+        [--open-hand per_grasp|straight]
 """
 
 from __future__ import annotations
@@ -16,6 +20,7 @@ import argparse
 import json
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -23,7 +28,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from app.sim.grasp_dataset import DatasetConfig, _sample_view
+from app.sim.grasp_dataset import OPEN_HANDS, DatasetConfig, _open_flex, _sample_view
 from app.sim.grasp_trials import run_trial
 
 
@@ -34,6 +39,7 @@ def main() -> int:
     parser.add_argument("--prior-samples", type=int, default=100)
     parser.add_argument("--seed", type=int, default=1, help="differs from the dataset's seed")
     parser.add_argument("--weights", default=None)
+    parser.add_argument("--open-hand", choices=OPEN_HANDS, default="per_grasp")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
     torch.set_num_threads(1)
@@ -43,7 +49,7 @@ def main() -> int:
 
     model = load_grasp_model(Path(args.weights) if args.weights else None)
     heldout = list(model.meta.get("heldout_objects") or DatasetConfig().heldout_objects)
-    config = DatasetConfig()
+    config = DatasetConfig(open_hand=args.open_hand)
     rng = np.random.default_rng(args.seed)
     results: dict[str, list[bool]] = {}
     predicted: dict[str, list[float]] = {}
@@ -66,12 +72,15 @@ def main() -> int:
                 p = scorer.success(theta).double().numpy()
                 best = int(np.argmax(p))
                 T_palm, s = scorer.world_from_theta(theta[best : best + 1].double())
+            preshape = float(np.clip(s[0].item(), 0.0, np.pi / 2))
+            flex = _open_flex(T_palm.numpy(), np.array([preshape]), view["cloud"], config)[0]
+            drives = replace(config.trial.drives, proximal_open=flex)
             trial = run_trial(
                 view["model"].collision,
                 view["T_world_obj"],
                 T_palm[0].numpy(),
-                float(np.clip(s[0].item(), 0.0, np.pi / 2)),
-                config.trial,
+                preshape,
+                replace(config.trial, drives=drives),
                 object_friction=view["friction"],
                 object_density=view["model"].density,
                 carry_heading=float(rng.uniform(0.0, 2.0 * np.pi)),
@@ -102,6 +111,7 @@ def main() -> int:
         "trials": len(allv),
         "candidates": args.candidates,
         "prior_samples": args.prior_samples,
+        "open_hand": args.open_hand,
         "seconds": time.perf_counter() - t0,
     }
     if args.json:
