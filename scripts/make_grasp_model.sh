@@ -12,9 +12,11 @@
 # 2026-12-20 the trials release spread, as the robot does; the shipped weights' trials released
 # straight, so a remake labels their wedged grasps (mugs, mostly) as let go of.
 # OPEN_HAND=per_grasp makes the same steps with every trial opening the hand as the robot
-# does (straight or spread per grasp: README, "The open hand"), into data/grasps/*-pg and
-# runs/*-pg.pt, round 1 mined with the weights shipped now; the models go to runs/ (benchmark
-# them with `bash scripts/bench_methods.sh --weights runs/w-pg-all.pt` before shipping).
+# does (straight or spread per grasp: README, "The open hand") and failing a release that
+# throws or shoves the object (`knocked`, since 2026-12-20), into data/grasps/*-pg2 and
+# runs/*-pg2.pt, round 1 mined with the weights shipped now; the models go to runs/ (benchmark
+# them with `bash scripts/bench_methods.sh --weights runs/w-pg2-all.pt` before shipping). The
+# *-pg sets and runs/w-pg-all.pt were made the same way before the `knocked` label.
 #
 # Every step is skipped when its output exists and every data step resumes, so an interrupted
 # run goes on where it stopped. The models are trained on 2 threads: a rerun gives models of the
@@ -36,12 +38,12 @@ case "$OPEN_HAND" in
     final_heldout=$W/grasp_model_heldout.pt
     ;;
   per_grasp)
-    S="-pg"
-    run=data/grasps/run6-pg
+    S="-pg2"
+    run=data/grasps/run6-pg2
     [ -f runs/w-5BDE.pt ] || cp $W/grasp_model.pt runs/w-5BDE.pt
     first=runs/w-5BDE.pt
-    final=runs/w-pg-all.pt
-    final_heldout=runs/w-pg-heldout.pt
+    final=runs/w-pg2-all.pt
+    final_heldout=runs/w-pg2-heldout.pt
     ;;
   *)
     echo "OPEN_HAND must be straight or per_grasp, got '$OPEN_HAND'" >&2

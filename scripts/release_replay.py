@@ -7,7 +7,7 @@ in SAPIEN: as built, and with the ``open`` and ``retreat`` segments' ``open_flex
 ``--flex``. Prints each execution's success and the executor's verdict.
 
     .venv/bin/python scripts/release_replay.py runs/bench-flex3 gen-s0-062 gen-s0-092 \\
-        --method joint --flex 0.0
+        --method joint --flex 0.0 [--weights W]
 """
 
 from __future__ import annotations
@@ -36,10 +36,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("scenes", nargs="+")
     ap.add_argument("--method", default="joint", choices=("joint", "sequential", "sampling"))
     ap.add_argument("--flex", type=float, required=True, help="release flex (rad)")
+    ap.add_argument("--weights", type=Path, default=None, help="grasp weights (default: shipped)")
     args = ap.parse_args(argv)
     flex = check_open_flex(args.flex, "flex")
     torch.set_num_threads(1)
-    cfg = BenchConfig(seed=0)
+    cfg = BenchConfig(seed=0, weights=args.weights)
     for name in args.scenes:
         path = args.folder / "scenes" / f"{name}.yaml"
         spec = load_scene(path)

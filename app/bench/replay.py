@@ -86,14 +86,17 @@ class ReplayCase:
 @dataclass(frozen=True)
 class TrialSummary:
     """What a floating-hand trial said: success, its reason (``grasp_trials.REASONS``), the
-    object's rise (m), and the slip in the hand over the carry (m, deg; None when the trial
-    reports none)."""
+    object's rise (m), the slip in the hand over the carry (m, deg; None when the trial
+    reports none) and how far the release moved and turned the object (m, deg; None when the
+    release did not run or the record is older)."""
 
     success: bool
     reason: str
     rise_m: float
     slip_m: float | None = None
     slip_deg: float | None = None
+    release_move_m: float | None = None
+    release_turn_deg: float | None = None
 
 
 @dataclass(frozen=True)
@@ -249,8 +252,15 @@ def replay_one(case: ReplayCase, config=None, in_scene: bool = True) -> ReplayRe
             carry_turn_sign=case.carry_turn_sign,
             neighbours=neighbours,
         )
+        ran = bool(t.release_ran)
         return TrialSummary(
-            bool(t.success), str(t.reason), float(t.rise_m), float(t.slip_m), float(t.slip_deg)
+            bool(t.success),
+            str(t.reason),
+            float(t.rise_m),
+            float(t.slip_m),
+            float(t.slip_deg),
+            float(t.release_move_m) if ran else None,
+            float(t.release_turn_deg) if ran else None,
         )
 
     alone = trial()
@@ -312,6 +322,13 @@ def _group(results: Sequence[ReplayResult]) -> dict[str, Any]:
             row = fails.setdefault(r.arm_failure, {})
             row[r.alone.reason] = row.get(r.alone.reason, 0) + 1
     d["arm_failure_x_alone_reason"] = fails
+    # every executed run (the grasp held or not): its failure kind against the lone trial's
+    # reason, where a trial's release and the arm's placement can be compared
+    every: dict[str, dict[str, int]] = {}
+    for r in results:
+        row = every.setdefault(r.arm_failure, {})
+        row[r.alone.reason] = row.get(r.alone.reason, 0) + 1
+    d["failure_x_alone_reason"] = every
     return d
 
 
@@ -320,7 +337,8 @@ def summarize_replay(results: Iterable[ReplayResult]) -> dict[str, Any]:
     when not run), (c) ``arm`` and ``arm_carried`` (``{n, successes, rate, ci95}``), the
     cross-tabs ``alone_x_arm``, ``alone_x_arm_carried``, ``in_scene_x_arm``,
     ``alone_x_in_scene`` (``{row: {column: count}}``, rows the first), and for the executed
-    grasp failures their failure kind against the lone trial's reason."""
+    grasp failures (``arm_failure_x_alone_reason``) and for every executed run
+    (``failure_x_alone_reason``) the run's failure kind against the lone trial's reason."""
     results = list(results)
     methods = sorted({r.method for r in results})
     return {
@@ -385,6 +403,18 @@ def replay_markdown(summary: dict[str, Any]) -> str:
             "|---|" + "---:|" * len(reasons),
         ]
         for kind, row in sorted(fails.items()):
+            lines.append(f"| {kind} | " + " | ".join(str(row.get(k, 0)) for k in reasons) + " |")
+        lines.append("")
+    every = g.get("failure_x_alone_reason")
+    if every:
+        reasons = sorted({k for row in every.values() for k in row})
+        lines += [
+            "## Every executed run: its failure kind against the lone trial's reason",
+            "",
+            "| failure kind | " + " | ".join(reasons) + " |",
+            "|---|" + "---:|" * len(reasons),
+        ]
+        for kind, row in sorted(every.items()):
             lines.append(f"| {kind} | " + " | ".join(str(row.get(k, 0)) for k in reasons) + " |")
         lines.append("")
     return "\n".join(lines)

@@ -102,6 +102,8 @@ OPTIONAL_TRIAL_KEYS: tuple[str, ...] = (
     "released",
     "release_rise_m",
     "open_flex",
+    "release_move_m",
+    "release_turn_deg",
 )
 #: The per-trial arrays read off a trial's outcome (:func:`trial_outcome`), with their dtypes.
 TRIAL_OUTCOME_DTYPES: dict[str, type] = {
@@ -118,6 +120,8 @@ TRIAL_OUTCOME_DTYPES: dict[str, type] = {
     "release_ran": bool,
     "released": bool,
     "release_rise_m": np.float32,
+    "release_move_m": np.float32,
+    "release_turn_deg": np.float32,
 }
 MANIFEST_FILE = "manifest.json"
 _FORMAT = "pnp-grasp-dataset/2"
@@ -357,6 +361,8 @@ def trial_outcome(r: GraspTrial) -> dict[str, object]:
         "release_ran": r.release_ran,
         "released": r.released,
         "release_rise_m": r.release_rise_m,
+        "release_move_m": r.release_move_m,
+        "release_turn_deg": r.release_turn_deg,
     }
 
 

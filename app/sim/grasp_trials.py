@@ -32,7 +32,11 @@ turns in the fingers while they close is placed off target even when it is held.
 It must also be let go of: an object wedged between the open fingers is carried off by the
 retreat (``not_released``: its centre rose more than the executor's ``place_height_tol_m`` from
 where the open hand left it; before the release opened spread, objects wider than the straight
-hand's aperture across the closing axis were).
+hand's aperture across the closing axis were), and left where it was put down (``knocked``: the
+opening, the retreat or the settling moved its centre more than ``release_move_tol_m``
+horizontally, or turned it more than ``release_turn_tol_deg``, from its pose when the hand began
+to open: the executor judges the final pose, and a small object the opening fingers shove or
+drag is placed off target even when it is let go of).
 A trial whose approach pushed the object (more than ``push_limit_m`` horizontally before
 closing), whose hand touched the object already at the pre-grasp pose, or whose hand hit the
 table or a neighbour object before the carry is a failure; ``reason`` says which. Motion is
@@ -96,6 +100,7 @@ REASONS: tuple[str, ...] = (
     "hit_neighbour",  # a hand link pressed on another object before the carry
     "shifted",  # held through the carry, but moved in the hand from the grasp beyond tolerance
     "not_released",  # held and placed, but the open hand carried it off in the retreat
+    "knocked",  # let go of, but the release moved or turned it beyond the release's tolerance
 )
 
 
@@ -115,6 +120,12 @@ class TrialConfig:
         release_settle_s: still time after the retreat before the release is judged.
         release_height_tol_m: the object's centre may rise this much between the end of the
             opening and the end of the retreat (the executor's ``place_height_tol_m``).
+        release_move_tol_m, release_turn_tol_deg: how far the release (opening, retreat,
+            settling) may move the object's centre horizontally and turn it (the rotation
+            angle, yaw and tilt together) from its pose when the hand began to open: the
+            executor's place tolerances (3 cm; 15 deg, the smaller of yaw and tilt). The release
+            alone may not use more than all of them; the small nudges of a release that lets go
+            (up to about 1 cm and 10 deg for a slim box) stay successes.
         chain_stiffness, chain_damping, chain_force_limit: PD drives of the 6-DoF chain.
         drives: the hand's drives and gripper script (the robot's).
         carry: the palm's line profile and carrying limits (the executed motion's).
@@ -156,6 +167,10 @@ class TrialConfig:
     release_height_m: float = 0.005
     release_settle_s: float = 0.25
     release_height_tol_m: float = ExecutorConfig.place_height_tol_m
+    release_move_tol_m: float = ExecutorConfig.place_position_tol_m
+    release_turn_tol_deg: float = min(
+        ExecutorConfig.place_yaw_tol_deg, ExecutorConfig.place_tilt_tol_deg
+    )
     chain_stiffness: float = 1e5
     chain_damping: float = 2e3
     chain_force_limit: float = 1e3
@@ -210,6 +225,9 @@ class GraspTrial:
         release_rise_m: how far the object's centre rose from the end of the opening to the end
             of the retreat (m): about 0 when let go, the retreat's rise when carried off; NaN
             when the release did not run.
+        release_move_m, release_turn_deg: how far the release moved the object's centre
+            horizontally (m) and turned it (deg) from its pose when the hand began to open; NaN
+            when the release did not run.
         T_world_obj_final: ``(4, 4)`` object pose at the end of the trial.
         sim_s: simulated seconds; wall_s: wall-clock seconds including the scene build.
     """
@@ -234,6 +252,8 @@ class GraspTrial:
     release_ran: bool = False
     released: bool = False
     release_rise_m: float = float("nan")
+    release_move_m: float = float("nan")
+    release_turn_deg: float = float("nan")
 
 
 def pregrasp_pose(T_world_palm: np.ndarray, standoff_m: float) -> np.ndarray:
@@ -381,6 +401,8 @@ def run_trial(
         "release_ran": False,
         "released": False,
         "release_rise_m": float("nan"),
+        "release_move_m": float("nan"),
+        "release_turn_deg": float("nan"),
     }
 
     def finish(reason: str, push_m: float, hit: bool, rise: float, held: bool) -> GraspTrial:
@@ -566,6 +588,7 @@ def run_trial(
         prox_i = [robot.joint_names.index(j) for j in PROXIMAL_JOINTS]
         dist_i = [robot.joint_names.index(j) for j in DISTAL_JOINTS]
         ramp_from = release_start(qpos[prox_i], qpos[dist_i])
+        T_put = world.body_pose(obj)  # where the hand put it down, before it opens
         # to the release's open hand (spread), as the executor opens it
         opened = (d.proximal_release, 0.0)
         make_room_to_open(robot, d.proximal_release)
@@ -585,10 +608,24 @@ def run_trial(
         for _ in range(steps(c.release_settle_s)):
             step()
         rise_release = centre_z() - z_open
+        T_left = world.body_pose(obj)
+        move = (
+            T_left[:3, :3] @ centre_obj
+            + T_left[:3, 3]
+            - (T_put[:3, :3] @ centre_obj + T_put[:3, 3])
+        )
+        cos_turn = 0.5 * (np.trace(T_put[:3, :3].T @ T_left[:3, :3]) - 1.0)
         result["release_ran"] = True
         result["release_rise_m"] = rise_release
+        result["release_move_m"] = float(np.hypot(move[0], move[1]))
+        result["release_turn_deg"] = math.degrees(math.acos(float(np.clip(cos_turn, -1.0, 1.0))))
         result["released"] = rise_release <= c.release_height_tol_m
         if not result["released"]:
             reason = "not_released"
+        elif (
+            result["release_move_m"] > c.release_move_tol_m
+            or result["release_turn_deg"] > c.release_turn_tol_deg
+        ):
+            reason = "knocked"
         held_end = held_now()
     return finish(reason, push_m, hit, rise, held_end)

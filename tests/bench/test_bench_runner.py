@@ -424,6 +424,11 @@ def test_replay_runs_the_executed_grasps_as_floating_hand_trials(bench) -> None:
     result = replay_one(case)
     assert result.alone.reason in REASONS
     assert result.alone.success == (result.alone.reason == "success")
+    # a trial that held through the carry reports what its release did to the object
+    released = result.alone.reason in ("success", "knocked", "not_released")
+    assert (result.alone.release_move_m is not None) == released
+    if result.alone.success:
+        assert result.alone.release_move_m <= TrialConfig().release_move_tol_m
     assert result.in_scene is not None  # the in-scene trial ran
     s = summarize_replay([result])
     assert s["all"]["alone"]["n"] == 1 and s["all"]["arm"]["successes"] == int(result.arm)

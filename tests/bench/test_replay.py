@@ -47,11 +47,21 @@ def test_rates_cross_tabs_and_failure_breakdown() -> None:
         "dropped_in_lift": {"success": 1},
         "arm_collision": {"success": 1},
     }
+    # every run, the grasps the arm held included (where a trial's release and the arm's
+    # placement meet)
+    assert g["failure_x_alone_reason"] == {
+        "none": {"success": 1, "not_lifted": 1},
+        "not_lifted": {"success": 1, "not_lifted": 1},
+        "dropped_in_lift": {"success": 1},
+        "arm_collision": {"success": 1},
+    }
     assert set(s["methods"]) == {"joint", "sequential"}
     assert s["methods"]["joint"]["arm"]["successes"] == 1
     md = replay_markdown(s)
     assert "| all (6) | 4/6 = 67 % [" in md and "| (a) alone \\ (c) arm |" in md
     assert "| not_lifted | 1 | 1 |" in md
+    assert "## Every executed run: its failure kind against the lone trial's reason" in md
+    assert "| none | 1 | 1 |" in md
 
 
 def test_without_in_scene_trials_b_is_not_run() -> None:

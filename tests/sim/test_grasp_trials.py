@@ -191,6 +191,51 @@ def test_the_release_opens_spread_and_lets_go_of_the_wide_can():
     r = run_trial(_cylinder(0.078), _object_pose(), palm, 0.0, cfg, object_density=100.0)
     assert r.carried and r.release_ran and r.released and r.success
     assert abs(r.release_rise_m) < cfg.release_height_tol_m
+    # and it stays where it was put down
+    assert r.release_move_m < cfg.release_move_tol_m
+    assert r.release_turn_deg < cfg.release_turn_tol_deg
+
+
+def test_a_grasp_whose_release_flings_the_object_is_labelled_knocked():
+    # A brick grasp of the benchmark (generated scene gen-s0-017, the joint plan of a model
+    # trained on the per-grasp data): held through the carry, but the opening fingers throw it
+    # off the table (measured: 2.7 m away, 2.3 m below). The release's rise alone does not see
+    # it (the brick fell, it did not rise), so this was a success before the release had to
+    # leave the object where it was put down.
+    from app.objects.library import build_object, preset
+
+    model = build_object(preset("duplo_2x4"))
+    T_obj = np.array(
+        [
+            [-0.301537, 0.953455, 0.0, 0.5071],
+            [-0.953455, -0.301537, -0.000001, -0.2561],
+            [-0.000001, 0.0, 1.0, 0.0],
+            [0.0, 0.0, 0.0, 1.0],
+        ]
+    )
+    T_palm = np.array(
+        [
+            [-0.79374, 0.606572, 0.045232, 0.511654],
+            [0.607987, 0.788977, 0.088695, -0.249745],
+            [0.018113, 0.097902, -0.995031, 0.134041],
+            [0.0, 0.0, 0.0, 1.0],
+        ]
+    )
+    cfg = TrialConfig()
+    r = run_trial(
+        model.collision,
+        T_obj,
+        T_palm,
+        1.118434,
+        cfg,
+        object_density=model.density,
+        carry_heading=1.592464,
+        carry_turn_sign=1.0,
+    )
+    assert r.carried and r.release_ran and r.released  # let go of: it did not rise
+    assert r.reason == "knocked" and not r.success
+    assert r.release_move_m > cfg.release_move_tol_m
+    assert r.release_move_m > 0.5  # thrown, not nudged
 
 
 def test_the_trial_puts_down_where_the_planner_places_and_judges_as_the_executor():
@@ -200,7 +245,10 @@ def test_the_trial_puts_down_where_the_planner_places_and_judges_as_the_executor
     cfg = TrialConfig()
     assert cfg.release_height_m == PlannerConfig().place_lift
     assert cfg.release_height_tol_m == ExecutorConfig().place_height_tol_m
-    assert REASONS.index("not_released") == len(REASONS) - 1  # codes of older data unchanged
+    assert cfg.release_move_tol_m == ExecutorConfig().place_position_tol_m
+    assert cfg.release_turn_tol_deg == ExecutorConfig().place_yaw_tol_deg
+    # codes of older data unchanged: the newer reasons come last
+    assert REASONS.index("not_released") == 11 and REASONS[-1] == "knocked"
 
 
 def test_a_spread_open_hand_lets_go_of_what_the_straight_hand_carries_off():
