@@ -108,6 +108,12 @@ def test_mined_trials_concatenate_with_another_dataset(mined):
     c = {**a, "heldout_objects": np.array(["mug"])}
     with pytest.raises(InputError):
         concat_datasets([a, c])
+    # older data has fewer reason codes (a prefix): the merged list is the newer one
+    old = {**a, "reasons": a["reasons"][:-1]}
+    assert concat_datasets([old, a])["reasons"].tolist() == a["reasons"].tolist()
+    bad = {**a, "reasons": a["reasons"][::-1]}
+    with pytest.raises(InputError):
+        concat_datasets([a, bad])
 
 
 def test_scenes_whose_pick_is_held_out_are_skipped(tmp_path):

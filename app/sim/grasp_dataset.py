@@ -749,10 +749,12 @@ def concat_datasets(datasets: Sequence[dict[str, np.ndarray]]) -> dict[str, np.n
     """One dataset of several loaded ones (:func:`load_dataset`): their views one after the
     other, the trials' ``view_index`` shifted to match, the clouds padded to the widest.
 
-    Arrays that not every dataset has are left out.
+    Arrays that not every dataset has are left out. ``reasons`` is the longest of theirs (the
+    reason codes only ever grew at the end, so an older list is a prefix of a newer one).
 
     Raises:
-        InputError: ``data`` when the datasets hold out different objects.
+        InputError: ``data`` when the datasets hold out different objects, or when their
+            reason lists disagree on a code.
     """
     if not datasets:
         raise InputError("data", "give at least one dataset")
@@ -765,6 +767,12 @@ def concat_datasets(datasets: Sequence[dict[str, np.ndarray]]) -> dict[str, np.n
     meta = {"format", "heldout_objects", "reasons"}
     width = max(d["cloud_world"].shape[1] for d in datasets)
     out: dict[str, np.ndarray] = {k: datasets[0][k] for k in meta}
+    reasons = max((d["reasons"].tolist() for d in datasets), key=len)
+    for d in datasets:
+        r = d["reasons"].tolist()
+        if r != reasons[: len(r)]:
+            raise InputError("data", f"the datasets' reason codes disagree: {r} against {reasons}")
+    out["reasons"] = np.array(reasons)
     for k in sorted(common - meta):
         parts = []
         offset = 0
