@@ -366,6 +366,22 @@ def _fmt_tab(name_x: str, name_y: str, t: dict[str, dict[str, int]]) -> list[str
     ]
 
 
+def _fmt_kinds(title: str, t: dict[str, dict[str, int]]) -> list[str]:
+    """A ``## title`` table of ``{failure kind: {trial reason: count}}`` (nothing when empty)."""
+    if not t:
+        return []
+    reasons = sorted({k for row in t.values() for k in row})
+    lines = [
+        f"## {title}",
+        "",
+        "| failure kind | " + " | ".join(reasons) + " |",
+        "|---|" + "---:|" * len(reasons),
+    ]
+    for kind, row in sorted(t.items()):
+        lines.append(f"| {kind} | " + " | ".join(str(row.get(k, 0)) for k in reasons) + " |")
+    return [*lines, ""]
+
+
 def replay_markdown(summary: dict[str, Any]) -> str:
     """The replay's report: the rates table with Wilson 95 % intervals and the cross-tabs."""
     lines = [
@@ -393,28 +409,12 @@ def replay_markdown(summary: dict[str, Any]) -> str:
     if "in_scene_x_arm" in g:
         lines += _fmt_tab("(b) in scene", "(c) arm", g["in_scene_x_arm"])
         lines += _fmt_tab("(a) alone", "(b) in scene", g["alone_x_in_scene"])
-    fails = g["arm_failure_x_alone_reason"]
-    if fails:
-        reasons = sorted({k for row in fails.values() for k in row})
-        lines += [
-            "## Executed grasp failures: the run's failure kind against the lone trial's reason",
-            "",
-            "| failure kind | " + " | ".join(reasons) + " |",
-            "|---|" + "---:|" * len(reasons),
-        ]
-        for kind, row in sorted(fails.items()):
-            lines.append(f"| {kind} | " + " | ".join(str(row.get(k, 0)) for k in reasons) + " |")
-        lines.append("")
-    every = g.get("failure_x_alone_reason")
-    if every:
-        reasons = sorted({k for row in every.values() for k in row})
-        lines += [
-            "## Every executed run: its failure kind against the lone trial's reason",
-            "",
-            "| failure kind | " + " | ".join(reasons) + " |",
-            "|---|" + "---:|" * len(reasons),
-        ]
-        for kind, row in sorted(every.items()):
-            lines.append(f"| {kind} | " + " | ".join(str(row.get(k, 0)) for k in reasons) + " |")
-        lines.append("")
+    lines += _fmt_kinds(
+        "Executed grasp failures: the run's failure kind against the lone trial's reason",
+        g["arm_failure_x_alone_reason"],
+    )
+    lines += _fmt_kinds(
+        "Every executed run: its failure kind against the lone trial's reason",
+        g.get("failure_x_alone_reason", {}),
+    )
     return "\n".join(lines)
