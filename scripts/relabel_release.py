@@ -34,12 +34,16 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 def _relabel_chunk(job: tuple[Path, Path, Path]) -> dict[str, int]:
     from app.objects.library import build_object
     from app.scenes.spec import load_scene
-    from app.sim.grasp_dataset import OPTIONAL_TRIAL_KEYS, trial_outcome
+    from app.sim.grasp_dataset import trial_outcome
     from app.sim.grasp_trials import TrialConfig, run_trial
 
     src, scene_path, dst = job
     with np.load(src) as z:
         data = {k: z[k] for k in z.files}
+    needed = ("p_grasp", "open_flex", "release_ran", "released", "release_rise_m")
+    missing = [k for k in needed if k not in data]
+    if missing:
+        raise SystemExit(f"{src}: no {missing}: not a mined set of the per-grasp trials")
     n = len(data["label"])
     counts: Counter[str] = Counter()
     for k in ("release_move_m", "release_turn_deg"):
@@ -69,9 +73,6 @@ def _relabel_chunk(job: tuple[Path, Path, Path]) -> dict[str, int]:
             for k, v in trial_outcome(r).items():
                 if k != "wall_s":
                     data[k][j] = v
-    missing = [k for k in OPTIONAL_TRIAL_KEYS if k not in data and k != "p_grasp"]
-    if missing:
-        raise SystemExit(f"{src}: no {missing}: not a mined set of the per-grasp trials")
     tmp = dst.with_suffix(".tmp.npz")
     np.savez_compressed(tmp, **data)
     tmp.replace(dst)

@@ -315,21 +315,20 @@ def _group(results: Sequence[ReplayResult]) -> dict[str, Any]:
         b = [r.in_scene.success for r in with_b]
         d["in_scene_x_arm"] = _crosstab(b, [r.arm for r in with_b])
         d["alone_x_in_scene"] = _crosstab([r.alone.success for r in with_b], b)
-    # the executed failures: what the lone hand said about each
-    fails: dict[str, dict[str, int]] = {}
-    for r in results:
-        if not r.arm:
-            row = fails.setdefault(r.arm_failure, {})
-            row[r.alone.reason] = row.get(r.alone.reason, 0) + 1
-    d["arm_failure_x_alone_reason"] = fails
-    # every executed run (the grasp held or not): its failure kind against the lone trial's
-    # reason, where a trial's release and the arm's placement can be compared
-    every: dict[str, dict[str, int]] = {}
-    for r in results:
-        row = every.setdefault(r.arm_failure, {})
-        row[r.alone.reason] = row.get(r.alone.reason, 0) + 1
-    d["failure_x_alone_reason"] = every
+    # the executed failures: what the lone hand said about each; and every executed run (the
+    # grasp held or not), where a trial's release and the arm's placement can be compared
+    d["arm_failure_x_alone_reason"] = _kind_x_reason(r for r in results if not r.arm)
+    d["failure_x_alone_reason"] = _kind_x_reason(results)
     return d
+
+
+def _kind_x_reason(results: Iterable[ReplayResult]) -> dict[str, dict[str, int]]:
+    """``{the run's failure kind: {the lone trial's reason: count}}``."""
+    t: dict[str, dict[str, int]] = {}
+    for r in results:
+        row = t.setdefault(r.arm_failure, {})
+        row[r.alone.reason] = row.get(r.alone.reason, 0) + 1
+    return t
 
 
 def summarize_replay(results: Iterable[ReplayResult]) -> dict[str, Any]:

@@ -766,7 +766,7 @@ def concat_datasets(datasets: Sequence[dict[str, np.ndarray]]) -> dict[str, np.n
     common = set(datasets[0]).intersection(*datasets[1:])
     meta = {"format", "heldout_objects", "reasons"}
     width = max(d["cloud_world"].shape[1] for d in datasets)
-    out: dict[str, np.ndarray] = {k: datasets[0][k] for k in meta}
+    out: dict[str, np.ndarray] = {k: datasets[0][k] for k in ("format", "heldout_objects")}
     reasons = max((d["reasons"].tolist() for d in datasets), key=len)
     for d in datasets:
         r = d["reasons"].tolist()

@@ -598,27 +598,22 @@ def run_trial(
         set_fingers(*opened)
         set_open_stop(robot, d.proximal_release)
 
-        def centre_z() -> float:
-            T = world.body_pose(obj)
-            return float((T[:3, :3] @ centre_obj)[2] + T[2, 3])
+        def centre(T: np.ndarray) -> np.ndarray:
+            return T[:3, :3] @ centre_obj + T[:3, 3]
 
-        z_open = centre_z()
+        z_open = float(centre(world.body_pose(obj))[2])
         back = -robot.link_pose(PALM_LINK)[:3, 2]  # the approach axis, reversed
         move_line(q[:3].copy(), back, c.approach_m, watch=False, q_base=q)
         for _ in range(steps(c.release_settle_s)):
             step()
-        rise_release = centre_z() - z_open
         T_left = world.body_pose(obj)
-        move = (
-            T_left[:3, :3] @ centre_obj
-            + T_left[:3, 3]
-            - (T_put[:3, :3] @ centre_obj + T_put[:3, 3])
-        )
-        cos_turn = 0.5 * (np.trace(T_put[:3, :3].T @ T_left[:3, :3]) - 1.0)
+        rise_release = float(centre(T_left)[2]) - z_open
+        move = centre(T_left) - centre(T_put)
+        _, turn = in_hand_change(T_put, T_left, centre_obj)  # world poses: the turn in the world
         result["release_ran"] = True
         result["release_rise_m"] = rise_release
         result["release_move_m"] = float(np.hypot(move[0], move[1]))
-        result["release_turn_deg"] = math.degrees(math.acos(float(np.clip(cos_turn, -1.0, 1.0))))
+        result["release_turn_deg"] = turn
         result["released"] = rise_release <= c.release_height_tol_m
         if not result["released"]:
             reason = "not_released"
