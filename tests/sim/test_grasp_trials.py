@@ -199,9 +199,9 @@ def test_the_release_opens_spread_and_lets_go_of_the_wide_can():
 def test_a_grasp_whose_release_flings_the_object_is_labelled_knocked():
     # A brick grasp of the benchmark (generated scene gen-s0-017, the joint plan of a model
     # trained on the per-grasp data): held through the carry, but the opening fingers throw it
-    # off the table (1.4-2.7 m away in the runs made, CPU PhysX differing between processes). The release's rise alone does not see
-    # it (the brick fell, it did not rise), so this was a success before the release had to
-    # leave the object where it was put down.
+    # off the table (1.4-2.7 m away in the runs made: CPU PhysX differs between processes).
+    # The release's rise alone does not see it (the brick fell, it did not rise), so this was a
+    # success before the release had to leave the object where it was put down.
     from app.objects.library import build_object, preset
 
     model = build_object(preset("duplo_2x4"))
