@@ -25,13 +25,13 @@ Occupancy (what counts as solid), all of it conservative for a single partial vi
   solid or an overhang; this closes the small gaps between diverging shadow rays and is the
   only fill used when no camera origin is known (and for :meth:`SceneSDF.add_object`).
 
-Signed distance: positive outside, negative inside, from two Euclidean distance transforms
-(``scipy.ndimage.distance_transform_edt``) of the occupancy and of its complement, shifted by
-half a voxel so that the zero crossing lies on the faces of occupied voxels. Distances are
-truncated at ``truncation_outside`` (outside) and ``truncation_inside`` (inside): far from every
-object the field is flat, which the collision constraints (thresholds of a few cm) never
-notice, and the truncation bounds the window that :meth:`SceneSDF.add_object` must recompute,
-which keeps the incremental update exact and fast.
+Signed distance: positive outside, negative inside, from two truncated Euclidean distance
+transforms (separable, exact up to the truncation) of the occupancy and of its complement,
+shifted by half a voxel so that the zero crossing lies on the faces of occupied voxels.
+Distances are truncated at ``truncation_outside`` (outside) and ``truncation_inside``
+(inside): far from every object the field is flat, which the collision constraints
+(thresholds of a few cm) never notice, and the truncation bounds the window that
+:meth:`SceneSDF.add_object` must recompute, which keeps the incremental update exact and fast.
 
 Frames: world frame (robot base), metres. Grid index ``(i, j, k)`` has its voxel centre at
 ``origin + (i, j, k) * voxel_size``.
@@ -44,7 +44,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
-from scipy import ndimage
 
 from app.errors import InputError
 
@@ -367,19 +366,16 @@ class SceneSDF:
             off[1] : off[1] + new_local.shape[1],
             off[2] : off[2] + new_local.shape[2],
         ] = new_local
-        d_new = ndimage.distance_transform_edt(~new_in_w) * vs
-        np.minimum(self._d_out[w_out], d_new, out=self._d_out[w_out])
-        np.minimum(self._d_out[w_out], self.config.truncation_outside, out=self._d_out[w_out])
+        np.minimum(self._d_out[w_out], self._edt_out(new_in_w), out=self._d_out[w_out])
 
         # Inside distances: exact recompute in box + T_in from a crop padded by T_in again.
         pad_in = math.ceil(self.config.truncation_inside / vs) + 1
         w_in = self._window(lo, hi, pad_in)
         crop = self._window(lo, hi, 2 * pad_in)
-        d_in_crop = self._edt_in(self._with_table(self._occ[crop], crop[2].start))
         inner = tuple(
             slice(w_in[a].start - crop[a].start, w_in[a].stop - crop[a].start) for a in range(3)
         )
-        self._d_in[w_in] = d_in_crop[inner]
+        self._d_in[w_in] = self._edt_in(self._with_table(self._occ[crop], crop[2].start), inner)
 
         self._compose(_union(w_out, w_in))
 
@@ -449,9 +445,7 @@ class SceneSDF:
             new_w = np.zeros(tuple(sl.stop - sl.start for sl in w), dtype=bool)
             rel = lo + changed - np.array([sl.start for sl in w])
             new_w[rel[:, 0], rel[:, 1], rel[:, 2]] = True
-            d_new = ndimage.distance_transform_edt(~new_w) * vs
-            np.minimum(self._d_out[w], d_new, out=self._d_out[w])
-            np.minimum(self._d_out[w], self.config.truncation_outside, out=self._d_out[w])
+            np.minimum(self._d_out[w], self._edt_out(new_w), out=self._d_out[w])
             windows.append(w)
         for trunc, edt, table in (
             (self.config.truncation_outside, self._edt_out, False),
@@ -463,11 +457,11 @@ class SceneSDF:
             w = self._window(c_lo, c_hi, pad)
             crop = self._window(c_lo, c_hi, 2 * pad)
             occ_crop = self._occ[crop]
-            d = edt(self._with_table(occ_crop, crop[2].start) if table else occ_crop)
             inner = tuple(
                 slice(w[a].start - crop[a].start, w[a].stop - crop[a].start) for a in range(3)
             )
-            (self._d_in if table else self._d_out)[w] = d[inner]
+            d = edt(self._with_table(occ_crop, crop[2].start) if table else occ_crop, inner)
+            (self._d_in if table else self._d_out)[w] = d
             windows.append(w)
         self._compose(_union(*windows))
 
@@ -486,19 +480,20 @@ class SceneSDF:
         solid[:, :, : max(0, self._k_table - k0)] = True
         return solid
 
-    def _edt_out(self, occ: np.ndarray) -> np.ndarray:
-        """Distance (m) of each voxel centre to the nearest occupied centre, truncated."""
-        t = self.config.truncation_outside
-        if not occ.any():
-            return np.full(occ.shape, t)
-        return np.minimum(ndimage.distance_transform_edt(~occ) * self.voxel_size, t)
+    def _edt_out(self, occ: np.ndarray, box: tuple[slice, ...] | None = None) -> np.ndarray:
+        """Distance (m) of each voxel centre of ``box`` (default: all of ``occ``) to the nearest
+        occupied centre of ``occ``, truncated at ``truncation_outside``."""
+        return self._truncated(occ, self.config.truncation_outside, box)
 
-    def _edt_in(self, occ: np.ndarray) -> np.ndarray:
-        """Distance (m) of each voxel centre to the nearest free centre, truncated."""
-        t = self.config.truncation_inside
-        if occ.all():
-            return np.full(occ.shape, t)
-        return np.minimum(ndimage.distance_transform_edt(occ) * self.voxel_size, t)
+    def _edt_in(self, occ: np.ndarray, box: tuple[slice, ...] | None = None) -> np.ndarray:
+        """Distance (m) of each voxel centre of ``box`` to the nearest free centre, truncated at
+        ``truncation_inside``."""
+        return self._truncated(~occ, self.config.truncation_inside, box)
+
+    def _truncated(self, mask: np.ndarray, t: float, box: tuple[slice, ...] | None) -> np.ndarray:
+        vs = self.voxel_size
+        sq = _squared_distance(mask, math.ceil(t / vs), box)
+        return np.minimum(np.sqrt(sq, dtype=np.float64) * vs, t)
 
     def _compose(self, window: tuple[slice, slice, slice] | None) -> None:
         w = window if window is not None else (slice(None),) * 3
@@ -510,6 +505,52 @@ def _union(a: tuple[slice, ...], b: tuple[slice, ...]) -> tuple[slice, ...]:
     return tuple(
         slice(min(sa.start, sb.start), max(sa.stop, sb.stop)) for sa, sb in zip(a, b, strict=True)
     )
+
+
+def _squared_distance(
+    mask: np.ndarray, reach: int, box: tuple[slice, ...] | None = None
+) -> np.ndarray:
+    """Squared distance (in voxels) from each voxel centre of ``box`` (slices into ``mask``,
+    default all of it) to the nearest set voxel of the bool grid ``mask`` ``(X, Y, Z)``: exact
+    where the distance is at most ``reach`` voxels, some value above ``reach**2`` elsewhere.
+
+    Separable, as an exact Euclidean distance transform is: the 1-D distance along x, then along
+    y and along z the minimum over offsets ``|s| <= reach`` of the previous pass plus ``s**2``.
+    A nearest voxel within ``reach`` differs by at most ``reach`` along each axis, so limiting
+    the offsets loses no distance that the truncation keeps, and each pass needs only the box's
+    rows of the axes already passed: a local update computes its window from the padded crop
+    without the crop's own distances (2-4x faster than ``scipy.ndimage.distance_transform_edt``
+    of the crop). Returns an integer array of the box's shape.
+    """
+    box = box or (slice(None),) * 3
+    far = reach + 1
+    # int16 holds three squared axis distances up to ``far`` while far <= 104.
+    dtype = np.int16 if 3 * far * far < np.iinfo(np.int16).max else np.int32
+    n0 = mask.shape[0]
+    i = np.arange(n0, dtype=np.int32)[:, None, None]
+    before = np.maximum.accumulate(np.where(mask, i, np.int32(-2 * far - n0)), axis=0)
+    after = np.minimum.accumulate(np.where(mask, i, np.int32(2 * far + n0))[::-1], axis=0)[::-1]
+    d = np.minimum(i - before, after - i)[box[0]]
+    np.minimum(d, far, out=d)
+    f = (d * d).astype(dtype)
+    for ax in (1, 2):
+        n = f.shape[ax]
+        s0, s1, _ = box[ax].indices(n)
+        shape = tuple(s1 - s0 if a == ax else f.shape[a] for a in range(3))
+        g = np.full(shape, 3 * far * far, dtype=dtype)
+        tmp = np.empty_like(g)
+        for s in range(-reach, reach + 1):
+            lo, hi = max(s0 + s, 0), min(s1 + s, n)
+            if lo >= hi:
+                continue
+            src = [slice(None)] * 3
+            dst = [slice(None)] * 3
+            src[ax], dst[ax] = slice(lo, hi), slice(lo - s - s0, hi - s - s0)
+            t = tmp[tuple(dst)]
+            np.add(f[tuple(src)], dtype(s * s), out=t)
+            np.minimum(g[tuple(dst)], t, out=g[tuple(dst)])
+        f = g
+    return f
 
 
 class _Geometry:

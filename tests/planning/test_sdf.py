@@ -301,3 +301,29 @@ def test_a_batch_mixing_points_inside_and_outside_the_grid(box_scene: SceneSDF) 
     v.sum().backward()
     fd = _fd_gradient(box_scene, p, include_table=False)
     np.testing.assert_allclose(pt.grad.numpy(), fd, atol=1e-5)
+
+
+@pytest.mark.parametrize("reach", [3, 14])
+def test_truncated_distance_equals_scipys_exact_transform_within_its_reach(reach) -> None:
+    from scipy import ndimage
+
+    from app.planning.sdf import _squared_distance
+
+    rng = np.random.default_rng(reach)
+    mask = rng.random((37, 29, 23)) < 0.004
+    mask[16:] = False  # the far end stays beyond the reach of 14 voxels
+    mask[5:12, 20:26, 3:9] = True  # a solid block among the scattered voxels
+    ref = ndimage.distance_transform_edt(~mask)
+    full = np.sqrt(_squared_distance(mask, reach), dtype=np.float64)
+    near = ref <= reach
+    assert near.any() and (~near).any()
+    np.testing.assert_array_equal(full[near], ref[near])
+    assert np.all(full[~near] > reach)
+    # A box of the grid: the same values as the box of the whole transform (edges included).
+    box = (slice(0, 30), slice(4, 29), slice(7, 20))
+    part = np.sqrt(_squared_distance(mask, reach, box), dtype=np.float64)
+    assert part.shape == (30, 25, 13)
+    np.testing.assert_array_equal(part[near[box]], ref[box][near[box]])
+    assert np.all(part[~near[box]] > reach)
+    # Nothing set: everything beyond the reach.
+    assert np.all(_squared_distance(np.zeros((4, 5, 6), bool), reach) > reach**2)
