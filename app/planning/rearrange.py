@@ -434,18 +434,19 @@ def _apply(T: np.ndarray, points: np.ndarray) -> np.ndarray:
 
 def _bbox(*masks: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
     """The box ``(lo (3,), hi (3,))`` of the voxels set in any of ``masks``, None if none."""
-    lo, hi = [], []
-    for a in range(3):
-        other = tuple(b for b in range(3) if b != a)
-        hit = np.zeros(masks[0].shape[a], dtype=bool)
-        for m in masks:
-            hit |= m.any(axis=other)
-        nz = np.flatnonzero(hit)
-        if nz.size == 0:
-            return None
-        lo.append(nz[0])
-        hi.append(nz[-1] + 1)
-    return np.array(lo), np.array(hi)
+    # One reduction over the whole grid (along z), the rest on its (x, y) map and on the box.
+    xy = np.zeros(masks[0].shape[:2], dtype=bool)
+    for m in masks:
+        xy |= m.any(axis=2)
+    xs, ys = np.flatnonzero(xy.any(axis=1)), np.flatnonzero(xy.any(axis=0))
+    if xs.size == 0:
+        return None
+    x0, x1, y0, y1 = xs[0], xs[-1] + 1, ys[0], ys[-1] + 1
+    z = np.zeros(masks[0].shape[2], dtype=bool)
+    for m in masks:
+        z |= m[x0:x1, y0:y1].any(axis=(0, 1))
+    zs = np.flatnonzero(z)
+    return np.array([x0, y0, zs[0]]), np.array([x1, y1, zs[-1] + 1])
 
 
 def _box(lo: np.ndarray, hi: np.ndarray) -> tuple[slice, slice, slice]:

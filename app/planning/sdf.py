@@ -527,12 +527,15 @@ def _squared_distance(
     # int16 holds three squared axis distances up to ``far`` while far <= 104.
     dtype = np.int16 if 3 * far * far < np.iinfo(np.int16).max else np.int32
     n0 = mask.shape[0]
-    i = np.arange(n0, dtype=np.int32)[:, None, None]
-    before = np.maximum.accumulate(np.where(mask, i, np.int32(-2 * far - n0)), axis=0)
-    after = np.minimum.accumulate(np.where(mask, i, np.int32(2 * far + n0))[::-1], axis=0)[::-1]
+    # Pass 1: the nearest set voxel before and after along x, from running max / min indices.
+    idx = np.int16 if 2 * (n0 + far) < np.iinfo(np.int16).max else np.int32
+    i = np.arange(n0, dtype=idx)[:, None, None]
+    before = np.maximum.accumulate(np.where(mask, i, idx(-far - n0)), axis=0)
+    after = np.minimum.accumulate(np.where(mask, i, idx(far + n0))[::-1], axis=0)[::-1]
     d = np.minimum(i - before, after - i)[box[0]]
     np.minimum(d, far, out=d)
-    f = (d * d).astype(dtype)
+    f = d.astype(dtype)
+    np.multiply(f, f, out=f)
     for ax in (1, 2):
         n = f.shape[ax]
         s0, s1, _ = box[ax].indices(n)
