@@ -414,18 +414,21 @@ def straight_finger_depth(points_palm: torch.Tensor, preshape: torch.Tensor) -> 
     """
     h = m.HAND
     y0 = h.swivel_separation / 2
-    c, s = torch.cos(preshape)[:, None], torch.sin(preshape)[:, None]
-    # Each finger's axis and closing direction: fingers 1 / 2 toward the thumb at s = 0, toward
-    # each other at pi/2; the thumb toward fingers 1 and 2.
-    fingers = ((h.finger_x, y0, -c, -s), (h.finger_x, -y0, -c, s), (-h.finger_x, 0.0, 1.0, 0.0))
+    dt = points_palm.dtype
+    c, s = torch.cos(preshape), torch.sin(preshape)
+    one, zero = torch.ones_like(c), torch.zeros_like(c)
+    # Each finger's axis and closing direction (fingers 1, 2, the thumb): fingers 1 / 2
+    # toward the thumb at s = 0, toward each other at pi/2; the thumb toward fingers 1 and 2.
+    ax = torch.tensor([h.finger_x, h.finger_x, -h.finger_x], dtype=dt)[None, :, None]
+    ay = torch.tensor([y0, -y0, 0.0], dtype=dt)[None, :, None]
+    cx = torch.stack([-c, -c, one], 1)[..., None]  # (B, 3, 1)
+    cy = torch.stack([-s, s, zero], 1)[..., None]
     x, y, z = points_palm.unbind(-1)  # (B, N) each
-    depth = None
-    for ax, ay, cx, cy in fingers:
-        dx, dy = x - ax, y - ay
-        along = (dx * cx + dy * cy).abs()
-        across = (dy * cx - dx * cy).abs()
-        d = torch.minimum(0.5 * h.finger_thickness - along, 0.5 * h.finger_width - across)
-        depth = d if depth is None else torch.maximum(depth, d)
+    dx, dy = x[:, None] - ax, y[:, None] - ay  # (B, 3, N)
+    along = (dx * cx + dy * cy).abs()
+    across = (dy * cx - dx * cy).abs()
+    depth = torch.minimum(0.5 * h.finger_thickness - along, 0.5 * h.finger_width - across)
+    depth = depth.amax(1)
     tip = h.flex_height + h.proximal_length + h.distal_length
     depth = depth.masked_fill(~((z > 0.0) & (z < tip)), -torch.inf)
     return depth.amax(dim=1)

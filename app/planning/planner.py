@@ -211,6 +211,21 @@ def _release_hand(
     )[:, _distal_index(points_per_link)]
 
 
+def _sweep(points: torch.Tensor, length: float, fractions: tuple[float, ...]) -> torch.Tensor:
+    """``(B, F * Q, 3)``: the palm-frame points ``(B, Q, 3)`` moved back along the palm's
+    approach axis (its z) by each fraction of ``length`` (fraction by fraction, ``F`` of them),
+    where a straight palm line takes them."""
+    back = torch.zeros(len(fractions), 3, dtype=points.dtype)
+    back[:, 2] = torch.tensor([f * length for f in fractions], dtype=points.dtype)
+    moved = points[:, None] - back[None, :, None, :]
+    return moved.reshape(points.shape[0], len(fractions) * points.shape[1], 3)
+
+
+def _heights(T: torch.Tensor, local: torch.Tensor) -> torch.Tensor:
+    """``(B, P)`` world z of the points ``T (B, 4, 4) @ local (B, P, 3)``."""
+    return torch.einsum("bj,bpj->bp", T[:, 2, :3], local) + T[:, 2, 3:4]
+
+
 @dataclass(frozen=True)
 class StraightLines:
     """The straight palm lines the motion adds around the grasp and the placement (metres):
@@ -821,6 +836,8 @@ class _Problem:
         assert scene.sdf is not None
         self.sdf = scene.sdf
         self._occupied: np.ndarray | None = None
+        #: The pinned rows' grasp values and their grasp-side terms (:meth:`terms`).
+        self._pinned: tuple[torch.Tensor, dict[str, torch.Tensor]] | None = None
         r_min, r_max = arm.wrist_reach(config.limit_fraction)
         self.reach_lo = r_min + config.lines.reach_margin
         self.reach_hi = r_max - config.lines.reach_margin
@@ -834,45 +851,33 @@ class _Problem:
 
     # -------------------------------------------------------------- evaluation of all terms
 
-    def terms(self, x: torch.Tensor, place: bool = True) -> dict[str, torch.Tensor]:
-        """Every cost and constraint term at ``x (B, 15)`` (one batched FK for both configs).
+    def terms(
+        self, x: torch.Tensor, place: bool = True, pinned: int = 0
+    ) -> dict[str, torch.Tensor]:
+        """Every cost and constraint term at ``x (B, 15)``.
 
-        ``place=False`` skips the collision terms of the placement (the grasp problem of the
-        grasp stage that the joint and sequential methods share): only the grasp's clearance
-        terms are returned besides the objective's factors and the poses.
+        ``place=False`` skips the placement's terms (the grasp problem of the grasp stage that
+        the joint and sequential methods share): only the grasp's terms are returned besides
+        the objective's factors and the poses.
+
+        ``pinned``: the first ``pinned`` rows hold their grasp (``x[:, :8]``) fixed (the
+        solver's bounds pin it): their grasp-side terms (kinematics, classifier, prior, open
+        hand, clearances) are computed once for those values and reused while the values stay
+        the same (:meth:`_pinned_grasp_terms`, detached: a pinned variable takes no step), so
+        an evaluation computes the grasp side of the other rows only. The values are those of
+        ``pinned=0``; only their gradient with respect to the pinned variables is dropped.
         """
         B = x.shape[0]
+        K = min(int(pinned), B)
         c = self.config
+        L = c.lines
         # Splits rather than slices: one backward node per split, not a zero-filled gradient
         # of the whole tensor per slice.
         q_g, s, q_p = x.split([7, 1, 7], 1)
         s = s[:, 0]
-        # One FK for both configurations, the arm spheres with it (one closed-form backward).
-        frames, sph_both = self.arm.frames_and_spheres(torch.cat([q_g, q_p], 0), self.spheres)
-        T_both = frames[:, -1]
-        T_g, T_p = T_both.split(B)
-        T_move = T_p @ costs.inverse_rigid(T_g)
-        theta = self.scorer.theta_from_world(T_g, s)
-        x_p = costs.place_pose(T_move, self.centroid, self.yaw_pick)
-        out = {
-            "log_F": self.scorer.log_success(theta),
-            "log_H": self.likelihood.log_prob(x_p),
-            "log_prior": self.scorer.log_prior(theta),
-            "x_p": x_p,
-            "T_g": T_g,
-            "T_p": T_p,
-            "T_move": T_move,
-        }
+        # Hand points of every row (closed form, cheap): the closed hand, and the open fingers'
+        # distal links, straight and spread.
         hand = hand_points_palm(s, points_per_link=c.hand_points_per_link)
-        P = hand.shape[1]
-        L = c.lines
-        # The open fingers' distal links (they reach farthest) at the grasp and halfway along
-        # the approach, and at the placement, where the motion moves the hand open: the palm
-        # keeps its orientation along a line, the points translate.
-        # Each grasp's open hand: straight, or spread where the object does not fit between
-        # straight fingers (constant between switches: no gradient through the choice).
-        open_flex = open_flex_for(T_g.detach(), s.detach(), self.obj_points_full)
-        out["open_flex"] = open_flex
         open_hands = [
             hand_points_palm(
                 s,
@@ -883,95 +888,157 @@ class _Problem:
             )[:, _distal_index(L.sweep_points_per_link)]
             for flex in (HAND_DRIVES.proximal_open, HAND_DRIVES.proximal_spread)
         ]
+        # One FK for every configuration computed (the grasps of the rows not pinned, and the
+        # placements), the arm spheres with it (one closed-form backward).
+        q_fk = torch.cat([q_g[K:], q_p], 0) if place else q_g[K:]
+        frames, sph = self.arm.frames_and_spheres(q_fk, self.spheres)
+        n_free = B - K
+        grasp = self._grasp_terms(
+            frames[:n_free], sph[:n_free], s[K:], hand[K:], [h[K:] for h in open_hands]
+        )
+        if K:
+            fixed = self._pinned_grasp_terms(x[:K], place)
+            grasp = {k: torch.cat([fixed[k], v], 0) for k, v in grasp.items()}
+        out = {k: v for k, v in grasp.items() if not k.startswith("_")}
+        T_g = grasp["_T_g"]
+        if not place:
+            # The object stays where it is: the placement factor of the pick pose.
+            T_move = torch.eye(4, dtype=x.dtype).expand(B, 4, 4)
+            x_p = costs.place_pose(T_move, self.centroid, self.yaw_pick)
+            return out | {
+                "log_H": self.likelihood.log_prob(x_p),
+                "x_p": x_p,
+                "T_g": T_g,
+                "T_p": T_g,
+                "T_move": T_move,
+            }
+        frames_p, sph_p = frames[n_free:], sph[n_free:]
+        T_p = frames_p[:, -1]
+        T_move = T_p @ costs.inverse_rigid(T_g)
+        x_p = costs.place_pose(T_move, self.centroid, self.yaw_pick)
+        # Every hand releases the same way (HAND_DRIVES.proximal_release).
+        release_hand = _release_hand(s, open_hands, L.sweep_points_per_link)
+        back = _sweep(release_hand, L.retreat, L.sweep_fractions)
+        P = hand.shape[1]
+        d_hand_sweep, d_obj = self.sdf.query_transformed(
+            (T_p, torch.cat([hand, back], 1)), (T_move, self.obj_points)
+        )
+        d_hand_p, d_sweep = d_hand_sweep.split([P, back.shape[1]], 1)
+        arm_clear = self._arm_clearance(sph_p)
+        return out | {
+            "T_g": T_g,
+            "log_H": self.likelihood.log_prob(x_p),
+            "x_p": x_p,
+            "T_p": T_p,
+            "T_move": T_move,
+            "retreat_clearance": d_sweep - L.sweep_clearance,
+            "upright": costs.upright_residual(T_move),
+            "height": (T_move[:, 2, 3] - c.place_lift)[:, None],
+            "place_region": costs.region_margins(x_p, self.region_lo, self.region_hi),
+            # A few mm of slack: the solver sees a subsample of the cloud, the check all.
+            "object_clearance": d_obj - c.object_clearance - c.subsample_margin,
+            "gripper_clearance": d_hand_p - c.gripper_clearance,
+            "arm_above_table_p": costs.above_table(sph_p, self.sphere_r, self.h),
+            "arm_clearance_p": arm_clear,
+            "reach_p": self._line_reach(frames_p, L.descend, L.retreat, up_first=True),
+        }
+
+    def _arm_clearance(self, sph: torch.Tensor) -> torch.Tensor:
+        """``(B, S)``: the arm spheres (centres ``sph (B, S, 3)``, radii capped below the SDF's
+        truncation) clear of the other objects by :attr:`PlannerConfig.arm_clearance`."""
+        d = self.sdf.query(sph, include_table=False)
+        return d - self.sphere_r_clear - self.config.arm_clearance
+
+    def _grasp_terms(
+        self,
+        frames: torch.Tensor,
+        sph: torch.Tensor,
+        s: torch.Tensor,
+        hand: torch.Tensor,
+        open_hands: list[torch.Tensor],
+    ) -> dict[str, torch.Tensor]:
+        """The grasp side of :meth:`terms` for ``G`` rows: their grasp configuration's
+        ``frames (G, 9, 4, 4)`` and arm sphere centres ``sph (G, S, 3)``, preshapes ``s (G,)``,
+        closed hand points ``hand (G, P, 3)`` and the open distal links' points (straight,
+        spread; palm frame). Keys starting with ``_`` are for :meth:`terms` itself."""
+        c = self.config
+        L = c.lines
+        T_g = frames[:, -1]
+        theta = self.scorer.theta_from_world(T_g, s)
+        # Each grasp's open hand: straight, or spread where the object does not fit between
+        # straight fingers (constant between switches: no gradient through the choice).
+        open_flex = open_flex_for(T_g.detach(), s.detach(), self.obj_points_full)
         spread = (open_flex != HAND_DRIVES.proximal_open)[:, None, None]
         open_hand = torch.where(spread, open_hands[1], open_hands[0])
-        nQ = open_hand.shape[1] * len(L.sweep_fractions)
-        open_g = costs.transform_points(T_g, open_hand)
-        sweep = [open_g - f * L.standoff * T_g[:, None, :3, 2] for f in L.sweep_fractions]
-        if place:
-            hand_pts = costs.transform_points(T_both, torch.cat([hand, hand], 0))  # (2B, P, 3)
-            obj_place = costs.transform_points(T_move, self.obj_points)  # (B, No, 3)
-            # Every hand releases the same way (HAND_DRIVES.proximal_release).
-            release_hand = _release_hand(s, open_hands, L.sweep_points_per_link)
-            open_p = costs.transform_points(T_p, release_hand)
-            sweep += [open_p - f * L.retreat * T_p[:, None, :3, 2] for f in L.sweep_fractions]
-            pts = torch.cat([*hand_pts.split(B), obj_place, *sweep], 1)
-            sph = sph_both
-        else:
-            pts = torch.cat([costs.transform_points(T_g, hand), *sweep], 1)
-            sph = sph_both.split(B)[0]
-        # One SDF lookup for every point and sphere centre (objects only), the table added
-        # where it counts.
-        n_pts = pts.shape[0] * pts.shape[1]
-        d_pts, d_sph = self.sdf.query(
-            torch.cat([pts.reshape(-1, 3), sph.reshape(-1, 3)], 0), include_table=False
-        ).split([n_pts, sph.shape[0] * sph.shape[1]])
-        d = d_pts.reshape(pts.shape[:2])
-        No = self.obj_points.shape[0] if place else 0
-        sizes = [P, P, No, nQ, nQ] if place else [P, nQ]
-        d_parts = d.split(sizes, 1)
-        d_hand_g = torch.minimum(d_parts[0], pts[:, :P, 2] - self.h)
-        above = costs.above_table(sph, self.sphere_r, self.h)
-        # Arm spheres clear of the other objects (radii capped below the SDF's truncation).
-        arm_clear = d_sph.reshape(sph.shape[:2]) - self.sphere_r_clear
-        arm_clear = arm_clear - c.arm_clearance
-        out["grasp_clearance"] = d_hand_g - c.grasp_clearance
-        reach = self._line_reach(frames, B)
+        # The open fingers' distal links (they reach farthest) at the grasp and along the
+        # approach: the palm keeps its orientation along a line, the points translate.
+        back = _sweep(open_hand, L.standoff, L.sweep_fractions)
+        P = hand.shape[1]
+        local = torch.cat([hand, back], 1)
+        (d,) = self.sdf.query_transformed((T_g, local))
+        z = _heights(T_g, local) - self.h
+        d_hand_g = torch.minimum(d[:, :P], z[:, :P])
         # The open fingertips reach lower than the closed hand: along the approach they clear
         # the table too (the grasp's closed hand has ``grasp_clearance`` for it).
-        z_app = torch.cat([p[..., 2] for p in sweep[: len(L.sweep_fractions)]], 1)
-        d_app = torch.minimum(d_parts[3 if place else 1], z_app - self.h)
-        out["approach_clearance"] = d_app - L.sweep_clearance
-        if not place:
-            out["arm_above_table_g"] = above
-            out["arm_clearance_g"] = arm_clear
-            out["reach_g"] = reach[:, :4]
-        else:
-            above_g, above_p = above.split(B)
-            clear_g, clear_p = arm_clear.split(B)
-            reach_g, reach_p = reach.split(4, 1)
-            d_hand_p, d_obj = d_parts[1], d_parts[2]
-            out["arm_above_table_g"] = above_g
-            out["arm_clearance_g"] = clear_g
-            out["reach_g"] = reach_g
-            out["retreat_clearance"] = d_parts[4] - L.sweep_clearance
-            out |= {
-                "upright": costs.upright_residual(T_move),
-                "height": (T_move[:, 2, 3] - c.place_lift)[:, None],
-                "place_region": costs.region_margins(x_p, self.region_lo, self.region_hi),
-                # A few mm of slack: the solver sees a subsample of the cloud, the check all.
-                "object_clearance": d_obj - c.object_clearance - c.subsample_margin,
-                "gripper_clearance": d_hand_p - c.gripper_clearance,
-                "arm_above_table_p": above_p,
-                "arm_clearance_p": clear_p,
-                "reach_p": reach_p,
-            }
-        return out
+        d_app = torch.minimum(d[:, P:], z[:, P:])
+        arm_clear = self._arm_clearance(sph)
+        return {
+            "log_F": self.scorer.log_success(theta),
+            "log_prior": self.scorer.log_prior(theta),
+            "open_flex": open_flex,
+            "grasp_clearance": d_hand_g - c.grasp_clearance,
+            "approach_clearance": d_app - L.sweep_clearance,
+            "arm_above_table_g": costs.above_table(sph, self.sphere_r, self.h),
+            "arm_clearance_g": arm_clear,
+            "reach_g": self._line_reach(frames, L.standoff, L.lift, up_first=False),
+            "_T_g": T_g,
+        }
 
-    def _line_reach(self, frames: torch.Tensor, B: int) -> torch.Tensor:
-        """``(B, 8)`` inequality values: the wrist centre at the far end of each straight line
-        (approach start and lift end at the grasp, descent start and retreat end at the
-        placement; the palm's orientation is kept along a line, so the wrist moves with it)
-        within the reach range: ``r - r_lo`` and ``r_hi - r`` of the two grasp-side ends, then
-        of the two placement-side ends. The distance is convex along
-        a line, so its ends bound the whole line."""
-        L = self.config.lines
-        v_g, v_p = (frames[:, self.arm.WRIST, :3, 3] - frames[:, self.arm.SHOULDER, :3, 3]).split(B)
-        z_g, z_p = frames[:, -1, :3, 2].split(B)  # palm approach axis
+    def _pinned_grasp_terms(self, x: torch.Tensor, place: bool) -> dict[str, torch.Tensor]:
+        """:meth:`_grasp_terms` of the pinned rows ``x (K, 15)`` (detached), computed once per
+        grasp values and reused while :meth:`terms` is called with the same ones."""
+        key = x[:, :8].detach()
+        cached = self._pinned
+        if cached is not None and cached[0].shape == key.shape and torch.equal(cached[0], key):
+            return cached[1]
+        with torch.no_grad():
+            q_g, s = key[:, :7], key[:, 7]
+            hand = hand_points_palm(s, points_per_link=self.config.hand_points_per_link)
+            L = self.config.lines
+            open_hands = [
+                hand_points_palm(
+                    s,
+                    proximal=flex,
+                    distal=0.0,
+                    points_per_link=L.sweep_points_per_link,
+                    palm_grid=2,
+                )[:, _distal_index(L.sweep_points_per_link)]
+                for flex in (HAND_DRIVES.proximal_open, HAND_DRIVES.proximal_spread)
+            ]
+            frames, sph = self.arm.frames_and_spheres(q_g, self.spheres)
+            terms = self._grasp_terms(frames, sph, s, hand, open_hands)
+        self._pinned = (key.clone(), terms)
+        return terms
+
+    def _line_reach(
+        self, frames: torch.Tensor, first: float, second: float, up_first: bool
+    ) -> torch.Tensor:
+        """``(B, 4)`` inequality values: the wrist centre at the far ends of the two straight
+        lines of one side (grasp: ``first`` back along the approach axis, the approach start,
+        and ``second`` up, the lift end; placement: ``first`` up, the descent start, and
+        ``second`` back along the approach axis, the retreat end; the palm's orientation is
+        kept along a line, so the wrist moves with it) within the reach range: ``r - r_lo`` of
+        both ends, then ``r_hi - r`` of both. The distance is convex along a line, so its ends
+        bound the whole line."""
+        v = frames[:, self.arm.WRIST, :3, 3] - frames[:, self.arm.SHOULDER, :3, 3]
+        z = frames[:, -1, :3, 2]  # palm approach axis
         up = torch.tensor([0.0, 0.0, 1.0], dtype=frames.dtype)
-        ends = torch.stack(
-            [
-                v_g - L.standoff * z_g,
-                v_g + L.lift * up,
-                v_p + L.descend * up,
-                v_p - L.retreat * z_p,
-            ],
-            1,
-        )  # (B, 4, 3)
+        if up_first:
+            ends = torch.stack([v + first * up, v - second * z], 1)
+        else:
+            ends = torch.stack([v - first * z, v + second * up], 1)  # (B, 2, 3)
         r = torch.sqrt((ends * ends).sum(-1) + 1e-12)
-        lo, hi = r - self.reach_lo, self.reach_hi - r
-        # [lo_0, lo_1, hi_0, hi_1, lo_2, lo_3, hi_2, hi_3]
-        return torch.stack([lo.view(B, 2, 2), hi.view(B, 2, 2)], 2).reshape(B, 8)
+        return torch.cat([r - self.reach_lo, self.reach_hi - r], 1)
 
     # -------------------------------------------------------------- problem assembly
 
@@ -1001,9 +1068,13 @@ class _Problem:
             scale = objective_scale(self.alpha, c.objective_alpha, only_h)
         else:
             scale = torch.ones(B, dtype=torch.float64)
+        # The leading rows whose bounds pin the grasp: their grasp side is computed once.
+        lo_b, hi_b = lo.expand(B, lo.shape[-1]), hi.expand(B, hi.shape[-1])
+        held = (lo_b[:, :8] == hi_b[:, :8]).all(1)
+        pinned = int(torch.cumprod(held.to(torch.long), 0).sum())
 
         def evaluate(x: torch.Tensor) -> tuple[torch.Tensor, ...]:
-            t = self.terms(x, place=place_terms)
+            t = self.terms(x, place=place_terms, pinned=pinned)
             if stage == "refine":
                 # Feasibility only: stay near the sampled start.
                 f = 1e-2 * ((x - x_ref) ** 2).sum(1)

@@ -302,7 +302,7 @@ class SceneSDF:
             padding_mode="border",
             align_corners=True,
         ).view(-1)
-        outside = torch.nonzero(((p < lo) | (p > hi)).any(-1)).squeeze(-1)
+        outside = torch.nonzero(coords.detach().abs().amax(-1) > 1.0).squeeze(-1)
         if outside.numel():
             # Outside the box (few points, e.g. arm spheres near the base): add the distance
             # to it, computed for those points only.
@@ -312,6 +312,22 @@ class SceneSDF:
         if include_table:
             val = torch.minimum(val, p[:, 2] - self.table_height)
         return val.reshape(out_shape).to(points.dtype)
+
+    def query_transformed(
+        self, *pairs: tuple[torch.Tensor, torch.Tensor]
+    ) -> tuple[torch.Tensor, ...]:
+        """Distances to the environment objects (:meth:`query` with ``include_table=False``) at
+        rigidly moved points, one ``(B, P)`` result per pair ``(T (B, 4, 4), local (B, P, 3)
+        or (P, 3))`` (the points ``T @ local``), all looked up in one interpolation.
+
+        Differentiable with respect to every ``T`` and ``local`` (:class:`_MovedDistance`): the
+        same gradient as :meth:`query` of the moved points, computed only for the points whose
+        incoming gradient is not zero. The solver's constraint penalties give most points none
+        (an inequality far from active has a flat penalty), so the backward visits a few
+        percent of them.
+        """
+        flat = [t for pair in pairs for t in pair]
+        return _MovedDistance.apply(self, len(pairs), *flat)
 
     # ----------------------------------------------------------------------------------------
     # Incremental update
@@ -622,3 +638,63 @@ class _Geometry:
             samples = p[ray] + t[:, None] * dd[ray]
             self.mark_points(occ, samples)
             start = stop
+
+
+def _move(T: torch.Tensor, local: torch.Tensor) -> torch.Tensor:
+    """``T (B, 4, 4)`` applied to ``local (P, 3)`` or ``(B, P, 3)``: ``(B, P, 3)``."""
+    spec = "bij,pj->bpi" if local.ndim == 2 else "bij,bpj->bpi"
+    return torch.einsum(spec, T[:, :3, :3], local) + T[:, None, :3, 3]
+
+
+class _MovedDistance(torch.autograd.Function):
+    """:meth:`SceneSDF.query_transformed`: the forward without a graph, the backward only
+    through the points with a non-zero incoming gradient (their distance's gradient ``g``
+    recomputed by :meth:`SceneSDF.query` on those points alone); from it ``dL/dt = sum g``,
+    ``dL/dR = sum g local^T`` per row and ``dL/dlocal = R^T g``."""
+
+    @staticmethod
+    def forward(ctx, sdf: SceneSDF, n: int, *flat: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        Ts, locals_ = flat[0::2], flat[1::2]
+        world = [_move(T.detach(), loc.detach()) for T, loc in zip(Ts, locals_, strict=True)]
+        sizes = [w.shape[0] * w.shape[1] for w in world]
+        d = sdf.query(torch.cat([w.reshape(-1, 3) for w in world], 0), include_table=False)
+        ctx.sdf = sdf
+        ctx.save_for_backward(*flat, *world)
+        return tuple(
+            part.reshape(w.shape[:2]) for part, w in zip(d.split(sizes), world, strict=True)
+        )
+
+    @staticmethod
+    def backward(ctx, *grads: torch.Tensor | None):
+        saved = ctx.saved_tensors
+        n = len(grads)
+        flat, world = saved[: 2 * n], saved[2 * n :]
+        out: list[torch.Tensor | None] = [None, None]
+        for i, grad in enumerate(grads):
+            T, local, w = flat[2 * i], flat[2 * i + 1], world[i]
+            B, P = w.shape[:2]
+            need_T, need_local = ctx.needs_input_grad[2 + 2 * i], ctx.needs_input_grad[3 + 2 * i]
+            g_T = torch.zeros(T.shape, dtype=T.dtype) if need_T else None
+            g_local = torch.zeros(local.shape, dtype=local.dtype) if need_local else None
+            if grad is not None and (need_T or need_local):
+                idx = torch.nonzero(grad.reshape(-1)).squeeze(1)
+                if idx.numel():
+                    with torch.enable_grad():
+                        pts = w.reshape(-1, 3)[idx].requires_grad_(True)
+                        val = ctx.sdf.query(pts, include_table=False)
+                        (g,) = torch.autograd.grad(val, pts, grad.reshape(-1)[idx])
+                    rows = torch.div(idx, P, rounding_mode="floor")
+                    cols = idx - rows * P
+                    loc = local[cols] if local.ndim == 2 else local[rows, cols]
+                    if need_T:
+                        g_T[:, :3, 3] = torch.zeros(B, 3, dtype=g.dtype).index_add_(0, rows, g)
+                        g_R = torch.zeros(B, 3, 3, dtype=g.dtype)
+                        g_T[:, :3, :3] = g_R.index_add_(0, rows, g[:, :, None] * loc[:, None, :])
+                    if need_local:
+                        g_l = torch.einsum("kij,ki->kj", T[rows, :3, :3], g)
+                        if local.ndim == 2:
+                            g_local.index_add_(0, cols, g_l)
+                        else:
+                            g_local.view(-1, 3).index_add_(0, idx, g_l)
+            out += [g_T, g_local]
+        return tuple(out)

@@ -487,3 +487,48 @@ def test_the_fused_kinematics_leave_the_plan_unchanged(scene_and_task, model):
     assert fused.p_joint == pytest.approx(product.p_joint, abs=1e-4)
     assert np.allclose(fused.place.x_p, product.place.x_p, atol=1e-3)
     assert np.allclose(fused.grasp.q, product.grasp.q, atol=1e-3)
+
+
+def test_pinned_rows_reuse_their_grasp_terms_with_the_same_values(scene_and_task, model):
+    """``terms(x, pinned=K)`` (the first K rows' grasp held by the bounds, its grasp side
+    computed once) gives every term of ``terms(x)``, and the same gradient with respect to
+    every variable but the pinned grasps; the grasp side is recomputed when those change. (The
+    classifier runs in float32, whose sums differ in the last digits with the batch size.)"""
+    scene, task = scene_and_task
+    prob = _problem(scene, task, model, JointPlanner(model, SMALL))
+    g = torch.Generator().manual_seed(5)
+    x = prob.lo + (prob.hi - prob.lo) * (
+        0.3 + 0.4 * torch.rand(6, 15, generator=g, dtype=torch.float64)
+    )
+    weights = {}
+
+    def total(t: dict, keys) -> torch.Tensor:
+        out = 0.0
+        for k in keys:
+            w = weights.setdefault(k, torch.randn(t[k].shape, generator=g, dtype=torch.float64))
+            out = out + (t[k] * w).sum()
+        return out
+
+    for place in (True, False):
+        xa = x.clone().requires_grad_(True)
+        xb = x.clone().requires_grad_(True)
+        full = prob.terms(xa, place=place)
+        part = prob.terms(xb, place=place, pinned=4)
+        assert set(part) == set(full)
+        for k, v in full.items():
+            assert torch.allclose(part[k], v, rtol=1e-5, atol=1e-9), k
+        keys = [k for k, v in full.items() if v.dtype.is_floating_point and k != "open_flex"]
+        (ga,) = torch.autograd.grad(total(full, keys), xa)
+        (gb,) = torch.autograd.grad(total(part, keys), xb)
+        assert torch.allclose(gb[4:], ga[4:], rtol=1e-5, atol=1e-8)
+        if place:
+            assert torch.allclose(gb[:4, 8:], ga[:4, 8:], rtol=1e-5, atol=1e-8)
+        assert torch.all(gb[:4, :7] == 0)  # the pinned arm joints take no gradient
+        weights.clear()
+    # New grasp values in the pinned rows: their terms follow them.
+    x2 = x.clone()
+    x2[:4, :7] += 0.05
+    with torch.no_grad():
+        assert torch.allclose(
+            prob.terms(x2, pinned=4)["log_F"], prob.terms(x2)["log_F"], rtol=1e-5, atol=1e-9
+        )

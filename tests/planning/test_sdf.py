@@ -327,3 +327,48 @@ def test_truncated_distance_equals_scipys_exact_transform_within_its_reach(reach
     assert np.all(part[~near[box]] > reach)
     # Nothing set: everything beyond the reach.
     assert np.all(_squared_distance(np.zeros((4, 5, 6), bool), reach) > reach**2)
+
+
+def _rigid(n: int, g: torch.Generator) -> torch.Tensor:
+    """``(n, 4, 4)`` random rigid transforms (rotations from QR, translations near the box)."""
+    q, r = torch.linalg.qr(torch.randn(n, 3, 3, generator=g, dtype=torch.float64))
+    q = q * torch.sign(torch.diagonal(r, dim1=1, dim2=2))[:, None, :]
+    q = q * torch.sign(torch.linalg.det(q))[:, None, None]
+    T = torch.eye(4, dtype=torch.float64).repeat(n, 1, 1)
+    T[:, :3, :3] = q
+    T[:, :3, 3] = torch.tensor([0.5, 0.0, 0.1]) + 0.1 * torch.randn(n, 3, generator=g)
+    return T
+
+
+def test_moved_points_distances_and_their_sparse_gradient_equal_query(box_scene) -> None:
+    """``query_transformed`` of ``(T, local)`` pairs (local points shared ``(P, 3)`` or per row
+    ``(B, P, 3)``) gives :meth:`query` of the moved points, and its backward (only through the
+    points with a non-zero incoming gradient) the same gradient as autograd through the moved
+    points, also when most incoming gradients are zero and for points outside the grid."""
+    g = torch.Generator().manual_seed(0)
+    T = _rigid(5, g).requires_grad_(True)
+    shared = 0.2 * torch.randn(40, 3, generator=g, dtype=torch.float64)
+    shared[0] = torch.tensor([3.0, 0.0, 0.0])  # moved far outside the grid
+    per_row = (0.2 * torch.randn(5, 30, 3, generator=g, dtype=torch.float64)).requires_grad_(True)
+    a, b = box_scene.query_transformed((T, shared), (T, per_row))
+
+    def moved(T, local):
+        spec = "bij,pj->bpi" if local.ndim == 2 else "bij,bpj->bpi"
+        return torch.einsum(spec, T[:, :3, :3], local) + T[:, None, :3, 3]
+
+    ra = box_scene.query(moved(T, shared), include_table=False)
+    rb = box_scene.query(moved(T, per_row), include_table=False)
+    assert torch.equal(a, ra) and torch.equal(b, rb)
+    keep = torch.rand(5, 40, generator=g) < 0.2  # most incoming gradients zero
+    wa = torch.randn(5, 40, generator=g, dtype=torch.float64) * keep
+    wa[:, 0] = 1.0  # the point outside the grid counts
+    wb = torch.randn(5, 30, generator=g, dtype=torch.float64)
+    got = torch.autograd.grad((a * wa).sum() + (b * wb).sum(), [T, per_row])
+    ref = torch.autograd.grad((ra * wa).sum() + (rb * wb).sum(), [T, per_row])
+    for x, y in zip(got, ref, strict=True):
+        assert float(y.abs().max()) > 0.1
+        assert torch.allclose(x, y, rtol=1e-12, atol=1e-12)
+    # No incoming gradient at all: zero gradients.
+    (c,) = box_scene.query_transformed((T, shared))
+    (gT,) = torch.autograd.grad((c * 0.0).sum(), [T])
+    assert torch.all(gT == 0)
