@@ -920,11 +920,11 @@ class _Problem:
         release_hand = _release_hand(s, open_hands, L.sweep_points_per_link)
         back = _sweep(release_hand, L.retreat, L.sweep_fractions)
         P = hand.shape[1]
-        d_hand_sweep, d_obj = self.sdf.query_transformed(
-            (T_p, torch.cat([hand, back], 1)), (T_move, self.obj_points)
+        d_hand_sweep, d_obj, d_sph = self.sdf.query_transformed(
+            (T_p, torch.cat([hand, back], 1)), (T_move, self.obj_points), (None, sph_p)
         )
         d_hand_p, d_sweep = d_hand_sweep.split([P, back.shape[1]], 1)
-        arm_clear = self._arm_clearance(sph_p)
+        arm_clear = self._arm_clearance(d_sph)
         return out | {
             "T_g": T_g,
             "log_H": self.likelihood.log_prob(x_p),
@@ -943,10 +943,10 @@ class _Problem:
             "reach_p": self._line_reach(frames_p, L.descend, L.retreat, up_first=True),
         }
 
-    def _arm_clearance(self, sph: torch.Tensor) -> torch.Tensor:
-        """``(B, S)``: the arm spheres (centres ``sph (B, S, 3)``, radii capped below the SDF's
-        truncation) clear of the other objects by :attr:`PlannerConfig.arm_clearance`."""
-        d = self.sdf.query(sph, include_table=False)
+    def _arm_clearance(self, d: torch.Tensor) -> torch.Tensor:
+        """``(B, S)``: the arm spheres clear of the other objects by
+        :attr:`PlannerConfig.arm_clearance`, from the SDF at their centres ``d (B, S)`` (radii
+        capped below the SDF's truncation)."""
         return d - self.sphere_r_clear - self.config.arm_clearance
 
     def _grasp_terms(
@@ -975,13 +975,13 @@ class _Problem:
         back = _sweep(open_hand, L.standoff, L.sweep_fractions)
         P = hand.shape[1]
         local = torch.cat([hand, back], 1)
-        (d,) = self.sdf.query_transformed((T_g, local))
+        d, d_sph = self.sdf.query_transformed((T_g, local), (None, sph))
         z = _heights(T_g, local) - self.h
         d_hand_g = torch.minimum(d[:, :P], z[:, :P])
         # The open fingertips reach lower than the closed hand: along the approach they clear
         # the table too (the grasp's closed hand has ``grasp_clearance`` for it).
         d_app = torch.minimum(d[:, P:], z[:, P:])
-        arm_clear = self._arm_clearance(sph)
+        arm_clear = self._arm_clearance(d_sph)
         return {
             "log_F": self.scorer.log_success(theta),
             "log_prior": self.scorer.log_prior(theta),

@@ -318,7 +318,8 @@ class SceneSDF:
     ) -> tuple[torch.Tensor, ...]:
         """Distances to the environment objects (:meth:`query` with ``include_table=False``) at
         rigidly moved points, one ``(B, P)`` result per pair ``(T (B, 4, 4), local (B, P, 3)
-        or (P, 3))`` (the points ``T @ local``), all looked up in one interpolation.
+        or (P, 3))`` (the points ``T @ local``; ``T`` None: ``local (B, P, 3)`` are world
+        points), all looked up in one interpolation.
 
         Differentiable with respect to every ``T`` and ``local`` (:class:`_MovedDistance`): the
         same gradient as :meth:`query` of the moved points, computed only for the points whose
@@ -655,7 +656,10 @@ class _MovedDistance(torch.autograd.Function):
     @staticmethod
     def forward(ctx, sdf: SceneSDF, n: int, *flat: torch.Tensor) -> tuple[torch.Tensor, ...]:
         Ts, locals_ = flat[0::2], flat[1::2]
-        world = [_move(T.detach(), loc.detach()) for T, loc in zip(Ts, locals_, strict=True)]
+        world = [
+            loc.detach() if T is None else _move(T.detach(), loc.detach())
+            for T, loc in zip(Ts, locals_, strict=True)
+        ]
         sizes = [w.shape[0] * w.shape[1] for w in world]
         d = sdf.query(torch.cat([w.reshape(-1, 3) for w in world], 0), include_table=False)
         ctx.sdf = sdf
@@ -674,6 +678,7 @@ class _MovedDistance(torch.autograd.Function):
             T, local, w = flat[2 * i], flat[2 * i + 1], world[i]
             B, P = w.shape[:2]
             need_T, need_local = ctx.needs_input_grad[2 + 2 * i], ctx.needs_input_grad[3 + 2 * i]
+            need_T = need_T and T is not None
             g_T = torch.zeros(T.shape, dtype=T.dtype) if need_T else None
             g_local = torch.zeros(local.shape, dtype=local.dtype) if need_local else None
             if grad is not None and (need_T or need_local):
@@ -683,6 +688,10 @@ class _MovedDistance(torch.autograd.Function):
                         pts = w.reshape(-1, 3)[idx].requires_grad_(True)
                         val = ctx.sdf.query(pts, include_table=False)
                         (g,) = torch.autograd.grad(val, pts, grad.reshape(-1)[idx])
+                    if T is None:  # world points: their own gradient
+                        g_local.view(-1, 3).index_add_(0, idx, g)
+                        out += [None, g_local]
+                        continue
                     rows = torch.div(idx, P, rounding_mode="floor")
                     cols = idx - rows * P
                     loc = local[cols] if local.ndim == 2 else local[rows, cols]

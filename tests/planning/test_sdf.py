@@ -342,15 +342,20 @@ def _rigid(n: int, g: torch.Generator) -> torch.Tensor:
 
 def test_moved_points_distances_and_their_sparse_gradient_equal_query(box_scene) -> None:
     """``query_transformed`` of ``(T, local)`` pairs (local points shared ``(P, 3)`` or per row
-    ``(B, P, 3)``) gives :meth:`query` of the moved points, and its backward (only through the
-    points with a non-zero incoming gradient) the same gradient as autograd through the moved
-    points, also when most incoming gradients are zero and for points outside the grid."""
+    ``(B, P, 3)``; ``T`` None: world points) gives :meth:`query` of the moved points, and its
+    backward (only through the points with a non-zero incoming gradient) the same gradient as
+    autograd through the moved points, also when most incoming gradients are zero and for
+    points outside the grid."""
     g = torch.Generator().manual_seed(0)
     T = _rigid(5, g).requires_grad_(True)
     shared = 0.2 * torch.randn(40, 3, generator=g, dtype=torch.float64)
     shared[0] = torch.tensor([3.0, 0.0, 0.0])  # moved far outside the grid
     per_row = (0.2 * torch.randn(5, 30, 3, generator=g, dtype=torch.float64)).requires_grad_(True)
-    a, b = box_scene.query_transformed((T, shared), (T, per_row))
+    world = (torch.tensor([0.5, 0.0, 0.1]) + 0.15 * torch.randn(5, 20, 3, generator=g)).to(
+        torch.float64
+    )
+    world.requires_grad_(True)
+    a, b, w = box_scene.query_transformed((T, shared), (T, per_row), (None, world))
 
     def moved(T, local):
         spec = "bij,pj->bpi" if local.ndim == 2 else "bij,bpj->bpi"
@@ -358,13 +363,17 @@ def test_moved_points_distances_and_their_sparse_gradient_equal_query(box_scene)
 
     ra = box_scene.query(moved(T, shared), include_table=False)
     rb = box_scene.query(moved(T, per_row), include_table=False)
-    assert torch.equal(a, ra) and torch.equal(b, rb)
+    rw = box_scene.query(world, include_table=False)
+    assert torch.equal(a, ra) and torch.equal(b, rb) and torch.equal(w, rw)
     keep = torch.rand(5, 40, generator=g) < 0.2  # most incoming gradients zero
     wa = torch.randn(5, 40, generator=g, dtype=torch.float64) * keep
     wa[:, 0] = 1.0  # the point outside the grid counts
     wb = torch.randn(5, 30, generator=g, dtype=torch.float64)
-    got = torch.autograd.grad((a * wa).sum() + (b * wb).sum(), [T, per_row])
-    ref = torch.autograd.grad((ra * wa).sum() + (rb * wb).sum(), [T, per_row])
+    ww = torch.randn(5, 20, generator=g, dtype=torch.float64)
+    got = torch.autograd.grad((a * wa).sum() + (b * wb).sum() + (w * ww).sum(), [T, per_row, world])
+    ref = torch.autograd.grad(
+        (ra * wa).sum() + (rb * wb).sum() + (rw * ww).sum(), [T, per_row, world]
+    )
     for x, y in zip(got, ref, strict=True):
         assert float(y.abs().max()) > 0.1
         assert torch.allclose(x, y, rtol=1e-12, atol=1e-12)
