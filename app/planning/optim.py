@@ -221,19 +221,21 @@ def _lbfgs(
         step = torch.where(pending, step, first)
         halvings = torch.where(pending, halvings, torch.zeros_like(halvings))
         accepted = ~active
-        x_new, f_new, g_new = x.clone(), f.clone(), g.clone()
-        aux_new = [a.clone() for a in aux]
+        x_new, f_new, g_new, aux_new = x, f, g, list(aux)
         for _ in range(config.trials_per_iteration):
             trial_x = _clamp(x + step[:, None] * d, lo, hi)
             tf, tg, taux = _value_and_grad(fun, trial_x)
             evaluations += 1
             armijo = tf <= f + config.armijo_c1 * (g * (trial_x - x)).sum(1)
             ok = armijo & ~accepted & torch.isfinite(tf)
-            x_new[ok] = trial_x[ok]
-            f_new[ok] = tf[ok]
-            g_new[ok] = tg[ok]
-            for a_new, a_trial in zip(aux_new, taux, strict=True):
-                a_new[ok] = a_trial[ok]
+            # The accepted rows take the trial's values (one select per tensor).
+            x_new = torch.where(ok[:, None], trial_x, x_new)
+            f_new = torch.where(ok, tf, f_new)
+            g_new = torch.where(ok[:, None], tg, g_new)
+            aux_new = [
+                torch.where(ok.view(-1, *([1] * (a.ndim - 1))), a_trial, a)
+                for a, a_trial in zip(aux_new, taux, strict=True)
+            ]
             accepted = accepted | ok
             if bool(accepted.all()):
                 break
