@@ -865,7 +865,8 @@ class _Problem:
         hand, clearances) are computed once for those values and reused while the values stay
         the same (:meth:`_pinned_grasp_terms`, detached: a pinned variable takes no step), so
         an evaluation computes the grasp side of the other rows only. The values are those of
-        ``pinned=0``; only their gradient with respect to the pinned variables is dropped.
+        ``pinned=0``; only the grasp side's gradient with respect to the pinned variables is
+        dropped.
         """
         B = x.shape[0]
         K = min(int(pinned), B)
@@ -875,19 +876,7 @@ class _Problem:
         # of the whole tensor per slice.
         q_g, s, q_p = x.split([7, 1, 7], 1)
         s = s[:, 0]
-        # Hand points of every row (closed form, cheap): the closed hand, and the open fingers'
-        # distal links, straight and spread.
-        hand = hand_points_palm(s, points_per_link=c.hand_points_per_link)
-        open_hands = [
-            hand_points_palm(
-                s,
-                proximal=flex,
-                distal=0.0,
-                points_per_link=L.sweep_points_per_link,
-                palm_grid=2,
-            )[:, _distal_index(L.sweep_points_per_link)]
-            for flex in (HAND_DRIVES.proximal_open, HAND_DRIVES.proximal_spread)
-        ]
+        hand, open_hands = self._hands(s)
         # One FK for every configuration computed (the grasps of the rows not pinned, and the
         # placements), the arm spheres with it (one closed-form backward).
         q_fk = torch.cat([q_g[K:], q_p], 0) if place else q_g[K:]
@@ -897,7 +886,7 @@ class _Problem:
             frames[:n_free], sph[:n_free], s[K:], hand[K:], [h[K:] for h in open_hands]
         )
         if K:
-            fixed = self._pinned_grasp_terms(x[:K], place)
+            fixed = self._pinned_grasp_terms(x[:K])
             grasp = {k: torch.cat([fixed[k], v], 0) for k, v in grasp.items()}
         out = {k: v for k, v in grasp.items() if not k.startswith("_")}
         T_g = grasp["_T_g"]
@@ -994,7 +983,24 @@ class _Problem:
             "_T_g": T_g,
         }
 
-    def _pinned_grasp_terms(self, x: torch.Tensor, place: bool) -> dict[str, torch.Tensor]:
+    def _hands(self, s: torch.Tensor) -> tuple[torch.Tensor, list[torch.Tensor]]:
+        """Hand points (palm frame, closed form) for preshapes ``s (B,)``: the closed hand
+        ``(B, P, 3)`` and the open fingers' distal links ``(B, Q, 3)``, straight and spread."""
+        L = self.config.lines
+        hand = hand_points_palm(s, points_per_link=self.config.hand_points_per_link)
+        open_hands = [
+            hand_points_palm(
+                s,
+                proximal=flex,
+                distal=0.0,
+                points_per_link=L.sweep_points_per_link,
+                palm_grid=2,
+            )[:, _distal_index(L.sweep_points_per_link)]
+            for flex in (HAND_DRIVES.proximal_open, HAND_DRIVES.proximal_spread)
+        ]
+        return hand, open_hands
+
+    def _pinned_grasp_terms(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
         """:meth:`_grasp_terms` of the pinned rows ``x (K, 15)`` (detached), computed once per
         grasp values and reused while :meth:`terms` is called with the same ones."""
         key = x[:, :8].detach()
@@ -1003,18 +1009,7 @@ class _Problem:
             return cached[1]
         with torch.no_grad():
             q_g, s = key[:, :7], key[:, 7]
-            hand = hand_points_palm(s, points_per_link=self.config.hand_points_per_link)
-            L = self.config.lines
-            open_hands = [
-                hand_points_palm(
-                    s,
-                    proximal=flex,
-                    distal=0.0,
-                    points_per_link=L.sweep_points_per_link,
-                    palm_grid=2,
-                )[:, _distal_index(L.sweep_points_per_link)]
-                for flex in (HAND_DRIVES.proximal_open, HAND_DRIVES.proximal_spread)
-            ]
+            hand, open_hands = self._hands(s)
             frames, sph = self.arm.frames_and_spheres(q_g, self.spheres)
             terms = self._grasp_terms(frames, sph, s, hand, open_hands)
         self._pinned = (key.clone(), terms)
