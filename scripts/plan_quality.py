@@ -6,10 +6,12 @@ cached in the same ``--cache``) with every method at ``--alpha`` and writes, per
 method, the predicted F, H, F * H, feasibility and the plan time as JSON (``--out``). With
 ``--against OLD.json`` it compares: per method, the plans whose feasibility changed and whose
 predicted F * H dropped by more than ``--tol``, the mean F * H of both runs and their solver
-iterations.
+iterations. ``--set FIELD=VALUE`` (repeatable) changes one :class:`PlannerConfig` setting,
+nested ones by a dotted path (``al.outer_iterations=3``: the joint solve's outer steps), so a
+budget can be compared against the defaults' run.
 
     .venv/bin/python scripts/plan_quality.py --out runs/quality-new.json \\
-        [--against runs/quality-old.json] [--generate 20] [--alpha 10]
+        [--against runs/quality-old.json] [--generate 20] [--alpha 10] [--set FIELD=VALUE]
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ import argparse
 import json
 import statistics
 import sys
+from dataclasses import fields, is_dataclass, replace
 from pathlib import Path
 
 import torch
@@ -64,6 +67,35 @@ def compare(old: dict, new: dict, tol: float) -> dict:
     return out
 
 
+def configured(base: PlannerConfig, settings: list[str]) -> PlannerConfig:
+    """``base`` with each ``FIELD=VALUE`` of ``settings`` (a dotted path into nested
+    settings; the value cast to the field's current type); ValueError names a bad one."""
+    for item in settings:
+        path, sep, text = item.partition("=")
+        if not sep:
+            raise ValueError(f"--set {item!r}: expected FIELD=VALUE")
+        names = path.split(".")
+        chain = [base]
+        for name in names:
+            if not is_dataclass(chain[-1]) or name not in {f.name for f in fields(chain[-1])}:
+                raise ValueError(f"--set {item!r}: no setting {path!r}")
+            chain.append(getattr(chain[-1], name))
+        old = chain[-1]
+        if is_dataclass(old) or not isinstance(old, (bool, int, float)):
+            raise ValueError(f"--set {item!r}: {path!r} is not a number")
+        try:
+            if isinstance(old, bool):
+                value = text.lower() in ("1", "true", "yes")
+            else:
+                value = type(old)(text)
+        except ValueError:
+            raise ValueError(f"--set {item!r}: {path!r} needs a {type(old).__name__}") from None
+        for parent, name in zip(reversed(chain[:-1]), reversed(names), strict=True):
+            value = replace(parent, **{name: value})
+        base = value
+    return base
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--generate", type=int, default=20)
@@ -74,14 +106,24 @@ def main() -> int:
     parser.add_argument("--out", required=True)
     parser.add_argument("--against", default=None)
     parser.add_argument("--tol", type=float, default=1e-3, help="F * H drop counted (absolute)")
+    parser.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE")
     args = parser.parse_args()
+    try:
+        config = configured(PlannerConfig(seed=args.seed), args.set)
+    except ValueError as exc:
+        parser.error(str(exc))
     torch.set_num_threads(1)
 
     from app.pipeline import load_grasp_model
 
-    planner = JointPlanner(load_grasp_model(), PlannerConfig(seed=args.seed))
+    planner = JointPlanner(load_grasp_model(), config)
     files = _scene_files(args.generate, args.seed, Path(args.scenes_dir))
-    result: dict = {"alpha": args.alpha, "generate": args.generate, "scenes": {}}
+    result: dict = {
+        "alpha": args.alpha,
+        "generate": args.generate,
+        "settings": args.set,
+        "scenes": {},
+    }
     for p in files:
         item = _perceived(p, args.seed, Path(args.cache))
         if item is None:
