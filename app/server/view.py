@@ -248,10 +248,15 @@ class SessionView:
         except PnpError as exc:
             event.client.add_notification("Not possible", str(exc), color="red")
 
-    def stop(self) -> None:
+    def _stop_replay(self) -> None:
+        """Stop a running replay and wait for its thread (before its nodes go away)."""
         self._replay_stop.set()
-        if self._replay_thread is not None:
-            self._replay_thread.join(timeout=2.0)
+        thread = self._replay_thread
+        if thread is not None and thread is not threading.current_thread():
+            thread.join(timeout=2.0)
+
+    def stop(self) -> None:
+        self._stop_replay()
         if self.server is not None:
             self.server.stop()
 
@@ -419,6 +424,7 @@ class SessionView:
         return pts.astype(np.float32), np.asarray(cols, dtype=np.uint8)
 
     def _draw_replay_objects(self, scene: SceneState) -> None:
+        self._stop_replay()  # its thread moves these nodes
         for node in self._object_nodes.values():
             node.remove()
         self._object_nodes = {}
@@ -775,12 +781,7 @@ class SessionView:
     def start_replay(self, recording: Any, blocking: bool = False) -> None:
         """Replay a SAPIEN recording (robot and objects) in the view, in its own thread; the
         Pause/Play button and the time slider control it."""
-        self._replay_stop.set()
-        if (
-            self._replay_thread is not None
-            and self._replay_thread is not threading.current_thread()
-        ):
-            self._replay_thread.join(timeout=2.0)
+        self._stop_replay()
         self._replay_stop = threading.Event()
         self._replay_paused.clear()
         self._recording, self._replay_k = recording, 0
