@@ -888,16 +888,14 @@ class _Problem:
         if K:
             fixed = self._pinned_grasp_terms(x[:K])
             grasp = {k: torch.cat([fixed[k], v], 0) for k, v in grasp.items()}
-        out = {k: v for k, v in grasp.items() if not k.startswith("_")}
-        T_g = grasp["_T_g"]
+        T_g = grasp["T_g"]
         if not place:
             # The object stays where it is: the placement factor of the pick pose.
             T_move = torch.eye(4, dtype=x.dtype).expand(B, 4, 4)
             x_p = costs.place_pose(T_move, self.centroid, self.yaw_pick)
-            return out | {
+            return grasp | {
                 "log_H": self.likelihood.log_prob(x_p),
                 "x_p": x_p,
-                "T_g": T_g,
                 "T_p": T_g,
                 "T_move": T_move,
             }
@@ -914,8 +912,7 @@ class _Problem:
         )
         d_hand_p, d_sweep = d_hand_sweep.split([P, back.shape[1]], 1)
         arm_clear = self._arm_clearance(d_sph)
-        return out | {
-            "T_g": T_g,
+        return grasp | {
             "log_H": self.likelihood.log_prob(x_p),
             "x_p": x_p,
             "T_p": T_p,
@@ -949,7 +946,7 @@ class _Problem:
         """The grasp side of :meth:`terms` for ``G`` rows: their grasp configuration's
         ``frames (G, 9, 4, 4)`` and arm sphere centres ``sph (G, S, 3)``, preshapes ``s (G,)``,
         closed hand points ``hand (G, P, 3)`` and the open distal links' points (straight,
-        spread; palm frame). Keys starting with ``_`` are for :meth:`terms` itself."""
+        spread; palm frame)."""
         c = self.config
         L = c.lines
         T_g = frames[:, -1]
@@ -980,7 +977,7 @@ class _Problem:
             "arm_above_table_g": costs.above_table(sph, self.sphere_r, self.h),
             "arm_clearance_g": arm_clear,
             "reach_g": self._line_reach(frames, L.standoff, L.lift, up_first=False),
-            "_T_g": T_g,
+            "T_g": T_g,
         }
 
     def _hands(self, s: torch.Tensor) -> tuple[torch.Tensor, list[torch.Tensor]]:
@@ -1005,7 +1002,7 @@ class _Problem:
         grasp values and reused while :meth:`terms` is called with the same ones."""
         key = x[:, :8].detach()
         cached = self._pinned
-        if cached is not None and cached[0].shape == key.shape and torch.equal(cached[0], key):
+        if cached is not None and torch.equal(cached[0], key):
             return cached[1]
         with torch.no_grad():
             q_g, s = key[:, :7], key[:, 7]

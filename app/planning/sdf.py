@@ -46,6 +46,7 @@ import numpy as np
 import torch
 
 from app.errors import InputError
+from app.planning.costs import transform_points
 
 __all__ = ["SDFConfig", "SceneSDF"]
 
@@ -328,7 +329,7 @@ class SceneSDF:
         percent of them.
         """
         flat = [t for pair in pairs for t in pair]
-        return _MovedDistance.apply(self, len(pairs), *flat)
+        return _MovedDistance.apply(self, *flat)
 
     # ----------------------------------------------------------------------------------------
     # Incremental update
@@ -641,12 +642,6 @@ class _Geometry:
             start = stop
 
 
-def _move(T: torch.Tensor, local: torch.Tensor) -> torch.Tensor:
-    """``T (B, 4, 4)`` applied to ``local (P, 3)`` or ``(B, P, 3)``: ``(B, P, 3)``."""
-    spec = "bij,pj->bpi" if local.ndim == 2 else "bij,bpj->bpi"
-    return torch.einsum(spec, T[:, :3, :3], local) + T[:, None, :3, 3]
-
-
 class _MovedDistance(torch.autograd.Function):
     """:meth:`SceneSDF.query_transformed`: the forward without a graph, the backward only
     through the points with a non-zero incoming gradient (their distance's gradient ``g``
@@ -654,10 +649,10 @@ class _MovedDistance(torch.autograd.Function):
     ``dL/dR = sum g local^T`` per row and ``dL/dlocal = R^T g``."""
 
     @staticmethod
-    def forward(ctx, sdf: SceneSDF, n: int, *flat: torch.Tensor) -> tuple[torch.Tensor, ...]:
+    def forward(ctx, sdf: SceneSDF, *flat: torch.Tensor) -> tuple[torch.Tensor, ...]:
         Ts, locals_ = flat[0::2], flat[1::2]
         world = [
-            loc.detach() if T is None else _move(T.detach(), loc.detach())
+            loc.detach() if T is None else transform_points(T.detach(), loc.detach())
             for T, loc in zip(Ts, locals_, strict=True)
         ]
         sizes = [w.shape[0] * w.shape[1] for w in world]
@@ -673,11 +668,11 @@ class _MovedDistance(torch.autograd.Function):
         saved = ctx.saved_tensors
         n = len(grads)
         flat, world = saved[: 2 * n], saved[2 * n :]
-        out: list[torch.Tensor | None] = [None, None]
+        out: list[torch.Tensor | None] = [None]
         for i, grad in enumerate(grads):
             T, local, w = flat[2 * i], flat[2 * i + 1], world[i]
             B, P = w.shape[:2]
-            need_T, need_local = ctx.needs_input_grad[2 + 2 * i], ctx.needs_input_grad[3 + 2 * i]
+            need_T, need_local = ctx.needs_input_grad[1 + 2 * i], ctx.needs_input_grad[2 + 2 * i]
             need_T = need_T and T is not None
             g_T = torch.zeros(T.shape, dtype=T.dtype) if need_T else None
             g_local = torch.zeros(local.shape, dtype=local.dtype) if need_local else None

@@ -7,6 +7,7 @@ import pytest
 import torch
 
 from app.errors import InputError
+from app.planning.costs import transform_points
 from app.planning.sdf import SceneSDF, SDFConfig
 
 VS = 0.01
@@ -357,12 +358,8 @@ def test_moved_points_distances_and_their_sparse_gradient_equal_query(box_scene)
     world.requires_grad_(True)
     a, b, w = box_scene.query_transformed((T, shared), (T, per_row), (None, world))
 
-    def moved(T, local):
-        spec = "bij,pj->bpi" if local.ndim == 2 else "bij,bpj->bpi"
-        return torch.einsum(spec, T[:, :3, :3], local) + T[:, None, :3, 3]
-
-    ra = box_scene.query(moved(T, shared), include_table=False)
-    rb = box_scene.query(moved(T, per_row), include_table=False)
+    ra = box_scene.query(transform_points(T, shared), include_table=False)
+    rb = box_scene.query(transform_points(T, per_row), include_table=False)
     rw = box_scene.query(world, include_table=False)
     assert torch.equal(a, ra) and torch.equal(b, rb) and torch.equal(w, rw)
     keep = torch.rand(5, 40, generator=g) < 0.2  # most incoming gradients zero
