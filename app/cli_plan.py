@@ -13,7 +13,9 @@ F * H, feasibility, iterations and time, then the motion's phases; a progress li
 stderr while the solver iterates. ``--json`` prints one object (``feasible``, ``method``,
 ``p_grasp``, ``p_place``, ``p_joint``, ``iterations``, ``time_s``, ``violations``, ``reason``,
 ``infeasibility`` (null for a feasible plan, else the binding constraint of the best start:
-``constraint``, ``value``, ``unit``, ``at``, ``remedies``, ``message``), ``restored``, ...,
+``constraint``, ``value``, ``unit``, ``at``, ``remedies``, ``message``), ``cautions`` (what to
+know about a feasible plan: ``kind``, ``value``, ``threshold``, ``message``; the table's
+``caution`` row), ``restored``, ...,
 plus ``motion_ok``, ``motion_reason``, ``motion_time_s`` (seconds to build the whole
 motion: lines, joint paths, time parameterisation; null when no motion was attempted),
 ``motion_timings`` (seconds per step, adding up to ``motion_time_s``), ``motion_methods`` (how
@@ -195,6 +197,7 @@ def _print_table(s: dict, motion_result) -> None:
         rows.append(("why", s["reason"]))
     if s.get("restored"):
         rows.append(("restored", "a near miss, restored to a feasible plan"))
+    rows += [("caution", c["message"]) for c in s.get("cautions", [])]
     rows += [
         ("x_p", ", ".join(f"{v:.3f}" for v in s["x_p"])),
         ("iterations", str(s["iterations"])),

@@ -150,6 +150,8 @@ def _print_table(s: dict) -> None:
             print(f"task {t['task']}: {t['reason']}")
         elif t["planned"] and t["motion_ok"] is False:
             print(f"task {t['task']}: no motion: {t['motion_reason']}")
+        for c in t.get("cautions", []):
+            print(f"task {t['task']}: {c['message']}")
     print(f"success  {_fmt(s['success'])}" + (f" ({s['sim_reason']})" if s["sim_reason"] else ""))
     print(f"time_s   {s['time_s']:.1f}")
     print(f"sequence {s['content_hash'][:12]}  plan file {s['out'] or '(not written)'}")

@@ -15,6 +15,7 @@ from app.cli_plan import EXIT_MOTION_FAILED, EXIT_NO_PLAN, parse_target
 from app.errors import InputError
 from app.plan_file import read_plan
 from app.planning.grasp_model import GraspModel
+from app.planning.planner import PlannerConfig
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -76,7 +77,10 @@ def test_json_run_plans_builds_the_motion_and_writes_the_plan_file(tmp_path, wei
         assert why["remedies"] and why["message"]
     else:
         assert doc["infeasibility"] is None
+    low = doc["feasible"] and doc["p_grasp"] < PlannerConfig().caution_p_grasp
+    assert [c["kind"] for c in doc["cautions"]] == (["low_grasp_confidence"] if low else [])
     pf = read_plan(doc["out"])
+    assert pf.result["cautions"] == doc["cautions"]
     assert pf.scene == "bricks-5-a" and pf.scene_kind == "simulated" and pf.alpha == 2.0
     assert pf.result["feasible"] == doc["feasible"]
     assert (pf.motion is not None) == doc["motion_ok"]

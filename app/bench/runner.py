@@ -244,6 +244,47 @@ def run_time_summary(records: Sequence[dict[str, Any]]) -> dict[str, RunTimes]:
     return out
 
 
+@dataclass(frozen=True)
+class ConfidenceSplit:
+    """Place success of the executed runs on either side of the planner's caution level
+    (:attr:`app.planning.planner.PlannerConfig.caution_p_grasp`): the evidence behind the
+    ``low_grasp_confidence`` caution an operator sees.
+
+    Attributes:
+        threshold: the caution level of F.
+        below, above: executed runs with F below / at or above it; ``*_placed``: of them
+            placed; ``*_ci95``: Wilson 95 % interval of the place rate.
+    """
+
+    threshold: float
+    below: int
+    below_placed: int
+    below_ci95: tuple[float, float]
+    above: int
+    above_placed: int
+    above_ci95: tuple[float, float]
+
+
+def confidence_split(
+    records: Sequence[dict[str, Any]], threshold: float | None = None
+) -> ConfidenceSplit:
+    """:class:`ConfidenceSplit` of the executed runs among ``records`` at ``threshold``
+    (default: the planner's caution level)."""
+    t = PlannerConfig().caution_p_grasp if threshold is None else float(threshold)
+    rs = [r for r in records if r.get("status") == "executed" and r.get("p_grasp") is not None]
+    low = [bool(r["place_success"]) for r in rs if r["p_grasp"] < t]
+    high = [bool(r["place_success"]) for r in rs if r["p_grasp"] >= t]
+    return ConfidenceSplit(
+        threshold=t,
+        below=len(low),
+        below_placed=sum(low),
+        below_ci95=wilson_interval(sum(low), len(low)),
+        above=len(high),
+        above_placed=sum(high),
+        above_ci95=wilson_interval(sum(high), len(high)),
+    )
+
+
 def executed_hold(record: dict[str, Any]) -> bool:
     """The executed counterpart of the grasp trials' label, the event F predicts: lifted, held
     through the transfer, and moved in the hand from the grasp by at most the trials' shift
@@ -300,6 +341,7 @@ class BenchSummary:
     grasp_calibration: GraspCalibration | None = None
     hold_calibration: GraspCalibration | None = None
     run_times: dict[str, RunTimes] = field(default_factory=dict)
+    confidence: dict[str, ConfidenceSplit] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         cal = self.grasp_calibration
@@ -320,6 +362,7 @@ class BenchSummary:
             "wall_s": self.wall_s,
             "mean_run_wall_s": self.mean_run_wall_s,
             "run_times": {k: asdict(v) for k, v in self.run_times.items()},
+            "confidence": {k: asdict(v) for k, v in self.confidence.items()},
             "files": self.files,
         }
 
@@ -764,6 +807,28 @@ def results_markdown(summary: BenchSummary, records: Sequence[dict[str, Any]]) -
             f"Domain check: {check}.",
             "",
         ]
+    if summary.confidence:
+        t = next(iter(summary.confidence.values())).threshold
+        lines += [
+            "## Place success by predicted F",
+            "",
+            f"| method | executed, F < {t:g} | placed [95 % CI] | executed, F >= {t:g} | "
+            "placed [95 % CI] |",
+            "|---|---:|---:|---:|---:|",
+        ]
+        for m, cs in summary.confidence.items():
+            lo = cs.below_placed / cs.below if cs.below else 0.0
+            hi = cs.above_placed / cs.above if cs.above else 0.0
+            lines.append(
+                f"| {m} | {cs.below} | {cs.below_placed} ({_pct_ci(lo, cs.below_ci95)}) | "
+                f"{cs.above} | {cs.above_placed} ({_pct_ci(hi, cs.above_ci95)}) |"
+            )
+        lines += [
+            "",
+            f"F < {t:g} is the planner's caution level (`PlannerConfig.caution_p_grasp`): such a "
+            "plan carries a `low_grasp_confidence` caution in `pnp plan`, the API and the page.",
+            "",
+        ]
     if summary.run_times:
         lines += [
             "## Time per run",
@@ -1022,6 +1087,10 @@ def run_benchmark(
         grasp_calibration=grasp_calibration(ordered),
         hold_calibration=grasp_calibration(ordered, executed_hold),
         run_times=run_time_summary(ordered),
+        confidence={
+            **{m: confidence_split([r for r in ordered if r["method"] == m]) for m in c.methods},
+            "all": confidence_split(ordered),
+        },
     )
     files = write_plots(summary, ordered, out)
     md = out / "results.md"

@@ -393,6 +393,9 @@ class PlannerConfig:
             along :func:`alpha_ladder` (at most ``max_continuation_steps`` steps), each step
             solved with ``continuation_al`` and keeping, per start, the better of its point
             before and after the step (:meth:`JointPlanner._joint`).
+        caution_p_grasp: a feasible plan whose F is below this carries a
+            ``low_grasp_confidence`` :class:`Caution` (README, "Grasp confidence": executed
+            plans rated this low are placed far less often than the others).
         seed: seeds the MDN samples, IK restarts and k-means.
     """
 
@@ -432,6 +435,7 @@ class PlannerConfig:
     restore_rounds: int = 2
     continuation_al: ALConfig = field(default_factory=_continuation_budget)
     max_continuation_steps: int = 3
+    caution_p_grasp: float = 0.1
     seed: int = 0
 
     @property
@@ -545,6 +549,48 @@ class Infeasibility:
         }
 
 
+CautionKind = Literal["low_grasp_confidence"]
+
+
+@dataclass(frozen=True)
+class Caution:
+    """What the operator should know about a feasible plan before simulating or committing it.
+
+    Attributes:
+        kind: ``"low_grasp_confidence"``: the grasp model rates the grasp below
+            :attr:`PlannerConfig.caution_p_grasp`.
+        value: the rated quantity (F); ``threshold``: the level it is below.
+    """
+
+    kind: CautionKind
+    value: float
+    threshold: float
+
+    @property
+    def message(self) -> str:
+        """For people: what was rated, how low, and what to do."""
+        return (
+            f"low grasp confidence: the grasp model rates this grasp F = {self.value:.3f} "
+            f"(below {self.threshold:g}); grasps rated this low often slip or turn in the hand: "
+            "check the simulation, or try another pick or target"
+        )
+
+    def to_dict(self) -> dict:
+        return {
+            "kind": self.kind,
+            "value": float(self.value),
+            "threshold": float(self.threshold),
+            "message": self.message,
+        }
+
+
+def plan_cautions(feasible: bool, p_grasp: float, config: PlannerConfig) -> tuple[Caution, ...]:
+    """The cautions of a plan (none for an infeasible one: its infeasibility says more)."""
+    if feasible and p_grasp < config.caution_p_grasp:
+        return (Caution("low_grasp_confidence", float(p_grasp), float(config.caution_p_grasp)),)
+    return ()
+
+
 @dataclass
 class PlanIterate:
     """One solver iteration, for streaming.
@@ -597,6 +643,7 @@ class PlanResult:
         n_restored: starts the restoration step made feasible.
         infeasibility: when no start is feasible, why (the binding constraint of the returned
             start, its value and what the operator can change); None for a feasible plan.
+        cautions: what the operator should know about a feasible plan (:func:`plan_cautions`).
         starts: every start's solution (:class:`StartSolutions`).
     """
 
@@ -620,6 +667,7 @@ class PlanResult:
     restored: bool = False
     n_restored: int = 0
     infeasibility: Infeasibility | None = None
+    cautions: tuple[Caution, ...] = ()
     starts: StartSolutions | None = field(default=None, repr=False)
 
     def summary(self) -> dict:
@@ -653,6 +701,7 @@ class PlanResult:
             "restored": bool(self.restored),
             "n_restored": int(self.n_restored),
             "infeasibility": None if self.infeasibility is None else self.infeasibility.to_dict(),
+            "cautions": [c.to_dict() for c in self.cautions],
         }
 
 
@@ -1829,6 +1878,7 @@ class JointPlanner:
             restored=bool(solved.restored[b]),
             n_restored=int(solved.restored.sum()),
             infeasibility=why,
+            cautions=plan_cautions(is_feasible, F, c),
             target=request.target,
             alpha=float(request.alpha),
             starts=StartSolutions(

@@ -774,6 +774,7 @@ class SequencePlan:
                         "p_place": float(r.p_place),
                         "p_joint": float(r.p_joint),
                         "reason": r.reason,
+                        "cautions": [c.to_dict() for c in r.cautions],
                         "motion_ok": None if s.motion is None else bool(s.motion.success),
                         "motion_reason": "" if s.motion is None else s.motion.reason,
                         "plan_time_s": float(r.timings.get("total", 0.0)),

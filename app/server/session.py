@@ -386,6 +386,7 @@ def task_row(plan: Any, pick_ids: list[str | None]) -> dict[str, Any]:
         "p_place": _f(r.p_place),
         "p_joint": _f(r.p_joint),
         "reason": r.reason,
+        "cautions": [c.to_dict() for c in r.cautions],
         "iterations": int(r.iterations),
         "plan_time_s": _f(r.timings.get("total", 0.0)),
         "x_p": _fl(r.place.x_p),

@@ -235,6 +235,13 @@ function whyText(r) {
   return r.reason ? "<br>" + r.reason : "";
 }
 
+// What the operator should know about a feasible plan (the result's typed cautions), e.g. a
+// grasp the model rates low: such grasps often slip, so the simulation matters.
+function cautionText(r) {
+  return (r.cautions || []).map((c) => '<br><span class="warn">caution:</span> ' +
+    c.message.replace(/&/g, "&amp;").replace(/</g, "&lt;")).join("");
+}
+
 // Every button is enabled only when its action is allowed now: one place decides.
 function updateButtons() {
   const p = state.plan, d = state.driver, q = state.sequence;
@@ -278,7 +285,7 @@ function showResult(p) {
   div.innerHTML = "plan " + p.id + ": " + verdict + " (" + r.method + "), F " + fmt(r.p_grasp) +
     ", H " + fmt(r.p_place) + ", " + r.iterations + " iterates, " + fmt(r.time_s, 1) + " s<br>" +
     "placement x " + fmt(r.x_p[0]) + ", y " + fmt(r.x_p[1]) + ", yaw " +
-    fmt((r.x_p[2] * 180) / Math.PI, 1) + " deg" + openHandText(r) + whyText(r) +
+    fmt((r.x_p[2] * 180) / Math.PI, 1) + " deg" + openHandText(r) + whyText(r) + cautionText(r) +
     (p.motion && !p.motion.available ? "<br>" + p.motion.reason : "") +
     (p.motion && p.motion.time_s !== undefined ? "<br>" + motionText(p.motion) : "") +
     (p.digest ? '<br><span class="muted">content sha256 ' + p.digest.slice(0, 16) + "</span>" : "");
@@ -551,7 +558,9 @@ function showQueue() {
     else if (r.ok) cell(tr, "feasible", "ok");
     else cell(tr, r.feasible ? "no motion" : "infeasible", "bad").title = r.reason ||
       (r.motion && r.motion.reason) || "";
-    cell(tr, r.planned ? fmt(r.p_grasp) : "-");
+    const cautions = r.cautions || [];
+    const f = cell(tr, r.planned ? fmt(r.p_grasp) : "-", cautions.length ? "warn" : undefined);
+    if (cautions.length) f.title = cautions.map((c) => c.message).join("; ");
     cell(tr, r.planned ? fmt(r.p_place) : "-");
     const s = r.simulation;
     if (!s) cell(tr, "-");

@@ -13,6 +13,7 @@ from app.bench.runner import (
     RUN_FORMAT,
     BenchConfig,
     RunTimes,
+    confidence_split,
     executed_hold,
     load_scene_dir,
     run_benchmark,
@@ -231,7 +232,17 @@ def test_summary_json_and_report(bench) -> None:
     for r in executed:  # the steps lie within the run
         steps = sum(r["timings"][k] for k in ("render_perceive", "plan", "motion", "simulate"))
         assert steps <= r["timings"]["total"]
+    conf = d["confidence"]
+    assert set(conf) == {*METHODS, "all"}
+    assert conf["all"]["below"] + conf["all"]["above"] == len(executed)
+    for m in METHODS:
+        mine = [r for r in executed if r["method"] == m]
+        t = conf[m]["threshold"]
+        assert t == PlannerConfig().caution_p_grasp
+        assert conf[m]["below"] == sum(r["p_grasp"] < t for r in mine)
+        assert conf[m]["above_placed"] == sum(r["place_success"] for r in mine if r["p_grasp"] >= t)
     md = (out / "results.md").read_text()
+    assert "## Place success by predicted F" in md and "low_grasp_confidence" in md
     assert "| joint | 3 |" in md and "| sampling | 3 |" in md
     assert ("## Time per run" in md) == bool(executed)
     assert "infeasible" in md and "failure of both the grasp and the place" in md
@@ -432,3 +443,18 @@ def test_replay_runs_the_executed_grasps_as_floating_hand_trials(bench) -> None:
     assert result.in_scene is not None  # the in-scene trial ran
     s = summarize_replay([result])
     assert s["all"]["alone"]["n"] == 1 and s["all"]["arm"]["successes"] == int(result.arm)
+
+
+def test_the_confidence_split_counts_executed_runs_either_side_of_the_caution_level() -> None:
+    def rec(status, f, placed):
+        return {"status": status, "p_grasp": f, "place_success": placed}
+
+    records = [rec("executed", 0.02, False), rec("executed", 0.05, True)]
+    records += [rec("executed", 0.1, True), rec("executed", 0.9, True)]
+    records += [rec("executed", 0.7, False), rec("infeasible", 0.01, False)]
+    s = confidence_split(records, threshold=0.1)
+    assert (s.below, s.below_placed, s.above, s.above_placed) == (2, 1, 3, 2)
+    assert s.below_ci95[0] < 0.5 < s.below_ci95[1]
+    assert confidence_split(records).threshold == PlannerConfig().caution_p_grasp
+    empty = confidence_split([], threshold=0.1)
+    assert (empty.below, empty.above) == (0, 0)

@@ -15,6 +15,7 @@ from app.planning.grasp_model import GraspModel
 from app.planning.optim import ALConfig, LBFGSConfig
 from app.planning.placement import GaussianTargetLikelihood
 from app.planning.planner import (
+    Caution,
     JointPlanner,
     PlanIterate,
     PlannerConfig,
@@ -22,6 +23,7 @@ from app.planning.planner import (
     PlanRequest,
     PlanResult,
     _Problem,
+    plan_cautions,
 )
 from app.robot import model as m
 from app.types import SE2, PlaceRegion
@@ -532,3 +534,16 @@ def test_pinned_rows_reuse_their_grasp_terms_with_the_same_values(scene_and_task
         assert torch.allclose(
             prob.terms(x2, pinned=4)["log_F"], prob.terms(x2)["log_F"], rtol=1e-5, atol=1e-9
         )
+
+
+def test_a_feasible_plan_rated_below_the_caution_level_carries_a_low_grasp_caution():
+    c = PlannerConfig(caution_p_grasp=0.1)
+    (low,) = plan_cautions(True, 0.03, c)
+    assert low == Caution("low_grasp_confidence", 0.03, 0.1)
+    d = low.to_dict()
+    assert d["kind"] == "low_grasp_confidence" and d["value"] == pytest.approx(0.03)
+    assert "F = 0.030" in d["message"] and "below 0.1" in d["message"]
+    assert plan_cautions(True, 0.1, c) == ()  # at the level: no caution
+    assert plan_cautions(True, 0.8, c) == ()
+    assert plan_cautions(False, 0.03, c) == ()  # infeasible: its infeasibility says why
+    assert plan_cautions(True, 0.3, PlannerConfig(caution_p_grasp=0.5))[0].threshold == 0.5

@@ -11,6 +11,8 @@ from pathlib import Path
 
 import pytest
 
+from app.planning.planner import PlannerConfig
+
 CHROMIUM = Path("/usr/bin/chromium")
 ARTIFACTS = Path(__file__).resolve().parents[2] / "artifacts" / "server"
 ARGS = [
@@ -70,6 +72,14 @@ def test_operator_page_plans_in_the_browser(live_server, idle):
             expect(page.locator("#result")).to_contain_text(hand)
             expect(page.locator("#plan")).to_be_enabled()
             assert page.locator("#it-F").inner_text() != "-"
+            # A grasp rated below the caution level is flagged, any other is not.
+            job = idle.latest_plan()
+            assert job is not None and job.result is not None
+            low = job.result.feasible and job.result.p_grasp < PlannerConfig().caution_p_grasp
+            caution = page.locator("#result .warn")
+            expect(caution).to_have_count(1 if low else 0)
+            if low:
+                expect(page.locator("#result")).to_contain_text("low grasp confidence")
             expect(page.locator("#history tbody tr").first).to_contain_text("done")
             page.screenshot(path=str(ARTIFACTS / "operator_page.png"), full_page=True)
 
