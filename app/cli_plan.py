@@ -19,7 +19,8 @@ know about a feasible plan: ``kind``, ``value``, ``threshold``, ``message``; the
 plus ``motion_ok``, ``motion_reason``, ``motion_time_s`` (seconds to build the whole
 motion: lines, joint paths, time parameterisation; null when no motion was attempted),
 ``motion_timings`` (seconds per step, adding up to ``motion_time_s``), ``motion_methods`` (how
-each joint path was found: ``direct``, ``via``, ``rrtconnect``) and ``out``). Without a plan the
+each joint path was found: ``direct``, ``via``, ``rrtconnect``), ``motion_careful`` (carried
+at half speed: the plan has a ``low_grasp_confidence`` caution) and ``out``). Without a plan the
 table's ``why`` row names the binding constraint, its value and what to change.
 
 Exit codes:
@@ -168,6 +169,7 @@ def _cmd_plan(args: argparse.Namespace) -> int:
                 else {}
             ),
             "motion_methods": dict(motion_result.path_methods) if motion_result else {},
+            "motion_careful": bool(motion_result.careful) if motion_result else False,
             "out": out,
         }
     )
@@ -220,7 +222,10 @@ def _print_table(s: dict, motion_result) -> None:
         phases = ", ".join(
             f"{seg.phase} {seg.trajectory.duration:.1f} s" for seg in motion_result.motion.segments
         )
-        print(f"motion {motion_result.motion.duration:.1f} s: {phases}")
+        careful = ""
+        if motion_result.careful:
+            careful = " (careful carry, half speed: low grasp confidence)"
+        print(f"motion {motion_result.motion.duration:.1f} s{careful}: {phases}")
 
 
 def register(subparsers, parser_class=argparse.ArgumentParser) -> None:

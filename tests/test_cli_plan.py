@@ -51,6 +51,7 @@ def test_json_run_plans_builds_the_motion_and_writes_the_plan_file(tmp_path, wei
         "motion_time_s",
         "motion_timings",
         "motion_methods",
+        "motion_careful",
         "out",
     ):
         assert key in doc, key
@@ -79,6 +80,8 @@ def test_json_run_plans_builds_the_motion_and_writes_the_plan_file(tmp_path, wei
         assert doc["infeasibility"] is None
     low = doc["feasible"] and doc["p_grasp"] < PlannerConfig().caution_p_grasp
     assert [c["kind"] for c in doc["cautions"]] == (["low_grasp_confidence"] if low else [])
+    # a cautioned plan is carried carefully
+    assert doc["motion_careful"] == (low and doc["motion_time_s"] is not None)
     pf = read_plan(doc["out"])
     assert pf.result["cautions"] == doc["cautions"]
     assert pf.scene == "bricks-5-a" and pf.scene_kind == "simulated" and pf.alpha == 2.0

@@ -541,6 +541,7 @@ def run_one(scene_path: Path, method: str, config: BenchConfig) -> dict[str, Any
             "timings": {k: float(v) for k, v in motion.timings.items()},
             "time_s": float(motion.timings.get("total", timings["motion"])),
             "methods": dict(motion.path_methods),
+            "careful": bool(motion.careful),
         }
         if not motion.success or motion.motion is None:
             rec["status"] = "no_motion"

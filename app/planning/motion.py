@@ -63,10 +63,11 @@ Validity (what counts as a collision):
 Every phase is time-parameterised within ``ARM_VEL_LIMITS`` / ``ARM_ACC_LIMITS``: the free-space
 paths by TOPP-RA (:func:`app.planning.transfer.time_parameterize`), the transfer, where the hand
 holds the object, slowed down to the palm's carrying limits (``MotionConfig.carry``,
-:data:`app.robot.model.CARRY_LIMITS`); the straight lines on the palm's trapezoidal line profile
-(:func:`app.planning.timing.line_trajectory`, within ``cartesian_velocity_scale`` of the joint
-limits), the profile the grasp trials lift with. Consecutive segments join exactly (the last
-``q`` of one is the first ``q`` of the next).
+:data:`app.robot.model.CARRY_LIMITS`; ``MotionConfig.careful_carry``, half speed, for a plan
+whose grasp the model rates low: :func:`is_careful`); the straight lines on the palm's
+trapezoidal line profile (:func:`app.planning.timing.line_trajectory`, within
+``cartesian_velocity_scale`` of the joint limits), the profile the grasp trials lift with.
+Consecutive segments join exactly (the last ``q`` of one is the first ``q`` of the next).
 
 Pure: no I/O. Only :mod:`app.planning.transfer` touches OMPL.
 """
@@ -92,6 +93,7 @@ from app.robot.model import (
     ARM_HOME_Q,
     ARM_JOINT_NAMES,
     ARM_VEL_LIMITS,
+    CAREFUL_CARRY_LIMITS,
     CARRY_LIMITS,
     HAND_DRIVES,
     CarryLimits,
@@ -142,6 +144,9 @@ class MotionConfig:
         carry: the palm's speed limits: the straight lines follow its trapezoidal line profile
             (the grasp trials lift with the same), and the transfer, where the hand holds the
             object, is slowed down where the palm would exceed its carrying limits.
+        careful_carry: ``carry`` of a plan with a ``low_grasp_confidence`` caution
+            (:data:`app.robot.model.CAREFUL_CARRY_LIMITS`: half speed): its every straight
+            line and its transfer.
         dt: sample period of every trajectory.
         ik: IK settings of the straight-line waypoints and the via poses (seeded, so few
             iterations: they stop once converged).
@@ -173,6 +178,7 @@ class MotionConfig:
     limit_fraction: float = 0.97
     cartesian_velocity_scale: float = 0.5
     carry: CarryLimits = CARRY_LIMITS
+    careful_carry: CarryLimits = CAREFUL_CARRY_LIMITS
     dt: float = 0.02
     ik: IKConfig = field(
         default_factory=lambda: IKConfig(
@@ -204,6 +210,8 @@ class MotionResult:
             ``direct``, ``via`` or ``rrtconnect``.
         path_timings: per joint path the seconds of its steps
             (:attr:`app.planning.transfer.JointPathResult.timings`).
+        careful: timed with ``MotionConfig.careful_carry`` (the plan has a
+            ``low_grasp_confidence`` caution).
     """
 
     success: bool
@@ -214,6 +222,13 @@ class MotionResult:
     validity_checks: int = 0
     path_methods: dict[str, PathMethod] = field(default_factory=dict)
     path_timings: dict[str, dict[str, float]] = field(default_factory=dict)
+    careful: bool = False
+
+
+def is_careful(result: PlanResult) -> bool:
+    """Whether the motion of ``result`` is carried carefully: its grasp has a
+    ``low_grasp_confidence`` caution (:func:`app.planning.planner.plan_cautions`)."""
+    return any(c.kind == "low_grasp_confidence" for c in result.cautions)
 
 
 class _PhaseFailed(Exception):
@@ -539,7 +554,9 @@ def build_motion(
         config: settings; the defaults by default.
 
     Returns:
-        A :class:`MotionResult`; on failure ``reason`` names the phase and what failed.
+        A :class:`MotionResult`; on failure ``reason`` names the phase and what failed. A plan
+        with a ``low_grasp_confidence`` caution is carried carefully (:func:`is_careful`:
+        ``config.careful_carry`` instead of ``config.carry``; ``careful`` says so).
     """
     config = config or MotionConfig()
     t_start = time.perf_counter()
@@ -551,7 +568,10 @@ def build_motion(
     if scene.sdf is None:
         raise ValueError("scene.sdf is not built: use PlanningScene.build")
     arm = ArmKinematics()
-    out = MotionResult(False, None, "", "", timings)
+    careful = is_careful(result)
+    if careful:
+        config = replace(config, carry=config.careful_carry)
+    out = MotionResult(False, None, "", "", timings, careful=careful)
     try:
         segments = _build(result, scene, config, arm, out)
         out.success, out.motion = True, PickPlaceMotion(segments)

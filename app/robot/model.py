@@ -52,6 +52,7 @@ Hand (Reflex TakkTile 2, modelled from primitives)
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -70,6 +71,7 @@ __all__ = [
     "ARM_Q_MAX",
     "ARM_Q_MIN",
     "ARM_VEL_LIMITS",
+    "CAREFUL_CARRY_LIMITS",
     "CARRY_LIMITS",
     "FINGER_DISTAL_LENGTH",
     "FINGER_PROXIMAL_LENGTH",
@@ -459,5 +461,27 @@ class CarryLimits:
     angular_speed: float = 1.5
     angular_accel: float = 5.0
 
+    def scaled(self, k: float) -> CarryLimits:
+        """The same motion ``1 / k`` times slower: speeds times ``k``, accelerations times
+        ``k ** 2`` (``0 < k <= 1``)."""
+        from app.errors import InputError
+
+        if not (math.isfinite(k) and 0.0 < k <= 1.0):
+            raise InputError("k", f"the carry limits' scale must be in (0, 1], got {k}")
+        return CarryLimits(
+            line_speed=self.line_speed * k,
+            line_accel=self.line_accel * k * k,
+            speed=self.speed * k,
+            accel=self.accel * k * k,
+            angular_speed=self.angular_speed * k,
+            angular_accel=self.angular_accel * k * k,
+        )
+
 
 CARRY_LIMITS = CarryLimits()
+
+#: The careful carry: :data:`CARRY_LIMITS` at half speed (a quarter of the accelerations), for
+#: plans whose grasp the model rates low (a ``low_grasp_confidence`` caution,
+#: :attr:`app.planning.motion.MotionConfig.careful_carry`). Gentler than the carry the grasp
+#: trials label with, so F stays a lower bound. README, "Grasp confidence".
+CAREFUL_CARRY_LIMITS = CARRY_LIMITS.scaled(0.5)

@@ -252,6 +252,7 @@ def motion_info(mr: Any) -> dict[str, Any]:
         "timings": {k: float(v) for k, v in mr.timings.items() if k != "total"},
         "methods": dict(mr.path_methods),
         "failed_phase": mr.failed_phase,
+        "careful": bool(mr.careful),
     }
 
 

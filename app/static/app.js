@@ -296,7 +296,8 @@ function showResult(p) {
 function motionText(m) {
   const how = Object.entries(m.methods || {}).map(([k, v]) => k + " " + v).join(", ");
   return "motion built in " + fmt(m.time_s, 2) + " s" + (how ? " (" + how + ")" : "") +
-    (m.duration_s ? ", " + fmt(m.duration_s, 1) + " s long" : "");
+    (m.duration_s ? ", " + fmt(m.duration_s, 1) + " s long" : "") +
+    (m.careful ? ", carried carefully (half speed)" : "");
 }
 
 function showMotion(ev) {

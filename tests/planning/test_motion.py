@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -10,10 +11,16 @@ import torch
 
 from app.drivers.guard import LimitGuard
 from app.planning.arm import ArmKinematics, IKConfig, solve_ik
-from app.planning.motion import MotionConfig, build_motion
-from app.planning.planner import GraspSolution, PlaceSolution, PlanningScene, PlanResult
+from app.planning.motion import MotionConfig, build_motion, is_careful
+from app.planning.planner import (
+    Caution,
+    GraspSolution,
+    PlaceSolution,
+    PlanningScene,
+    PlanResult,
+)
 from app.planning.timing import palm_rates
-from app.robot.model import CARRY_LIMITS, HAND_DRIVES
+from app.robot.model import CAREFUL_CARRY_LIMITS, CARRY_LIMITS, HAND_DRIVES
 from app.types import MOTION_PHASES, SE2, PlaceRegion
 
 CAN = np.array([0.55, -0.20])
@@ -166,10 +173,31 @@ def test_straight_line_phases_move_the_palm_as_specified(planned):
     assert np.abs(R - R[0]).max() < 1e-2
 
 
-def test_the_palm_moves_within_the_carrying_limits_while_it_holds_the_object(planned):
-    _, _, out = planned
+def test_a_plan_with_a_low_grasp_confidence_caution_is_carried_at_half_speed(planned):
+    result, scene, out = planned
+    assert not out.careful and not is_careful(result)
+    low = replace(result, cautions=(Caution("low_grasp_confidence", 0.03, 0.1),))
+    assert is_careful(low)
+    careful = build_motion(low, scene, MotionConfig())
+    assert careful.success and careful.careful, careful.reason
+    assert CAREFUL_CARRY_LIMITS == CARRY_LIMITS.scaled(0.5)
+    _check_carry_limits(careful, CAREFUL_CARRY_LIMITS)
+    for phase in ("approach", "lift", "descend", "retreat"):
+        a, b = out.motion.phase(phase).trajectory, careful.motion.phase(phase).trajectory
+        # The same line, twice as long (its speed and acceleration halved and quartered).
+        assert np.allclose(a.q[[0, -1]], b.q[[0, -1]], atol=1e-6), phase
+        assert b.duration == pytest.approx(2.0 * a.duration, rel=0.1), phase
+    slow, fast = careful.motion.phase("transfer"), out.motion.phase("transfer")
+    assert np.allclose(slow.trajectory.q[-1], fast.trajectory.q[-1], atol=1e-6)
+    assert slow.trajectory.duration > 1.3 * fast.trajectory.duration
+    # The free-space paths and the hand keep their timing.
+    for phase in ("pre_grasp", "close", "open"):
+        a, b = out.motion.phase(phase).trajectory, careful.motion.phase(phase).trajectory
+        assert b.duration == pytest.approx(a.duration), phase
+
+
+def _check_carry_limits(out, lim) -> None:
     arm = ArmKinematics()
-    lim = CARRY_LIMITS
 
     def rates(phase):
         tr = out.motion.phase(phase).trajectory
@@ -184,6 +212,11 @@ def test_the_palm_moves_within_the_carrying_limits_while_it_holds_the_object(pla
     assert r.speed <= 1.02 * lim.speed and r.accel <= 1.1 * lim.accel, r
     assert r.angular_speed <= 1.02 * lim.angular_speed, r
     assert r.angular_accel <= 1.1 * lim.angular_accel, r
+
+
+def test_the_palm_moves_within_the_carrying_limits_while_it_holds_the_object(planned):
+    _, _, out = planned
+    _check_carry_limits(out, CARRY_LIMITS)
 
 
 def test_held_object_stays_clear_of_the_table_and_objects_in_transfer(planned):
