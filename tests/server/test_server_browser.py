@@ -114,6 +114,15 @@ def test_operator_page_plans_in_the_browser(live_server, idle):
             seq = idle.latest_sequence()
             assert seq is not None and seq.status == "done" and len(seq.tasks) == 2
             assert [round(t.target.x, 3) for t in seq.tasks] == [0.6, 0.66]
+            # The queue's F cell is orange for a task whose plan has a caution.
+            for i, task in enumerate(seq.to_dict()["tasks"]):
+                if task.get("planned"):
+                    f_cell = rows.nth(i).locator("td").nth(7)
+                    warn = re.compile(r"\bwarn\b")
+                    if task["cautions"]:
+                        expect(f_cell).to_have_class(warn)
+                    else:
+                        expect(f_cell).not_to_have_class(warn)
             if seq.plan.feasible:
                 expect(rows.nth(1).locator("td").nth(6)).to_have_text("feasible")
                 expect(page.locator("#simulate-sequence")).to_be_enabled()
