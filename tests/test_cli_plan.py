@@ -167,3 +167,17 @@ def test_subprocess_exit_code_and_no_traceback(tmp_path):
     proc = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2
     assert "Traceback" not in proc.stderr and "target" in proc.stderr
+
+
+def test_the_table_prints_a_cautions_message_as_a_caution_row(tmp_path, weights, capsys):
+    from app.cli_plan import _print_table
+    from app.planning.planner import Caution
+
+    argv = ["plan", "--scene", "bricks-5-a", "--starts", "2", "--json", "--no-progress"]
+    argv += ["--weights", str(weights)]
+    main(argv)
+    doc = json.loads(capsys.readouterr().out)
+    low = Caution("low_grasp_confidence", 0.03, 0.1)
+    _print_table({**doc, "cautions": [low.to_dict()]}, None)
+    rows = [line for line in capsys.readouterr().out.splitlines() if line.startswith("caution")]
+    assert len(rows) == 1 and rows[0].split(None, 1) == ["caution", low.message]
