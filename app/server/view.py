@@ -624,9 +624,11 @@ class SessionView:
                 f"x_p = ({r.place.x_p[0]:.3f}, {r.place.x_p[1]:.3f}, "
                 f"{math.degrees(r.place.x_p[2]):.1f} deg)  \n"
                 + (f"why: {r.infeasibility.message}" if r.infeasibility else (r.reason or ""))
+                + "".join(f"  \n**caution:** {c.message}" for c in r.cautions)
                 + ("" if job.motion is not None else f"  \n{job.motion_reason}")
                 + (
                     f"  \nmotion built in {job.motion_info['time_s']:.2f} s"
+                    + (", carried carefully (half speed)" if job.motion_info["careful"] else "")
                     if job.motion_info is not None
                     else ""
                 )

@@ -92,6 +92,12 @@ def test_view_streams_a_plan_and_replays_the_simulation(session_view, idle):
     assert session_view.final_grasp.visible and session_view.final_place.visible
     assert not session_view.robot_grasp.visible and not session_view.robot_place.visible
     assert "feasible" in session_view.gui_numbers.content
+    # A cautioned plan says so (and that it is carried carefully), any other does not.
+    text = session_view.gui_numbers.content
+    assert ("**caution:** low grasp confidence" in text) == bool(job.result.cautions)
+    careful = job.motion_info is not None and job.motion_info["careful"]
+    assert ("carried carefully" in text) == careful
+    assert careful == (bool(job.result.cautions) and job.motion_info is not None)
     assert session_view.gui_commit.disabled  # nothing simulated yet
     if job.motion is None:
         assert session_view.gui_simulate.disabled
