@@ -1073,6 +1073,7 @@ def run_benchmark(
         bar.close()
 
     ordered = [records[(n, m)] for n in names for m in c.methods if (n, m) in records]
+    level = c.planner.caution_p_grasp  # the caution (and careful carry) level of these runs
     summary = BenchSummary(
         methods=summarize(ordered, c.methods),
         n_scenes=len(names),
@@ -1089,8 +1090,11 @@ def run_benchmark(
         hold_calibration=grasp_calibration(ordered, executed_hold),
         run_times=run_time_summary(ordered),
         confidence={
-            **{m: confidence_split([r for r in ordered if r["method"] == m]) for m in c.methods},
-            "all": confidence_split(ordered),
+            **{
+                m: confidence_split([r for r in ordered if r["method"] == m], level)
+                for m in c.methods
+            },
+            "all": confidence_split(ordered, level),
         },
     )
     files = write_plots(summary, ordered, out)

@@ -80,11 +80,16 @@ RUN_FIELDS = {
 }
 
 
+#: The fixture's caution level (not the default: the benchmark must use its planner's).
+CAUTION = 0.5
+
+
 def _small_planner() -> PlannerConfig:
     return PlannerConfig(
         n_starts=8,
         n_grasp_samples=128,
         al=ALConfig(outer_iterations=2, inner=LBFGSConfig(max_iterations=5)),
+        caution_p_grasp=CAUTION,
     )
 
 
@@ -238,9 +243,14 @@ def test_summary_json_and_report(bench) -> None:
     for m in METHODS:
         mine = [r for r in executed if r["method"] == m]
         t = conf[m]["threshold"]
-        assert t == PlannerConfig().caution_p_grasp
+        assert t == CAUTION
         assert conf[m]["below"] == sum(r["p_grasp"] < t for r in mine)
         assert conf[m]["above_placed"] == sum(r["place_success"] for r in mine if r["p_grasp"] >= t)
+    for r in seen:  # a cautioned plan's motion is carried carefully, any other is not
+        if r["motion"] is not None:
+            cautioned = bool(r["plan"]["cautions"])
+            assert cautioned == (r["p_grasp"] < CAUTION)
+            assert r["motion"]["careful"] == cautioned
     md = (out / "results.md").read_text()
     assert "## Place success by predicted F" in md and "low_grasp_confidence" in md
     assert "| joint | 3 |" in md and "| sampling | 3 |" in md
