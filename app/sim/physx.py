@@ -187,10 +187,6 @@ class PhysxWorld:
         )
         self._bodies: dict[str, Body] = {}
         self._robots: list[Robot] = []
-        # The name of every body's and robot link's component by the identity of its Python
-        # object (SAPIEN hands back the same objects in its contacts; they live as long as the
-        # world holds them), so that a contact's names are looked up, not read from SAPIEN.
-        self._names_by_id: dict[int, str] = {}
         self._steps = 0
 
     # ---------------------------------------------------------------- building
@@ -222,7 +218,6 @@ class PhysxWorld:
         self._scene.add_entity(entity)
         body = Body(name, kind, entity, component)
         self._bodies[name] = body
-        self._names_by_id[id(component)] = name
         return body
 
     def add_ground(self, height: float = 0.0) -> None:
@@ -362,11 +357,9 @@ class PhysxWorld:
         merged per body pair; with ``involving``, only the pairs with a body of those names (the
         others are skipped before their contact points are read)."""
         merged: dict[tuple[str, str], list] = {}
-        names = self._names_by_id
         for c in self._scene.get_contacts():
             body_a, body_b = c.bodies
-            a = names.get(id(body_a)) or _component_name(body_a)
-            b = names.get(id(body_b)) or _component_name(body_b)
+            a, b = _component_name(body_a), _component_name(body_b)
             if involving is not None and a not in involving and b not in involving:
                 continue
             points = c.points
@@ -433,8 +426,6 @@ class PhysxWorld:
         articulation.set_solver_velocity_iterations(self.config.velocity_iterations)
         robot = Robot(self, articulation)
         self._robots.append(robot)
-        for link in robot._links.values():
-            self._names_by_id[id(link)] = _component_name(link)
         return robot
 
 

@@ -162,26 +162,3 @@ def test_robot_holds_a_pose_under_drives(robot_urdf) -> None:
         robot.set_targets([0.0], joint_names=["nope"])
     with pytest.raises(InputError, match="unknown link"):
         robot.link_pose("nope")
-
-
-def test_contact_names_are_sapiens_own_for_robot_links_and_bodies() -> None:
-    """The contacts name their bodies and links from the world's lookup by object identity:
-    the same names SAPIEN gives, every one found there."""
-    from app.sim.grasp_hand import write_floating_hand_urdf
-    from app.sim.physx import _component_name
-
-    world = PhysxWorld()
-    robot = world.load_robot(write_floating_hand_urdf())
-    world.add_rigid("slab", [trimesh.creation.box((0.5, 0.5, 0.02))], _T(0.0, 0.0, 0.3))
-    for _ in range(240):  # the slab falls onto the hand's fingers
-        robot.compensate_gravity()
-        world.step()
-    raw = world._scene.get_contacts()
-    seen = {x for c in raw for x in c.bodies}
-    assert {_component_name(x) for x in seen} >= {"slab", "reflex_base"}
-    for x in seen:
-        assert world._names_by_id[id(x)] == _component_name(x)
-    pairs = {(c.name_a, c.name_b) for c in world.contacts(involving={"slab"})}
-    assert pairs
-    for p in pairs:
-        assert "slab" in p and set(p) - {"slab"} <= set(robot.link_names)
