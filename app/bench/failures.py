@@ -28,6 +28,12 @@ went wrong in time*. The events and the time each is known at (seconds since the
   (another object moved beyond tolerance): judged at the end, in this order (a toppled object
   is usually also off target; a neighbour's motion has no time of its own).
 
+Whether a ``toppled`` or ``placed_off_target`` run is the *release's* (:func:`release_failure`):
+the carry had put the object on target when the hand began to open
+(:attr:`~app.sim.executor.ExecutionOutcome.on_target_at_open`), so the opening fingers or the
+retreat moved it (a finger stopped while opening drags it off or lifts it:
+:attr:`~app.sim.executor.ExecutionOutcome.fingers_blocked`).
+
 Events at the same time go in the order listed (a collision before the grasp verdict at the end
 of lift). The facts are the outcome's fields, never its reason text.
 """
@@ -39,7 +45,7 @@ from typing import Literal, get_args
 
 from app.sim.executor import ExecutionOutcome
 
-__all__ = ["FAILURE_KINDS", "FailureKind", "classify_failure", "run_failure"]
+__all__ = ["FAILURE_KINDS", "FailureKind", "classify_failure", "release_failure", "run_failure"]
 
 FailureKind = Literal[
     "none",
@@ -117,3 +123,14 @@ def run_failure(status: str, outcome: ExecutionOutcome | None, stage: str) -> Fa
     if status == "error":
         return "infeasible" if stage in ("perceive", "plan") else "no_motion"
     raise ValueError(f"a run with status {status!r} and no outcome")
+
+
+#: The failures judged at the end that the release can cause.
+_PLACE_KINDS = ("toppled", "placed_off_target")
+
+
+def release_failure(failure: str, on_target_at_open: bool | None) -> bool:
+    """Whether a run's failure is the release's: it toppled or ended off target, yet the object
+    was on target and upright when the hand began to open (``on_target_at_open``; None: no
+    descent, never)."""
+    return failure in _PLACE_KINDS and bool(on_target_at_open)

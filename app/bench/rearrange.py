@@ -44,6 +44,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+from app.bench.failures import release_failure
 from app.bench.runner import BenchConfig, _init_worker, _planner
 from app.bench.scenes import PICK_TYPES, _long_axis_offset, _wrap_half
 from app.bench.stats import wilson_interval
@@ -222,6 +223,8 @@ def run_sequence_scene(scene_path: Path, k: int, config: BenchConfig) -> dict[st
                     "place_success": bool(o is not None and o.grasp_success and o.place_success),
                     "success": bool(o is not None and o.success),
                     "failure": _task_failure(row, o, classify_failure),
+                    "on_target_at_open": None if o is None else o.on_target_at_open,
+                    "fingers_blocked": [] if o is None else list(o.fingers_blocked),
                     "reason": (
                         o.reason
                         if o is not None
@@ -318,6 +321,10 @@ def summarize(records: list[dict], k: int, reference: Path | None = None) -> dic
         out["by_role"][role] = {
             "place_success": _rate(sum(bool(t.get("place_success")) for t in ts), len(ts)),
             "failures": dict(Counter(t.get("failure", "error") for t in ts)),
+            "release_failures": sum(
+                release_failure(t.get("failure", "error"), t.get("on_target_at_open")) for t in ts
+            ),
+            "fingers_blocked": sum(bool(t.get("fingers_blocked")) for t in ts),
         }
     updates = [
         v for t in tasks if t.get("update_ms") for v in t["update_ms"].values() if v is not None
@@ -388,6 +395,16 @@ def results_markdown(s: dict[str, Any]) -> str:
         lines.append(
             f"| {role} | " + " | ".join(str(v["failures"].get(k, 0)) for k in kinds) + " |"
         )
+    lines += [
+        "",
+        "The release (`toppled` or `placed_off_target` although on target when the hand began to "
+        "open; tasks with a finger stopped while opening): "
+        + "; ".join(
+            f"{role} {v.get('release_failures', 0)}, {v.get('fingers_blocked', 0)}"
+            for role, v in s["by_role"].items()
+        )
+        + ".",
+    ]
     if "update_ms" in s:
         u = s["update_ms"]
         lines += [

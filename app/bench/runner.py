@@ -36,7 +36,7 @@ from typing import TYPE_CHECKING, Any
 
 import yaml
 
-from app.bench.failures import FAILURE_KINDS, run_failure
+from app.bench.failures import FAILURE_KINDS, release_failure, run_failure
 from app.bench.stats import (
     CalibrationBin,
     PairedComparison,
@@ -151,6 +151,10 @@ class MethodSummary:
             within the trials' shift tolerance: the event F predicts); n_held: such runs.
         paired: for ``joint`` (when it ran), against each other method: place success on the
             same scenes (:class:`app.bench.stats.PairedComparison`); empty for the others.
+        release_failures: the ``toppled`` and ``placed_off_target`` runs that were on target
+            when the hand began to open (:func:`app.bench.failures.release_failure`).
+        fingers_blocked: executed runs with a finger stopped while the hand opened at the
+            placement; fingers_blocked_failed: of them, the runs that failed.
     """
 
     runs: int
@@ -174,6 +178,9 @@ class MethodSummary:
     hold_ece: float | None = None
     n_held: int = 0
     paired: dict[str, PairedComparison] = field(default_factory=dict)
+    release_failures: int = 0
+    fingers_blocked: int = 0
+    fingers_blocked_failed: int = 0
 
 
 #: Below this ROC-AUC of predicted F against executed grasp success, the grasp trials must see
@@ -645,6 +652,8 @@ def summarize(
             failures[r["failure"]] += 1
         n_grasped = sum(bool(r["grasp_success"]) for r in rs)
         n_placed = sum(bool(r["place_success"]) for r in rs)
+        outs = [(r, r.get("outcome") or {}) for r in rs]
+        blocked = [r for r, o in outs if o.get("fingers_blocked")]
         cal = grasp_calibration(rs)
         hold = grasp_calibration(rs, executed_hold)
         paired = (
@@ -674,6 +683,11 @@ def summarize(
             hold_ece=hold.ece,
             n_held=hold.n_success,
             paired=paired,
+            release_failures=sum(
+                release_failure(r["failure"], o.get("on_target_at_open")) for r, o in outs
+            ),
+            fingers_blocked=len(blocked),
+            fingers_blocked_failed=sum(not r["success"] for r in blocked),
         )
     return out
 
@@ -746,6 +760,18 @@ def results_markdown(summary: BenchSummary, records: Sequence[dict[str, Any]]) -
         "(rose less than the lift threshold) or `dropped_in_lift` (rose, not held) at the end "
         "of the lift; `dropped_in_transfer` (out of the hand) at the end of the transfer or the "
         "descent; then, judged at the end, `toppled`, `placed_off_target`, `other_object_moved`.",
+        "",
+        "The release: "
+        + "; ".join(
+            f"{m}: {s.release_failures} of {s.failures.get('toppled', 0)} + "
+            f"{s.failures.get('placed_off_target', 0)} toppled + off target were on target when "
+            f"the hand began to open; a finger stopped while opening in {s.fingers_blocked} "
+            f"runs ({s.fingers_blocked_failed} failed)"
+            for m, s in summary.methods.items()
+        )
+        + ". On target at the opening means the carry put the object where planned and the "
+        "opening fingers or the retreat moved it (a finger stopped by the object drags it off "
+        "or lifts it).",
         "",
     ]
     paired = {m: s.paired for m, s in summary.methods.items() if s.paired}

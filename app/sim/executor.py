@@ -54,6 +54,12 @@ Success
 * collision-free: no arm/hand link pressed on anything but the pick object (table included) in
   ``collision_phases``, and the carried object touched nothing in ``held_contact_phases``.
 
+The release is measured, not judged: where the object was when the hand began to open (on
+target or not, :attr:`ExecutionOutcome.on_target_at_open`), how far the opening and the retreat
+moved it, and which fingers were stopped while opening (:attr:`ExecutionOutcome.fingers_blocked`):
+a place failure of an object that was on target at the opening is the release's
+(:func:`app.bench.failures.release_failure`).
+
 :attr:`ExecutionOutcome.success` requires all four; :attr:`ExecutionOutcome.reason` names every
 check that failed (the contact: link, body, phase, impulse; the threshold and the value).
 """
@@ -163,6 +169,9 @@ class ExecutorConfig:
         pose_jitter_m, pose_jitter_yaw: std of seeded noise added to every object's x/y and yaw
             before settling (0: the given poses exactly).
         record_every_s: sampling period of the recorded states when ``record=True``.
+        open_blocked_tol_rad: a finger whose proximal flex at the end of an ``"open"`` segment
+            is more than this above the open target was stopped while opening (by the object
+            it let go of, mostly: :attr:`ExecutionOutcome.fingers_blocked`).
     """
 
     world: WorldConfig = field(default_factory=_default_world)
@@ -195,6 +204,7 @@ class ExecutorConfig:
     pose_jitter_m: float = 0.0
     pose_jitter_yaw: float = 0.0
     record_every_s: float = 1.0 / 30.0
+    open_blocked_tol_rad: float = 0.1
 
 
 @dataclass(frozen=True)
@@ -305,6 +315,16 @@ class ExecutionOutcome:
         height_error_m: the final height of the object's centre minus the planned one (m).
         released: ``height_error_m`` within ``place_height_tol_m``: the object stayed where the
             hand put it down (not carried off between the open fingers).
+        on_target_at_open: when the hand began to open (the end of ``"descend"``) the object's
+            position and yaw were within their tolerances of the plan's and it was upright: the
+            carry put it where planned, so a place failure after it is the release's. None when
+            the motion has no descent.
+        release_shift_m, release_turn_deg: how far the object's centre moved (x/y, m) and its
+            yaw turned (deg, wrapped) from when the hand began to open to the end; None
+            without a descent.
+        fingers_blocked: the fingers (1-3) whose proximal flex at the end of the ``"open"``
+            segment was more than ``open_blocked_tol_rad`` above its open target: stopped while
+            opening, they drag or lift the object in the retreat.
     """
 
     grasp_success: bool
@@ -337,6 +357,10 @@ class ExecutionOutcome:
     grasp_shift_deg: float | None = None
     height_error_m: float = 0.0
     released: bool = True
+    on_target_at_open: bool | None = None
+    release_shift_m: float | None = None
+    release_turn_deg: float | None = None
+    fingers_blocked: tuple[int, ...] = ()
 
     @property
     def success(self) -> bool:
@@ -749,6 +773,8 @@ class _WorldRun:
         dropped_in: str | None = None
         T_palm_obj_grasp: np.ndarray | None = None
         shift: tuple[float, float] | None = None
+        T_open: np.ndarray | None = None  # the object's pose when the hand began to open
+        blocked: list[int] = []
 
         def palm_obj() -> np.ndarray:
             return np.linalg.inv(robot.link_pose(PALM_LINK)) @ world.pose(pick_id)
@@ -786,6 +812,13 @@ class _WorldRun:
                 set_open_stop(robot, seg.open_flex)
             self.q_target = np.asarray(tr.q[-1], dtype=np.float64)
             robot.set_targets(self.q_target, np.zeros(7), ARM_JOINT_NAMES)
+            if seg.phase == "open":  # the release: did every finger open?
+                flex = robot.qpos()[self.prox_idx]
+                blocked = [
+                    i + 1 for i, f in enumerate(flex) if f > seg.open_flex + c.open_blocked_tol_rad
+                ]
+            if seg.phase == "descend":
+                T_open = world.pose(pick_id)  # where the hand begins to let go of it
             if seg.phase == "approach":
                 T_palm_obj_grasp = palm_obj()  # the in-hand pose before the fingers close
             elif seg.phase == "lift":
@@ -830,6 +863,8 @@ class _WorldRun:
             sim_time,
             wall0,
             shift,
+            T_open,
+            tuple(blocked),
         )
 
 
@@ -851,6 +886,8 @@ def _judge(
     sim_time: float,
     wall0: float,
     shift: tuple[float, float] | None = None,
+    T_open: np.ndarray | None = None,
+    blocked: tuple[int, ...] = (),
 ) -> ExecutionOutcome:
     """The checks of one executed motion (see the module docstring)."""
     c, world, scene = run.c, run.world, run.scene
@@ -863,12 +900,27 @@ def _judge(
     height_error = float(c_final[2] - c_pred[2])
     released = abs(height_error) <= c.place_height_tol_m
     h_obj = _horizontal_axis(up_obj)
-    yaw_error = _symmetric_yaw_error(
-        _wrap_deg(math.degrees(_yaw_of(T_final[:3, :3] @ h_obj) - _yaw_of(T_pred[:3, :3] @ h_obj))),
-        _standing_symmetry(world.models[pick_id], up_obj),
-    )
-    up_final = T_final[:3, :3] @ up_obj
-    tilt = math.degrees(math.acos(float(np.clip(up_final[2], -1.0, 1.0))))
+    symmetry = _standing_symmetry(world.models[pick_id], up_obj)
+
+    def yaw_between(Ta: np.ndarray, Tb: np.ndarray) -> float:
+        return _wrap_deg(math.degrees(_yaw_of(Ta[:3, :3] @ h_obj) - _yaw_of(Tb[:3, :3] @ h_obj)))
+
+    def tilt_of(T: np.ndarray) -> float:
+        return math.degrees(math.acos(float(np.clip((T[:3, :3] @ up_obj)[2], -1.0, 1.0))))
+
+    yaw_error = _symmetric_yaw_error(yaw_between(T_final, T_pred), symmetry)
+    tilt = tilt_of(T_final)
+    on_target_at_open = release_shift = release_turn = None
+    if T_open is not None:
+        c_open = T_open[:3, :3] @ centre_obj + T_open[:3, 3]
+        on_target_at_open = bool(
+            float(np.hypot(*(c_open[:2] - c_pred[:2]))) <= c.place_position_tol_m
+            and abs(_symmetric_yaw_error(yaw_between(T_open, T_pred), symmetry))
+            <= c.place_yaw_tol_deg
+            and tilt_of(T_open) <= c.place_tilt_tol_deg
+        )
+        release_shift = float(np.hypot(*(c_final[:2] - c_open[:2])))
+        release_turn = float(_symmetric_yaw_error(yaw_between(T_final, T_open), symmetry))
     disp = {
         oid: float(np.linalg.norm(world.pose(oid)[:3, 3] - T_others0[oid][:3, 3])) for oid in others
     }
@@ -989,6 +1041,10 @@ def _judge(
         grasp_shift_deg=None if shift is None else shift[1],
         height_error_m=height_error,
         released=bool(released),
+        on_target_at_open=on_target_at_open,
+        release_shift_m=release_shift,
+        release_turn_deg=release_turn,
+        fingers_blocked=tuple(blocked),
     )
 
 

@@ -173,6 +173,10 @@ def test_every_run_is_stored_with_every_field(bench) -> None:
                 assert o["grasp_shift_m"] >= 0.0 and 0.0 <= o["grasp_shift_deg"] <= 180.0
             if not o["lifted"]:
                 assert rec["failure"] in ("not_lifted", "arm_collision")
+            # the release: where the object was when the hand began to open, what moved it
+            assert isinstance(o["on_target_at_open"], bool)
+            assert o["release_shift_m"] >= 0.0 and -180.0 <= o["release_turn_deg"] <= 180.0
+            assert set(o["fingers_blocked"]) <= {1, 2, 3}
             # what the grasp replay needs: the planned palm pose and preshape, the true poses
             assert len(rec["plan"]["grasp"]["T_world_palm"]) == 4
             assert 0.0 <= rec["plan"]["grasp"]["preshape"] <= 1.5708
@@ -257,6 +261,8 @@ def test_summary_json_and_report(bench) -> None:
     assert ("## Time per run" in md) == bool(executed)
     assert "infeasible" in md and "failure of both the grasp and the place" in md
     assert "## Failures" in md and "| method | none | infeasible |" in md
+    assert "The release: joint: " in md and "when the hand began to open" in md
+    assert {"release_failures", "fingers_blocked"} <= set(d["methods"]["joint"])
     assert "| joint vs sequential |" in md and "| joint vs sampling |" in md
     assert "Domain check:" in md and "Wilson 95 %" in md
     for name in ("success_rates.png", "p_place.png", "reliability.png"):
@@ -347,7 +353,41 @@ def test_summarize_counts_unexecuted_runs_as_failures() -> None:
         "no_motion": 1,
     }
     assert s.place_success_ci95 == pytest.approx((0.0456, 0.6994), abs=1e-4)  # 1 of 4
+    assert s.release_failures == 0 and s.fingers_blocked == 0  # no outcomes recorded
     assert s.paired == {} and s.n_grasp_scored == 2 and s.grasp_auc is None  # both grasped
+
+
+def test_summarize_counts_the_release_failures_and_the_blocked_fingers() -> None:
+    def rec(scene, failure, on_target_at_open, blocked):
+        ok = failure == "none"
+        return {
+            "scene": scene,
+            "method": "joint",
+            "status": "executed",
+            "failure": failure,
+            "p_grasp": 0.5,
+            "p_place": 0.9,
+            "grasp_success": True,
+            "place_success": ok,
+            "success": ok,
+            "plan_time_s": 1.0,
+            "plan": {"feasible": True},
+            "motion": {"ok": True},
+            "outcome": {"on_target_at_open": on_target_at_open, "fingers_blocked": blocked},
+        }
+
+    s = summarize(
+        [
+            rec("a", "none", True, []),
+            rec("b", "placed_off_target", True, [1]),  # put down right, dragged off
+            rec("c", "toppled", False, []),  # already tilted when the hand opened
+            rec("d", "placed_off_target", True, []),
+            rec("e", "none", True, [2]),  # a finger stopped, yet placed
+        ],
+        ["joint"],
+    )["joint"]
+    assert s.release_failures == 2
+    assert s.fingers_blocked == 2 and s.fingers_blocked_failed == 1
 
 
 def test_summarize_pairs_joint_with_each_baseline_on_the_same_scenes() -> None:

@@ -11,7 +11,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from app.bench.failures import FAILURE_KINDS, classify_failure, run_failure
+from app.bench.failures import FAILURE_KINDS, classify_failure, release_failure, run_failure
 from app.sim.executor import SETTLE_PHASE, ExecutionContact, ExecutionOutcome, PhaseTiming
 from app.types import MOTION_PHASES
 
@@ -198,3 +198,21 @@ def test_a_contradictory_outcome_is_refused() -> None:
     bad = dataclasses.replace(_good(), grasp_success=False)  # no failed check behind it
     with pytest.raises(ValueError, match="without any failed check"):
         classify_failure(bad)
+
+
+@pytest.mark.parametrize(
+    ("failure", "on_target_at_open", "expected"),
+    [
+        ("placed_off_target", True, True),  # put down on target, moved by the release
+        ("toppled", True, True),
+        ("placed_off_target", False, False),  # already off target when the hand opened
+        ("toppled", None, False),  # no descent: nothing to say about a release
+        ("not_lifted", True, False),
+        ("none", True, False),
+        ("other_object_moved", True, False),
+    ],
+)
+def test_a_release_failure_is_a_place_failure_that_was_on_target_at_the_opening(
+    failure: str, on_target_at_open: bool | None, expected: bool
+) -> None:
+    assert release_failure(failure, on_target_at_open) is expected

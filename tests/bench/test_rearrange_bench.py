@@ -133,3 +133,50 @@ def test_the_summary_counts_unplanned_tasks_as_failures() -> None:
     assert executed["successes"] == 3 and executed["n"] == 3
     assert "of the tasks executed" in results_markdown(s)
     assert s["by_role"]["third"]["failures"] == {"none": 1, "not_planned": 1}
+
+
+def test_the_summary_counts_release_failures_per_task() -> None:
+    def task(role, failure, at_open, blocked):
+        ok = failure == "none"
+        return {
+            "role": role,
+            "place_success": ok,
+            "grasp_success": True,
+            "feasible": True,
+            "motion_ok": True,
+            "executed": True,
+            "failure": failure,
+            "on_target_at_open": at_open,
+            "fingers_blocked": blocked,
+        }
+
+    records = [
+        {
+            "status": "executed",
+            "success": False,
+            "order": [1, 0],
+            "seed": 0,
+            "scene": "a",
+            "tasks": [
+                task("refill", "placed_off_target", True, [1]),  # put down right, dragged off
+                task("gap", "none", True, []),
+            ],
+        },
+        {
+            "status": "executed",
+            "success": False,
+            "order": [1, 0],
+            "seed": 0,
+            "scene": "b",
+            "tasks": [
+                task("refill", "toppled", False, []),  # already tilted at the opening
+                task("gap", "none", True, [2]),
+            ],
+        },
+    ]
+    s = summarize(records, 2)
+    assert s["by_role"]["refill"]["release_failures"] == 1
+    assert s["by_role"]["refill"]["fingers_blocked"] == 1
+    assert s["by_role"]["gap"]["release_failures"] == 0
+    assert s["by_role"]["gap"]["fingers_blocked"] == 1
+    assert "gap 0, 1; refill 1, 1." in results_markdown(s)  # in ROLES order

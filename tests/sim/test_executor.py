@@ -13,7 +13,7 @@ import math
 import numpy as np
 import pytest
 
-from app.bench.failures import classify_failure
+from app.bench.failures import classify_failure, release_failure
 from app.errors import InputError
 from app.robot import model as m
 from app.scenes.spec import SceneSpec, scene_from_dict
@@ -226,6 +226,9 @@ def test_known_good_plan_grasps_and_places(good_outcome: ExecutionOutcome) -> No
     assert out.lifted and out.held_after_lift and out.dropped_phase is None
     assert out.on_target and out.upright and out.first_collision is None
     assert classify_failure(out) == "none"
+    # the release: on target when the hand began to open, every finger opened, barely moved
+    assert out.on_target_at_open and out.fingers_blocked == ()
+    assert out.release_shift_m < 0.01 and abs(out.release_turn_deg) < 3.0
     assert set(out.T_world_others_start) == {"tower"}
     # the tower's settled pose where the motion began: on the table where the scene puts it
     assert np.allclose(out.T_world_others_start["tower"][:3, 3], [0.48, 0.17, 0.0], atol=0.005)
@@ -363,6 +366,9 @@ def test_wrong_planned_yaw_fails_the_place(scene, good_plan) -> None:
     assert "yaw off by" in out.reason
     assert out.lifted and out.held_after_lift and out.upright and not out.on_target
     assert classify_failure(out) == "placed_off_target"
+    # off by the plan's yaw before the hand opened: the carry's failure, not the release's
+    assert out.on_target_at_open is False and out.fingers_blocked == ()
+    assert not release_failure(classify_failure(out), out.on_target_at_open)
 
 
 def test_a_turn_that_leaves_the_box_looking_the_same_is_no_yaw_error(scene, good_plan) -> None:
@@ -506,6 +512,9 @@ def test_an_object_the_hand_does_not_let_go_of_is_not_placed(scene, good_plan) -
     assert not out.released and out.height_error_m > 0.05
     assert "the open hand did not let go of it" in out.reason
     assert not out.on_target and classify_failure(out) == "placed_off_target"
+    # put down on target, then carried off by a hand that never opened: the release's failure
+    assert out.on_target_at_open and out.fingers_blocked  # the closed fingers stayed shut
+    assert release_failure(classify_failure(out), out.on_target_at_open)
 
 
 def test_a_placed_object_is_released_at_its_planned_height(good_outcome) -> None:
