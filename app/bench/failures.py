@@ -29,9 +29,10 @@ went wrong in time*. The events and the time each is known at (seconds since the
   is usually also off target; a neighbour's motion has no time of its own).
 
 Whether a ``toppled`` or ``placed_off_target`` run is the *release's* (:func:`release_failure`):
-the carry had put the object on target when the hand began to open
-(:attr:`~app.sim.executor.ExecutionOutcome.on_target_at_open`), so the opening fingers or the
-retreat moved it (a finger stopped while opening drags it off or lifts it:
+the check that failed held when the hand began to open (upright:
+:attr:`~app.sim.executor.ExecutionOutcome.upright_at_open`; position and yaw:
+:attr:`~app.sim.executor.ExecutionOutcome.on_target_at_open`), so the opening fingers or the
+retreat toppled or moved it (a finger stopped while opening drags it off or lifts it:
 :attr:`~app.sim.executor.ExecutionOutcome.fingers_blocked`).
 
 Events at the same time go in the order listed (a collision before the grasp verdict at the end
@@ -125,12 +126,12 @@ def run_failure(status: str, outcome: ExecutionOutcome | None, stage: str) -> Fa
     raise ValueError(f"a run with status {status!r} and no outcome")
 
 
-#: The failures judged at the end that the release can cause.
-_PLACE_KINDS = ("toppled", "placed_off_target")
-
-
-def release_failure(failure: str, on_target_at_open: bool | None) -> bool:
-    """Whether a run's failure is the release's: it toppled or ended off target, yet the object
-    was on target and upright when the hand began to open (``on_target_at_open``; None: no
-    descent, never)."""
-    return failure in _PLACE_KINDS and bool(on_target_at_open)
+def release_failure(
+    failure: str, on_target_at_open: bool | None, upright_at_open: bool | None
+) -> bool:
+    """Whether a run's failure is the release's: it toppled although it was upright when the
+    hand began to open, or ended off target although its position and yaw were on target then
+    (None: no descent, never)."""
+    if failure == "toppled":
+        return bool(upright_at_open)
+    return failure == "placed_off_target" and bool(on_target_at_open)

@@ -224,6 +224,7 @@ def run_sequence_scene(scene_path: Path, k: int, config: BenchConfig) -> dict[st
                     "success": bool(o is not None and o.success),
                     "failure": _task_failure(row, o, classify_failure),
                     "on_target_at_open": None if o is None else o.on_target_at_open,
+                    "upright_at_open": None if o is None else o.upright_at_open,
                     "fingers_blocked": [] if o is None else list(o.fingers_blocked),
                     "reason": (
                         o.reason
@@ -322,7 +323,10 @@ def summarize(records: list[dict], k: int, reference: Path | None = None) -> dic
             "place_success": _rate(sum(bool(t.get("place_success")) for t in ts), len(ts)),
             "failures": dict(Counter(t.get("failure", "error") for t in ts)),
             "release_failures": sum(
-                release_failure(t.get("failure", "error"), t.get("on_target_at_open")) for t in ts
+                release_failure(
+                    t.get("failure", "error"), t.get("on_target_at_open"), t.get("upright_at_open")
+                )
+                for t in ts
             ),
             "fingers_blocked": sum(bool(t.get("fingers_blocked")) for t in ts),
         }
@@ -397,8 +401,8 @@ def results_markdown(s: dict[str, Any]) -> str:
         )
     lines += [
         "",
-        "The release (`toppled` or `placed_off_target` although on target when the hand began to "
-        "open; tasks with a finger stopped while opening): "
+        "The release (`toppled` although upright, or `placed_off_target` although on target, when "
+        "the hand began to open; tasks with a finger stopped while opening): "
         + "; ".join(
             f"{role} {v.get('release_failures', 0)}, {v.get('fingers_blocked', 0)}"
             for role, v in s["by_role"].items()

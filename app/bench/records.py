@@ -35,9 +35,9 @@ def outcome_summary(outcome: ExecutionOutcome) -> dict[str, Any]:
     dropped_phase, grasp_shift_m / grasp_shift_deg (the object's move in the hand from the
     approach's end to the transfer's, None when not held), on_target, upright, released /
     height_error_m (the hand let go of the object where it put it; the height's error),
-    on_target_at_open / release_shift_m / release_turn_deg / fingers_blocked (the release: was
-    the object where planned when the hand began to open, how far the opening and the retreat
-    moved and turned it, the fingers stopped while opening),
+    on_target_at_open / upright_at_open / release_shift_m / release_turn_deg / fingers_blocked
+    (the release: was the object where planned and upright when the hand began to open, how
+    far the opening and the retreat moved and turned it, the fingers stopped while opening),
     position_error_m, yaw_error_deg, tilt_deg, max_other_displacement_m, other_displacements_m,
     contacts (list of {phase, link, body, impulse, t_first, collision, kind}), phases (list of
     {phase, sim_start_s, sim_end_s, wall_s}), reason, sim_time_s, wall_time_s,
@@ -62,6 +62,7 @@ def outcome_summary(outcome: ExecutionOutcome) -> dict[str, Any]:
         "released": bool(outcome.released),
         "height_error_m": _f(outcome.height_error_m),
         "on_target_at_open": outcome.on_target_at_open,
+        "upright_at_open": outcome.upright_at_open,
         "release_shift_m": None if outcome.release_shift_m is None else _f(outcome.release_shift_m),
         "release_turn_deg": (
             None if outcome.release_turn_deg is None else _f(outcome.release_turn_deg)

@@ -151,8 +151,9 @@ class MethodSummary:
             within the trials' shift tolerance: the event F predicts); n_held: such runs.
         paired: for ``joint`` (when it ran), against each other method: place success on the
             same scenes (:class:`app.bench.stats.PairedComparison`); empty for the others.
-        release_failures: the ``toppled`` and ``placed_off_target`` runs that were on target
-            when the hand began to open (:func:`app.bench.failures.release_failure`).
+        release_failures: the ``toppled`` runs that were upright and the ``placed_off_target``
+            runs that were on target when the hand began to open
+            (:func:`app.bench.failures.release_failure`).
         fingers_blocked: executed runs with a finger stopped while the hand opened at the
             placement; fingers_blocked_failed: of them, the runs that failed.
     """
@@ -684,7 +685,8 @@ def summarize(
             n_held=hold.n_success,
             paired=paired,
             release_failures=sum(
-                release_failure(r["failure"], o.get("on_target_at_open")) for r, o in outs
+                release_failure(r["failure"], o.get("on_target_at_open"), o.get("upright_at_open"))
+                for r, o in outs
             ),
             fingers_blocked=len(blocked),
             fingers_blocked_failed=sum(not r["success"] for r in blocked),
@@ -764,14 +766,14 @@ def results_markdown(summary: BenchSummary, records: Sequence[dict[str, Any]]) -
         "The release: "
         + "; ".join(
             f"{m}: {s.release_failures} of {s.failures.get('toppled', 0)} + "
-            f"{s.failures.get('placed_off_target', 0)} toppled + off target were on target when "
-            f"the hand began to open; a finger stopped while opening in {s.fingers_blocked} "
-            f"runs ({s.fingers_blocked_failed} failed)"
+            f"{s.failures.get('placed_off_target', 0)} toppled + off target were upright / on "
+            f"target when the hand began to open; a finger stopped while opening in "
+            f"{s.fingers_blocked} runs ({s.fingers_blocked_failed} failed)"
             for m, s in summary.methods.items()
         )
-        + ". On target at the opening means the carry put the object where planned and the "
-        "opening fingers or the retreat moved it (a finger stopped by the object drags it off "
-        "or lifts it).",
+        + ". Upright / on target at the opening means the carry put the object where planned and "
+        "the opening fingers or the retreat toppled or moved it (a finger stopped by the object "
+        "drags it off or lifts it).",
         "",
     ]
     paired = {m: s.paired for m, s in summary.methods.items() if s.paired}

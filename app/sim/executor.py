@@ -55,9 +55,10 @@ Success
   ``collision_phases``, and the carried object touched nothing in ``held_contact_phases``.
 
 The release is measured, not judged: where the object was when the hand began to open (on
-target or not, :attr:`ExecutionOutcome.on_target_at_open`), how far the opening and the retreat
+target and upright or not, :attr:`ExecutionOutcome.on_target_at_open`,
+:attr:`ExecutionOutcome.upright_at_open`), how far the opening and the retreat
 moved it, and which fingers were stopped while opening (:attr:`ExecutionOutcome.fingers_blocked`):
-a place failure of an object that was on target at the opening is the release's
+a place check that fails at the end but held at the opening is the release's
 (:func:`app.bench.failures.release_failure`).
 
 :attr:`ExecutionOutcome.success` requires all four; :attr:`ExecutionOutcome.reason` names every
@@ -315,10 +316,10 @@ class ExecutionOutcome:
         height_error_m: the final height of the object's centre minus the planned one (m).
         released: ``height_error_m`` within ``place_height_tol_m``: the object stayed where the
             hand put it down (not carried off between the open fingers).
-        on_target_at_open: when the hand began to open (the end of ``"descend"``) the object's
-            position and yaw were within their tolerances of the plan's and it was upright: the
-            carry put it where planned, so a place failure after it is the release's. None when
-            the motion has no descent.
+        on_target_at_open, upright_at_open: when the hand began to open (the end of
+            ``"descend"``) the object's position and yaw were within their tolerances of the
+            plan's; its tilt was within its tolerance. A place check that fails at the end but
+            held then is the release's. None when the motion has no descent.
         release_shift_m, release_turn_deg: how far the object's centre moved (x/y, m) and its
             yaw turned (deg, wrapped) from when the hand began to open to the end; None
             without a descent.
@@ -358,6 +359,7 @@ class ExecutionOutcome:
     height_error_m: float = 0.0
     released: bool = True
     on_target_at_open: bool | None = None
+    upright_at_open: bool | None = None
     release_shift_m: float | None = None
     release_turn_deg: float | None = None
     fingers_blocked: tuple[int, ...] = ()
@@ -910,15 +912,15 @@ def _judge(
 
     yaw_error = _symmetric_yaw_error(yaw_between(T_final, T_pred), symmetry)
     tilt = tilt_of(T_final)
-    on_target_at_open = release_shift = release_turn = None
+    on_target_at_open = upright_at_open = release_shift = release_turn = None
     if T_open is not None:
         c_open = T_open[:3, :3] @ centre_obj + T_open[:3, 3]
         on_target_at_open = bool(
             float(np.hypot(*(c_open[:2] - c_pred[:2]))) <= c.place_position_tol_m
             and abs(_symmetric_yaw_error(yaw_between(T_open, T_pred), symmetry))
             <= c.place_yaw_tol_deg
-            and tilt_of(T_open) <= c.place_tilt_tol_deg
         )
+        upright_at_open = bool(tilt_of(T_open) <= c.place_tilt_tol_deg)
         release_shift = float(np.hypot(*(c_final[:2] - c_open[:2])))
         release_turn = float(_symmetric_yaw_error(yaw_between(T_final, T_open), symmetry))
     disp = {
@@ -1042,6 +1044,7 @@ def _judge(
         height_error_m=height_error,
         released=bool(released),
         on_target_at_open=on_target_at_open,
+        upright_at_open=upright_at_open,
         release_shift_m=release_shift,
         release_turn_deg=release_turn,
         fingers_blocked=tuple(blocked),

@@ -175,6 +175,7 @@ def test_every_run_is_stored_with_every_field(bench) -> None:
                 assert rec["failure"] in ("not_lifted", "arm_collision")
             # the release: where the object was when the hand began to open, what moved it
             assert isinstance(o["on_target_at_open"], bool)
+            assert isinstance(o["upright_at_open"], bool)
             assert o["release_shift_m"] >= 0.0 and -180.0 <= o["release_turn_deg"] <= 180.0
             assert set(o["fingers_blocked"]) <= {1, 2, 3}
             # what the grasp replay needs: the planned palm pose and preshape, the true poses
@@ -358,7 +359,7 @@ def test_summarize_counts_unexecuted_runs_as_failures() -> None:
 
 
 def test_summarize_counts_the_release_failures_and_the_blocked_fingers() -> None:
-    def rec(scene, failure, on_target_at_open, blocked):
+    def rec(scene, failure, on_target_at_open, blocked, upright_at_open=True):
         ok = failure == "none"
         return {
             "scene": scene,
@@ -373,14 +374,18 @@ def test_summarize_counts_the_release_failures_and_the_blocked_fingers() -> None
             "plan_time_s": 1.0,
             "plan": {"feasible": True},
             "motion": {"ok": True},
-            "outcome": {"on_target_at_open": on_target_at_open, "fingers_blocked": blocked},
+            "outcome": {
+                "on_target_at_open": on_target_at_open,
+                "upright_at_open": upright_at_open,
+                "fingers_blocked": blocked,
+            },
         }
 
     s = summarize(
         [
             rec("a", "none", True, []),
             rec("b", "placed_off_target", True, [1]),  # put down right, dragged off
-            rec("c", "toppled", False, []),  # already tilted when the hand opened
+            rec("c", "toppled", True, [], upright_at_open=False),  # tilted when the hand opened
             rec("d", "placed_off_target", True, []),
             rec("e", "none", True, [2]),  # a finger stopped, yet placed
         ],

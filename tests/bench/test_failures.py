@@ -201,18 +201,20 @@ def test_a_contradictory_outcome_is_refused() -> None:
 
 
 @pytest.mark.parametrize(
-    ("failure", "on_target_at_open", "expected"),
+    ("failure", "on_target_at_open", "upright_at_open", "expected"),
     [
-        ("placed_off_target", True, True),  # put down on target, moved by the release
-        ("toppled", True, True),
-        ("placed_off_target", False, False),  # already off target when the hand opened
-        ("toppled", None, False),  # no descent: nothing to say about a release
-        ("not_lifted", True, False),
-        ("none", True, False),
-        ("other_object_moved", True, False),
+        ("placed_off_target", True, True, True),  # put down on target, moved by the release
+        ("placed_off_target", True, False, True),  # held tilted, landed upright, dragged off
+        ("placed_off_target", False, True, False),  # already off target when the hand opened
+        ("toppled", False, True, True),  # upright at the opening, toppled by the release
+        ("toppled", True, False, False),  # already tilted in the hand
+        ("toppled", None, None, False),  # no descent: nothing to say about a release
+        ("not_lifted", True, True, False),
+        ("none", True, True, False),
+        ("other_object_moved", True, True, False),
     ],
 )
-def test_a_release_failure_is_a_place_failure_that_was_on_target_at_the_opening(
-    failure: str, on_target_at_open: bool | None, expected: bool
+def test_a_release_failure_is_a_check_that_failed_at_the_end_and_held_at_the_opening(
+    failure: str, on_target_at_open: bool | None, upright_at_open: bool | None, expected: bool
 ) -> None:
-    assert release_failure(failure, on_target_at_open) is expected
+    assert release_failure(failure, on_target_at_open, upright_at_open) is expected

@@ -136,7 +136,7 @@ def test_the_summary_counts_unplanned_tasks_as_failures() -> None:
 
 
 def test_the_summary_counts_release_failures_per_task() -> None:
-    def task(role, failure, at_open, blocked):
+    def task(role, failure, at_open, blocked, upright=True):
         ok = failure == "none"
         return {
             "role": role,
@@ -147,6 +147,7 @@ def test_the_summary_counts_release_failures_per_task() -> None:
             "executed": True,
             "failure": failure,
             "on_target_at_open": at_open,
+            "upright_at_open": upright,
             "fingers_blocked": blocked,
         }
 
@@ -169,7 +170,7 @@ def test_the_summary_counts_release_failures_per_task() -> None:
             "seed": 0,
             "scene": "b",
             "tasks": [
-                task("refill", "toppled", False, []),  # already tilted at the opening
+                task("refill", "toppled", True, [], upright=False),  # tilted at the opening
                 task("gap", "none", True, [2]),
             ],
         },

@@ -227,7 +227,7 @@ def test_known_good_plan_grasps_and_places(good_outcome: ExecutionOutcome) -> No
     assert out.on_target and out.upright and out.first_collision is None
     assert classify_failure(out) == "none"
     # the release: on target when the hand began to open, every finger opened, barely moved
-    assert out.on_target_at_open and out.fingers_blocked == ()
+    assert out.on_target_at_open and out.upright_at_open and out.fingers_blocked == ()
     assert out.release_shift_m < 0.01 and abs(out.release_turn_deg) < 3.0
     assert set(out.T_world_others_start) == {"tower"}
     # the tower's settled pose where the motion began: on the table where the scene puts it
@@ -367,8 +367,8 @@ def test_wrong_planned_yaw_fails_the_place(scene, good_plan) -> None:
     assert out.lifted and out.held_after_lift and out.upright and not out.on_target
     assert classify_failure(out) == "placed_off_target"
     # off by the plan's yaw before the hand opened: the carry's failure, not the release's
-    assert out.on_target_at_open is False and out.fingers_blocked == ()
-    assert not release_failure(classify_failure(out), out.on_target_at_open)
+    assert out.on_target_at_open is False and out.upright_at_open and out.fingers_blocked == ()
+    assert not release_failure(classify_failure(out), out.on_target_at_open, out.upright_at_open)
 
 
 def test_a_turn_that_leaves_the_box_looking_the_same_is_no_yaw_error(scene, good_plan) -> None:
@@ -514,7 +514,7 @@ def test_an_object_the_hand_does_not_let_go_of_is_not_placed(scene, good_plan) -
     assert not out.on_target and classify_failure(out) == "placed_off_target"
     # put down on target, then carried off by a hand that never opened: the release's failure
     assert out.on_target_at_open and out.fingers_blocked  # the closed fingers stayed shut
-    assert release_failure(classify_failure(out), out.on_target_at_open)
+    assert release_failure(classify_failure(out), out.on_target_at_open, out.upright_at_open)
 
 
 def test_a_placed_object_is_released_at_its_planned_height(good_outcome) -> None:
