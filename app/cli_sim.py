@@ -169,6 +169,17 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
             f"max displacement {1000 * summary['max_other_displacement_m']:.1f} mm",
         ],
     ]
+    if summary["release_shift_m"] is not None:
+        blocked = summary["fingers_blocked"]
+        rows.append(
+            [
+                "release (every finger opened)",
+                _yes(not blocked),
+                f"moved {1000 * summary['release_shift_m']:.1f} mm, turned "
+                f"{summary['release_turn_deg']:.1f} deg after the hand began to open"
+                + (f"; stopped: finger {', '.join(map(str, blocked))}" if blocked else ""),
+            ]
+        )
     print(_table(rows, ["check", "ok", "measured"]))
     if summary["contacts"]:
         crow = [

@@ -170,6 +170,9 @@ def test_known_good_plan_simulates_and_records(files, capsys) -> None:
     assert (d["failure"] == "none") == d["success"]
     assert d["lifted"] and d["held_after_lift"] and d["dropped_phase"] is None
     assert d["position_error_m"] < 0.03 and d["sim_time_s"] > 8.0
+    # the release: put down where planned, every finger opened, barely moved after
+    assert d["on_target_at_open"] and d["upright_at_open"] and d["fingers_blocked"] == []
+    assert 0.0 <= d["release_shift_m"] < 0.01
     for c in d["contacts"]:
         assert set(c) >= {"phase", "link", "body", "impulse"}
     r = json.loads(rec.read_text())
@@ -183,6 +186,9 @@ def test_readable_table(files, capsys) -> None:
     assert pnp_main(["simulate", str(files["good"]), "--scene", str(files["scene"])]) == 0
     out = capsys.readouterr().out
     assert "grasp" in out and "place" in out and "real time" in out
+    release = next(line for line in out.splitlines() if line.startswith("release"))
+    assert "yes" in release and "after the hand began to open" in release
+    assert "stopped" not in release
 
 
 def test_malformed_plan_files_are_refused(files, capsys, tmp_path) -> None:
