@@ -3,20 +3,20 @@
 # own grasps (each mined with the model of the round before) and the two models trained on all
 # of it (docs/GRASP_DATA_CARD.md, "Shipped weights").
 #
-#   bash scripts/make_grasp_model.sh                      # the shipped weights, about 90 minutes
-#   OPEN_HAND=per_grasp bash scripts/make_grasp_model.sh  # trials with the per-grasp open hand
+#   bash scripts/make_grasp_model.sh                     # the shipped weights, about 2 hours
+#   OPEN_HAND=straight bash scripts/make_grasp_model.sh  # every trial opening the hand straight
 #
-# OPEN_HAND=straight (the default) remakes the shipped weights: every trial opens the hand
-# straight (run5, mineB, mineD, mineE), round 1 mined with the weights shipped before them
-# (commit 1273f83, read from git), the models written to app/planning/weights/. Since
-# 2026-12-20 the trials release spread, as the robot does; the shipped weights' trials released
-# straight, so a remake labels their wedged grasps (mugs, mostly) as let go of.
-# OPEN_HAND=per_grasp makes the same steps with every trial opening the hand as the robot
-# does (straight or spread per grasp: README, "The open hand") and failing a release that
-# throws or shoves the object (`knocked`, since 2026-12-20), into data/grasps/*-pg2 and
-# runs/*-pg2.pt, round 1 mined with the weights shipped now; the models go to runs/ (benchmark
-# them with `bash scripts/bench_methods.sh --weights runs/w-pg2-all.pt` before shipping). The
-# *-pg sets and runs/w-pg-all.pt were made the same way before the `knocked` label.
+# OPEN_HAND=per_grasp (the default) remakes the shipped weights (since 2026-12-22): every trial
+# opens the hand as the robot does (straight or spread per grasp: README, "The open hand"),
+# releases spread as it does and fails a release that throws or shoves the object (`knocked`),
+# into data/grasps/run6-pg2, mineB-pg2, mineD-pg2, mineE-pg2; round 1 is mined with the weights
+# shipped before them (commit db34d52, read from git), the models written to
+# app/planning/weights/.
+# OPEN_HAND=straight makes the same steps with every trial opening the hand straight (the data
+# of the weights shipped 2026-12-19 .. 2026-12-21: run5, mineB, mineD, mineE, round 1 mined with
+# the weights of commit 1273f83), into runs/w-straight-all.pt and runs/w-straight-heldout.pt.
+# Those weights' own trials also released straight, which the trials no longer do, so this
+# remakes their steps, not their bits.
 #
 # Every step is skipped when its output exists and every data step resumes, so an interrupted
 # run goes on where it stopped. The models are trained on 2 threads: a rerun gives models of the
@@ -24,29 +24,29 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PNP="${PNP:-.venv/bin/pnp}"
-OPEN_HAND="${OPEN_HAND:-straight}"
+OPEN_HAND="${OPEN_HAND:-per_grasp}"
 W=app/planning/weights
 mkdir -p runs
 
 case "$OPEN_HAND" in
+  per_grasp)
+    S="-pg2"
+    run=data/grasps/run6-pg2
+    [ -f runs/w-5BDE.pt ] || git show db34d52:$W/grasp_model.pt > runs/w-5BDE.pt
+    first=runs/w-5BDE.pt
+    final=$W/grasp_model.pt
+    final_heldout=$W/grasp_model_heldout.pt
+    ;;
   straight)
     S=""
     run=data/grasps/run5
     [ -f runs/w-run3-mineA.pt ] || git show 1273f83:$W/grasp_model.pt > runs/w-run3-mineA.pt
     first=runs/w-run3-mineA.pt
-    final=$W/grasp_model.pt
-    final_heldout=$W/grasp_model_heldout.pt
-    ;;
-  per_grasp)
-    S="-pg2"
-    run=data/grasps/run6-pg2
-    [ -f runs/w-5BDE.pt ] || cp $W/grasp_model.pt runs/w-5BDE.pt
-    first=runs/w-5BDE.pt
-    final=runs/w-pg2-all.pt
-    final_heldout=runs/w-pg2-heldout.pt
+    final=runs/w-straight-all.pt
+    final_heldout=runs/w-straight-heldout.pt
     ;;
   *)
-    echo "OPEN_HAND must be straight or per_grasp, got '$OPEN_HAND'" >&2
+    echo "OPEN_HAND must be per_grasp or straight, got '$OPEN_HAND'" >&2
     exit 2
     ;;
 esac

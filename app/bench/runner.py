@@ -765,10 +765,11 @@ def results_markdown(summary: BenchSummary, records: Sequence[dict[str, Any]]) -
         "",
         "The release: "
         + "; ".join(
-            f"{m}: {s.release_failures} of {s.failures.get('toppled', 0)} + "
-            f"{s.failures.get('placed_off_target', 0)} toppled + off target were upright / on "
-            f"target when the hand began to open; a finger stopped while opening in "
-            f"{s.fingers_blocked} runs ({s.fingers_blocked_failed} failed)"
+            f"{m}: {s.release_failures} of its "
+            f"{s.failures.get('toppled', 0) + s.failures.get('placed_off_target', 0)} runs "
+            f"toppled or placed off target were upright / on target when the hand began to "
+            f"open; a finger stopped while opening in {s.fingers_blocked} runs "
+            f"({s.fingers_blocked_failed} failed)"
             for m, s in summary.methods.items()
         )
         + ". Upright / on target at the opening means the carry put the object where planned and "
