@@ -23,7 +23,8 @@ Constraints (augmented Lagrangian, :mod:`app.planning.optim`):
 Methods (the first two share their first stage):
 
 * grasp stage: the grasp problem alone (grasp terms and constraints) from the best IK-feasible
-  grasps sampled from the MDN prior; the solutions ranked (clear grasps by F first).
+  grasps sampled from the MDN prior (:func:`choose_grasp_starts`: the samples rated best first,
+  the others only when none of those is clear); the solutions ranked (clear grasps by F first).
 * ``sequential``: the grasp stage, the best grasp fixed, then the placement problem for that
   grasp from ``grasp_first_rows`` placement starts.
 * ``joint``: the grasp stage, then all of it at once over ``n_starts`` starts: the sequential
@@ -50,7 +51,7 @@ from __future__ import annotations
 import functools
 import math
 import time
-from collections.abc import Generator, Iterator
+from collections.abc import Callable, Generator, Iterator
 from dataclasses import dataclass, field, replace
 from typing import Literal
 
@@ -71,6 +72,7 @@ from app.types import SE2, PlaceRegion
 __all__ = [
     "METHODS",
     "GraspSolution",
+    "GraspTry",
     "Infeasibility",
     "JointPlanner",
     "NoFeasiblePlan",
@@ -83,6 +85,7 @@ __all__ = [
     "StartSolutions",
     "StraightLines",
     "alpha_ladder",
+    "choose_grasp_starts",
     "objective_scale",
 ]
 
@@ -1202,6 +1205,52 @@ class _Problem:
 # --------------------------------------------------------------------------------------------
 
 
+@dataclass(frozen=True)
+class GraspTry:
+    """Grasp samples tried as starts.
+
+    Attributes:
+        q: ``(G, 7)`` the IK solutions; s: ``(G,)`` the preshapes.
+        log_F: ``(G,)`` log grasp success at the IK solution (it may differ slightly from the
+            sampled pose).
+        clear: ``(G,)`` the IK succeeded and the grasp is clear of the table and the scene
+            within 5 mm and within reach; reached: ``(G,)`` the IK succeeded.
+    """
+
+    q: torch.Tensor
+    s: torch.Tensor
+    log_F: torch.Tensor
+    clear: torch.Tensor
+    reached: torch.Tensor
+
+
+def choose_grasp_starts(
+    first: GraspTry, rest: Callable[[], GraspTry] | None, n: int
+) -> tuple[GraspTry, torch.Tensor]:
+    """The grasp starts: the tried set and the indices ``(<= n,)`` of its starts, best F first.
+
+    The clear grasps of ``first`` (the samples rated best); when none is clear, those of
+    ``rest`` (the other samples, tried only then); when neither has a clear one, the reached
+    grasps of ``first`` (the solver may still free them), else of ``rest``.
+
+    Raises:
+        NoFeasiblePlan: no sample has an IK solution.
+    """
+    tried = first
+    if not bool(first.clear.any()) and rest is not None:
+        other = rest()
+        if bool(other.clear.any()) or not bool(first.reached.any()):
+            tried = other
+    ok = tried.clear if bool(tried.clear.any()) else tried.reached
+    if not bool(ok.any()):
+        raise NoFeasiblePlan(
+            "grasp: no grasp sampled from the grasp prior is reachable by the arm "
+            "(inverse kinematics failed for every one)"
+        )
+    idx = torch.nonzero(ok).squeeze(1)
+    return tried, idx[torch.argsort(tried.log_F[idx], descending=True)][:n]
+
+
 class JointPlanner:
     """Plans a grasp and a placement, jointly or by the two baselines; see the module doc.
 
@@ -1267,40 +1316,39 @@ class JointPlanner:
     # -------------------------------------------------------------- starts
 
     def _grasp_starts(self, prob: _Problem) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Feasible grasps from the MDN prior: ``(q_g (G, 7), s (G,), log_F (G,))``, best first."""
+        """Feasible grasps from the MDN prior: ``(q_g (G, 7), s (G,), log_F (G,))``, best first
+        (:func:`choose_grasp_starts`: the ``4 * n_grasp_starts`` samples rated best first, the
+        others only when none of those is clear)."""
         c = self.config
         scorer = prob.scorer
         with torch.no_grad():
             theta = scorer.sample(c.n_grasp_samples, seed=c.seed).to(torch.float64)
             theta[:, 9] = theta[:, 9].clamp(0.0, math.pi / 2)
-            log_F = scorer.log_success(theta)
-            order = torch.argsort(log_F, descending=True)[: 4 * c.n_grasp_starts]
-            theta, log_F = theta[order], log_F[order]
-            T_world_palm, s = scorer.world_from_theta(theta)
-            ik = solve_ik(self.arm, T_world_palm.to(torch.float64), config=c.ik)
-            q = ik.q
-            x = torch.cat([q, s[:, None], q], 1)
-            t = prob.terms(x, place=False)
-            clear = (
-                (t["grasp_clearance"].amin(1) > -0.005)
-                & (t["arm_above_table_g"].amin(1) > 0)
-                & (t["arm_clearance_g"].amin(1) > -0.005)
-                & (t["reach_g"].amin(1) > -0.005)
-                & (t["approach_clearance"].amin(1) > -0.005)
+            order = torch.argsort(scorer.log_success(theta), descending=True)
+            n_first = 4 * c.n_grasp_starts
+            first = self._try_grasps(prob, theta[order[:n_first]])
+            rest = (
+                (lambda: self._try_grasps(prob, theta[order[n_first:]]))
+                if len(order) > n_first
+                else None
             )
-            ok = ik.success & clear
-            if not bool(ok.any()):
-                ok = ik.success
-            if not bool(ok.any()):
-                raise NoFeasiblePlan(
-                    "grasp: no grasp sampled from the grasp prior is reachable by the arm "
-                    "(inverse kinematics failed for every one)"
-                )
-            # Re-score at the IK solution (it may differ slightly from the sampled pose).
-            log_F = t["log_F"]
-            idx = torch.nonzero(ok).squeeze(1)
-            idx = idx[torch.argsort(log_F[idx], descending=True)][: c.n_grasp_starts]
-        return q[idx], s[idx], log_F[idx]
+            tried, idx = choose_grasp_starts(first, rest, c.n_grasp_starts)
+        return tried.q[idx], tried.s[idx], tried.log_F[idx]
+
+    def _try_grasps(self, prob: _Problem, theta: torch.Tensor) -> GraspTry:
+        """IK and the start checks of grasp parameters ``theta (G, 10)``."""
+        T_world_palm, s = prob.scorer.world_from_theta(theta)
+        ik = solve_ik(self.arm, T_world_palm.to(torch.float64), config=self.config.ik)
+        q = ik.q
+        t = prob.terms(torch.cat([q, s[:, None], q], 1), place=False)
+        clear = (
+            (t["grasp_clearance"].amin(1) > -0.005)
+            & (t["arm_above_table_g"].amin(1) > 0)
+            & (t["arm_clearance_g"].amin(1) > -0.005)
+            & (t["reach_g"].amin(1) > -0.005)
+            & (t["approach_clearance"].amin(1) > -0.005)
+        )
+        return GraspTry(q, s, t["log_F"], ik.success & clear, ik.success)
 
     def _place_candidates(
         self, prob: _Problem, q_g: torch.Tensor, s: torch.Tensor, n: int

@@ -16,13 +16,16 @@ from app.planning.optim import ALConfig, LBFGSConfig
 from app.planning.placement import GaussianTargetLikelihood
 from app.planning.planner import (
     Caution,
+    GraspTry,
     JointPlanner,
+    NoFeasiblePlan,
     PlanIterate,
     PlannerConfig,
     PlanningScene,
     PlanRequest,
     PlanResult,
     _Problem,
+    choose_grasp_starts,
     plan_cautions,
 )
 from app.robot import model as m
@@ -547,3 +550,47 @@ def test_a_feasible_plan_rated_below_the_caution_level_carries_a_low_grasp_cauti
     assert plan_cautions(True, 0.8, c) == ()
     assert plan_cautions(False, 0.03, c) == ()  # infeasible: its infeasibility says why
     assert plan_cautions(True, 0.3, PlannerConfig(caution_p_grasp=0.5))[0].threshold == 0.5
+
+
+def _tried(log_f, clear, reached) -> GraspTry:
+    n = len(log_f)
+    return GraspTry(
+        q=torch.arange(n, dtype=torch.float64)[:, None].repeat(1, 7),
+        s=torch.zeros(n, dtype=torch.float64),
+        log_F=torch.tensor(log_f, dtype=torch.float64),
+        clear=torch.tensor(clear),
+        reached=torch.tensor(reached),
+    )
+
+
+def test_grasp_starts_come_from_the_best_rated_samples_when_any_of_them_is_clear() -> None:
+    first = _tried([-0.1, -0.2, -0.3], [False, True, True], [True, True, True])
+
+    def rest() -> GraspTry:
+        raise AssertionError("the other samples are tried only when no best-rated one is clear")
+
+    tried, idx = choose_grasp_starts(first, rest, 1)
+    assert tried is first and idx.tolist() == [1]  # the clear one rated best, not the unclear
+
+
+def test_grasp_starts_try_the_other_samples_when_no_best_rated_one_is_clear() -> None:
+    first = _tried([-0.1, -0.2], [False, False], [True, True])
+    rest = _tried([-1.0, -0.5, -2.0], [True, True, False], [True, True, True])
+    tried, idx = choose_grasp_starts(first, lambda: rest, 4)
+    assert tried is rest and idx.tolist() == [1, 0]  # clear only, best F first
+    # none of the others clear either: the reached best-rated ones (the solver may free them)
+    unclear = _tried([-1.0], [False], [True])
+    tried, idx = choose_grasp_starts(first, lambda: unclear, 4)
+    assert tried is first and idx.tolist() == [0, 1]
+    # no best-rated one reached at all: the others' reached ones
+    unreached = _tried([-0.1, -0.2], [False, False], [False, False])
+    tried, idx = choose_grasp_starts(unreached, lambda: unclear, 4)
+    assert tried is unclear and idx.tolist() == [0]
+
+
+def test_no_reachable_grasp_sample_is_no_feasible_plan() -> None:
+    none = _tried([-0.1], [False], [False])
+    with pytest.raises(NoFeasiblePlan, match="no grasp sampled from the grasp prior is reachable"):
+        choose_grasp_starts(none, lambda: none, 4)
+    with pytest.raises(NoFeasiblePlan):
+        choose_grasp_starts(none, None, 4)
