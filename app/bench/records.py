@@ -22,7 +22,10 @@ __all__ = ["RECORDING_FORMAT", "outcome_summary", "recording_to_dict", "write_js
 RECORDING_FORMAT = "pnp-sim-recording/1"
 
 
-def _f(x: float) -> float | None:
+def _f(x: float | None) -> float | None:
+    """A JSON number: None for None and for a non-finite value."""
+    if x is None:
+        return None
     x = float(x)
     return x if math.isfinite(x) else None
 
@@ -55,18 +58,16 @@ def outcome_summary(outcome: ExecutionOutcome) -> dict[str, Any]:
         "lifted": bool(outcome.lifted),
         "held_after_lift": bool(outcome.held_after_lift),
         "dropped_phase": outcome.dropped_phase,
-        "grasp_shift_m": None if outcome.grasp_shift_m is None else _f(outcome.grasp_shift_m),
-        "grasp_shift_deg": None if outcome.grasp_shift_deg is None else _f(outcome.grasp_shift_deg),
+        "grasp_shift_m": _f(outcome.grasp_shift_m),
+        "grasp_shift_deg": _f(outcome.grasp_shift_deg),
         "on_target": bool(outcome.on_target),
         "upright": bool(outcome.upright),
         "released": bool(outcome.released),
         "height_error_m": _f(outcome.height_error_m),
         "on_target_at_open": outcome.on_target_at_open,
         "upright_at_open": outcome.upright_at_open,
-        "release_shift_m": None if outcome.release_shift_m is None else _f(outcome.release_shift_m),
-        "release_turn_deg": (
-            None if outcome.release_turn_deg is None else _f(outcome.release_turn_deg)
-        ),
+        "release_shift_m": _f(outcome.release_shift_m),
+        "release_turn_deg": _f(outcome.release_turn_deg),
         "fingers_blocked": list(outcome.fingers_blocked),
         "position_error_m": _f(outcome.position_error_m),
         "yaw_error_deg": _f(outcome.yaw_error_deg),

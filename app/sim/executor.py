@@ -896,33 +896,36 @@ def _judge(
     others = list(T_others0)
     T_final = world.pose(pick_id)
     T_pred = A @ T_pick
-    c_pred = T_pred[:3, :3] @ centre_obj + T_pred[:3, 3]
-    c_final = T_final[:3, :3] @ centre_obj + T_final[:3, 3]
-    position_error = float(np.hypot(*(c_final[:2] - c_pred[:2])))
-    height_error = float(c_final[2] - c_pred[2])
-    released = abs(height_error) <= c.place_height_tol_m
     h_obj = _horizontal_axis(up_obj)
     symmetry = _standing_symmetry(world.models[pick_id], up_obj)
 
-    def yaw_between(Ta: np.ndarray, Tb: np.ndarray) -> float:
-        return _wrap_deg(math.degrees(_yaw_of(Ta[:3, :3] @ h_obj) - _yaw_of(Tb[:3, :3] @ h_obj)))
+    def centre(T: np.ndarray) -> np.ndarray:
+        return T[:3, :3] @ centre_obj + T[:3, 3]
+
+    def moved(Ta: np.ndarray, Tb: np.ndarray) -> float:  # x/y distance of the centres (m)
+        return float(np.hypot(*(centre(Ta)[:2] - centre(Tb)[:2])))
+
+    def turn(Ta: np.ndarray, Tb: np.ndarray) -> float:  # yaw, to the nearest look-alike (deg)
+        yaw = _wrap_deg(math.degrees(_yaw_of(Ta[:3, :3] @ h_obj) - _yaw_of(Tb[:3, :3] @ h_obj)))
+        return float(_symmetric_yaw_error(yaw, symmetry))
 
     def tilt_of(T: np.ndarray) -> float:
         return math.degrees(math.acos(float(np.clip((T[:3, :3] @ up_obj)[2], -1.0, 1.0))))
 
-    yaw_error = _symmetric_yaw_error(yaw_between(T_final, T_pred), symmetry)
+    position_error = moved(T_final, T_pred)
+    height_error = float(centre(T_final)[2] - centre(T_pred)[2])
+    released = abs(height_error) <= c.place_height_tol_m
+    yaw_error = turn(T_final, T_pred)
     tilt = tilt_of(T_final)
     on_target_at_open = upright_at_open = release_shift = release_turn = None
     if T_open is not None:
-        c_open = T_open[:3, :3] @ centre_obj + T_open[:3, 3]
         on_target_at_open = bool(
-            float(np.hypot(*(c_open[:2] - c_pred[:2]))) <= c.place_position_tol_m
-            and abs(_symmetric_yaw_error(yaw_between(T_open, T_pred), symmetry))
-            <= c.place_yaw_tol_deg
+            moved(T_open, T_pred) <= c.place_position_tol_m
+            and abs(turn(T_open, T_pred)) <= c.place_yaw_tol_deg
         )
         upright_at_open = bool(tilt_of(T_open) <= c.place_tilt_tol_deg)
-        release_shift = float(np.hypot(*(c_final[:2] - c_open[:2])))
-        release_turn = float(_symmetric_yaw_error(yaw_between(T_final, T_open), symmetry))
+        release_shift = moved(T_final, T_open)
+        release_turn = turn(T_final, T_open)
     disp = {
         oid: float(np.linalg.norm(world.pose(oid)[:3, 3] - T_others0[oid][:3, 3])) for oid in others
     }
