@@ -59,6 +59,12 @@ def _cmd_gen(args: argparse.Namespace) -> int:
     if args.size_jitter is not None:
         kw["size_jitter"] = args.size_jitter
     kw["open_hand"] = args.open_hand
+    if args.clutter is not None:
+        if not 0.0 <= args.clutter <= 1.0:
+            raise PnpError(f"--clutter: must be within [0, 1], got {args.clutter}")
+        from app.sim.grasp_clutter import ClutterConfig
+
+        kw["clutter"] = ClutterConfig(share=args.clutter)
     if args.heldout is not None:
         kw["heldout_objects"] = _names(args.heldout)
     config = DatasetConfig(**kw)
@@ -95,6 +101,7 @@ def _cmd_mine(args: argparse.Namespace) -> int:
         seed=args.seed,
         grasps_per_scene=args.per_scene,
         open_hand=args.open_hand,
+        in_scene=args.in_scene,
         workers=args.workers,
     )
 
@@ -241,6 +248,13 @@ def register(subparsers, parser_class: type[argparse.ArgumentParser] | None = No
         help="how each trial opens the hand: as the robot does, straight or spread per grasp "
         "(default), or every trial straight (the datasets made before the per-grasp open hand)",
     )
+    p.add_argument(
+        "--clutter",
+        type=float,
+        default=None,
+        help="share of views with 1-3 neighbour objects that hide part of the cloud and can "
+        "block the hand (default 0: every object alone on the table)",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_cmd_gen)
@@ -258,6 +272,12 @@ def register(subparsers, parser_class: type[argparse.ArgumentParser] | None = No
         choices=("per_grasp", "straight"),
         default="per_grasp",
         help="each trial opens the hand as its plan would (default) or straight",
+    )
+    p.add_argument(
+        "--in-scene",
+        action="store_true",
+        help="try each grasp with the scene's other objects on the table (a hand pressing on "
+        "one fails it); default: the pick object alone",
     )
     p.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
     p.add_argument("--json", action="store_true")

@@ -6,7 +6,8 @@ benchmark's executed grasps are overconfident in the middle of F's range). This 
 planner on generated scenes (:mod:`app.bench.scenes`, a seed other than the benchmark's), takes
 the distinct final grasps of its feasible starts, and tries each as a floating-hand grasp trial
 (:func:`app.sim.grasp_trials.run_trial`, the same trial and label as the dataset's) on the pick
-object alone at its true pose, carried the way that start's transfer goes. The view stored with
+object at its true pose (alone, or with the scene's other objects at theirs:
+:attr:`MiningConfig.in_scene`), carried the way that start's transfer goes. The view stored with
 the trials is the perceived cloud the planner scored (the pick's segment of the scene capture),
 so the classifier learns from exactly what it was asked.
 
@@ -58,6 +59,10 @@ class MiningConfig:
         open_hand: ``"per_grasp"``: each trial opens the hand as the robot would for its plan's
             start (its ``open_flex``); ``"straight"``: every trial straight (the mining rounds
             made before the per-grasp open hand).
+        in_scene: the trials run in the scene: the other objects of the scene stand on the
+            table at their true poses, and a hand link pressing on one before the carry fails
+            the trial (``hit_neighbour``); off, the pick object is alone on the table (the
+            mining rounds made before clutter).
         workers: worker processes (one torch thread each).
     """
 
@@ -71,6 +76,7 @@ class MiningConfig:
     heldout_objects: tuple[str, ...] = ("sugar_box", "tomato_soup_can")
     max_points: int = 4096
     open_hand: str = "per_grasp"
+    in_scene: bool = False
     workers: int = 2
 
     def validate(self) -> None:
@@ -86,12 +92,14 @@ class MiningConfig:
             raise InputError("open_hand", f"expected one of {OPEN_HANDS}, got {self.open_hand!r}")
 
     def fingerprint(self) -> dict:
-        """The settings a resumed run must match (``open_hand`` left out at ``"straight"``,
-        what the runs made before the setting were)."""
+        """The settings a resumed run must match (``open_hand`` left out at ``"straight"``
+        and ``in_scene`` when off, what the runs made before the settings were)."""
         d = asdict(self)
         d.pop("workers")
         if d["open_hand"] == "straight":
             del d["open_hand"]
+        if not d["in_scene"]:
+            del d["in_scene"]
         return json.loads(json.dumps(d, default=float))
 
 
@@ -161,6 +169,7 @@ def _empty_chunk(max_points: int) -> dict[str, np.ndarray]:
         "T_world_camera": np.zeros((0, 4, 4), f64),
         "cloud_world": np.zeros((0, max_points, 3), f32),
         "cloud_size": np.zeros(0, np.int32),
+        "view_neighbours": np.zeros(0, np.int8),
         "view_index": np.zeros(0, np.int32),
         "T_world_palm": np.zeros((0, 4, 4), f64),
         "preshape": np.zeros(0, f64),
@@ -212,6 +221,12 @@ def mine_scene(scene_path: Path, config: MiningConfig, planner) -> dict[str, np.
     base_dir = None if spec.source is None else spec.source.parent
     model = build_object(spec.object(pick["id"]).spec, base_dir=base_dir)
     T_world_obj = np.asarray(pick["T_world_obj"], dtype=np.float64)
+    neighbours = []
+    if config.in_scene:
+        for o in truth["objects"]:
+            if o["id"] != truth["pick"]:
+                other = build_object(spec.object(o["id"]).spec, base_dir=base_dir)
+                neighbours.append((other.collision, np.asarray(o["T_world_obj"], np.float64)))
     trial_config = replace(TrialConfig(), table_height=float(spec.table.height))
     cloud = np.asarray(inputs.planning_scene.Z_O, dtype=np.float32)
     if len(cloud) > config.max_points:
@@ -238,6 +253,7 @@ def mine_scene(scene_path: Path, config: MiningConfig, planner) -> dict[str, np.
             object_density=model.density,
             carry_heading=heading,
             carry_turn_sign=turn_sign,
+            neighbours=neighbours,
         )
         values = {
             "view_index": 0,
@@ -258,13 +274,21 @@ def mine_scene(scene_path: Path, config: MiningConfig, planner) -> dict[str, np.
         "T_world_camera": np.asarray(inputs.capture.T_world_camera, dtype=np.float64)[None],
         "cloud_world": padded,
         "cloud_size": np.array([len(cloud)], np.int32),
+        "view_neighbours": np.array([len(neighbours)], np.int8),
     }
     for k, v in rows.items():
         out[k] = np.asarray(v, dtype=chunk[k].dtype)
     return out
 
 
-_VIEW_KEYS = ("view_object", "T_world_obj", "T_world_camera", "cloud_world", "cloud_size")
+_VIEW_KEYS = (
+    "view_object",
+    "T_world_obj",
+    "T_world_camera",
+    "cloud_world",
+    "cloud_size",
+    "view_neighbours",
+)
 
 _WORKER: dict[str, Any] = {}
 

@@ -26,6 +26,7 @@ __all__ = [
     "ViewConfig",
     "random_camera",
     "render_object_cloud",
+    "render_view_clouds",
     "rest_poses",
     "sample_candidates",
 ]
@@ -187,29 +188,54 @@ def render_object_cloud(
     Raises:
         PerceptionError: fewer than ``config.min_points`` object points are visible.
     """
+    return render_view_clouds(visual_world, T_world_camera, rng, config)[0]
+
+
+def render_view_clouds(
+    visual_world: trimesh.Trimesh,
+    T_world_camera: np.ndarray,
+    rng: np.random.Generator,
+    config: ViewConfig = ViewConfig(),
+    others_world: Sequence[trimesh.Trimesh] = (),
+) -> tuple[np.ndarray, np.ndarray]:
+    """The object's and its neighbours' partial-view clouds from one simulated D455 frame.
+
+    As :func:`render_object_cloud`, with ``others_world`` (neighbour meshes in the world)
+    rendered too: they hide the object where they stand in front of it.
+
+    Returns:
+        ``(N, 3)`` the object's points (at most ``config.max_points``), ``(M, 3)`` the
+        neighbours' (at most ``config.max_points``; empty without neighbours).
+    Raises:
+        PerceptionError: fewer than ``config.min_points`` object points are visible.
+    """
     sx, sy = config.table_size
     centre = np.asarray(visual_world.bounds).mean(axis=0)
     table = trimesh.creation.box((sx, sy, 0.04))
     table.apply_translation((centre[0], centre[1], -0.02))
-    frame = render_depth(
-        [SceneMesh(table, 0, (0.55, 0.45, 0.35)), SceneMesh(visual_world, 1, (0.8, 0.3, 0.2))],
-        T_world_camera,
-        config.camera,
-        rng,
-    )
+    meshes = [SceneMesh(table, 0, (0.55, 0.45, 0.35)), SceneMesh(visual_world, 1, (0.8, 0.3, 0.2))]
+    meshes += [SceneMesh(m, 2, (0.3, 0.5, 0.7)) for m in others_world]
+    frame = render_depth(meshes, T_world_camera, config.camera, rng)
     K = config.camera.intrinsics()
-    v, u = np.nonzero((frame.labels == 1) & (frame.depth > 0))
-    if len(u) < config.min_points:
-        raise PerceptionError(
-            f"only {len(u)} object pixels visible from this camera (need {config.min_points})"
-        )
-    z = frame.depth[v, u].astype(np.float64) * K.depth_scale
-    p_cam = np.stack([(u - K.cx) / K.fx * z, (v - K.cy) / K.fy * z, z], axis=1)
     T = np.asarray(T_world_camera, dtype=np.float64)
-    pts = p_cam @ T[:3, :3].T + T[:3, 3]
+
+    def points(label: int) -> np.ndarray:
+        v, u = np.nonzero((frame.labels == label) & (frame.depth > 0))
+        z = frame.depth[v, u].astype(np.float64) * K.depth_scale
+        p_cam = np.stack([(u - K.cx) / K.fx * z, (v - K.cy) / K.fy * z, z], axis=1)
+        return p_cam @ T[:3, :3].T + T[:3, 3]
+
+    pts = points(1)
+    if len(pts) < config.min_points:
+        raise PerceptionError(
+            f"only {len(pts)} object pixels visible from this camera (need {config.min_points})"
+        )
     if len(pts) > config.max_points:
         pts = pts[rng.choice(len(pts), config.max_points, replace=False)]
-    return pts
+    other = points(2) if others_world else np.zeros((0, 3))
+    if len(other) > config.max_points:
+        other = other[rng.choice(len(other), config.max_points, replace=False)]
+    return pts, other
 
 
 # --------------------------------------------------------------------------------------------

@@ -10,21 +10,22 @@ Layout of an output folder::
 A chunk is fully determined by ``(seed, chunk index)``, so an interrupted run resumes by skipping
 the chunks already on disk and gives the same data as an uninterrupted one.
 
-The merged file holds, per view ``v`` (``V`` views): ``voxels`` ``(V, 32, 32, 32)`` uint8,
-``dims`` ``(V, 3)``, ``view_object`` (object preset name), ``T_world_obj``, ``T_world_objframe``,
-``T_world_camera`` ``(V, 4, 4)``, ``cloud_world`` ``(V, P, 3)`` float32 padded with NaN and
-``cloud_size`` ``(V,)``; per trial ``t``: ``view_index``, ``theta`` ``(T, 10)`` (palm pose in the
-object frame + preshape, see :mod:`app.planning.grasp_model`), ``T_world_palm`` ``(T, 4, 4)``,
-``preshape``, ``kind`` (0 top, 1 side), ``label`` (1 = success), ``reason`` (index into
-:data:`app.sim.grasp_trials.REASONS`), ``rise_m``, ``push_m``, ``slip_m``, ``slip_deg`` (how far
-the object moved in the hand during the carry, translation and rotation), ``grasp_shift_m``,
-``grasp_shift_deg`` (how far it moved in the hand from the planned grasp to the end of the
-carry), ``carried`` (the carry
-ran), ``carry_heading``, ``carry_turn_sign`` (the carry's direction and turn), ``release_ran``,
+The merged file holds, per view ``v`` (``V`` views): ``voxels`` ``(V, 32, 32, 32)`` uint8, ``dims``
+``(V, 3)``, ``view_object`` (object preset name), ``T_world_obj``, ``T_world_objframe``,
+``T_world_camera`` ``(V, 4, 4)``, ``cloud_world`` ``(V, P, 3)`` float32 padded with NaN,
+``cloud_size`` ``(V,)`` and ``view_neighbours`` ``(V,)`` (neighbour objects on the table: a
+cluttered view, :mod:`app.sim.grasp_clutter`; absent from data made before clutter); per trial
+``t``: ``view_index``, ``theta`` ``(T, 10)`` (palm pose in the object frame + preshape, see
+:mod:`app.planning.grasp_model`), ``T_world_palm`` ``(T, 4, 4)``, ``preshape``, ``kind`` (0 top, 1
+side), ``label`` (1 = success), ``reason`` (index into :data:`app.sim.grasp_trials.REASONS`),
+``rise_m``, ``push_m``, ``slip_m``, ``slip_deg`` (how far the object moved in the hand during the
+carry, translation and rotation), ``grasp_shift_m``, ``grasp_shift_deg`` (how far it moved in the
+hand from the planned grasp to the end of the carry), ``carried`` (the carry ran),
+``carry_heading``, ``carry_turn_sign`` (the carry's direction and turn), ``release_ran``,
 ``released``, ``release_rise_m`` (the trial's put-down and release: whether the open hand let go;
-absent from data made before the release was part of the trial), ``open_flex`` (the open hand
-of the trial, proximal flex in rad: :attr:`DatasetConfig.open_hand`; absent from data made
-before the per-grasp open hand, all straight); and ``heldout_objects``, ``reasons``.
+absent from data made before the release was part of the trial), ``open_flex`` (the open hand of
+the trial, proximal flex in rad: :attr:`DatasetConfig.open_hand`; absent from data made before the
+per-grasp open hand, all straight); and ``heldout_objects``, ``reasons``.
 """
 
 from __future__ import annotations
@@ -46,9 +47,16 @@ from app.sim.grasp_candidates import (
     CandidateConfig,
     ViewConfig,
     random_camera,
-    render_object_cloud,
+    render_view_clouds,
     rest_poses,
     sample_candidates,
+)
+from app.sim.grasp_clutter import (
+    ClutterConfig,
+    clear_of_points,
+    footprint,
+    place_neighbours,
+    settle_together,
 )
 from app.sim.grasp_trials import REASONS, GraspTrial, TrialConfig, run_trial
 
@@ -105,6 +113,9 @@ OPTIONAL_TRIAL_KEYS: tuple[str, ...] = (
     "release_move_m",
     "release_turn_deg",
 )
+#: Per-view arrays a chunk may add (kept by :func:`merge_chunks` when every chunk has them):
+#: ``view_neighbours``, the number of neighbour objects of the view (0: alone).
+OPTIONAL_VIEW_KEYS: tuple[str, ...] = ("view_neighbours",)
 #: The per-trial arrays read off a trial's outcome (:func:`trial_outcome`), with their dtypes.
 TRIAL_OUTCOME_DTYPES: dict[str, type] = {
     "label": np.int8,
@@ -152,6 +163,9 @@ class DatasetConfig:
             where the object reaches into a straight finger; stored per trial as
             ``open_flex``), or ``"straight"`` (every trial ``trial.drives.proximal_open``: the
             hand of the datasets made before the per-grasp open hand).
+        clutter: the share of views with neighbour objects and how they are placed
+            (:mod:`app.sim.grasp_clutter`; share 0, the default: every view alone, as the
+            datasets made before clutter).
         view, candidates, trial: the components' configs.
     """
 
@@ -169,6 +183,7 @@ class DatasetConfig:
     friction_range: tuple[float, float] = (0.5, 1.0)
     size_jitter: float = 0.0
     open_hand: str = "per_grasp"
+    clutter: ClutterConfig = field(default_factory=ClutterConfig)
     view: ViewConfig = field(default_factory=ViewConfig)
     candidates: CandidateConfig = field(default_factory=CandidateConfig)
     trial: TrialConfig = field(default_factory=TrialConfig)
@@ -205,14 +220,16 @@ class DatasetConfig:
         return w / w.sum()
 
     def fingerprint(self) -> dict:
-        """The settings that determine the data (compared when a run resumes). ``size_jitter``
-        and ``open_hand``, added after the format's first runs, are left out at 0 and
-        ``"straight"`` (so those runs still resume, as what they were made with)."""
+        """The settings that determine the data (compared when a run resumes). ``size_jitter``,
+        ``open_hand`` and ``clutter``, added after the format's first runs, are left out at 0,
+        ``"straight"`` and share 0 (so those runs still resume, as what they were made with)."""
         d = asdict(self)
         if d["size_jitter"] == 0.0:
             del d["size_jitter"]
         if d["open_hand"] == "straight":
             del d["open_hand"]
+        if d["clutter"]["share"] == 0.0:
+            del d["clutter"]
         return json.loads(json.dumps(d, default=float))
 
 
@@ -314,13 +331,21 @@ def _sample_view(name: str, config: DatasetConfig, rng: np.random.Generator):
         T_settled = settle_object(
             model.collision, T0, config.settle_s, model.density, friction, config.trial
         )
+    neighbours = []
+    if config.clutter.share > 0.0 and rng.random() < config.clutter.share:
+        T_settled, neighbours = _clutter(model, friction, T_settled, config, rng)
     visual = model.visual.copy()
     visual.apply_transform(T_settled)
+    others = []
+    for n in neighbours:
+        m = n.model.visual.copy()
+        m.apply_transform(n.T_world_obj)
+        others.append(m)
     centre = np.asarray(visual.bounds).mean(axis=0)
     for _ in range(8):
         T_cam = random_camera(centre, rng, config.view)
         try:
-            cloud = render_object_cloud(visual, T_cam, rng, config.view)
+            cloud, other_cloud = render_view_clouds(visual, T_cam, rng, config.view, others)
             break
         except PerceptionError:
             continue
@@ -332,7 +357,59 @@ def _sample_view(name: str, config: DatasetConfig, rng: np.random.Generator):
         "T_world_obj": T_settled,
         "T_world_camera": T_cam,
         "cloud": cloud,
+        "neighbours": neighbours,
+        "neighbour_cloud": other_cloud,
     }
+
+
+def _clutter(model, friction, T_settled: np.ndarray, config: DatasetConfig, rng):
+    """Neighbours around a settled view object (:mod:`app.sim.grasp_clutter`), settled with it.
+
+    Neighbours are drawn from the objects that are not held out (their sampling weights), sized,
+    rested and turned as a view's object is. Returns the object's pose and the neighbours; when
+    settling them moved the object beyond the view's settle limits, the object's pose before and
+    no neighbours (the view stays alone).
+    """
+    from app.objects.library import PRESETS, build_object, vary_size
+
+    cc = config.clutter
+    names = [o for o in config.objects if o not in config.heldout_objects]
+    if not names:
+        return T_settled, []
+    w = config.weights()[[config.objects.index(o) for o in names]]
+    w = w / w.sum()
+    cands = []
+    for _ in range(int(rng.integers(cc.neighbours[0], cc.neighbours[1] + 1))):
+        name = names[rng.choice(len(names), p=w)]
+        nm = build_object(vary_size(PRESETS[name], rng, config.size_jitter))
+        mu = rng.uniform(*config.friction_range)
+        poses = rest_poses(nm.shape, nm.visual)
+        T_rest = poses[0]
+        if len(poses) > 1 and rng.random() < config.p_lying:
+            T_rest = poses[1 + rng.integers(len(poses) - 1)]
+        yaw = rng.uniform(-np.pi, np.pi)
+        Rz = np.eye(4)
+        Rz[:2, :2] = [[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]]
+        Rz[2, 3] = config.trial.table_height
+        cands.append((name, nm, Rz @ T_rest, (min(1.15 * mu, 1.2), mu)))
+    visual = model.visual.copy()
+    visual.apply_transform(T_settled)
+    neighbours = place_neighbours(footprint(visual), cands, rng, cc)
+    if not neighbours:
+        return T_settled, []
+    T_pick, T_others = settle_together(
+        (model.collision, T_settled, model.density, friction),
+        neighbours,
+        config.settle_s,
+        config.trial,
+    )
+    moved = np.linalg.norm(T_pick[:3, 3] - T_settled[:3, 3])
+    turned = _rotation_angle(T_pick[:3, :3].T @ T_settled[:3, :3])
+    if moved > config.settle_limit_m or turned > config.settle_limit_rad:
+        return T_settled, []
+    for n, T in zip(neighbours, T_others, strict=True):
+        n.T_world_obj = T
+    return T_pick, neighbours
 
 
 # --------------------------------------------------------------------------------------------
@@ -397,15 +474,17 @@ def generate_chunk(
 
     Written atomically to ``out_dir/chunks/chunk_XXXXX.npz`` when ``out_dir`` is given.
     Returns the chunk's arrays (views: ``view_object``, ``T_world_obj``, ``T_world_camera``,
-    ``cloud_world`` (V, P, 3) NaN-padded, ``cloud_size``; trials: ``view_index``, ``T_world_palm``,
-    ``preshape``, ``open_flex``, ``kind``, ``label``, ``reason``, ``rise_m``, ``push_m``,
-    ``slip_m``, ``slip_deg``,
+    ``cloud_world`` (V, P, 3) NaN-padded, ``cloud_size``, ``view_neighbours``; trials:
+    ``view_index``, ``T_world_palm``, ``preshape``, ``open_flex``, ``kind``, ``label``,
+    ``reason``, ``rise_m``, ``push_m``, ``slip_m``, ``slip_deg``,
     ``grasp_shift_m``, ``grasp_shift_deg``, ``carried``, ``carry_heading``, ``carry_turn_sign``,
     ``wall_s``, ``release_ran``, ``released``, ``release_rise_m``).
     """
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), int(index)]))
     P = config.view.max_points
-    views: dict[str, list] = {k: [] for k in ("view_object", "T_world_obj", "T_world_camera")}
+    views: dict[str, list] = {
+        k: [] for k in ("view_object", "T_world_obj", "T_world_camera", "view_neighbours")
+    }
     clouds: list[np.ndarray] = []
     trials: dict[str, list] = {
         k: []
@@ -426,17 +505,40 @@ def generate_chunk(
         view = _sample_view(name, config, rng)
         if view is None:
             continue
+        k = min(config.grasps_per_view, n_trials - done)
+        neighbours = view["neighbours"]
+        if not neighbours:
+            cands = sample_candidates(
+                view["cloud"], k, rng, config.candidates, config.trial.table_height
+            )
+            flex = _open_flex(cands.T_world_palm[:k], cands.preshape[:k], view["cloud"], config)
+            keep = np.arange(k)
+        else:
+            # a cluttered view: only candidates whose open hand clears the neighbours' points
+            n_c = k * config.clutter.candidate_factor
+            cands = sample_candidates(
+                view["cloud"], n_c, rng, config.candidates, config.trial.table_height
+            )
+            flex = _open_flex(cands.T_world_palm, cands.preshape, view["cloud"], config)
+            clear = clear_of_points(
+                cands.T_world_palm,
+                cands.preshape,
+                flex,
+                view["neighbour_cloud"],
+                config.trial.approach_m,
+                config.clutter,
+            )
+            keep = np.flatnonzero(clear)[:k]
+            if len(keep) == 0:
+                continue
         v = len(clouds)
         views["view_object"].append(name)
         views["T_world_obj"].append(view["T_world_obj"])
         views["T_world_camera"].append(view["T_world_camera"])
+        views["view_neighbours"].append(len(neighbours))
         clouds.append(view["cloud"].astype(np.float32))
-        k = min(config.grasps_per_view, n_trials - done)
-        cands = sample_candidates(
-            view["cloud"], k, rng, config.candidates, config.trial.table_height
-        )
-        flex = _open_flex(cands.T_world_palm[:k], cands.preshape[:k], view["cloud"], config)
-        for j in range(k):
+        others = [(n.model.collision, n.T_world_obj) for n in neighbours]
+        for j in keep:
             # the carry goes in any horizontal direction, turning either way
             heading = float(rng.uniform(0.0, 2.0 * math.pi))
             turn_sign = float(rng.choice((-1.0, 1.0)))
@@ -450,6 +552,7 @@ def generate_chunk(
                 object_density=view["model"].density,
                 carry_heading=heading,
                 carry_turn_sign=turn_sign,
+                neighbours=others,
             )
             trials["view_index"].append(v)
             trials["T_world_palm"].append(cands.T_world_palm[j])
@@ -462,7 +565,7 @@ def generate_chunk(
                 trials[key].append(value)
             if on_trial is not None:
                 on_trial()
-        done += k
+        done += len(keep)
     cloud_arr = np.full((len(clouds), P, 3), np.nan, dtype=np.float32)
     for i, cl in enumerate(clouds):
         cloud_arr[i, : len(cl)] = cl
@@ -472,6 +575,7 @@ def generate_chunk(
         "T_world_camera": np.array(views["T_world_camera"], dtype=np.float64),
         "cloud_world": cloud_arr,
         "cloud_size": np.array([len(c) for c in clouds], dtype=np.int32),
+        "view_neighbours": np.array(views["view_neighbours"], dtype=np.int8),
         "view_index": np.array(trials["view_index"], dtype=np.int32),
         "T_world_palm": np.array(trials["T_world_palm"], dtype=np.float64),
         "preshape": np.array(trials["preshape"], dtype=np.float64),
@@ -670,21 +774,23 @@ def merge_chunks(
         "carry_turn_sign",
         "wall_s",
     )
-    acc: dict[str, list] = {k: [] for k in (*view_keys, *trial_keys, *OPTIONAL_TRIAL_KEYS)}
+    acc: dict[str, list] = {
+        k: [] for k in (*view_keys, *trial_keys, *OPTIONAL_TRIAL_KEYS, *OPTIONAL_VIEW_KEYS)
+    }
     acc["view_index"] = []
     offset = 0
     for f in files:
         with np.load(f) as z:
             for k in (*view_keys, *trial_keys):
                 acc[k].append(z[k])
-            for k in OPTIONAL_TRIAL_KEYS:
+            for k in (*OPTIONAL_TRIAL_KEYS, *OPTIONAL_VIEW_KEYS):
                 if k in z.files:
                     acc[k].append(z[k])
             acc["view_index"].append(z["view_index"].astype(np.int64) + offset)
             offset += len(z["view_object"])
     # per-trial arrays that only some producers write (the planner's F of a mined grasp): kept
     # when every chunk has them
-    for k in OPTIONAL_TRIAL_KEYS:
+    for k in (*OPTIONAL_TRIAL_KEYS, *OPTIONAL_VIEW_KEYS):
         if len(acc[k]) != len(files):
             del acc[k]
     merged = {k: np.concatenate(v) for k, v in acc.items()}
