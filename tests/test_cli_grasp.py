@@ -118,6 +118,7 @@ def test_gen_train_eval_show(tmp_path, capsys):
         ["grasp", "gen", "--out", "x", "--trials", "0"],
         ["grasp", "gen", "--out", "x", "--trials", "5", "--objects", "teapot"],
         ["grasp", "gen", "--out", "x", "--trials", "5", "--size-jitter", "0.5"],
+        ["grasp", "gen", "--out", "x", "--trials", "5", "--clutter", "1.5"],
         ["grasp", "eval", "--data", "/nonexistent/grasps"],
         ["grasp", "show", "teapot", "--out", "x.png"],
     ],
@@ -129,3 +130,5 @@ def test_user_errors_exit_2(tmp_path, capsys, argv, monkeypatch):
     assert "error:" in err
     if "--size-jitter" in argv:
         assert "size_jitter" in err and "0.3" in err
+    if "--clutter" in argv:
+        assert "--clutter" in err and "[0, 1]" in err and not (tmp_path / "x").exists()

@@ -132,3 +132,18 @@ def test_the_open_hand_setting_keeps_straight_mining_runs_resumable():
     with pytest.raises(InputError) as exc:
         MiningConfig(open_hand="wide").validate()
     assert exc.value.field == "open_hand"
+
+
+def test_mining_in_the_scene_tries_each_grasp_with_the_other_objects_on_the_table(tmp_path):
+    import yaml
+
+    config = MiningConfig(scenes=1, seed=1, grasps_per_scene=2, workers=1, in_scene=True)
+    summary = mine(tmp_path, default_grasp_model_path(), config)
+    data = load_dataset(tmp_path)
+    assert summary.trials == len(data["label"]) > 0
+    scene = yaml.safe_load(next((tmp_path / "scenes").glob("*.yaml")).read_text())
+    # every object of the scene but the pick stood on the table in the trials
+    assert data["view_neighbours"].tolist() == [len(scene["objects"]) - 1]
+    # alone is what the runs before the setting were: their fingerprint leaves it out
+    assert "in_scene" not in MiningConfig().fingerprint()
+    assert config.fingerprint()["in_scene"] is True
