@@ -821,8 +821,8 @@ def results_markdown(summary: BenchSummary, records: Sequence[dict[str, Any]]) -
             check = "undefined (the executed grasps need both successes and failures)"
         elif cal.needs_clutter:
             check = (
-                f"AUC {cal.auc:.3f} < {DOMAIN_AUC_MIN:.2f}: F does not rank the executed grasps "
-                "well enough; the grasp trials must see clutter"
+                f"AUC {cal.auc:.3f} < {DOMAIN_AUC_MIN:.2f}: failed, F does not rank the executed "
+                "grasps well enough"
             )
         else:
             check = f"AUC {cal.auc:.3f} >= {DOMAIN_AUC_MIN:.2f}: passed"

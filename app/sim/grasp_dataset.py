@@ -279,22 +279,7 @@ def settle_object(
     trial: TrialConfig,
 ) -> np.ndarray:
     """Let the object alone settle on the trial's table; return its ``(4, 4)`` rest pose."""
-    from app.sim.physx import PhysxConfig, PhysxWorld
-
-    world = PhysxWorld(
-        PhysxConfig(
-            timestep=trial.timestep,
-            position_iterations=trial.position_iterations,
-            velocity_iterations=trial.velocity_iterations,
-        )
-    )
-    T_table = np.eye(4)
-    T_table[2, 3] = trial.table_height - trial.table_half_size[2]
-    T_table[:2, 3] = T_world_obj[:2, 3]
-    world.add_static_box("table", trial.table_half_size, T_table, friction=trial.table_friction)
-    body = world.add_rigid("object", convex_pieces, T_world_obj, density=density, friction=friction)
-    world.step(max(1, round(seconds / trial.timestep)))
-    return world.body_pose(body)
+    return settle_together((convex_pieces, T_world_obj, density, friction), (), seconds, trial)[0]
 
 
 def _rotation_angle(R: np.ndarray) -> float:
