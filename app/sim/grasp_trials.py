@@ -299,7 +299,10 @@ def run_trial(
         carry_turn_sign: +1 turns the hand counter-clockwise (seen from above) during the
             carry, -1 clockwise.
         neighbours: other objects on the table, ``(convex_pieces, T_world_obj)`` each (a trial in
-            clutter); a hand link pressing on one before the carry fails the trial.
+            clutter); a hand link pressing on one before the carry fails the trial. They stand
+            until the end of the lift and are taken away for the carry and the release (the
+            arm's transfer and place are planned around the scene; the trial's straight carry
+            is not).
 
     Returns:
         :class:`GraspTrial`.
@@ -528,6 +531,13 @@ def run_trial(
     elif not held and c.early_exit:
         return finish("dropped", push_m, hit, rise, held)
     T_palm_obj_lift = np.linalg.inv(robot.link_pose(PALM_LINK)) @ T_lift
+    # The neighbours stand for the scene up to the lift: the arm's transfer and place are
+    # planned around the scene, the trial's straight carry and its put-down are not (they would
+    # carry the object into a neighbour or set it down on one), so they go without them.
+    for k, name in enumerate(sorted(neighbour_names)):
+        T_away = np.eye(4)
+        T_away[:3, 3] = (1000.0 + 10.0 * k, 0.0, -1000.0)
+        world.set_body_pose(world.body(name), T_away)
 
     # 5. carry: a horizontal move with a turn about the vertical, at the carrying limits, stop
     lim = c.carry
