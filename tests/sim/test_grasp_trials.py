@@ -155,6 +155,26 @@ def test_a_hand_that_presses_on_a_neighbour_fails_the_trial():
     assert r.reason in ("hit_neighbour", "pregrasp_collision", "pushed")
 
 
+def test_neighbours_stand_until_the_lift_and_the_carry_goes_without_them():
+    # A heavy block 3 cm beyond the fingers, where the trial's straight carry (world +x, at the
+    # lift's height) would sweep the held box into it (with it standing, the box slipped 1.8 cm
+    # in the hand). The arm's transfer is planned around the scene, the trial's straight carry
+    # is not: neighbours count up to the lift, and the carry goes without them.
+    size = (0.2, 0.4, 0.5)
+    block = trimesh.creation.box(size)
+    block.apply_translation((0.0, 0.0, size[2] / 2))
+    T_block = _object_pose()
+    T_block[0, 3] += 0.05 + 0.03 + size[0] / 2
+    palm = _top_palm(0.6, 0.0, BOX_SIZE[2] + 0.01)
+    alone = run_trial(_box(), _object_pose(), palm, 0.0, carry_heading=0.0)
+    beside = run_trial(
+        _box(), _object_pose(), palm, 0.0, carry_heading=0.0, neighbours=[([block], T_block)]
+    )
+    assert alone.success, alone
+    assert beside.success and not beside.hit_neighbour, beside
+    assert beside.slip_m < 0.005
+
+
 def _cylinder(diameter: float, height: float = 0.15) -> list[trimesh.Trimesh]:
     c = trimesh.creation.cylinder(radius=diameter / 2, height=height, sections=32)
     c.apply_translation((0.0, 0.0, height / 2))
