@@ -126,15 +126,15 @@ def place_neighbours(
     for name, model, T_rest, friction in candidates:
         verts = np.asarray(model.visual.vertices, dtype=np.float64) @ T_rest[:3, :3].T
         local = verts[:, :2] + T_rest[:2, 3]
+        box_mid = 0.5 * (local.min(axis=0) + local.max(axis=0))
+        radius = float(np.linalg.norm(local - box_mid, axis=1).max())
         for _ in range(12):
             phi = rng.uniform(0.0, 2.0 * math.pi)
             u = np.array([math.cos(phi), math.sin(phi)])
             gap = rng.uniform(*config.gap_m)
             d = _support(pick_xy - centre, u) + _support(local, -u) + gap
             xy = centre + d * u
-            box_mid = 0.5 * (local.min(axis=0) + local.max(axis=0))
             mid = xy + box_mid
-            radius = float(np.linalg.norm(local - box_mid, axis=1).max())
             if all(
                 np.linalg.norm(mid - c) >= radius + r + config.neighbour_gap_m for c, r in placed
             ):

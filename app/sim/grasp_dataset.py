@@ -286,8 +286,11 @@ def _rotation_angle(R: np.ndarray) -> float:
     return float(np.arccos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)))
 
 
-def _sample_view(name: str, config: DatasetConfig, rng: np.random.Generator):
-    """One view of ``name``: rest pose, settled pose, camera, cloud. Returns a dict."""
+def _draw_object(name: str, config: DatasetConfig, rng: np.random.Generator):
+    """An object of preset ``name`` as a view draws it: sized (``config.size_jitter``), its
+    friction, its rest poses, the one drawn (upright, or lying with ``config.p_lying``) and a
+    yaw. Returns ``(model, friction, poses, T_rest, T_yaw)``, ``T_yaw`` ``(4, 4)`` the turn
+    about z at the table's height."""
     from app.objects.library import PRESETS, build_object, vary_size
 
     model = build_object(vary_size(PRESETS[name], rng, config.size_jitter))
@@ -299,12 +302,18 @@ def _sample_view(name: str, config: DatasetConfig, rng: np.random.Generator):
         T_rest = poses[1 + rng.integers(len(poses) - 1)]
     yaw = rng.uniform(-np.pi, np.pi)
     c, s = np.cos(yaw), np.sin(yaw)
-    T_place = np.eye(4)
-    T_place[:2, :2] = [[c, -s], [s, c]]
+    T_yaw = np.eye(4)
+    T_yaw[:2, :2] = [[c, -s], [s, c]]
+    T_yaw[2, 3] = config.trial.table_height
+    return model, friction, poses, T_rest, T_yaw
+
+
+def _sample_view(name: str, config: DatasetConfig, rng: np.random.Generator):
+    """One view of ``name``: rest pose, settled pose, camera, cloud. Returns a dict."""
+    model, friction, poses, T_rest, T_place = _draw_object(name, config, rng)
     T_place[:2, 3] = np.asarray(config.position) + rng.uniform(
         -config.position_jitter, config.position_jitter, 2
     )
-    T_place[2, 3] = config.trial.table_height
     T0 = T_place @ T_rest
     T_settled = settle_object(
         model.collision, T0, config.settle_s, model.density, friction, config.trial
@@ -355,8 +364,6 @@ def _clutter(model, friction, T_settled: np.ndarray, config: DatasetConfig, rng)
     settling them moved the object beyond the view's settle limits, the object's pose before and
     no neighbours (the view stays alone).
     """
-    from app.objects.library import PRESETS, build_object, vary_size
-
     cc = config.clutter
     names = [o for o in config.objects if o not in config.heldout_objects]
     if not names:
@@ -366,17 +373,8 @@ def _clutter(model, friction, T_settled: np.ndarray, config: DatasetConfig, rng)
     cands = []
     for _ in range(int(rng.integers(cc.neighbours[0], cc.neighbours[1] + 1))):
         name = names[rng.choice(len(names), p=w)]
-        nm = build_object(vary_size(PRESETS[name], rng, config.size_jitter))
-        mu = rng.uniform(*config.friction_range)
-        poses = rest_poses(nm.shape, nm.visual)
-        T_rest = poses[0]
-        if len(poses) > 1 and rng.random() < config.p_lying:
-            T_rest = poses[1 + rng.integers(len(poses) - 1)]
-        yaw = rng.uniform(-np.pi, np.pi)
-        Rz = np.eye(4)
-        Rz[:2, :2] = [[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]]
-        Rz[2, 3] = config.trial.table_height
-        cands.append((name, nm, Rz @ T_rest, (min(1.15 * mu, 1.2), mu)))
+        nm, nm_friction, _, T_rest, T_yaw = _draw_object(name, config, rng)
+        cands.append((name, nm, T_yaw @ T_rest, nm_friction))
     visual = model.visual.copy()
     visual.apply_transform(T_settled)
     neighbours = place_neighbours(footprint(visual), cands, rng, cc)

@@ -339,9 +339,10 @@ def run_trial(
         friction=c.object_friction if object_friction is None else object_friction,
     )
     neighbour_names = set()
+    neighbour_bodies = []
     for i, (pieces, T_n) in enumerate(neighbours):
         name = f"neighbour_{i}"
-        world.add_rigid(
+        body = world.add_rigid(
             name,
             pieces,
             _check_pose(T_n, f"neighbours[{i}]"),
@@ -349,6 +350,7 @@ def run_trial(
             friction=c.object_friction,
         )
         neighbour_names.add(name)
+        neighbour_bodies.append(body)
     verts = np.concatenate([np.asarray(p.vertices) for p in convex_pieces])
     centre_obj = 0.5 * (verts.min(axis=0) + verts.max(axis=0))
     half_extent = 0.5 * float(np.max(verts.max(axis=0) - verts.min(axis=0)))
@@ -534,10 +536,10 @@ def run_trial(
     # The neighbours stand for the scene up to the lift: the arm's transfer and place are
     # planned around the scene, the trial's straight carry and its put-down are not (they would
     # carry the object into a neighbour or set it down on one), so they go without them.
-    for k, name in enumerate(sorted(neighbour_names)):
+    for k, body in enumerate(neighbour_bodies):
         T_away = np.eye(4)
         T_away[:3, 3] = (1000.0 + 10.0 * k, 0.0, -1000.0)
-        world.set_body_pose(world.body(name), T_away)
+        world.set_body_pose(body, T_away)
 
     # 5. carry: a horizontal move with a turn about the vertical, at the carrying limits, stop
     lim = c.carry
