@@ -616,6 +616,8 @@ class SessionView:
             r = job.result
             x = np.concatenate([r.grasp.q, [r.grasp.preshape], r.place.q])
             self.show_iterate(job, x, final=True, open_flex=r.grasp.open_flex)
+            # The buttons before the text: whoever reads the finished text finds them set.
+            self.gui_simulate.disabled = job.motion is None or not self.session.scene.simulated
             hand = "straight" if r.grasp.open_flex == HAND_DRIVES.proximal_open else "spread"
             self.gui_numbers.content = (
                 f"plan {job.id}: **{'feasible' if r.feasible else 'infeasible'}** "
@@ -633,7 +635,6 @@ class SessionView:
                     else ""
                 )
             )
-            self.gui_simulate.disabled = job.motion is None or not self.session.scene.simulated
         else:
             self.gui_numbers.content = f"plan {job.id}: {job.status} {job.error}"
 

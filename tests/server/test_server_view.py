@@ -84,9 +84,11 @@ def test_view_streams_a_plan_and_replays_the_simulation(session_view, idle):
     assert job.status == "done"
     # The view hears of the finished plan from the job thread right after it finishes.
     t0 = time.monotonic()
-    while not session_view.gui_numbers.content.startswith(f"plan {job.id}:"):
+    while not session_view.gui_numbers.content.startswith(f"plan {job.id}: **"):
         assert time.monotonic() - t0 < 10, session_view.gui_numbers.content
         time.sleep(0.05)
+    with session_view._lock:  # the view's handler of the finished plan has returned
+        pass
     assert len(session_view.gui_plot.data[0]) >= job.n_iterates
     # The final plan in its own colour; the live iterates' ghosts are put away.
     assert session_view.final_grasp.visible and session_view.final_place.visible
