@@ -58,7 +58,10 @@ Validity (what counts as a collision):
   table and the object's support: there the arm links (without the hand) are checked as above,
   while the hand and the held object are checked against the other objects only
   (``include_table=False``, margin 0); the planner already holds the hand clear of the table at
-  the grasp (``grasp_clearance``) and the object clear at the placement.
+  the grasp (``grasp_clearance``) and the object clear at the placement. An object standing
+  against a neighbour (or the zero level of a camera shadow) starts the lift inside it by a few
+  millimetres: the lift holds it to no deeper than it stood (``lift_slack``), so it rises along
+  what it touches but not into anything above it.
 
 Every phase is time-parameterised within ``ARM_VEL_LIMITS`` / ``ARM_ACC_LIMITS``: the free-space
 paths by TOPP-RA (:func:`app.planning.transfer.time_parameterize`), the transfer, where the hand
@@ -134,6 +137,9 @@ class MotionConfig:
             in the contact phases the planner's own bound (0: above the table) applies.
         hand_margin: hand points clear of the SDF and table in free-space phases.
         object_margin: held-object points clear of the SDF and table in transfer.
+        lift_slack: in the lift the held object may start touching what the camera saw around
+            it (a neighbour it stands against, the zero level of a shadow): no point may go
+            deeper into the environment than the deepest one at the grasp, by more than this.
         n_object_points: held-object points checked (a seeded subsample of ``Z_O``).
         hand_points_per_link: hand surface points per finger link.
         limit_fraction: every configuration of the motion keeps to this fraction of each joint
@@ -173,6 +179,7 @@ class MotionConfig:
     table_margin: float = 0.01
     hand_margin: float = 0.01
     object_margin: float = 0.01
+    lift_slack: float = 0.001
     n_object_points: int = 128
     hand_points_per_link: int = 4
     limit_fraction: float = 0.97
@@ -606,7 +613,7 @@ def phase_checkers(
 ) -> dict[str, PhaseChecker]:
     """The validity check of each moving phase of the motion of ``result`` (see the module
     docstring): ``pre_grasp``, ``approach``, ``lift``, ``transfer``, ``descend``, ``retreat``
-    (lift and descend share one)."""
+    (the lift's held-object margin is relative to where the object stands: ``lift_slack``)."""
     c = config or MotionConfig()
     arm = arm or ArmKinematics()
     if scene.sdf is None:
@@ -685,6 +692,22 @@ def phase_checkers(
         object_margin=0.0,
         object_table=False,
     )
+    # The lift starts where the object stands: as deep in the environment's zero level as the
+    # perceived neighbours put it (its deepest point of all, not only of the checked sample),
+    # and no deeper on the way up.
+    with torch.no_grad():
+        start = float(sdf_env.query(torch.as_tensor(Z_O), include_table=False).min())
+    lift_held = checker(
+        sphere_idx=g.idx_arm,
+        sdf_arm=g.occ_env,
+        hand_points=g.hand_closed,
+        hand_margin=0.0,
+        hand_table=False,
+        table_margin=0.0,
+        object_points_palm=g.obj_palm,
+        object_margin=start - c.lift_slack if start < 0.0 else 0.0,
+        object_table=False,
+    )
     free_held = checker(
         sphere_idx=g.idx_all,
         sdf_arm=g.occ_env,
@@ -705,7 +728,7 @@ def phase_checkers(
     return {
         "pre_grasp": free_pre,
         "approach": contact_pre,
-        "lift": contact_held,
+        "lift": lift_held,
         "transfer": free_held,
         "descend": contact_held,
         "retreat": contact_post,

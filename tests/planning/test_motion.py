@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import itertools
 from dataclasses import replace
 
@@ -241,6 +242,38 @@ def test_an_obstacle_over_the_object_blocks_the_motion_with_a_reason():
     assert not out.success and out.motion is None
     assert out.failed_phase in ("approach", "pre_grasp", "lift")
     assert out.reason.startswith(out.failed_phase + ":")
+
+
+def test_an_object_standing_against_a_neighbour_is_lifted_along_it_not_into_it():
+    from app.planning.motion import phase_checkers
+
+    # A box standing 1 mm from the can's +x side, between the fingers (they close along y): the
+    # can's points start inside the box's zero level (its voxels reach past its face), as an
+    # object standing against a neighbour or at a camera shadow's edge does.
+    wall = CAN[0] + 0.033 + 0.001
+    Z_E = _box([wall, CAN[1] - 0.01, 0.0], [wall + 0.04, CAN[1] + 0.01, 0.06], n=2000)
+    result, scene = _plan(Z_E, seed=[-0.35, 0.5, 0.0, -1.6, 0.0, 1.0, 1.57])
+    config = MotionConfig()
+    start = float(scene.sdf.query(torch.as_tensor(scene.Z_O), include_table=False).min())
+    assert start < 0.0
+    lift = phase_checkers(result, scene, config)["lift"]
+    assert lift.object_margin == pytest.approx(start - config.lift_slack)
+    assert phase_checkers(result, scene, config)["descend"].object_margin == 0.0
+    out = build_motion(result, scene, config)
+    assert out.success, out.reason
+    q = out.motion.phase("lift").trajectory.q
+    assert bool(lift.check(q).all())
+    # Pushed 5 mm further into the box than it stood, the held object fails the lift's check.
+    deeper = copy.copy(lift)
+    deeper.obj = lift.obj + _palm_frame_shift(result, np.array([0.005, 0.0, 0.0]))
+    assert not bool(deeper.check(q[:1]).any())
+    assert "held object" in deeper.describe(q[0])
+
+
+def _palm_frame_shift(result: PlanResult, d_world: np.ndarray) -> torch.Tensor:
+    """A world-frame shift ``(3,)`` of the held object at the grasp, in the palm frame."""
+    R = np.asarray(result.grasp.T_world_palm, dtype=np.float64)[:3, :3]
+    return torch.as_tensor(R.T @ d_world)
 
 
 def test_an_infeasible_plan_gets_no_motion(planned):
