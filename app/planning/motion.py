@@ -681,33 +681,27 @@ def phase_checkers(
         hand_table=False,
         table_margin=0.0,
     )
-    contact_held = checker(
-        sphere_idx=g.idx_arm,
-        sdf_arm=g.occ_env,
-        hand_points=g.hand_closed,
-        hand_margin=0.0,
-        hand_table=False,
-        table_margin=0.0,
-        object_points_palm=g.obj_palm,
-        object_margin=0.0,
-        object_table=False,
-    )
+
+    def held_contact(object_margin: float) -> PhaseChecker:
+        return checker(
+            sphere_idx=g.idx_arm,
+            sdf_arm=g.occ_env,
+            hand_points=g.hand_closed,
+            hand_margin=0.0,
+            hand_table=False,
+            table_margin=0.0,
+            object_points_palm=g.obj_palm,
+            object_margin=object_margin,
+            object_table=False,
+        )
+
+    contact_held = held_contact(0.0)
     # The lift starts where the object stands: as deep in the environment's zero level as the
     # perceived neighbours put it (its deepest point of all, not only of the checked sample),
     # and no deeper on the way up.
     with torch.no_grad():
         start = float(sdf_env.query(torch.as_tensor(Z_O), include_table=False).min())
-    lift_held = checker(
-        sphere_idx=g.idx_arm,
-        sdf_arm=g.occ_env,
-        hand_points=g.hand_closed,
-        hand_margin=0.0,
-        hand_table=False,
-        table_margin=0.0,
-        object_points_palm=g.obj_palm,
-        object_margin=start - c.lift_slack if start < 0.0 else 0.0,
-        object_table=False,
-    )
+    lift_held = held_contact(start - c.lift_slack if start < 0.0 else 0.0)
     free_held = checker(
         sphere_idx=g.idx_all,
         sdf_arm=g.occ_env,
