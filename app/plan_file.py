@@ -119,6 +119,7 @@ def _motion_doc(motion: PickPlaceMotion) -> dict:
                 "q": np.asarray(s.trajectory.q, dtype=np.float64).tolist(),
                 "qd": np.asarray(s.trajectory.qd, dtype=np.float64).tolist(),
                 "qdd": np.asarray(s.trajectory.qdd, dtype=np.float64).tolist(),
+                **({} if s.backoff_t is None else {"backoff_t": float(s.backoff_t)}),
             }
             for s in motion.segments
         ]
@@ -280,9 +281,22 @@ def _from_doc(doc: dict, path: Path | None) -> PlanFile:
             open_flex = check_open_flex(
                 _array(s["open_flex"], (), f"{f}.open_flex"), f"{f}.open_flex"
             )
+            backoff_t = s.get("backoff_t")
+            if backoff_t is not None:
+                backoff_t = float(_array(backoff_t, (), f"{f}.backoff_t"))
+                if not 0.0 <= backoff_t <= float(t[-1]):
+                    raise InputError(
+                        f"{f}.backoff_t",
+                        f"must be within the segment's [0, {float(t[-1]):.3f}] s, got {backoff_t}",
+                    )
             segments.append(
                 MotionSegment(
-                    s["phase"], JointTrajectory(t, *arrays), s["gripper"], preshape, open_flex
+                    s["phase"],
+                    JointTrajectory(t, *arrays),
+                    s["gripper"],
+                    preshape,
+                    open_flex,
+                    backoff_t,
                 )
             )
         motion = PickPlaceMotion(segments)

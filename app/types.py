@@ -270,6 +270,36 @@ class JointTrajectory:
     def duration(self) -> float:
         return float(self.t[-1]) if len(self.t) else 0.0
 
+    def then(self, other: JointTrajectory) -> JointTrajectory:
+        """This trajectory followed by ``other``, which starts where this one ends (its first
+        sample is this one's last, dropped)."""
+        t = np.concatenate([self.t, np.asarray(other.t[1:], dtype=np.float64) + self.duration])
+        return JointTrajectory(
+            t,
+            *(
+                np.vstack([np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)[1:]])
+                for a, b in ((self.q, other.q), (self.qd, other.qd), (self.qdd, other.qdd))
+            ),
+        )
+
+    def split(self, t: float) -> tuple[JointTrajectory, JointTrajectory]:
+        """The trajectory up to ``t`` and from it (the second re-timed from 0), both with the
+        linearly interpolated sample at ``t`` (clamped to the trajectory)."""
+        ts = np.asarray(self.t, dtype=np.float64)
+        t = float(min(max(t, ts[0]), ts[-1]))
+        cols = [np.asarray(a, dtype=np.float64) for a in (self.q, self.qd, self.qdd)]
+        at = [np.array([np.interp(t, ts, a[:, j]) for j in range(a.shape[1])]) for a in cols]
+        before, after = ts < t - 1e-12, ts > t + 1e-12
+        first = JointTrajectory(
+            np.append(ts[before], t),
+            *(np.vstack([a[before], v]) for a, v in zip(cols, at, strict=True)),
+        )
+        second = JointTrajectory(
+            np.insert(ts[after], 0, t) - t,
+            *(np.vstack([v, a[after]]) for a, v in zip(cols, at, strict=True)),
+        )
+        return first, second
+
     @staticmethod
     def hold(q: np.ndarray, duration: float, dt: float = 0.02) -> JointTrajectory:
         """Stand still at ``q (7,)`` for ``duration`` seconds."""
@@ -292,6 +322,10 @@ class MotionSegment:
         open_flex: the proximal flex of the open fingers (rad): ``HAND_DRIVES.proximal_open``
             (straight) or ``HAND_DRIVES.proximal_spread`` (spread); the plan's grasp's up to the
             release, ``HAND_DRIVES.proximal_release`` from it.
+        backoff_t: the retreat's: seconds into it at which the palm has backed off
+            ``HAND_DRIVES.release_backoff_m`` along the line. When a finger was stopped while
+            the hand opened, the fingers are held where they are until then, and the hand opens
+            again there before the retreat goes on (None: no back-off on this segment).
     """
 
     phase: str
@@ -299,6 +333,7 @@ class MotionSegment:
     gripper: str
     preshape: float
     open_flex: float = HAND_DRIVES.proximal_open
+    backoff_t: float | None = None
 
 
 @dataclass

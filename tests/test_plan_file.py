@@ -45,7 +45,8 @@ def _motion() -> PickPlaceMotion:
     q = np.zeros(7)
     for i, phase in enumerate(MOTION_PHASES):
         tr = JointTrajectory.hold(q + 0.01 * i, 0.1 + 0.05 * i)
-        segs.append(MotionSegment(phase, tr, grip.get(phase, "open"), 0.3, -0.2))
+        backoff = 0.05 if phase == "retreat" else None
+        segs.append(MotionSegment(phase, tr, grip.get(phase, "open"), 0.3, -0.2, backoff))
     return PickPlaceMotion(segs)
 
 
@@ -75,6 +76,7 @@ def test_round_trip_rebuilds_the_motion_and_the_request(tmp_path):
     for a, b in zip(pf.motion.segments, motion.segments, strict=True):
         assert a.gripper == b.gripper and a.preshape == b.preshape
         assert a.open_flex == b.open_flex == -0.2
+        assert a.backoff_t == b.backoff_t == (0.05 if a.phase == "retreat" else None)
         for k in ("t", "q", "qd", "qdd"):
             assert np.array_equal(getattr(a.trajectory, k), getattr(b.trajectory, k))
     doc = json.loads((tmp_path / "plan.json").read_text())
@@ -136,6 +138,11 @@ def test_a_modified_file_is_refused(tmp_path):
             lambda d: d["motion"]["segments"][3].update(open_flex=-0.6),
             "motion.segments[3].open_flex",
             "outside",
+        ),
+        (
+            lambda d: d["motion"]["segments"][-1].update(backoff_t=5.0),
+            "motion.segments[7].backoff_t",
+            "within the segment",
         ),
     ],
 )

@@ -32,8 +32,9 @@ Whether a ``toppled`` or ``placed_off_target`` run is the *release's* (:func:`re
 the check that failed held when the hand began to open (upright:
 :attr:`~app.sim.executor.ExecutionOutcome.upright_at_open`; position and yaw:
 :attr:`~app.sim.executor.ExecutionOutcome.on_target_at_open`), so the opening fingers or the
-retreat toppled or moved it (a finger stopped while opening drags it off or lifts it:
-:attr:`~app.sim.executor.ExecutionOutcome.fingers_blocked`).
+retreat toppled or moved it (a finger stopped while opening, which the retreat's back-off did
+not free, drags it off or lifts it: :attr:`~app.sim.executor.ExecutionOutcome.fingers_blocked`,
+:attr:`~app.sim.executor.ExecutionOutcome.release_backoff`).
 
 Events at the same time go in the order listed (a collision before the grasp verdict at the end
 of lift). The facts are the outcome's fields, never its reason text.

@@ -69,6 +69,7 @@ def outcome_summary(outcome: ExecutionOutcome) -> dict[str, Any]:
         "release_shift_m": _f(outcome.release_shift_m),
         "release_turn_deg": _f(outcome.release_turn_deg),
         "fingers_blocked": list(outcome.fingers_blocked),
+        "release_backoff": bool(outcome.release_backoff),
         "position_error_m": _f(outcome.position_error_m),
         "yaw_error_deg": _f(outcome.yaw_error_deg),
         "tilt_deg": _f(outcome.tilt_deg),

@@ -773,8 +773,9 @@ def results_markdown(summary: BenchSummary, records: Sequence[dict[str, Any]]) -
             for m, s in summary.methods.items()
         )
         + ". Upright / on target at the opening means the carry put the object where planned and "
-        "the opening fingers or the retreat toppled or moved it (a finger stopped by the object "
-        "drags it off or lifts it).",
+        "the opening fingers or the retreat toppled or moved it. A run with a stopped finger "
+        "backs the palm off with the fingers held and opens the hand again "
+        "(`HandDrives.release_backoff_m`); those that still fail were dragged off or lifted.",
         "",
     ]
     paired = {m: s.paired for m, s in summary.methods.items() if s.paired}

@@ -28,6 +28,7 @@ from app.robot.model import (
     ARM_Q_MAX,
     ARM_Q_MIN,
     HAND,
+    HAND_DRIVES,
     check_open_flex,
 )
 from app.types import MOTION_PHASES, JointTrajectory, PickPlaceMotion
@@ -83,6 +84,10 @@ class RobotState:
         busy: a trajectory is being executed.
         time: seconds on the driver's clock (simulated time for the simulator, the planned
             timeline of everything written for the file driver).
+        finger_flex: ``(3,)`` the fingers' measured proximal flex (rad, fingers 1-3), or None
+            where the driver cannot measure it (the file driver): a finger the object stopped
+            while the hand opened (:meth:`app.robot.model.HandDrives.blocked`) makes the retreat
+            back off before the hand opens again (:func:`execute_motion`).
     """
 
     q: np.ndarray
@@ -93,6 +98,7 @@ class RobotState:
     connected: bool
     busy: bool
     time: float
+    finger_flex: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -217,6 +223,9 @@ class RobotDriver(Protocol):
         :func:`app.robot.model.check_open_flex`; ``None``: the last one commanded), keeping the
         preshape."""
 
+    def gripper_hold(self) -> None:
+        """Hold every finger where it is now, without squeezing (the release's back-off)."""
+
     def close(self) -> None:
         """Stop and release everything; the driver is disconnected afterwards."""
 
@@ -298,7 +307,11 @@ def execute_motion(
     moves at all. Then, per segment, the gripper command is issued before its trajectory runs:
     ``"open"`` opens a closed hand (or one open to another flex) to the segment's ``open_flex``
     and sets the segment's preshape (so the preshape is in place
-    before the approach), ``"close"`` closes the hand, ``"hold"`` keeps it closed.
+    before the approach), ``"close"`` closes the hand, ``"hold"`` keeps it closed. After the
+    ``"open"`` phase, a finger the object stopped (``RobotState.finger_flex``, where the driver
+    measures it) makes the retreat hold the fingers where they are (:meth:`RobotDriver.
+    gripper_hold`) for its first ``backoff_t`` seconds, open the hand again there and go on, as
+    the executor and the grasp trials release.
 
     Args:
         on_progress: called from this thread with a :class:`MotionProgress` about every
@@ -322,6 +335,7 @@ def execute_motion(
     worst: float | None = None
     last: DriverResult | None = None
     preshape = start.preshape  # the commanded spread (a measured one may lag slightly)
+    blocked: tuple[int, ...] = ()
     for i, seg in enumerate(motion.segments):
         state = driver.state()
         if seg.gripper == "open":
@@ -333,23 +347,46 @@ def execute_motion(
         elif not state.gripper_closed:  # "close", or "hold" of a hand that is not closed yet
             driver.gripper_close()
 
-        handle = driver.execute(seg.trajectory)
+        # A finger the object stopped while the hand opened: hold the fingers, back off, open.
+        parts = [seg.trajectory]
+        if blocked and seg.gripper == "open" and seg.backoff_t is not None:
+            driver.gripper_hold()
+            parts = list(seg.trajectory.split(seg.backoff_t))
         dur = seg.trajectory.duration
+        executed = 0.0
+        for k, part in enumerate(parts):
+            if k:
+                driver.gripper_open(seg.open_flex)
+            handle = driver.execute(part)
+            offset = sum(p.duration for p in parts[:k])
 
-        def report(
-            frac: float, i: int = i, seg=seg, dur: float = dur, before: float = done_s
-        ) -> None:
-            if on_progress is not None:
-                overall = min(1.0, (before + frac * dur) / total)
-                on_progress(MotionProgress(seg.phase, i, frac, overall))
+            def report(
+                frac: float,
+                i: int = i,
+                seg=seg,
+                dur: float = dur,
+                before: float = done_s,
+                offset: float = offset,
+                part_s: float = part.duration,
+            ) -> None:
+                if on_progress is not None:
+                    seg_frac = min(1.0, (offset + frac * part_s) / max(dur, 1e-9))
+                    overall = min(1.0, (before + seg_frac * dur) / total)
+                    on_progress(MotionProgress(seg.phase, i, seg_frac, overall))
 
-        while not handle.wait(poll_s):
+            while not handle.wait(poll_s):
+                report(handle.progress())
+            last = handle.result()
             report(handle.progress())
-        last = handle.result()
-        report(handle.progress())
-        if last.tracking_error is not None:
-            worst = last.tracking_error if worst is None else max(worst, last.tracking_error)
-        done_s += last.executed_s
+            if last.tracking_error is not None:
+                worst = last.tracking_error if worst is None else max(worst, last.tracking_error)
+            executed += last.executed_s
+            if not last.ok:
+                break
+        done_s += executed
+        if seg.phase == "open":
+            flex = driver.state().finger_flex
+            blocked = () if flex is None else HAND_DRIVES.blocked(flex, seg.open_flex)
         if not last.ok:
             return DriverResult(
                 status=last.status,

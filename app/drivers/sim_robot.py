@@ -48,6 +48,7 @@ from app.sim.grasp_hand import (
     PROXIMAL_JOINTS,
     finger_targets,
     make_room_to_open,
+    release_start,
     set_hand_drives,
     set_open_stop,
 )
@@ -336,6 +337,15 @@ class SimulatedRobotDriver:
             connected=self._world is not None,
             busy=busy,
             time=self._world.time if self._world is not None else 0.0,
+            finger_flex=None if self._robot is None else self._measured_flex()[0],
+        )
+
+    def _measured_flex(self) -> tuple[np.ndarray, np.ndarray]:
+        """The fingers' measured proximal and distal flex, ``((3,), (3,))``."""
+        qpos, names = self._robot.qpos(), self._robot.joint_names
+        return (
+            np.array([qpos[names.index(n)] for n in _PROXIMAL_JOINTS]),
+            np.array([qpos[names.index(n)] for n in _DISTAL_JOINTS]),
         )
 
     def stop(self) -> None:
@@ -406,6 +416,14 @@ class SimulatedRobotDriver:
             self._closed = True
             self._hand_moving = True
         self._move_hand(self._preshape_target, self._flex())
+
+    def gripper_hold(self) -> None:
+        """Hold every finger where it is (its drive targets at its measured flex)."""
+        with self._lock:
+            self._require_idle("hold the gripper")
+            prox, dist = release_start(*self._measured_flex())
+            self._robot.set_targets(prox, np.zeros(3), _PROXIMAL_JOINTS)
+            self._robot.set_targets(dist, np.zeros(3), _DISTAL_JOINTS)
 
     def gripper_open(self, open_flex: float | None = None) -> None:
         flex = self._open_flex if open_flex is None else check_open_flex(open_flex)

@@ -11,7 +11,9 @@ an executor replays them in order:
                    "time_from_start": {"sec", "nanosec"}}, ...]}
 
 * ``000002-gripper.json``: ``{"sequence", "stamp": {"sec", "nanosec"}, "command": "preshape" |
-  "close" | "open", "preshape": rad, "joint_names": ["reflex_preshape_1", "reflex_preshape_2"]}``
+  "close" | "open" | "hold", "preshape": rad, "joint_names": ["reflex_preshape_1",
+  "reflex_preshape_2"]}`` ("hold": every finger held where it is, the release's back-off; this
+  driver measures no finger flex, so :func:`app.drivers.base.execute_motion` never asks it to)
 * ``000003-stop.json``: ``{"sequence", "stamp", "command": "stop"}``.
 
 Files are written atomically: a hidden ``.<name>.tmp`` in the same folder, flushed and fsynced,
@@ -241,6 +243,11 @@ class TrajectoryFileDriver:
         self._require("close the gripper")
         self._closed = True
         self._gripper("close")
+
+    def gripper_hold(self) -> None:
+        """Write a hold of the fingers where they are (the file's executor measures them)."""
+        self._require("hold the gripper")
+        self._gripper("hold")
 
     def gripper_open(self, open_flex: float | None = None) -> None:
         self._require("open the gripper")

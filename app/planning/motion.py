@@ -13,12 +13,16 @@ lift        hold    straight palm line up by ``lift_height``
 transfer    hold    joint path from the lifted grasp to the pre-place configuration
 descend     hold    straight palm line down to the placement, from ``descend_height`` above it
 open        open    hold at the placement
-retreat     open    straight palm line back along -approach by ``retreat_distance``
+retreat     open    straight palm line back along -approach by ``retreat_distance``, in two
+                    lines from rest to rest: the back-off (``HAND_DRIVES.release_backoff_m``,
+                    ending at the segment's ``backoff_t``), then the rest
 =========== ======= ===================================================================
 
 The hand opens to the grasp's ``open_flex`` (straight or spread) before the grasp and to the
 release's (``HAND_DRIVES.proximal_release``, spread) at the placement: the open and retreat
-segments carry it, and the retreat is checked with that hand.
+segments carry it, and the retreat is checked with that hand. Where a finger the object stopped
+did not open (its flex sensed), the executor and the driver hold the fingers during the back-off
+and open the hand again at its end.
 
 Straight-line phases are solved by IK per waypoint (``cartesian_step`` apart), each predicted
 from its neighbour and then all solved in one batch, starting from the exact grasp / place
@@ -850,6 +854,20 @@ def _build(
             return tr
         return slowed_down(tr, k * (1.0 + 1e-3), dt=c.dt)
 
+    def retreat_segment(path: np.ndarray, s: float, f_rel: float) -> MotionSegment:
+        """The retreat in two straight lines, each from rest to rest: the release's back-off
+        (``HAND_DRIVES.release_backoff_m``; the hand opens again at its end when a finger was
+        stopped) and the rest."""
+        n = path.shape[0] - 1
+        k = min(n - 1, round(HAND_DRIVES.release_backoff_m / c.retreat_distance * n))
+        if k < 1:
+            return MotionSegment("retreat", line(path, c.retreat_distance), "open", s, f_rel)
+        first = line(path[: k + 1], c.retreat_distance * k / n)
+        rest = line(path[k:], c.retreat_distance * (n - k) / n)
+        return MotionSegment(
+            "retreat", first.then(rest), "open", s, f_rel, backoff_t=first.duration
+        )
+
     ts = time.perf_counter()
     segments = [
         MotionSegment("pre_grasp", param(pre_grasp_path, 1.0), "open", s, f),
@@ -859,7 +877,7 @@ def _build(
         MotionSegment("transfer", carried(transfer_path), "hold", s, f),
         MotionSegment("descend", line(descend_path, c.descend_height), "hold", s, f),
         MotionSegment("open", JointTrajectory.hold(q_p, c.open_duration, c.dt), "open", s, f_rel),
-        MotionSegment("retreat", line(retreat_path, c.retreat_distance), "open", s, f_rel),
+        retreat_segment(retreat_path, s, f_rel),
     ]
     timings["time_parameterize"] = time.perf_counter() - ts
     return segments

@@ -403,6 +403,12 @@ class HandDrives:
             hold that follows it before the hand may move; open_s: the opening ramp.
         link_friction: friction (static = dynamic) of every hand link (the simulation's default
             material).
+        blocked_tol: a finger whose proximal flex at the end of the opening ramp is more than
+            this above its open target was stopped by the object (the flex sensors tell).
+        release_backoff_m: a release in which a finger was stopped holds every finger where it
+            is (no squeeze), backs the palm off this far along the retreat, and opens again:
+            the stopped finger lay across the object's top and swings out above it (opening it
+            in place pressed it into the object, and the retreat dragged the object off).
     """
 
     preshape_stiffness: float = 1e4
@@ -422,11 +428,19 @@ class HandDrives:
     squeeze_s: float = 0.3
     open_s: float = 0.5
     link_friction: float = 1.5
+    blocked_tol: float = 0.1
+    release_backoff_m: float = 0.03
 
     @property
     def grip_s(self) -> float:
         """Closing ramp plus squeeze: how long the hand holds still at the grasp."""
         return self.close_s + self.squeeze_s
+
+    def blocked(self, q_proximal, open_flex: float) -> tuple[int, ...]:
+        """The fingers (1-3) whose measured proximal flex ``(3,)`` after the opening ramp is
+        more than ``blocked_tol`` above ``open_flex``: the object stopped them."""
+        q = np.asarray(q_proximal, dtype=np.float64).reshape(3)
+        return tuple(i + 1 for i, f in enumerate(q) if f > float(open_flex) + self.blocked_tol)
 
 
 HAND_DRIVES = HandDrives()

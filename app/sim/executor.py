@@ -16,7 +16,10 @@ segment under joint drives:
   ``"close"`` segment, then squeeze, step for step as the grasp trials close; stay where they are
   in ``"hold"``; ramp back to open (the segment's ``open_flex``: straight or spread, the
   fingers' open stop moved with it, :func:`app.sim.grasp_hand.set_open_stop`) in an ``"open"``
-  segment. A
+  segment. A finger the object stopped while the hand opened (:meth:`app.robot.model.HandDrives.
+  blocked`): the retreat holds every finger where it is for its first ``backoff_t`` seconds (the
+  back-off line, ``HandDrives.release_backoff_m``), opens the hand again there, then goes on,
+  as the grasp trials and :func:`app.drivers.base.execute_motion` release. A
   gripper segment lasts at least as long as its ramp (``grip_s`` or ``open_s``): when its
   trajectory is shorter, the arm holds the trajectory's last point for the rest.
 * After the last segment the arm holds still for ``settle_after_release_s`` and the outcome is
@@ -170,9 +173,6 @@ class ExecutorConfig:
         pose_jitter_m, pose_jitter_yaw: std of seeded noise added to every object's x/y and yaw
             before settling (0: the given poses exactly).
         record_every_s: sampling period of the recorded states when ``record=True``.
-        open_blocked_tol_rad: a finger whose proximal flex at the end of an ``"open"`` segment
-            is more than this above the open target was stopped while opening (by the object
-            it let go of, mostly: :attr:`ExecutionOutcome.fingers_blocked`).
     """
 
     world: WorldConfig = field(default_factory=_default_world)
@@ -205,7 +205,6 @@ class ExecutorConfig:
     pose_jitter_m: float = 0.0
     pose_jitter_yaw: float = 0.0
     record_every_s: float = 1.0 / 30.0
-    open_blocked_tol_rad: float = 0.1
 
 
 @dataclass(frozen=True)
@@ -324,8 +323,10 @@ class ExecutionOutcome:
             yaw turned (deg, wrapped) from when the hand began to open to the end; None
             without a descent.
         fingers_blocked: the fingers (1-3) whose proximal flex at the end of the ``"open"``
-            segment was more than ``open_blocked_tol_rad`` above its open target: stopped while
-            opening, they drag or lift the object in the retreat.
+            segment was more than ``HandDrives.blocked_tol`` above its open target: stopped
+            while opening (:meth:`app.robot.model.HandDrives.blocked`).
+        release_backoff: the retreat held the fingers, backed the palm off
+            ``HandDrives.release_backoff_m`` and opened the hand again (a finger was stopped).
     """
 
     grasp_success: bool
@@ -363,6 +364,7 @@ class ExecutionOutcome:
     release_shift_m: float | None = None
     release_turn_deg: float | None = None
     fingers_blocked: tuple[int, ...] = ()
+    release_backoff: bool = False
 
     @property
     def success(self) -> bool:
@@ -777,6 +779,7 @@ class _WorldRun:
         shift: tuple[float, float] | None = None
         T_open: np.ndarray | None = None  # the object's pose when the hand began to open
         blocked: list[int] = []
+        backed_off = False
 
         def palm_obj() -> np.ndarray:
             return np.linalg.inv(robot.link_pose(PALM_LINK)) @ world.pose(pick_id)
@@ -800,14 +803,34 @@ class _WorldRun:
             else:
                 ramp_to, ramp_s = ramp_from, 0.0
             robot.set_targets([seg.preshape] * 2, joint_names=PRESHAPE_JOINTS)
+            # A finger the object stopped while the hand opened: the retreat holds every finger
+            # where it is, backs the palm off ``release_backoff_m`` and opens the hand again
+            # there before it goes on (the grasp trials' release).
+            backing = (
+                seg.gripper == "open"
+                and seg.backoff_t is not None
+                and bool(blocked)
+                and c.hand.release_backoff_m > 0.0
+            )
+            if backing:
+                qpos = robot.qpos()
+                set_fingers(*release_start(qpos[self.prox_idx], qpos[self.dist_idx]))
             n = max(1, round(duration / dt))
             for k in range(n):
                 t = duration * (k + 1) / n
                 q, qd = _interp(tr, t)
                 robot.set_targets(q, qd, ARM_JOINT_NAMES)
-                if ramp_s > 0.0:
+                if ramp_s > 0.0 and not backing:
                     set_fingers(*finger_targets(t, ramp_from, ramp_to, ramp_s))
                 step(seg.phase)
+                if backing and t >= seg.backoff_t - 0.5 * dt:
+                    backing, backed_off = False, True
+                    robot.set_targets(q, np.zeros(7), ARM_JOINT_NAMES)  # the palm waits here
+                    qpos = robot.qpos()
+                    again = release_start(qpos[self.prox_idx], qpos[self.dist_idx])
+                    for j in range(max(1, round(c.hand.open_s / dt))):
+                        set_fingers(*finger_targets((j + 1) * dt, again, ramp_to, c.hand.open_s))
+                        step(seg.phase)
             finger["prox"], finger["dist"] = ramp_to
             set_fingers(*ramp_to)
             if seg.gripper == "open":
@@ -815,10 +838,7 @@ class _WorldRun:
             self.q_target = np.asarray(tr.q[-1], dtype=np.float64)
             robot.set_targets(self.q_target, np.zeros(7), ARM_JOINT_NAMES)
             if seg.phase == "open":  # the release: did every finger open?
-                flex = robot.qpos()[self.prox_idx]
-                blocked = [
-                    i + 1 for i, f in enumerate(flex) if f > seg.open_flex + c.open_blocked_tol_rad
-                ]
+                blocked = list(c.hand.blocked(robot.qpos()[self.prox_idx], seg.open_flex))
             if seg.phase == "descend":
                 T_open = world.pose(pick_id)  # where the hand begins to let go of it
             if seg.phase == "approach":
@@ -867,6 +887,7 @@ class _WorldRun:
             shift,
             T_open,
             tuple(blocked),
+            backed_off,
         )
 
 
@@ -890,6 +911,7 @@ def _judge(
     shift: tuple[float, float] | None = None,
     T_open: np.ndarray | None = None,
     blocked: tuple[int, ...] = (),
+    backed_off: bool = False,
 ) -> ExecutionOutcome:
     """The checks of one executed motion (see the module docstring)."""
     c, world, scene = run.c, run.world, run.scene
@@ -1051,6 +1073,7 @@ def _judge(
         release_shift_m=release_shift,
         release_turn_deg=release_turn,
         fingers_blocked=tuple(blocked),
+        release_backoff=bool(backed_off),
     )
 
 

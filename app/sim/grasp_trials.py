@@ -17,7 +17,9 @@ moves it (:data:`app.robot.model.CARRY_LIMITS`):
 6. release (a trial that held through the carry): put the object down (straight down by the lift,
    to ``release_height_m`` above where it was picked), open the hand from the fingers' measured
    flex to the release's open hand (``drives.proximal_release``, spread: the executor's
-   release), retreat ``approach_m`` back along the approach axis, settle.
+   release), retreat ``approach_m`` back along the approach axis, settle. A finger the object
+   stopped while opening (``HandDrives.blocked``): every finger is held where it is, the palm backs
+   off ``drives.release_backoff_m`` of the retreat and the hand opens again, as the executor does.
 
 The hand is driven through its 6-DoF chain with stiff PD drives, velocity feedforward and
 gravity compensation (as the executor compensates the arm and hand).
@@ -228,6 +230,8 @@ class GraspTrial:
         release_move_m, release_turn_deg: how far the release moved the object's centre
             horizontally (m) and turned it (deg) from its pose when the hand began to open; NaN
             when the release did not run.
+        release_backoff_m: how far the palm backed off before the hand opened again (m):
+            ``HAND_DRIVES.release_backoff_m`` when a finger was stopped while opening, else 0.
         T_world_obj_final: ``(4, 4)`` object pose at the end of the trial.
         sim_s: simulated seconds; wall_s: wall-clock seconds including the scene build.
     """
@@ -254,6 +258,7 @@ class GraspTrial:
     release_rise_m: float = float("nan")
     release_move_m: float = float("nan")
     release_turn_deg: float = float("nan")
+    release_backoff_m: float = 0.0
 
 
 def pregrasp_pose(T_world_palm: np.ndarray, standoff_m: float) -> np.ndarray:
@@ -408,6 +413,7 @@ def run_trial(
         "release_rise_m": float("nan"),
         "release_move_m": float("nan"),
         "release_turn_deg": float("nan"),
+        "release_backoff_m": 0.0,
     }
 
     def finish(reason: str, push_m: float, hit: bool, rise: float, held: bool) -> GraspTrial:
@@ -615,7 +621,25 @@ def run_trial(
 
         z_open = float(centre(world.body_pose(obj))[2])
         back = -robot.link_pose(PALM_LINK)[:3, 2]  # the approach axis, reversed
-        move_line(q[:3].copy(), back, c.approach_m, watch=False, q_base=q)
+        # The retreat in two lines, as the motion's: the back-off, then the rest. A finger the
+        # object stopped: every finger is held where it is during the back-off, and the hand
+        # opens again at its end (the executor's release).
+        qpos = robot.qpos()
+        blocked = bool(d.blocked(qpos[prox_i], d.proximal_release))
+        backoff = min(d.release_backoff_m, c.approach_m)
+        if blocked:
+            set_fingers(*release_start(qpos[prox_i], qpos[dist_i]))
+        move_line(q[:3].copy(), back, backoff, watch=False, q_base=q)
+        q[:3] = q[:3] + backoff * back
+        if blocked:
+            qpos = robot.qpos()
+            again = release_start(qpos[prox_i], qpos[dist_i])
+            for i in range(steps(d.open_s)):
+                set_fingers(*finger_targets((i + 1) * dt, again, opened, d.open_s))
+                step()
+            set_fingers(*opened)
+        result["release_backoff_m"] = backoff if blocked else 0.0
+        move_line(q[:3].copy(), back, c.approach_m - backoff, watch=False, q_base=q)
         for _ in range(steps(c.release_settle_s)):
             step()
         T_left = world.body_pose(obj)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 import time
 
@@ -223,5 +224,72 @@ def test_execute_motion_opens_the_hand_to_the_segments_flex():
         d.gripper_open(HAND_DRIVES.proximal_open)
         assert np.allclose(robot.qpos()[prox], HAND_DRIVES.proximal_open, atol=0.02)
         assert robot.joint_info(HAND_JOINT_NAMES[2]).lower == pytest.approx(0.0)
+    finally:
+        d.close()
+
+
+class _StuckFingerDriver(SimulatedRobotDriver):
+    """The simulated robot with a flex sensor that reports finger 1 stopped at 0.6 rad (an
+    object would stop it; this world holds none), recording the hand commands and the
+    trajectories (their durations) it is given."""
+
+    def __init__(self, config: SimRobotConfig) -> None:
+        super().__init__(config)
+        self.calls: list = []
+
+    def state(self):
+        st = super().state()
+        flex = None if st.finger_flex is None else np.array([0.6, *st.finger_flex[1:]])
+        return dataclasses.replace(st, finger_flex=flex)
+
+    def gripper_hold(self) -> None:
+        self.calls.append("hold")
+        super().gripper_hold()
+
+    def gripper_open(self, open_flex=None) -> None:
+        self.calls.append("open")
+        super().gripper_open(open_flex)
+
+    def execute(self, trajectory):
+        self.calls.append(trajectory.duration)
+        return super().execute(trajectory)
+
+
+def test_a_finger_stopped_at_the_release_makes_the_retreat_back_off_and_open_again():
+    from app.robot.model import HAND_DRIVES
+
+    motion = _motion(0.8, HAND_DRIVES.proximal_release)
+    retreat = motion.segments[-1]
+    # The retreat as the motion builds it: the back-off and the rest, each from rest to rest.
+    q_place = retreat.trajectory.q[0]
+    q_back = q_place + 0.2 * (HOME - q_place)
+    first = trapezoid(q_place, q_back)
+    t_b = first.duration
+    retreat = dataclasses.replace(
+        retreat, trajectory=first.then(trapezoid(q_back, HOME)), backoff_t=t_b
+    )
+    motion.segments[-1] = retreat
+    d = _StuckFingerDriver(SimRobotConfig(real_time_factor=None))
+    d.connect()
+    try:
+        assert d.state().finger_flex.shape == (3,)
+        res = execute_motion(d, motion)
+        assert res.ok, res.reason
+        assert res.executed_s == pytest.approx(motion.duration)
+        # held, backed off for backoff_t, opened again, then the rest of the retreat
+        i = d.calls.index("hold")
+        assert d.calls[i + 1] == pytest.approx(t_b)
+        assert d.calls[i + 2] == "open"
+        assert d.calls[i + 3] == pytest.approx(retreat.trajectory.duration - t_b)
+        assert d.calls.count("hold") == 1
+        assert np.abs(d.state().q - HOME).max() < 0.01
+        # A segment without a back-off time runs whole, stopped finger or not.
+        d.calls.clear()
+        back = _motion(0.8, HAND_DRIVES.proximal_release)
+        back.segments[0] = MotionSegment(
+            "pre_grasp", trapezoid(d.state().q, back.segments[0].trajectory.q[-1]), "open", 0.8
+        )
+        assert execute_motion(d, back).ok
+        assert "hold" not in d.calls
     finally:
         d.close()

@@ -8,7 +8,11 @@ transfer, descend, open, retreat.
 
 from __future__ import annotations
 
+import gzip
+import json
 import math
+from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -519,3 +523,38 @@ def test_an_object_the_hand_does_not_let_go_of_is_not_placed(scene, good_plan) -
 
 def test_a_placed_object_is_released_at_its_planned_height(good_outcome) -> None:
     assert good_outcome.released and abs(good_outcome.height_error_m) < 0.02
+
+
+RELEASE_FIXTURE = Path(__file__).resolve().parents[1] / "fixtures" / "release_blocked"
+
+
+def test_a_finger_the_object_stops_at_the_release_backs_off_and_opens_again(tmp_path) -> None:
+    """The brick of gen-s0-057, picked from the top (``tests/fixtures/release_blocked``, made
+    by ``scripts/make_release_fixture.py``): when the hand opens at the placement, finger 1
+    lies across the brick's top and the brick stops it. The retreat holds the fingers, backs the
+    palm off and opens again, and the brick stays where it was put; opened in place, the finger
+    drags it off in the retreat."""
+    from app.plan_file import read_plan
+    from app.scenes.spec import load_scene
+
+    spec = load_scene(RELEASE_FIXTURE / "scene.yaml")
+    (tmp_path / "plan.json").write_bytes(
+        gzip.decompress((RELEASE_FIXTURE / "plan.json.gz").read_bytes())
+    )
+    plan = read_plan(tmp_path / "plan.json")
+    retreat = plan.motion.phase("retreat")
+    assert retreat.backoff_t is not None and 0.0 < retreat.backoff_t < retreat.trajectory.duration
+    truth = json.loads((RELEASE_FIXTURE / "truth.json").read_text())
+    args = (spec, plan.motion, plan.pick_id, plan.T_move)
+    out = execute_motion(*args, truth=truth)
+    assert out.grasp_success and out.fingers_blocked and out.release_backoff
+    assert out.place_success and out.success, out.reason
+    config = ExecutorConfig(hand=replace(m.HAND_DRIVES, release_backoff_m=0.0))
+    opened_in_place = execute_motion(*args, truth=truth, config=config)
+    assert opened_in_place.fingers_blocked and not opened_in_place.release_backoff
+    assert not opened_in_place.place_success and opened_in_place.on_target_at_open
+    assert release_failure(
+        classify_failure(opened_in_place),
+        opened_in_place.on_target_at_open,
+        opened_in_place.upright_at_open,
+    )

@@ -171,3 +171,12 @@ def test_a_hand_variant_for_the_trials_changes_only_its_limits():
             assert (lo, hi) == pytest.approx((-0.4, base[name][1]))
         else:
             assert (lo, hi) == base[name]
+
+
+def test_a_finger_short_of_the_open_flex_by_more_than_the_tolerance_is_blocked():
+    tol = HAND_DRIVES.blocked_tol
+    spread = HAND_DRIVES.proximal_release
+    assert HAND_DRIVES.blocked(np.full(3, spread), spread) == ()
+    q = np.array([spread + 0.5 * tol, spread + 1.5 * tol, 0.48])
+    assert HAND_DRIVES.blocked(q, spread) == (2, 3)
+    assert replace(HAND_DRIVES, blocked_tol=1.0).blocked(q, spread) == ()

@@ -218,10 +218,11 @@ def test_the_release_opens_spread_and_lets_go_of_the_wide_can():
 
 def test_a_grasp_whose_release_flings_the_object_is_labelled_knocked():
     # A brick grasp of the benchmark (generated scene gen-s0-017, the joint plan of a model
-    # trained on the per-grasp data): held through the carry, but the opening fingers throw it
-    # off the table (1.4-2.7 m away in the runs made: CPU PhysX differs between processes).
-    # The release's rise alone does not see it (the brick fell, it did not rise), so this was a
-    # success before the release had to leave the object where it was put down.
+    # trained on the per-grasp data): held through the carry; opening in place, the fingers
+    # throw it off the table (1.4-2.7 m away in the runs made: CPU PhysX differs between
+    # processes). The release's rise alone does not see it (the brick fell, it did not rise),
+    # so this was a success before the release had to leave the object where it was put down.
+    # A finger is stopped by the brick there: the release with its back-off lets go of it.
     from app.objects.library import build_object, preset
 
     model = build_object(preset("duplo_2x4"))
@@ -241,21 +242,29 @@ def test_a_grasp_whose_release_flings_the_object_is_labelled_knocked():
             [0.0, 0.0, 0.0, 1.0],
         ]
     )
-    cfg = TrialConfig()
-    r = run_trial(
-        model.collision,
-        T_obj,
-        T_palm,
-        1.118434,
-        cfg,
-        object_density=model.density,
-        carry_heading=1.592464,
-        carry_turn_sign=1.0,
-    )
+
+    def trial(cfg: TrialConfig):
+        return run_trial(
+            model.collision,
+            T_obj,
+            T_palm,
+            1.118434,
+            cfg,
+            object_density=model.density,
+            carry_heading=1.592464,
+            carry_turn_sign=1.0,
+        )
+
+    cfg = TrialConfig(drives=replace(HAND_DRIVES, release_backoff_m=0.0))
+    r = trial(cfg)
     assert r.carried and r.release_ran and r.released  # let go of: it did not rise
     assert r.reason == "knocked" and not r.success
     assert r.release_move_m > cfg.release_move_tol_m
     assert r.release_move_m > 0.5  # thrown, not nudged
+    assert r.release_backoff_m == 0.0
+    r = trial(TrialConfig())
+    assert r.release_backoff_m == HAND_DRIVES.release_backoff_m  # a finger was stopped
+    assert r.success and r.release_move_m < 0.01
 
 
 def test_the_trial_puts_down_where_the_planner_places_and_judges_as_the_executor():
