@@ -375,9 +375,11 @@ class SimulatedRobotDriver:
             qpos = robot.qpos()
             names = robot.joint_names
             s0 = float(np.mean(qpos[self._pre_idx]))
-            p0 = float(np.mean([qpos[names.index(n)] for n in _PROXIMAL_JOINTS]))
-            d0 = float(np.mean([qpos[names.index(n)] for n in _DISTAL_JOINTS]))
-        closing = flex[0] > p0
+            # From each finger's measured flex (the executor's `release_start`): after a hold
+            # with a finger the object stopped, the others must not close to the mean first.
+            p0 = np.array([qpos[names.index(n)] for n in _PROXIMAL_JOINTS])
+            d0 = np.array([qpos[names.index(n)] for n in _DISTAL_JOINTS])
+        closing = flex[0] > float(np.mean(p0))
         ramp_s = c.hand.close_s if closing else c.hand.open_s
         n_total = round(ramp_s / dt) + round(c.settle_s / dt)
         zero7 = np.zeros(7)
@@ -391,8 +393,12 @@ class SimulatedRobotDriver:
                     prox, dist, prox_d, dist_d = finger_targets(k * dt, (p0, d0), flex, ramp_s)
                     s, _, s_d, _ = finger_targets(k * dt, (s0, 0.0), (preshape, 0.0), ramp_s)
                     robot.set_targets([s, s], [s_d, s_d], _PRESHAPE_JOINTS)
-                    robot.set_targets(np.full(3, prox), np.full(3, prox_d), _PROXIMAL_JOINTS)
-                    robot.set_targets(np.full(3, dist), np.full(3, dist_d), _DISTAL_JOINTS)
+                    robot.set_targets(
+                        np.broadcast_to(prox, 3), np.broadcast_to(prox_d, 3), _PROXIMAL_JOINTS
+                    )
+                    robot.set_targets(
+                        np.broadcast_to(dist, 3), np.broadcast_to(dist_d, 3), _DISTAL_JOINTS
+                    )
                     self._step(self._q_hold, zero7)
             self._pace(wall0, k * dt)
 

@@ -293,3 +293,38 @@ def test_a_finger_stopped_at_the_release_makes_the_retreat_back_off_and_open_aga
         assert "hold" not in d.calls
     finally:
         d.close()
+
+
+class _FlexRecordingDriver(SimulatedRobotDriver):
+    """The simulated robot recording the proximal flex targets it sets while the hand moves."""
+
+    def __init__(self, config: SimRobotConfig) -> None:
+        super().__init__(config)
+        self.flex: list[np.ndarray] = []
+
+    def _step(self, q_target, qd_target) -> None:
+        super()._step(q_target, qd_target)
+        self.flex.append(self.state().finger_flex.copy())
+
+
+def test_the_hand_opens_every_finger_from_where_it_is():
+    from app.robot.model import HAND_DRIVES
+
+    d = _FlexRecordingDriver(SimRobotConfig(real_time_factor=None))
+    d.connect()
+    try:
+        prox = list(HAND_JOINT_NAMES[2:5])
+        with d._lock:  # finger 2 held at 1.0 rad, as an object would stop it; 1 and 3 open
+            d._robot.set_targets(np.array([0.0, 1.0, 0.0]), np.zeros(3), prox)
+            d._steps(240)
+        assert d.state().finger_flex[1] == pytest.approx(1.0, abs=0.05)
+        d.flex.clear()
+        d.gripper_hold()
+        d.gripper_open(HAND_DRIVES.proximal_release)
+        flex = np.array(d.flex)
+        # Fingers 1 and 3 never close on the way (a ramp from the fingers' mean would have
+        # closed them toward 0.33 rad first); finger 2 opens from where it was.
+        assert flex[:, [0, 2]].max() < 0.05
+        assert np.allclose(flex[-1], HAND_DRIVES.proximal_release, atol=0.03)
+    finally:
+        d.close()
