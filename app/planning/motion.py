@@ -92,7 +92,7 @@ from scipy.spatial.transform import Rotation, Slerp
 
 from app.planning.arm import ArmKinematics, IKConfig, hand_points_palm, pose_error, solve_ik
 from app.planning.planner import PlanningScene, PlanResult, StraightLines
-from app.planning.sdf import SceneSDF
+from app.planning.sdf import HIDDEN_DEPTH_M, SceneSDF
 from app.planning.timing import line_trajectory, palm_rates, slowed_down
 from app.planning.transfer import PathMethod, TransferConfig, plan_joint_path, time_parameterize
 from app.robot.model import (
@@ -145,6 +145,9 @@ class MotionConfig:
             it (a neighbour it stands against, the zero level of a shadow): no point may go
             deeper into the environment than the deepest one at the grasp, by more than this.
         n_object_points: held-object points checked (a seeded subsample of ``Z_O``).
+        hidden_depth_m: in the transfer the held object is checked with its unseen side too:
+            its observed points' camera shadows up to this far behind them (the rearrangement's
+            carried body), sampled ``n_object_points`` more; 0: the observed points only.
         hand_points_per_link: hand surface points per finger link.
         limit_fraction: every configuration of the motion keeps to this fraction of each joint
             range (a little more than the planner's 0.9, so a straight line can start from a
@@ -185,6 +188,7 @@ class MotionConfig:
     object_margin: float = 0.01
     lift_slack: float = 0.001
     n_object_points: int = 128
+    hidden_depth_m: float = HIDDEN_DEPTH_M
     hand_points_per_link: int = 4
     limit_fraction: float = 0.97
     cartesian_velocity_scale: float = 0.5
@@ -604,6 +608,7 @@ class _Geometry:
     hand_release: torch.Tensor
     hand_closed: torch.Tensor
     obj_palm: torch.Tensor
+    body_palm: torch.Tensor
     occ_env: OccupiedClearance
     occ_with_obj: OccupiedClearance
     sdf_env: SceneSDF
@@ -637,6 +642,17 @@ def phase_checkers(
     rng = np.random.default_rng(c.seed)
     n_obj = min(c.n_object_points, Z_O.shape[0])
     obj_world = Z_O[rng.choice(Z_O.shape[0], n_obj, replace=False)]
+    # The held object's unseen side: its observed points' camera shadows up to hidden_depth_m
+    # (voxel centres of the marked body), checked in the transfer with the observed points.
+    body_world = obj_world
+    if c.hidden_depth_m > 0.0 and scene.camera_origin is not None:
+        marked = scene.sdf.marks(
+            Z_O, columns=False, camera_origin=scene.camera_origin, shadow_length=c.hidden_depth_m
+        )
+        centres = scene.sdf.origin + np.argwhere(marked) * scene.sdf.voxel_size
+        if centres.shape[0]:
+            pick = rng.choice(centres.shape[0], min(n_obj, centres.shape[0]), replace=False)
+            body_world = np.concatenate([obj_world, centres[pick]], 0)
     T_g = arm.fk_palm(torch.as_tensor(q_g)[None])[0].numpy()
     T_palm_world_g = np.linalg.inv(T_g)
     # The pick object is an obstacle for the arm before the grasp.
@@ -653,6 +669,7 @@ def phase_checkers(
         )[0],
         hand_closed=hand_points_palm(pre, points_per_link=ppl)[0],
         obj_palm=torch.as_tensor(obj_world @ T_palm_world_g[:3, :3].T + T_palm_world_g[:3, 3]),
+        body_palm=torch.as_tensor(body_world @ T_palm_world_g[:3, :3].T + T_palm_world_g[:3, 3]),
         occ_env=OccupiedClearance(sdf_env),
         occ_with_obj=OccupiedClearance(sdf_with_obj),
         sdf_env=sdf_env,
@@ -711,7 +728,7 @@ def phase_checkers(
         sdf_arm=g.occ_env,
         hand_points=g.hand_closed,
         hand_table=True,
-        object_points_palm=g.obj_palm,
+        object_points_palm=g.body_palm,
         object_margin=c.object_margin,
         object_table=True,
     )

@@ -56,7 +56,7 @@ from typing import Literal
 import numpy as np
 
 from app.errors import InputError, PnpError
-from app.planning.sdf import SceneSDF, SDFConfig
+from app.planning.sdf import HIDDEN_DEPTH_M, SceneSDF, SDFConfig
 from app.types import SE2, PlaceRegion
 
 __all__ = [
@@ -107,7 +107,7 @@ class RearrangeConfig:
     """
 
     max_tasks: int = 8
-    hidden_depth_m: float = 0.06
+    hidden_depth_m: float = HIDDEN_DEPTH_M
     target_clearance_m: float = 0.02
     pick_point_max_m: float = 0.10
 

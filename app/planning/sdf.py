@@ -51,6 +51,11 @@ from app.planning.costs import transform_points
 __all__ = ["SDFConfig", "SceneSDF"]
 
 
+#: How far behind its observed points an object's unseen side is taken to reach (m, along the
+#: camera rays): a carried object is checked, and a moved one marked, with it.
+HIDDEN_DEPTH_M = 0.06
+
+
 @dataclass(frozen=True)
 class SDFConfig:
     """Settings of :class:`SceneSDF` (world frame, metres).

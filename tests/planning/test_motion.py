@@ -25,6 +25,8 @@ from app.robot.model import CAREFUL_CARRY_LIMITS, CARRY_LIMITS, HAND_DRIVES
 from app.types import MOTION_PHASES, SE2, PlaceRegion
 
 CAN = np.array([0.55, -0.20])
+#: An IK seed near the can's side of the workspace (see the ``planned`` fixture).
+IK_SEED = [-0.35, 0.5, 0.0, -1.6, 0.0, 1.0, 1.57]
 SHIFT = np.array([0.0, 0.30, 0.005])  # the object's move (pure translation)
 
 
@@ -97,7 +99,7 @@ def planned():
     # IK seeded near the can's side of the workspace: from the ready pose the 200 iterations
     # end in a wrist-flipped solution whose direct path to the pre-grasp collides near its end, and
     # which one they end in depends on the last digits of the machine's arithmetic
-    result, scene = _plan(Z_E, seed=[-0.35, 0.5, 0.0, -1.6, 0.0, 1.0, 1.57])
+    result, scene = _plan(Z_E, seed=IK_SEED)
     return result, scene, build_motion(result, scene, MotionConfig())
 
 
@@ -252,7 +254,7 @@ def test_an_object_standing_against_a_neighbour_is_lifted_along_it_not_into_it()
     # object standing against a neighbour or at a camera shadow's edge does.
     wall = CAN[0] + 0.033 + 0.001
     Z_E = _box([wall, CAN[1] - 0.01, 0.0], [wall + 0.04, CAN[1] + 0.01, 0.06], n=2000)
-    result, scene = _plan(Z_E, seed=[-0.35, 0.5, 0.0, -1.6, 0.0, 1.0, 1.57])
+    result, scene = _plan(Z_E, seed=IK_SEED)
     config = MotionConfig()
     start = float(scene.sdf.query(torch.as_tensor(scene.Z_O), include_table=False).min())
     assert start < 0.0
@@ -274,6 +276,27 @@ def _palm_frame_shift(result: PlanResult, d_world: np.ndarray) -> torch.Tensor:
     """A world-frame shift ``(3,)`` of the held object at the grasp, in the palm frame."""
     R = np.asarray(result.grasp.T_world_palm, dtype=np.float64)[:3, :3]
     return torch.as_tensor(R.T @ d_world)
+
+
+def test_the_transfer_checks_the_held_objects_unseen_side():
+    from app.planning.motion import phase_checkers
+
+    result, scene = _plan(_box([0.70, -0.45, 0.0], [0.76, -0.39, 0.15]), seed=IK_SEED)
+    camera = np.array([1.3, -0.2, 0.9])
+    seen = PlanningScene.build(scene.Z_O, scene.Z_E, 0.0, scene.place_region, camera)
+    checkers = phase_checkers(result, seen)
+    lift, transfer = checkers["lift"].obj, checkers["transfer"].obj
+    n = lift.shape[0]
+    assert transfer.shape[0] > n and torch.equal(transfer[:n], lift)
+    # The added points lie behind the observed ones, seen from the camera.
+    T = torch.as_tensor(result.grasp.T_world_palm)
+    world = transfer @ T[:3, :3].T + T[:3, 3]
+    far = torch.linalg.vector_norm(world - torch.as_tensor(camera), dim=1)
+    assert float(far[n:].mean()) > float(far[:n].mean()) + 0.01
+    # Without a camera (no shadows) or with no hidden depth: the observed points only.
+    assert phase_checkers(result, scene)["transfer"].obj.shape[0] == n
+    flat = phase_checkers(result, seen, MotionConfig(hidden_depth_m=0.0))["transfer"].obj
+    assert flat.shape[0] == n
 
 
 def test_an_infeasible_plan_gets_no_motion(planned):
