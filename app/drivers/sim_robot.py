@@ -372,13 +372,10 @@ class SimulatedRobotDriver:
         dt = c.physx.timestep
         robot = self._robot
         with self._lock:
-            qpos = robot.qpos()
-            names = robot.joint_names
-            s0 = float(np.mean(qpos[self._pre_idx]))
+            s0 = float(np.mean(robot.qpos()[self._pre_idx]))
             # From each finger's measured flex (the executor's `release_start`): after a hold
             # with a finger the object stopped, the others must not close to the mean first.
-            p0 = np.array([qpos[names.index(n)] for n in _PROXIMAL_JOINTS])
-            d0 = np.array([qpos[names.index(n)] for n in _DISTAL_JOINTS])
+            p0, d0 = self._measured_flex()
         closing = flex[0] > float(np.mean(p0))
         ramp_s = c.hand.close_s if closing else c.hand.open_s
         n_total = round(ramp_s / dt) + round(c.settle_s / dt)
