@@ -610,10 +610,15 @@ def run_trial(
         # to the release's open hand (spread), as the executor opens it
         opened = (d.proximal_release, 0.0)
         make_room_to_open(robot, d.proximal_release)
-        for i in range(steps(d.open_s)):
-            set_fingers(*finger_targets((i + 1) * dt, ramp_from, opened, d.open_s))
-            step()
-        set_fingers(*opened)
+
+        def open_from(start: tuple) -> None:
+            """The opening ramp from the fingers' flex ``start`` to the release's open hand."""
+            for i in range(steps(d.open_s)):
+                set_fingers(*finger_targets((i + 1) * dt, start, opened, d.open_s))
+                step()
+            set_fingers(*opened)
+
+        open_from(ramp_from)
         set_open_stop(robot, d.proximal_release)
 
         def centre(T: np.ndarray) -> np.ndarray:
@@ -633,11 +638,7 @@ def run_trial(
         q[:3] = q[:3] + backoff * back
         if blocked:
             qpos = robot.qpos()
-            again = release_start(qpos[prox_i], qpos[dist_i])
-            for i in range(steps(d.open_s)):
-                set_fingers(*finger_targets((i + 1) * dt, again, opened, d.open_s))
-                step()
-            set_fingers(*opened)
+            open_from(release_start(qpos[prox_i], qpos[dist_i]))
         result["release_backoff_m"] = backoff if blocked else 0.0
         move_line(q[:3].copy(), back, c.approach_m - backoff, watch=False, q_base=q)
         for _ in range(steps(c.release_settle_s)):
