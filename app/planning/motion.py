@@ -65,7 +65,10 @@ Validity (what counts as a collision):
   the grasp (``grasp_clearance``) and the object clear at the placement. An object standing
   against a neighbour (or the zero level of a camera shadow) starts the lift inside it by a few
   millimetres: the lift holds it to no deeper than it stood (``lift_slack``), so it rises along
-  what it touches but not into anything above it.
+  what it touches but not into anything above it. Where the top of the lift (or of the
+  descent) still holds it inside the transfer's ``object_margin`` (a neighbour taller than the
+  lift, a shadow's zero level), the transfer keeps it no closer than it is there
+  (``transfer_end_slack``: a few millimetres at most).
 
 Every phase is time-parameterised within ``ARM_VEL_LIMITS`` / ``ARM_ACC_LIMITS``: the free-space
 paths by TOPP-RA (:func:`app.planning.transfer.time_parameterize`), the transfer, where the hand
@@ -81,6 +84,7 @@ Pure: no I/O. Only :mod:`app.planning.transfer` touches OMPL.
 
 from __future__ import annotations
 
+import copy
 import math
 import time
 from dataclasses import dataclass, field, replace
@@ -144,6 +148,11 @@ class MotionConfig:
         lift_slack: in the lift the held object may start touching what the camera saw around
             it (a neighbour it stands against, the zero level of a shadow): no point may go
             deeper into the environment than the deepest one at the grasp, by more than this.
+        transfer_end_slack: when an end of the transfer (the top of the lift, the top of the
+            descent) holds the object closer than ``object_margin`` to what the camera saw
+            (a tall neighbour, the zero level of a shadow), the transfer's held-object margin is
+            that clearance less ``lift_slack`` (it may not go deeper than where it starts or
+            ends), down to ``object_margin`` less this at most.
         n_object_points: held-object points checked (a seeded subsample of ``Z_O``).
         hidden_depth_m: in the transfer the held object is checked with its unseen side too:
             its observed points' camera shadows up to this far behind them (the rearrangement's
@@ -187,6 +196,7 @@ class MotionConfig:
     hand_margin: float = 0.01
     object_margin: float = 0.01
     lift_slack: float = 0.001
+    transfer_end_slack: float = 0.003
     n_object_points: int = 128
     hidden_depth_m: float = HIDDEN_DEPTH_M
     hand_points_per_link: int = 4
@@ -406,6 +416,12 @@ class PhaseChecker:
     def check(self, q: np.ndarray) -> np.ndarray:
         """``q (B, 7)`` -> ``(B,)`` bool, the batched check (the joint paths' validity)."""
         return self.ok(torch.as_tensor(np.asarray(q, dtype=np.float64).reshape(-1, 7))).numpy()
+
+    def with_object_margin(self, margin: float) -> PhaseChecker:
+        """This check with the held object's margin ``margin`` (its call count carried over)."""
+        out = copy.copy(self)
+        out.object_margin = float(margin)
+        return out
 
     def check_one(self, q: np.ndarray) -> bool:
         """The reference: one configuration ``(7,)``, exact sphere distances."""
@@ -750,6 +766,21 @@ def phase_checkers(
     }
 
 
+def _transfer_checker(ch: PhaseChecker, ends: np.ndarray, c: MotionConfig) -> PhaseChecker:
+    """The transfer's check for its two ``ends (2, 7)``: the held object's margin lowered to
+    the clearance the closer end holds it at, less ``lift_slack``, when that is below
+    ``object_margin`` (never by more than ``transfer_end_slack``: closer ends stay invalid)."""
+    if ch.obj is None:
+        return ch
+    with torch.no_grad():
+        clear = float(ch.terms(torch.as_tensor(ends, dtype=torch.float64))["object"].min())
+    clear += ch.object_margin
+    if clear >= ch.object_margin:
+        return ch
+    margin = max(clear - c.lift_slack, ch.object_margin - c.transfer_end_slack)
+    return ch.with_object_margin(margin)
+
+
 def _build(
     result: PlanResult,
     scene: PlanningScene,
@@ -847,6 +878,9 @@ def _build(
     )
     # Free-space joint paths.
     pre_grasp_path = timed("pre_grasp", lambda: joint_path("pre_grasp", q_home, q_pre_grasp))
+    checkers["transfer"] = _transfer_checker(
+        checkers["transfer"], np.stack([lift_path[-1], descend_path[0]]), c
+    )
     transfer_path = timed(
         "transfer", lambda: joint_path("transfer", lift_path[-1], descend_path[0])
     )

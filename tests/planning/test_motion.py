@@ -49,11 +49,12 @@ def _box(lo, hi, n=800, seed=1):
 
 
 def _plan(
-    Z_E: np.ndarray, shift: np.ndarray = SHIFT, restarts: int = 8, seed=None
+    Z_E: np.ndarray, shift: np.ndarray = SHIFT, restarts: int = 8, seed=None, Z_O=None
 ) -> tuple[PlanResult, PlanningScene]:
-    """A top-down grasp of a soup can and its placement ``shift`` away (default 0.30 m further
-    in +y), solved by IK (``restarts`` random seeds besides one near the ready pose)."""
-    Z_O = _cylinder(CAN, 0.033, 0.10)
+    """A top-down grasp of a soup can (or of ``Z_O``, centred on the can's axis) and its
+    placement ``shift`` away (default 0.30 m further in +y), solved by IK (``restarts`` random
+    seeds besides one near the ready pose)."""
+    Z_O = _cylinder(CAN, 0.033, 0.10) if Z_O is None else Z_O
     scene = PlanningScene.build(Z_O, Z_E, 0.0, PlaceRegion((0.40, -0.05), (0.75, 0.30)))
     arm = ArmKinematics()
     T_g = np.eye(4)
@@ -270,6 +271,55 @@ def test_an_object_standing_against_a_neighbour_is_lifted_along_it_not_into_it()
     deeper.obj = lift.obj + _palm_frame_shift(result, np.array([0.005, 0.0, 0.0]))
     assert not bool(deeper.check(q[:1]).any())
     assert "held object" in deeper.describe(q[0])
+
+
+def test_a_transfer_that_starts_near_a_tall_neighbour_keeps_its_clearance_not_the_margin():
+    from app.planning.motion import _transfer_checker, phase_checkers
+
+    # A long box held across its 5 cm side (its ends 3 cm and more past the hand) and a wall
+    # off its -y end, taller than the box's bottom at the top of the lift: the lifted box is as
+    # close to the wall there as at the grasp, inside the transfer's margin, and the hand is
+    # well clear of it.
+    config = MotionConfig()
+    end = CAN[1] - 0.09
+    Z_E = _box([CAN[0] - 0.01, end - 0.03, 0.0], [CAN[0] + 0.01, end, 0.18], n=3000)
+
+    def with_box(reach: float):
+        """The box reaching ``reach`` from the can's axis towards the wall (its observed
+        surface: the top, the two long sides and that end)."""
+        x0, x1, y0, y1 = CAN[0] - 0.025, CAN[0] + 0.025, CAN[1] - reach, CAN[1] + 0.07
+        box = np.concatenate(
+            [
+                _box([x0, y0, 0.10], [x1, y1, 0.10], 400, seed=2),
+                _box([x0, y0, 0.0], [x0, y1, 0.10], 400, seed=3),
+                _box([x1, y0, 0.0], [x1, y1, 0.10], 400, seed=4),
+                _box([x0, y0, 0.0], [x1, y0, 0.10], 200, seed=5),
+            ]
+        )
+        result, scene = _plan(Z_E, seed=IK_SEED, Z_O=box)
+        return result, scene, build_motion(result, scene, config)
+
+    result, scene, out = with_box(0.0765)
+    assert out.success, out.reason
+    transfer = phase_checkers(result, scene, config)["transfer"]
+    q_top = out.motion.phase("lift").trajectory.q[-1]
+    q_end = out.motion.phase("descend").trajectory.q[0]
+    clear = float(transfer.terms(torch.as_tensor(q_top[None]))["object"].min())
+    clear += config.object_margin
+    # The lift's top is inside the margin (the check without the relaxation refuses it) ...
+    assert config.object_margin - config.transfer_end_slack < clear < config.object_margin
+    assert not bool(transfer.check(q_top[None])[0])
+    relaxed = _transfer_checker(transfer, np.stack([q_top, q_end]), config)
+    assert relaxed.object_margin == pytest.approx(clear - config.lift_slack)
+    # ... and the transfer keeps to that clearance all the way.
+    assert bool(relaxed.check(out.motion.phase("transfer").trajectory.q).all())
+    assert transfer.object_margin == config.object_margin  # the phase's own check is unchanged
+
+    # Much closer than the slack allows, the transfer is refused at its start, with the numbers.
+    _, _, near = with_box(0.0825)
+    assert not near.success
+    assert near.failed_phase == "transfer"
+    assert "the start configuration: the held object is" in near.reason
 
 
 def _palm_frame_shift(result: PlanResult, d_world: np.ndarray) -> torch.Tensor:
