@@ -28,6 +28,7 @@ __all__ = [
     "pose_error",
     "solve_ik",
     "straight_finger_depth",
+    "with_unseen_side",
 ]
 
 
@@ -393,6 +394,12 @@ def hand_points_palm(
 #: most grasps and the spread one holds them.
 OPEN_SPREAD_DEPTH_M = 0.002
 
+#: How far beyond its observed points the open-hand choice takes the grasped object to reach
+#: (m, along the camera rays; :func:`with_unseen_side`). The camera sees an object's near side:
+#: the far rim of a mug seen from the front is perceived up to 5 mm short of the true rim
+#: (README, "The open hand"), and a straight finger chosen on the perceived points lands on it.
+OPEN_UNSEEN_DEPTH_M = 0.01
+
 
 def straight_finger_depth(points_palm: torch.Tensor, preshape: torch.Tensor) -> torch.Tensor:
     """How deep the object reaches into a straight open finger (every flex 0).
@@ -432,6 +439,32 @@ def straight_finger_depth(points_palm: torch.Tensor, preshape: torch.Tensor) -> 
     tip = h.flex_height + h.proximal_length + h.distal_length
     depth = depth.masked_fill(~((z > 0.0) & (z < tip)), -torch.inf)
     return depth.amax(dim=1)
+
+
+def with_unseen_side(
+    points_world: torch.Tensor,
+    camera_origin: torch.Tensor | None,
+    depth_m: float = OPEN_UNSEEN_DEPTH_M,
+    steps: int = 2,
+) -> torch.Tensor:
+    """The observed points and, behind each, ``steps`` points up to ``depth_m`` farther along its
+    camera ray (the object's unseen side as far as it may reach), none lower than the lowest
+    observed point (the object stands on it).
+
+    Args:
+        points_world: ``(N, 3)`` an object's observed points; camera_origin: ``(3,)`` the
+            camera's position (None: the points alone).
+    Returns:
+        ``(N * (1 + steps), 3)`` points (``(N, 3)`` without a camera or with ``depth_m <= 0``).
+    """
+    if camera_origin is None or depth_m <= 0.0 or steps < 1:
+        return points_world
+    ray = points_world - camera_origin.to(points_world)
+    ray = ray / ray.norm(dim=1, keepdim=True).clamp_min(1e-9)
+    t = depth_m * torch.arange(1, steps + 1, dtype=points_world.dtype) / steps
+    behind = (points_world[None] + t[:, None, None] * ray[None]).reshape(-1, 3)
+    behind = behind[behind[:, 2] >= points_world[:, 2].min()]
+    return torch.cat([points_world, behind], 0)
 
 
 def open_flex_for(

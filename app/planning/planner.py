@@ -60,7 +60,14 @@ import torch
 
 from app.errors import InputError, PnpError
 from app.planning import costs
-from app.planning.arm import ArmKinematics, IKConfig, hand_points_palm, open_flex_for, solve_ik
+from app.planning.arm import (
+    ArmKinematics,
+    IKConfig,
+    hand_points_palm,
+    open_flex_for,
+    solve_ik,
+    with_unseen_side,
+)
 from app.planning.grasp_model import GraspModel, ObjectGraspScorer
 from app.planning.optim import ALConfig, ConstrainedProblem, LBFGSConfig, solve_augmented_lagrangian
 from app.planning.place_starts import PlaceStartConfig, place_starts
@@ -864,6 +871,11 @@ class _Problem:
         n = min(config.n_object_points, Z_O.shape[0])
         self.obj_points = torch.as_tensor(Z_O[rng.choice(Z_O.shape[0], n, replace=False)], dtype=dt)
         self.obj_points_full = torch.as_tensor(Z_O, dtype=dt)
+        # The open-hand choice also sees how far the object may reach on its unseen side.
+        cam = (
+            None if scene.camera_origin is None else torch.as_tensor(scene.camera_origin, dtype=dt)
+        )
+        self.obj_points_open = with_unseen_side(self.obj_points_full, cam)
         T_obj = scorer.T_world_obj
         self.yaw_pick = float(math.atan2(T_obj[1, 0], T_obj[0, 0]))
         reg = scene.place_region
@@ -1005,7 +1017,7 @@ class _Problem:
         theta = self.scorer.theta_from_world(T_g, s)
         # Each grasp's open hand: straight, or spread where the object does not fit between
         # straight fingers (constant between switches: no gradient through the choice).
-        open_flex = open_flex_for(T_g.detach(), s.detach(), self.obj_points_full)
+        open_flex = open_flex_for(T_g.detach(), s.detach(), self.obj_points_open)
         spread = (open_flex != HAND_DRIVES.proximal_open)[:, None, None]
         open_hand = torch.where(spread, open_hands[1], open_hands[0])
         # The open fingers' distal links (they reach farthest) at the grasp and along the

@@ -427,19 +427,28 @@ def trial_outcome(r: GraspTrial) -> dict[str, object]:
 
 
 def _open_flex(
-    T_world_palm: np.ndarray, preshape: np.ndarray, cloud: np.ndarray, config: DatasetConfig
+    T_world_palm: np.ndarray,
+    preshape: np.ndarray,
+    cloud: np.ndarray,
+    T_world_camera: np.ndarray,
+    config: DatasetConfig,
 ) -> list[float]:
-    """Each candidate's open hand (proximal flex, rad) by ``config.open_hand``."""
+    """Each candidate's open hand (proximal flex, rad) by ``config.open_hand``, chosen on the
+    view's cloud and its unseen side as the planner chooses it."""
     if config.open_hand == "straight":
         return [float(config.trial.drives.proximal_open)] * len(preshape)
     import torch
 
-    from app.planning.arm import open_flex_for
+    from app.planning.arm import open_flex_for, with_unseen_side
 
+    points = with_unseen_side(
+        torch.as_tensor(np.asarray(cloud, dtype=np.float64)),
+        torch.as_tensor(np.asarray(T_world_camera, dtype=np.float64)[:3, 3]),
+    )
     flex = open_flex_for(
         torch.as_tensor(np.asarray(T_world_palm, dtype=np.float64)),
         torch.as_tensor(np.asarray(preshape, dtype=np.float64)),
-        torch.as_tensor(np.asarray(cloud, dtype=np.float64)),
+        points,
         config.trial.drives,
     )
     return [float(f) for f in flex]
@@ -494,7 +503,13 @@ def generate_chunk(
             cands = sample_candidates(
                 view["cloud"], k, rng, config.candidates, config.trial.table_height
             )
-            flex = _open_flex(cands.T_world_palm[:k], cands.preshape[:k], view["cloud"], config)
+            flex = _open_flex(
+                cands.T_world_palm[:k],
+                cands.preshape[:k],
+                view["cloud"],
+                view["T_world_camera"],
+                config,
+            )
             keep = np.arange(k)
         else:
             # a cluttered view: only candidates whose open hand clears the neighbours' points
@@ -502,7 +517,9 @@ def generate_chunk(
             cands = sample_candidates(
                 view["cloud"], n_c, rng, config.candidates, config.trial.table_height
             )
-            flex = _open_flex(cands.T_world_palm, cands.preshape, view["cloud"], config)
+            flex = _open_flex(
+                cands.T_world_palm, cands.preshape, view["cloud"], view["T_world_camera"], config
+            )
             clear = clear_of_points(
                 cands.T_world_palm,
                 cands.preshape,

@@ -199,3 +199,48 @@ def test_open_flex_for_sees_the_object_in_each_grasp_palm_frame():
     # a threshold beyond the mug's 3 mm: straight
     deep = open_flex_for(T, torch.zeros(2, dtype=torch.float64), mug_world, depth_m=0.005)
     assert deep.tolist() == [d.proximal_open, d.proximal_open]
+
+
+def test_the_unseen_side_lies_behind_each_point_along_its_camera_ray():
+    from app.planning.arm import with_unseen_side
+
+    pts = torch.tensor([[0.6, 0.0, 0.05], [0.6, 0.1, 0.02]], dtype=torch.float64)
+    cam = torch.tensor([0.6, -0.4, 0.35], dtype=torch.float64)
+    assert with_unseen_side(pts, None) is pts
+    got = with_unseen_side(pts, cam, depth_m=0.01, steps=2)
+    # the two points, then 5 and 10 mm behind the first; the rays descend, so the second
+    # point's would lie below the lowest observed point (where the object stands): dropped
+    assert torch.equal(got[:2], pts)
+    behind = got[2:]
+    assert behind.shape == (2, 3)
+    ray = (pts[0] - cam) / (pts[0] - cam).norm()
+    assert torch.allclose(behind, pts[0] + torch.tensor([[0.005], [0.01]]).double() * ray)
+    assert bool((got[:, 2] >= 0.02).all())
+
+
+def test_the_open_hand_spreads_where_the_unseen_far_rim_would_meet_a_straight_thumb():
+    from app.planning.arm import open_flex_for, with_unseen_side
+
+    # An 80 mm mug seen from the +x side and above: the camera sees the near outer wall
+    # (r = 40 mm) and, over the near rim, the inside of the far wall (r = 35 mm); the far outer
+    # wall, where the straight thumb (at -x, inner face 37 mm out) would come down, is unseen.
+    # On the observed points alone the straight hand looks clear; with the unseen side it does
+    # not, and the hand opens spread.
+    a = torch.linspace(-np.pi / 2, np.pi / 2, 181, dtype=torch.float64)
+    z = torch.linspace(0.0, 0.09, 10, dtype=torch.float64)
+    A, Z = torch.meshgrid(a, z, indexing="ij")
+    near = torch.stack([0.040 * torch.cos(A), 0.040 * torch.sin(A), Z], -1).reshape(-1, 3)
+    A, Z = torch.meshgrid(
+        a + np.pi, torch.linspace(0.05, 0.09, 5, dtype=torch.float64), indexing="ij"
+    )
+    far_inside = torch.stack([0.035 * torch.cos(A), 0.035 * torch.sin(A), Z], -1).reshape(-1, 3)
+    centre = torch.tensor([0.6, 0.1, 0.0], dtype=torch.float64)
+    seen = torch.cat([near, far_inside]) + centre
+    cam = centre + torch.tensor([0.45, 0.0, 0.40], dtype=torch.float64)
+    T = torch.eye(4, dtype=torch.float64)[None].clone()
+    T[0, :3, :3] = torch.diag(torch.tensor([1.0, -1.0, -1.0], dtype=torch.float64))  # palm down
+    T[0, :3, 3] = centre + torch.tensor([0.0, 0.0, 0.12], dtype=torch.float64)
+    d = m.HAND_DRIVES
+    s = torch.zeros(1, dtype=torch.float64)
+    assert open_flex_for(T, s, seen).tolist() == [d.proximal_open]
+    assert open_flex_for(T, s, with_unseen_side(seen, cam)).tolist() == [d.proximal_spread]
