@@ -24,17 +24,19 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 EDGES_MM = (-5.0, 0.0, 2.0, 4.0, 6.0, 10.0)
 
 
-def _bucket(depth_mm: float) -> str:
+def depth_bucket(depth_mm: float, edges: tuple[float, ...] = EDGES_MM) -> str:
+    """The label of the bucket of ``edges`` (mm) that ``depth_mm`` falls in."""
     lo = None
-    for e in EDGES_MM:
+    for e in edges:
         if depth_mm < e:
             return f"< {e:g}" if lo is None else f"{lo:g} to {e:g}"
         lo = e
-    return f">= {EDGES_MM[-1]:g}"
+    return f">= {edges[-1]:g}"
 
 
-def _labels() -> list[str]:
-    return [_bucket(e - 1e-6) for e in EDGES_MM] + [_bucket(EDGES_MM[-1])]
+def bucket_labels(edges: tuple[float, ...] = EDGES_MM) -> list[str]:
+    """Every bucket's label of ``edges``, in order."""
+    return [depth_bucket(e - 1e-6, edges) for e in edges] + [depth_bucket(edges[-1], edges)]
 
 
 def main() -> int:
@@ -69,7 +71,7 @@ def main() -> int:
             pts = torch.as_tensor(clouds[scene])
             p = (pts[None] - T[:, None, :3, 3]) @ T[:, :3, :3]
             d = float(straight_finger_depth(p, torch.tensor([float(g["preshape"])]))[0]) * 1e3
-            row = table[folder][_bucket(d)]
+            row = table[folder][depth_bucket(d)]
             row[0] += 1
             row[1] += bool(r["grasp_success"])
             row[2] += bool(r["place_success"])
@@ -83,7 +85,7 @@ def main() -> int:
     head = " | ".join(f"{Path(f).name}: runs, grasped, placed" for f in args.folders)
     print(f"| straight-finger depth (mm) | {head} |")
     print("|---|" + "---:|" * len(args.folders))
-    for label in _labels():
+    for label in bucket_labels():
         cells = []
         for f in args.folders:
             v = table[f].get(label)

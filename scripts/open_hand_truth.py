@@ -22,22 +22,12 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from open_hand_depth import bucket_labels, depth_bucket
 
 EDGES_MM = (0.0, 2.0, 4.0, 6.0)
 UNSEEN_M = (0.01, 0.015, 0.02, 0.03, 0.04)
-
-
-def _bucket(depth_mm: float) -> str:
-    lo = None
-    for e in EDGES_MM:
-        if depth_mm < e:
-            return f"< {e:g}" if lo is None else f"{lo:g} to {e:g}"
-        lo = e
-    return f">= {EDGES_MM[-1]:g}"
-
-
-def _labels() -> list[str]:
-    return [_bucket(e - 1e-6) for e in EDGES_MM] + [_bucket(EDGES_MM[-1])]
 
 
 def _runs(folder: Path, seed: int, method: str, push: float):
@@ -125,8 +115,8 @@ def main() -> int:
     print(f"{len(rows)} executed straight grasps ({args.method}); threshold {thr:g} mm\n")
     print("| true depth (mm) | runs | full success | pushed in the approach |")
     print("|---|---:|---:|---:|")
-    for label in _labels():
-        sel = [r for r in rows if _bucket(r["true_mm"]) == label]
+    for label in bucket_labels(EDGES_MM):
+        sel = [r for r in rows if depth_bucket(r["true_mm"], EDGES_MM) == label]
         ok = sum(r["failure"] == "none" for r in sel)
         print(f"| {label} | {len(sel)} | {ok} | {sum(r['pushed'] for r in sel)} |")
     reach = [r for r in rows if r["true_mm"] > thr]
