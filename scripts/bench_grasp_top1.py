@@ -6,9 +6,9 @@ settle the object alone on the table in SAPIEN, render one simulated D455 view o
 samples of the model's MDN prior, score them all with the classifier, and run the single
 top-scored grasp as a fresh SAPIEN trial, its hand opened as the robot opens it
 (``--open-hand per_grasp``, the default: straight or spread by
-:func:`app.planning.arm.open_flex_for` on the view's cloud; ``straight``: every grasp straight,
-the hand of the data made before 2026-12-20). Prints the success rate per object and overall
-(``--json``: one object).
+:func:`app.planning.arm.open_flex_for` on the view's cloud and its unseen side; ``straight``:
+every grasp straight, the hand of the data made before 2026-12-20). Prints the success rate per
+object and overall (``--json``: one object).
 
     .venv/bin/python scripts/bench_grasp_top1.py [--poses 25] [--candidates 200] [--seed 1]
         [--open-hand per_grasp|straight]
@@ -73,7 +73,9 @@ def main() -> int:
                 best = int(np.argmax(p))
                 T_palm, s = scorer.world_from_theta(theta[best : best + 1].double())
             preshape = float(np.clip(s[0].item(), 0.0, np.pi / 2))
-            flex = _open_flex(T_palm.numpy(), np.array([preshape]), view["cloud"], config)[0]
+            flex = _open_flex(
+                T_palm.numpy(), np.array([preshape]), view["cloud"], view["T_world_camera"], config
+            )[0]
             drives = replace(config.trial.drives, proximal_open=flex)
             trial = run_trial(
                 view["model"].collision,
