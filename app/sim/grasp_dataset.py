@@ -222,12 +222,19 @@ class DatasetConfig:
     def fingerprint(self) -> dict:
         """The settings that determine the data (compared when a run resumes). ``size_jitter``,
         ``open_hand`` and ``clutter``, added after the format's first runs, are left out at 0,
-        ``"straight"`` and share 0 (so those runs still resume, as what they were made with)."""
+        ``"straight"`` and share 0 (so those runs still resume, as what they were made with).
+        The per-grasp open hand adds how far it takes the object's unseen side to reach
+        (:data:`app.planning.arm.OPEN_UNSEEN_DEPTH_M`): data chosen on another reach, or on
+        the observed points alone, does not resume as this."""
         d = asdict(self)
         if d["size_jitter"] == 0.0:
             del d["size_jitter"]
         if d["open_hand"] == "straight":
             del d["open_hand"]
+        else:
+            from app.planning.arm import OPEN_UNSEEN_DEPTH_M
+
+            d["open_unseen_depth_m"] = OPEN_UNSEEN_DEPTH_M
         if d["clutter"]["share"] == 0.0:
             del d["clutter"]
         return json.loads(json.dumps(d, default=float))

@@ -165,6 +165,11 @@ def test_the_open_hand_setting_keeps_straight_runs_resumable():
     straight = DatasetConfig(**{**TINY.__dict__, "open_hand": "straight"})
     assert "open_hand" not in straight.fingerprint()
     assert TINY.fingerprint()["open_hand"] == "per_grasp"
+    # the per-grasp hand's choice reads the unseen side: its reach is part of what the data is
+    from app.planning.arm import OPEN_UNSEEN_DEPTH_M
+
+    assert TINY.fingerprint()["open_unseen_depth_m"] == OPEN_UNSEEN_DEPTH_M > 0.0
+    assert "open_unseen_depth_m" not in straight.fingerprint()
     with pytest.raises(InputError) as exc:
         DatasetConfig(open_hand="wide")
     assert exc.value.field == "open_hand"
