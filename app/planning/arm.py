@@ -441,6 +441,27 @@ def straight_finger_depth(points_palm: torch.Tensor, preshape: torch.Tensor) -> 
     return depth.amax(dim=1)
 
 
+def _reaches_into_straight_finger(
+    points_palm: torch.Tensor, preshape: torch.Tensor, depth_m: float
+) -> torch.Tensor:
+    """``straight_finger_depth(points_palm, preshape) > depth_m`` (``(B,)`` bool), finger by
+    finger in comparisons rather than depths."""
+    h = m.HAND
+    y0 = h.swivel_separation / 2
+    c, s = torch.cos(preshape)[:, None], torch.sin(preshape)[:, None]
+    x, y, z = points_palm.unbind(-1)  # (B, N) each
+    along_max = 0.5 * h.finger_thickness - depth_m
+    across_max = 0.5 * h.finger_width - depth_m
+    # The thumb at (-finger_x, 0) closes along +x; fingers 1 / 2 at (finger_x, +-y0) along
+    # (-cos s, -+sin s) (as in :func:`straight_finger_depth`).
+    hit = ((x + h.finger_x).abs() < along_max) & (y.abs() < across_max)
+    for ay, sy in ((y0, s), (-y0, -s)):
+        dx, dy = x - h.finger_x, y - ay
+        hit |= ((dx * c + dy * sy).abs() < along_max) & ((dy * c - dx * sy).abs() < across_max)
+    tip = h.flex_height + h.proximal_length + h.distal_length
+    return (hit & (z > 0.0) & (z < tip)).any(dim=1)
+
+
 def with_unseen_side(
     points_world: torch.Tensor,
     camera_origin: torch.Tensor | None,
@@ -486,7 +507,9 @@ def open_flex_for(
     """
     R = T_world_palm[:, :3, :3]
     p = (points_world[None] - T_world_palm[:, None, :3, 3]) @ R  # (B, N, 3) in the palm frame
-    spread = straight_finger_depth(p, preshape) > depth_m
+    # In comparisons rather than depths: the planner takes the choice at every evaluation, on
+    # every perceived point and its unseen side.
+    spread = _reaches_into_straight_finger(p, preshape, depth_m)
     dt = T_world_palm.dtype
     return torch.where(
         spread,

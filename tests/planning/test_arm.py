@@ -201,6 +201,34 @@ def test_open_flex_for_sees_the_object_in_each_grasp_palm_frame():
     assert deep.tolist() == [d.proximal_open, d.proximal_open]
 
 
+def test_the_open_hand_choice_equals_the_straight_finger_depth_against_its_threshold():
+    from app.planning.arm import (
+        OPEN_SPREAD_DEPTH_M,
+        _reaches_into_straight_finger,
+        straight_finger_depth,
+    )
+
+    # Points around the fingers' sections, dense enough that many lie within a millimetre of
+    # the threshold, random preshapes: the choice must be the depth's, grasp by grasp.
+    g = torch.Generator().manual_seed(3)
+    h = m.HAND
+    B, N = 64, 400
+    y0 = h.swivel_separation / 2
+    axes = torch.tensor([[h.finger_x, y0], [h.finger_x, -y0], [-h.finger_x, 0.0]]).double()
+    centre = axes[torch.randint(0, 3, (B, N), generator=g)]
+    xy = centre + 0.012 * (torch.rand(B, N, 2, generator=g, dtype=torch.float64) - 0.5)
+    z = 0.25 * torch.rand(B, N, 1, generator=g, dtype=torch.float64) - 0.05
+    pts = torch.cat([xy, z], -1)
+    pre = 1.6 * torch.rand(B, generator=g, dtype=torch.float64)
+    depth = straight_finger_depth(pts, pre)
+    for d in (OPEN_SPREAD_DEPTH_M, 0.0, 0.004):
+        assert torch.equal(_reaches_into_straight_finger(pts, pre, d), depth > d)
+    # with three points a grasp both outcomes occur at the shipped threshold (not vacuous)
+    few = _reaches_into_straight_finger(pts[:, :3], pre, OPEN_SPREAD_DEPTH_M)
+    assert torch.equal(few, straight_finger_depth(pts[:, :3], pre) > OPEN_SPREAD_DEPTH_M)
+    assert 0 < int(few.sum()) < B
+
+
 def test_the_unseen_side_lies_behind_each_point_along_its_camera_ray():
     from app.planning.arm import with_unseen_side
 
