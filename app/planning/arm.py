@@ -420,46 +420,51 @@ def straight_finger_depth(points_palm: torch.Tensor, preshape: torch.Tensor) -> 
         clearance of the nearest point (``-inf`` without any point at the fingers' height).
     """
     h = m.HAND
+    sections, column = _straight_finger_sections(points_palm, preshape)
+    depth = torch.stack(
+        [
+            torch.minimum(0.5 * h.finger_thickness - along, 0.5 * h.finger_width - across)
+            for along, across in sections
+        ]
+    ).amax(0)
+    return depth.masked_fill(~column, -torch.inf).amax(dim=1)
+
+
+def _straight_finger_sections(
+    points_palm: torch.Tensor, preshape: torch.Tensor
+) -> tuple[list[tuple[torch.Tensor, torch.Tensor]], torch.Tensor]:
+    """Where each point lies against the straight open fingers' cross-sections: per finger
+    (1, 2, the thumb) its ``(B, N)`` distances from the finger's axis along its closing
+    direction and across it (absolute), and ``(B, N)`` bool, the point within the fingers'
+    height (the column from the palm to the tips)."""
+    h = m.HAND
     y0 = h.swivel_separation / 2
-    dt = points_palm.dtype
-    c, s = torch.cos(preshape), torch.sin(preshape)
-    one, zero = torch.ones_like(c), torch.zeros_like(c)
-    # Each finger's axis and closing direction (fingers 1, 2, the thumb): fingers 1 / 2
-    # toward the thumb at s = 0, toward each other at pi/2; the thumb toward fingers 1 and 2.
-    ax = torch.tensor([h.finger_x, h.finger_x, -h.finger_x], dtype=dt)[None, :, None]
-    ay = torch.tensor([y0, -y0, 0.0], dtype=dt)[None, :, None]
-    cx = torch.stack([-c, -c, one], 1)[..., None]  # (B, 3, 1)
-    cy = torch.stack([-s, s, zero], 1)[..., None]
+    c, s = torch.cos(preshape)[:, None], torch.sin(preshape)[:, None]
     x, y, z = points_palm.unbind(-1)  # (B, N) each
-    dx, dy = x[:, None] - ax, y[:, None] - ay  # (B, 3, N)
-    along = (dx * cx + dy * cy).abs()
-    across = (dy * cx - dx * cy).abs()
-    depth = torch.minimum(0.5 * h.finger_thickness - along, 0.5 * h.finger_width - across)
-    depth = depth.amax(1)
+    # Fingers 1 / 2 at (finger_x, +-y0) close along (-cos s, -+sin s): toward the thumb at
+    # s = 0, toward each other at pi/2; the thumb at (-finger_x, 0) along +x.
+    sections = []
+    for ay, sy in ((y0, s), (-y0, -s)):
+        dx, dy = x - h.finger_x, y - ay
+        sections.append(((dx * c + dy * sy).abs(), (dy * c - dx * sy).abs()))
+    sections.append(((x + h.finger_x).abs(), y.abs()))
     tip = h.flex_height + h.proximal_length + h.distal_length
-    depth = depth.masked_fill(~((z > 0.0) & (z < tip)), -torch.inf)
-    return depth.amax(dim=1)
+    return sections, (z > 0.0) & (z < tip)
 
 
 def _reaches_into_straight_finger(
     points_palm: torch.Tensor, preshape: torch.Tensor, depth_m: float
 ) -> torch.Tensor:
-    """``straight_finger_depth(points_palm, preshape) > depth_m`` (``(B,)`` bool), finger by
-    finger in comparisons rather than depths."""
+    """``straight_finger_depth(points_palm, preshape) > depth_m`` (``(B,)`` bool), in
+    comparisons rather than depths (the planner takes it at every evaluation)."""
     h = m.HAND
-    y0 = h.swivel_separation / 2
-    c, s = torch.cos(preshape)[:, None], torch.sin(preshape)[:, None]
-    x, y, z = points_palm.unbind(-1)  # (B, N) each
+    sections, column = _straight_finger_sections(points_palm, preshape)
     along_max = 0.5 * h.finger_thickness - depth_m
     across_max = 0.5 * h.finger_width - depth_m
-    # The thumb at (-finger_x, 0) closes along +x; fingers 1 / 2 at (finger_x, +-y0) along
-    # (-cos s, -+sin s) (as in :func:`straight_finger_depth`).
-    hit = ((x + h.finger_x).abs() < along_max) & (y.abs() < across_max)
-    for ay, sy in ((y0, s), (-y0, -s)):
-        dx, dy = x - h.finger_x, y - ay
-        hit |= ((dx * c + dy * sy).abs() < along_max) & ((dy * c - dx * sy).abs() < across_max)
-    tip = h.flex_height + h.proximal_length + h.distal_length
-    return (hit & (z > 0.0) & (z < tip)).any(dim=1)
+    hit = torch.zeros_like(column)
+    for along, across in sections:
+        hit |= (along < along_max) & (across < across_max)
+    return (hit & column).any(dim=1)
 
 
 def with_unseen_side(
