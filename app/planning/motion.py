@@ -661,9 +661,9 @@ def phase_checkers(
     # The held object's unseen side: its observed points' camera shadows up to hidden_depth_m
     # (voxel centres of the marked body), checked in the transfer with the observed points.
     body_world = obj_world
-    if c.hidden_depth_m > 0.0 and scene.camera_origin is not None:
+    if c.hidden_depth_m > 0.0 and scene.pick_camera is not None:
         marked = scene.sdf.marks(
-            Z_O, columns=False, camera_origin=scene.camera_origin, shadow_length=c.hidden_depth_m
+            Z_O, columns=False, camera_origin=scene.pick_camera, shadow_length=c.hidden_depth_m
         )
         centres = scene.sdf.origin + np.argwhere(marked) * scene.sdf.voxel_size
         if centres.shape[0]:

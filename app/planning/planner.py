@@ -133,6 +133,11 @@ class PlanningScene:
         place_region: where the object may be placed.
         camera_origin: ``(3,)`` camera position in the world (shadows in the SDF), or None.
         sdf: the environment SDF; built from the above by :meth:`build`.
+        pick_camera_origin: ``(3,)`` where the camera stands for ``Z_O``'s rays when the pick
+            object's cloud was moved by a rigid motion ``T`` since the capture (a rearrangement's
+            carried object): ``T`` applied to ``camera_origin``, so that the rays from it to the
+            moved points are the rays the camera saw them along; None: ``camera_origin``.
+            Read through :attr:`pick_camera`.
     """
 
     Z_O: np.ndarray
@@ -141,6 +146,13 @@ class PlanningScene:
     place_region: PlaceRegion
     camera_origin: np.ndarray | None = None
     sdf: SceneSDF | None = field(default=None, repr=False)
+    pick_camera_origin: np.ndarray | None = None
+
+    @property
+    def pick_camera(self) -> np.ndarray | None:
+        """``(3,)`` the camera position the pick object's unseen side is read from (its points'
+        rays: the open-hand choice, the carried object's unseen side), or None."""
+        return self.camera_origin if self.pick_camera_origin is None else self.pick_camera_origin
 
     @classmethod
     def build(
@@ -872,9 +884,7 @@ class _Problem:
         self.obj_points = torch.as_tensor(Z_O[rng.choice(Z_O.shape[0], n, replace=False)], dtype=dt)
         self.obj_points_full = torch.as_tensor(Z_O, dtype=dt)
         # The open-hand choice also sees how far the object may reach on its unseen side.
-        cam = (
-            None if scene.camera_origin is None else torch.as_tensor(scene.camera_origin, dtype=dt)
-        )
+        cam = None if scene.pick_camera is None else torch.as_tensor(scene.pick_camera, dtype=dt)
         self.obj_points_open = with_unseen_side(self.obj_points_full, cam)
         T_obj = scorer.T_world_obj
         self.yaw_pick = float(math.atan2(T_obj[1, 0], T_obj[0, 0]))

@@ -565,18 +565,25 @@ class RearrangeScene:
         return sdf
 
     def planning_scene(self, k: int):
-        """The :class:`~app.planning.planner.PlanningScene` of a task picking object ``k``."""
+        """The :class:`~app.planning.planner.PlanningScene` of a task picking object ``k``; a
+        moved object's cloud is seen from the camera carried with it (``pick_camera_origin``:
+        its points' rays are those the camera saw them along at the captured pose)."""
         from app.planning.planner import PlanningScene
 
         others = [o for i, o in enumerate(self.objects) if i != k]
         Z_E = np.concatenate([*others, self.rest]) if others or len(self.rest) else np.zeros((0, 3))
+        cam = self.camera_origin
+        pick_cam = None
+        if cam is not None and self.moved[k]:
+            pick_cam = _apply(self.T_world_moved[k], cam[None])[0]
         return PlanningScene(
             self.objects[k],
             Z_E,
             self.table_height,
             self.place_region,
-            self.camera_origin,
+            cam,
             self.environment(k),
+            pick_camera_origin=pick_cam,
         )
 
     def carried(self, k: int, T_move: np.ndarray) -> RearrangeScene:

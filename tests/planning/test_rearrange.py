@@ -5,8 +5,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import torch
 
 from app.errors import InputError
+from app.planning.arm import with_unseen_side
 from app.planning.rearrange import (
     OrderError,
     PickIndex,
@@ -230,6 +232,26 @@ def test_carrying_is_the_plan_s_rigid_motion(scene: RearrangeScene) -> None:
     np.testing.assert_allclose(moved.T_world_moved[1], T, atol=1e-12)
     with pytest.raises(InputError):
         scene.carried(1, np.eye(3))
+
+
+def test_a_moved_object_s_unseen_side_is_carried_with_it(scene: RearrangeScene) -> None:
+    # Turned half a turn, the box shows the camera the faces it hid: its unseen side must be
+    # read along the rays it was seen along, not from the camera at its new pose.
+    T = _move_to(scene, 1, 0.45, -0.25, np.pi)
+    moved = scene.carried(1, T)
+    assert scene.planning_scene(1).pick_camera_origin is None  # not moved: the camera's
+    np.testing.assert_array_equal(scene.planning_scene(1).pick_camera, CAMERA)
+    ps = moved.planning_scene(1)
+    np.testing.assert_array_equal(ps.camera_origin, CAMERA)  # the SDF's shadows: the camera's
+    cam = torch.as_tensor(CAMERA)
+    seen = with_unseen_side(torch.as_tensor(scene.objects[1]), cam).numpy()
+    carried = with_unseen_side(torch.as_tensor(ps.Z_O), torch.as_tensor(ps.pick_camera)).numpy()
+    np.testing.assert_allclose(carried, seen @ T[:3, :3].T + T[:3, 3], atol=1e-9)
+    # From the camera itself the extension would go the other way, out of the box's far side.
+    naive = with_unseen_side(torch.as_tensor(ps.Z_O), cam).numpy()
+    assert np.abs(naive - carried).max() > 0.005
+    # An object not moved keeps the camera's rays.
+    assert moved.planning_scene(0).pick_camera_origin is None
 
 
 # --------------------------------------------------------------------------------------------
