@@ -48,12 +48,13 @@ def _cmd_gen(args: argparse.Namespace) -> int:
     if args.chunk is not None:
         kw["chunk_trials"] = args.chunk
     if args.objects:
-        from app.objects.library import PRESETS
+        from app.objects.library import PRESETS, RANDOM_SHAPES
 
         objects = _names(args.objects)
-        unknown = [o for o in objects if o not in PRESETS]
+        known = [*PRESETS, *RANDOM_SHAPES]
+        unknown = [o for o in objects if o not in known]
         if unknown:
-            raise PnpError(f"--objects: unknown {unknown}; valid: {', '.join(sorted(PRESETS))}")
+            raise PnpError(f"--objects: unknown {unknown}; valid: {', '.join(sorted(known))}")
         kw["objects"] = objects
         kw["heldout_objects"] = tuple(h for h in DatasetConfig().heldout_objects if h in objects)
     if args.size_jitter is not None:
@@ -228,7 +229,12 @@ def register(subparsers, parser_class: type[argparse.ArgumentParser] | None = No
     add_ray_argument(p, "chunks")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--chunk", type=int, default=None, help="trials per chunk file (default 100)")
-    p.add_argument("--objects", default=None, help="comma-separated library presets (default: all)")
+    p.add_argument(
+        "--objects",
+        default=None,
+        help="comma-separated object types: library presets, random_box, random_cylinder "
+        "(default: every preset)",
+    )
     p.add_argument(
         "--heldout",
         default=None,

@@ -105,9 +105,18 @@ def test_mined_trials_concatenate_with_another_dataset(mined):
     # an array only one side has is dropped, not misaligned
     b = {k: v for k, v in a.items() if k != "p_grasp"}
     assert "p_grasp" not in concat_datasets([a, b])
-    c = {**a, "heldout_objects": np.array(["mug"])}
-    with pytest.raises(InputError):
+    # a type one dataset holds out may not be another's training data
+    trained = str(a["view_object"][0])
+    c = {**a, "heldout_objects": np.array([trained])}
+    with pytest.raises(InputError) as e:
         concat_datasets([a, c])
+    assert e.value.field == "data" and trained in e.value.message
+    # a dataset without the held-out types (random shapes, say) that holds out none joins
+    # one that holds some out: together they hold out those
+    held = a["heldout_objects"].tolist()
+    assert held and not set(held) & set(a["view_object"].tolist())
+    none_out = {**a, "heldout_objects": np.array([])}
+    assert concat_datasets([none_out, a])["heldout_objects"].tolist() == held
     # older data has fewer reason codes (a prefix): the merged list is the newer one
     old = {**a, "reasons": a["reasons"][:-1]}
     assert concat_datasets([old, a])["reasons"].tolist() == a["reasons"].tolist()

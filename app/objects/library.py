@@ -18,6 +18,10 @@ Object frame (docs/ARCHITECTURE.md): origin at the centre of the bottom face, z 
 rests on z = 0. For primitives, x/y are the shape's own axes (box size x along x; handles on +x);
 a mesh's bounding-box centre is moved onto the z axis and its lowest point onto z = 0.
 
+For the grasp trials' object variety, :func:`vary_size` scales a preset's dimensions and
+:func:`random_shape` draws a box or cylinder of any size in :class:`RandomShapes`' ranges (the
+object types ``random_box`` and ``random_cylinder`` of the grasp data).
+
 :func:`build_object` gives an :class:`ObjectModel`: one watertight ``visual`` mesh (the parts
 united with manifold3d) and a list of convex ``collision`` pieces that cover it (boxes, prism
 hulls, one hull per handle segment, ...) for SAPIEN. Built models are cached by spec; each call
@@ -27,7 +31,7 @@ returns fresh copies of the meshes.
 from __future__ import annotations
 
 import functools
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -39,12 +43,15 @@ from app.objects.spec import PRESETS, SHAPES, ObjectSpec, preset, spec_from_dict
 
 __all__ = [
     "PRESETS",
+    "RANDOM_SHAPES",
     "SHAPES",
     "LibraryConfig",
     "ObjectModel",
     "ObjectSpec",
+    "RandomShapes",
     "build_object",
     "preset",
+    "random_shape",
     "spec_from_dict",
     "vary_size",
     "yaw_symmetry",
@@ -171,6 +178,68 @@ def vary_size(spec: ObjectSpec, rng: np.random.Generator, fraction: float) -> Ob
     if spec.mass is not None:
         changes["mass"] = spec.mass * volume
     return replace(spec, **changes)
+
+
+@dataclass(frozen=True)
+class RandomShapes:
+    """Ranges of the random boxes and cylinders (:func:`random_shape`), each drawn uniformly
+    per object (metres, kg/m^3). They span the household objects the presets stand for and
+    the sizes between and around them: footprints from narrower than a duplo brick to wider
+    than the spread open hand, from flat to taller than the presets, as light as an empty
+    carton or as dense as a full can.
+
+    Attributes:
+        box_side_m: each footprint side (x, y) of a box.
+        box_height_m: a box's height (z).
+        cylinder_radius_m, cylinder_height_m: an upright cylinder's radius and height.
+        density_kg_m3: the solid's density (its mass is the density times its volume).
+    """
+
+    box_side_m: tuple[float, float] = (0.02, 0.13)
+    box_height_m: tuple[float, float] = (0.02, 0.25)
+    cylinder_radius_m: tuple[float, float] = (0.015, 0.065)
+    cylinder_height_m: tuple[float, float] = (0.03, 0.25)
+    density_kg_m3: tuple[float, float] = (150.0, 1000.0)
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            lo, hi = getattr(self, f.name)
+            if not 0.0 < lo <= hi:
+                raise InputError(f.name, f"need 0 < low <= high, got ({lo}, {hi})")
+
+
+#: The random object types, by name (the name an object type has in the grasp data), and the
+#: shape each draws.
+RANDOM_SHAPES: dict[str, str] = {"random_box": "box", "random_cylinder": "cylinder"}
+
+
+def random_shape(
+    name: str, rng: np.random.Generator, ranges: RandomShapes | None = None
+) -> ObjectSpec:
+    """A box or cylinder of random size and density, named ``name`` (one of
+    :data:`RANDOM_SHAPES`): object variety beyond the presets for the grasp trials (the sizes
+    no preset has; a preset varied by :func:`vary_size` stays near its own).
+
+    Raises:
+        InputError: ``name`` not among :data:`RANDOM_SHAPES`.
+    """
+    if name not in RANDOM_SHAPES:
+        raise InputError(
+            "name", f"unknown random shape {name!r}; valid: {', '.join(sorted(RANDOM_SHAPES))}"
+        )
+    r = ranges or RandomShapes()
+    density = float(rng.uniform(*r.density_kg_m3))
+    if RANDOM_SHAPES[name] == "box":
+        size = (
+            float(rng.uniform(*r.box_side_m)),
+            float(rng.uniform(*r.box_side_m)),
+            float(rng.uniform(*r.box_height_m)),
+        )
+        return ObjectSpec("box", size=size, mass=density * float(np.prod(size)), name=name)
+    radius = float(rng.uniform(*r.cylinder_radius_m))
+    height = float(rng.uniform(*r.cylinder_height_m))
+    mass = density * np.pi * radius * radius * height
+    return ObjectSpec("cylinder", radius=radius, height=height, mass=float(mass), name=name)
 
 
 def build_object(

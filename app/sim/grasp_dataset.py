@@ -143,7 +143,9 @@ class DatasetConfig:
     """Settings of a generation run.
 
     Attributes:
-        objects: library preset names to sample views of.
+        objects: the object types to sample views of: library preset names, and the random
+            boxes and cylinders ``random_box``, ``random_cylinder``
+            (:func:`app.objects.library.random_shape`; ``size_jitter`` does not apply to them).
         object_weights: relative sampling weights of ``objects`` (None: each brick preset
             ``duplo_*`` 1/3, the pitcher 1/2, every other object 1).
         heldout_objects: presets whose trials are for the held-out test only.
@@ -206,6 +208,14 @@ class DatasetConfig:
         if not 0.0 <= self.size_jitter <= MAX_SIZE_FRACTION:
             raise InputError(
                 "size_jitter", f"must be within [0, {MAX_SIZE_FRACTION}], got {self.size_jitter}"
+            )
+        from app.objects.library import PRESETS, RANDOM_SHAPES
+
+        known = [*PRESETS, *RANDOM_SHAPES]
+        strange = [o for o in self.objects if o not in known]
+        if strange:
+            raise InputError(
+                "objects", f"unknown object types {strange}; valid: {', '.join(sorted(known))}"
             )
         unknown = [h for h in self.heldout_objects if h not in self.objects]
         if unknown:
@@ -294,13 +304,18 @@ def _rotation_angle(R: np.ndarray) -> float:
 
 
 def _draw_object(name: str, config: DatasetConfig, rng: np.random.Generator):
-    """An object of preset ``name`` as a view draws it: sized (``config.size_jitter``), its
+    """An object of type ``name`` as a view draws it: a preset sized (``config.size_jitter``),
+    or a random box or cylinder (:data:`app.objects.library.RANDOM_SHAPES`, its own size), its
     friction, its rest poses, the one drawn (upright, or lying with ``config.p_lying``) and a
     yaw. Returns ``(model, friction, poses, T_rest, T_yaw)``, ``T_yaw`` ``(4, 4)`` the turn
     about z at the table's height."""
-    from app.objects.library import PRESETS, build_object, vary_size
+    from app.objects.library import PRESETS, RANDOM_SHAPES, build_object, random_shape, vary_size
 
-    model = build_object(vary_size(PRESETS[name], rng, config.size_jitter))
+    if name in RANDOM_SHAPES:
+        spec = random_shape(name, rng)
+    else:
+        spec = vary_size(PRESETS[name], rng, config.size_jitter)
+    model = build_object(spec)
     mu = rng.uniform(*config.friction_range)
     friction = (min(1.15 * mu, 1.2), mu)
     poses = rest_poses(model.shape, model.visual)
@@ -866,20 +881,31 @@ def concat_datasets(datasets: Sequence[dict[str, np.ndarray]]) -> dict[str, np.n
     reason codes only ever grew at the end, so an older list is a prefix of a newer one).
 
     Raises:
-        InputError: ``data`` when the datasets hold out different objects, or when their
+        InputError: ``data`` when a type that one dataset holds out has trials in another
+            that does not hold it out (datasets that hold out different types are joined
+            holding out all of them, as long as none of them trains on one), or when their
             reason lists disagree on a code.
     """
     if not datasets:
         raise InputError("data", "give at least one dataset")
     if len(datasets) == 1:
         return datasets[0]
-    held = [tuple(d["heldout_objects"].tolist()) for d in datasets]
-    if len(set(held)) != 1:
-        raise InputError("data", f"the datasets hold out different objects: {held}")
+    held = [d["heldout_objects"].tolist() for d in datasets]
+    union = list(dict.fromkeys(n for h in held for n in h))
+    for d, h in zip(datasets, held, strict=True):
+        # A type one dataset holds out may not be training data of another.
+        trained = sorted(set(d["view_object"].tolist()) & (set(union) - set(h)))
+        if trained:
+            raise InputError(
+                "data",
+                f"the datasets hold out different objects: {[tuple(x) for x in held]}, and "
+                f"one of them has trials of {trained} that it does not hold out",
+            )
     common = set(datasets[0]).intersection(*datasets[1:])
     meta = {"format", "heldout_objects", "reasons"}
     width = max(d["cloud_world"].shape[1] for d in datasets)
-    out: dict[str, np.ndarray] = {k: datasets[0][k] for k in ("format", "heldout_objects")}
+    out: dict[str, np.ndarray] = {"format": datasets[0]["format"]}
+    out["heldout_objects"] = np.array(union)
     reasons = max((d["reasons"].tolist() for d in datasets), key=len)
     for d in datasets:
         r = d["reasons"].tolist()

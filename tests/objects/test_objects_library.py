@@ -14,8 +14,10 @@ from app.objects.library import (
     PRESETS,
     LibraryConfig,
     ObjectSpec,
+    RandomShapes,
     build_object,
     preset,
+    random_shape,
     spec_from_dict,
     vary_size,
     yaw_symmetry,
@@ -421,3 +423,36 @@ def test_vary_size_zero_is_the_preset_and_draws_nothing_and_the_fraction_is_boun
     for bad in (-0.1, 0.31, 1.0):
         with pytest.raises(InputError, match="fraction"):
             vary_size(PRESETS["mug"], rng, bad)
+
+
+def test_random_shapes_are_boxes_and_cylinders_of_every_size_in_their_ranges():
+    r = RandomShapes()
+    rng = np.random.default_rng(0)
+    boxes = [random_shape("random_box", rng) for _ in range(40)]
+    cans = [random_shape("random_cylinder", rng) for _ in range(40)]
+    assert {b.shape for b in boxes} == {"box"} and {c.shape for c in cans} == {"cylinder"}
+    assert {b.name for b in boxes} == {"random_box"} and {c.name for c in cans} == {
+        "random_cylinder"
+    }
+    size = np.array([b.size for b in boxes])
+    assert np.all((size[:, :2] >= r.box_side_m[0]) & (size[:, :2] <= r.box_side_m[1]))
+    assert np.all((size[:, 2] >= r.box_height_m[0]) & (size[:, 2] <= r.box_height_m[1]))
+    radius = np.array([c.radius for c in cans])
+    assert np.all((radius >= r.cylinder_radius_m[0]) & (radius <= r.cylinder_radius_m[1]))
+    # they do span the ranges: footprints narrower than a duplo brick and wider than the hand
+    assert size[:, :2].min() < 0.03 and size[:, :2].max() > 0.11
+    assert radius.min() < 0.025 and radius.max() > 0.055
+    # the mass is the drawn density times the built solid's volume (the 32-gon a little less)
+    for spec in boxes[:3] + cans[:3]:
+        density = spec.mass / _volume(build_object(spec))
+        assert r.density_kg_m3[0] * 0.98 <= density <= r.density_kg_m3[1] * 1.02
+    # the same draw gives the same object
+    assert random_shape("random_box", np.random.default_rng(3)) == random_shape(
+        "random_box", np.random.default_rng(3)
+    )
+    with pytest.raises(InputError) as e:
+        random_shape("random_mug", rng)
+    assert e.value.field == "name" and "random_box" in e.value.message
+    with pytest.raises(InputError) as e:
+        RandomShapes(box_side_m=(0.1, 0.05))
+    assert e.value.field == "box_side_m"

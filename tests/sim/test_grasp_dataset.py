@@ -160,6 +160,28 @@ def test_size_jitter_varies_the_objects_and_leaves_older_runs_resumable():
     assert varied.fingerprint() != TINY.fingerprint()
 
 
+def test_a_random_shape_view_is_of_a_box_or_cylinder_of_its_own_size():
+    from app.objects.library import RandomShapes
+
+    config = DatasetConfig(objects=("random_box", "random_cylinder"), heldout_objects=())
+    assert "size_jitter" not in config.fingerprint()
+    r = RandomShapes()
+    ext = []
+    for seed in range(3):
+        view = _sample_view("random_box", config, np.random.default_rng(seed))
+        model = view["model"]
+        assert model.shape == "box" and model.name == "random_box"
+        assert r.box_side_m[0] <= min(model.spec.size[:2]) <= r.box_side_m[1]
+        assert view["cloud"].shape[0] > 10  # the camera sees it
+        ext.append(model.visual.extents)
+    assert np.ptp(np.array(ext), axis=0).max() > 0.01  # another size each view
+    view = _sample_view("random_cylinder", config, np.random.default_rng(0))
+    assert view["model"].shape == "cylinder"
+    with pytest.raises(InputError) as exc:
+        DatasetConfig(objects=("cracker_box", "random_mug"), heldout_objects=())
+    assert exc.value.field == "objects" and "random_mug" in exc.value.message
+
+
 def test_the_open_hand_setting_keeps_straight_runs_resumable():
     # "straight" is what every run made before the setting was: its fingerprint leaves it out
     straight = DatasetConfig(**{**TINY.__dict__, "open_hand": "straight"})
