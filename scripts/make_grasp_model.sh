@@ -1,17 +1,23 @@
 #!/usr/bin/env bash
 # Regenerate the grasp weights from nothing: the sampled trials, three rounds of the planner's
 # own grasps (each mined with the model of the round before) and the two models trained on all
-# of it (docs/GRASP_DATA_CARD.md, "Shipped weights").
+# of it (docs/GRASP_DATA_CARD.md, "The shipped run").
 #
-#   bash scripts/make_grasp_model.sh                     # the shipped weights, about 2 hours
+#   bash scripts/make_grasp_model.sh                     # about 80 minutes on a fast machine
 #   OPEN_HAND=straight bash scripts/make_grasp_model.sh  # every trial opening the hand straight
 #
-# OPEN_HAND=per_grasp (the default) remakes the shipped weights (since 2026-12-22): every trial
-# opens the hand as the robot does (straight or spread per grasp: README, "The open hand"),
-# releases spread as it does and fails a release that throws or shoves the object (`knocked`),
-# into data/grasps/run6-pg2, mineB-pg2, mineD-pg2, mineE-pg2; round 1 is mined with the weights
-# shipped before them (commit db34d52, read from git), the models written to
-# app/planning/weights/.
+# OPEN_HAND=per_grasp (the default): every trial opens the hand as the robot does (straight or
+# spread per grasp, chosen on the view's points and their unseen side: README, "The open
+# hand"), releases spread as it does and fails a release that throws or shoves the object
+# (`knocked`), into data/grasps/run7-pg3, mineB-pg3, mineD-pg3, mineE-pg3; round 1 is mined with
+# the shipped weights (commit bedc07f, read from git); the models are written to runs/w-pg3/
+# (WEIGHTS_DIR=DIR: to DIR), to be benchmarked against the shipped ones before they replace
+# them. Made 2026-12-25 and not shipped: they placed no more objects than the shipped weights
+# (docs/GRASP_DATA_CARD.md, "The -pg3 sets").
+# The shipped weights are this script's per_grasp steps as they were at commit bedc07f (the
+# open hand chosen on the observed points alone, data run6-pg2, mineB-pg2, mineD-pg2,
+# mineE-pg2, round 1 mined with the weights of commit db34d52): run that commit's script in a
+# checkout of it to remake them.
 # OPEN_HAND=straight makes the same steps with every trial opening the hand straight (the data
 # of the weights shipped 2026-12-19 .. 2026-12-21: run5, mineB, mineD, mineE, round 1 mined with
 # the weights of commit 1273f83), into runs/w-straight-all.pt and runs/w-straight-heldout.pt.
@@ -30,12 +36,13 @@ mkdir -p runs
 
 case "$OPEN_HAND" in
   per_grasp)
-    S="-pg2"
-    run=data/grasps/run6-pg2
-    [ -f runs/w-5BDE.pt ] || git show db34d52:$W/grasp_model.pt > runs/w-5BDE.pt
-    first=runs/w-5BDE.pt
-    final=$W/grasp_model.pt
-    final_heldout=$W/grasp_model_heldout.pt
+    S="-pg3"
+    run=data/grasps/run7-pg3
+    [ -f runs/w-pg2.pt ] || git show bedc07f:$W/grasp_model.pt > runs/w-pg2.pt
+    first=runs/w-pg2.pt
+    final=${WEIGHTS_DIR:-runs/w-pg3}/grasp_model.pt
+    final_heldout=${WEIGHTS_DIR:-runs/w-pg3}/grasp_model_heldout.pt
+    mkdir -p "$(dirname "$final")"
     ;;
   straight)
     S=""
