@@ -48,13 +48,8 @@ def _cmd_gen(args: argparse.Namespace) -> int:
     if args.chunk is not None:
         kw["chunk_trials"] = args.chunk
     if args.objects:
-        from app.objects.library import PRESETS, RANDOM_SHAPES
-
+        # DatasetConfig names the unknown types and the valid ones.
         objects = _names(args.objects)
-        known = [*PRESETS, *RANDOM_SHAPES]
-        unknown = [o for o in objects if o not in known]
-        if unknown:
-            raise PnpError(f"--objects: unknown {unknown}; valid: {', '.join(sorted(known))}")
         kw["objects"] = objects
         kw["heldout_objects"] = tuple(h for h in DatasetConfig().heldout_objects if h in objects)
     if args.size_jitter is not None:
