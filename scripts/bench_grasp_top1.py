@@ -10,8 +10,16 @@ top-scored grasp as a fresh SAPIEN trial, its hand opened as the robot opens it
 every grasp straight, the hand of the data made before 2026-12-20). Prints the success rate per
 object and overall (``--json``: one object).
 
+How repeatable a label is: ``--repeats R`` runs each re-simulated grasp ``R`` times, the first as
+above and the others with other carry headings and turn directions (drawn from a generator of
+their own, so the first trials and the top-1 rate are those of ``--repeats 1``), and reports the
+mean hold rate of the top-1 grasps over the ``R`` carries and the share that held in all of them.
+``--top K`` re-simulates the ``K`` best-scored grasps of each view (``R`` times each) and reports
+how often the best of them (by its hold rate over the ``R`` carries) holds: what a perfect
+re-ranking of the model's ``K`` best would reach.
+
     .venv/bin/python scripts/bench_grasp_top1.py [--poses 25] [--candidates 200] [--seed 1]
-        [--open-hand per_grasp|straight]
+        [--open-hand per_grasp|straight] [--repeats 1] [--top 1]
 """
 
 from __future__ import annotations
@@ -40,8 +48,12 @@ def main() -> int:
     parser.add_argument("--seed", type=int, default=1, help="differs from the dataset's seed")
     parser.add_argument("--weights", default=None)
     parser.add_argument("--open-hand", choices=OPEN_HANDS, default="per_grasp")
+    parser.add_argument("--repeats", type=int, default=1, help="carries per re-simulated grasp")
+    parser.add_argument("--top", type=int, default=1, help="best-scored grasps re-simulated")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
+    if args.repeats < 1 or args.top < 1:
+        parser.error("--repeats and --top must be >= 1")
     torch.set_num_threads(1)
 
     from app.pipeline import load_grasp_model
@@ -51,11 +63,16 @@ def main() -> int:
     heldout = list(model.meta.get("heldout_objects") or DatasetConfig().heldout_objects)
     config = DatasetConfig(open_hand=args.open_hand)
     rng = np.random.default_rng(args.seed)
+    rng_more = np.random.default_rng(args.seed + 7919)  # the extra carries' own draws
     results: dict[str, list[bool]] = {}
     predicted: dict[str, list[float]] = {}
+    hold_rate: dict[str, list[float]] = {}  # top-1, over the carries
+    best_of_top: dict[str, list[float]] = {}  # the best of the top K, over the carries
+    reasons: dict[str, int] = {}  # of the top-1 grasps' failed carries
     t0 = time.perf_counter()
     for name in heldout:
         results[name], predicted[name] = [], []
+        hold_rate[name], best_of_top[name] = [], []
         while len(results[name]) < args.poses:
             view = _sample_view(name, config, rng)
             if view is None:
@@ -70,28 +87,46 @@ def main() -> int:
                 theta_p = scorer.sample(args.prior_samples, seed=int(rng.integers(1 << 31)))
                 theta = torch.cat([theta_c.to(theta_p.dtype), theta_p], 0)
                 p = scorer.success(theta).double().numpy()
-                best = int(np.argmax(p))
-                T_palm, s = scorer.world_from_theta(theta[best : best + 1].double())
-            preshape = float(np.clip(s[0].item(), 0.0, np.pi / 2))
-            flex = _open_flex(
-                T_palm.numpy(), np.array([preshape]), view["cloud"], view["T_world_camera"], config
-            )[0]
-            drives = replace(config.trial.drives, proximal_open=flex)
-            trial = run_trial(
-                view["model"].collision,
-                view["T_world_obj"],
-                T_palm[0].numpy(),
-                preshape,
-                replace(config.trial, drives=drives),
-                object_friction=view["friction"],
-                object_density=view["model"].density,
-                carry_heading=float(rng.uniform(0.0, 2.0 * np.pi)),
-                carry_turn_sign=float(rng.choice((-1.0, 1.0))),
-            )
-            results[name].append(bool(trial.success))
-            predicted[name].append(float(p[best]))
+                ranked = np.argsort(-p, kind="stable")[: args.top]
+            rates = []
+            for rank, best in enumerate(ranked):
+                with torch.no_grad():
+                    T_palm, s = scorer.world_from_theta(theta[best : best + 1].double())
+                preshape = float(np.clip(s[0].item(), 0.0, np.pi / 2))
+                flex = _open_flex(
+                    T_palm.numpy(),
+                    np.array([preshape]),
+                    view["cloud"],
+                    view["T_world_camera"],
+                    config,
+                )[0]
+                drives = replace(config.trial.drives, proximal_open=flex)
+                held = []
+                for r in range(args.repeats):
+                    g = rng if (rank == 0 and r == 0) else rng_more
+                    trial = run_trial(
+                        view["model"].collision,
+                        view["T_world_obj"],
+                        T_palm[0].numpy(),
+                        preshape,
+                        replace(config.trial, drives=drives),
+                        object_friction=view["friction"],
+                        object_density=view["model"].density,
+                        carry_heading=float(g.uniform(0.0, 2.0 * np.pi)),
+                        carry_turn_sign=float(g.choice((-1.0, 1.0))),
+                    )
+                    held.append(bool(trial.success))
+                    if rank == 0 and not trial.success:
+                        reasons[trial.reason] = reasons.get(trial.reason, 0) + 1
+                if rank == 0:
+                    results[name].append(held[0])
+                    predicted[name].append(float(p[best]))
+                    hold_rate[name].append(float(np.mean(held)))
+                rates.append(float(np.mean(held)))
+            best_of_top[name].append(max(rates))
             print(
-                f"{name}: {len(results[name])}/{args.poses} success={trial.success}",
+                f"{name}: {len(results[name])}/{args.poses} success={results[name][-1]}"
+                f" hold={hold_rate[name][-1]:.2f} best-of-top={best_of_top[name][-1]:.2f}",
                 file=sys.stderr,
             )
     from app.bench.stats import wilson_interval
@@ -102,9 +137,14 @@ def main() -> int:
             "success_rate": float(np.mean(v)),
             "success_ci95": list(wilson_interval(int(np.sum(v)), len(v))),
             "mean_predicted": float(np.mean(predicted[n])),
+            "mean_hold_rate": float(np.mean(hold_rate[n])),
+            "held_every_carry": float(np.mean(np.asarray(hold_rate[n]) == 1.0)),
+            "best_of_top_hold_rate": float(np.mean(best_of_top[n])),
         }
         for n, v in results.items()
     }
+    rates_all = [x for v in hold_rate.values() for x in v]
+    best_all = [x for v in best_of_top.values() for x in v]
     allv = [x for v in results.values() for x in v]
     out = {
         "objects": per,
@@ -114,6 +154,12 @@ def main() -> int:
         "candidates": args.candidates,
         "prior_samples": args.prior_samples,
         "open_hand": args.open_hand,
+        "repeats": args.repeats,
+        "top": args.top,
+        "mean_hold_rate": float(np.mean(rates_all)),
+        "held_every_carry": float(np.mean(np.asarray(rates_all) == 1.0)),
+        "best_of_top_hold_rate": float(np.mean(best_all)),
+        "top1_failure_reasons": dict(sorted(reasons.items())),
         "seconds": time.perf_counter() - t0,
     }
     if args.json:
@@ -134,6 +180,13 @@ def main() -> int:
         f"| all | {out['trials']} | {out['overall_success_rate']:.0%} "
         f"{ci(out['overall_success_ci95'])} | |"
     )
+    if args.repeats > 1 or args.top > 1:
+        print(
+            f"\nover {args.repeats} carries per grasp: top-1 holds {out['mean_hold_rate']:.0%} of "
+            f"them, {out['held_every_carry']:.0%} of the top-1 grasps hold in every one; the "
+            f"best of the top {args.top} holds {out['best_of_top_hold_rate']:.0%}; the top-1's "
+            f"failed carries: {out['top1_failure_reasons']}"
+        )
     return 0
 
 
