@@ -2,9 +2,10 @@
 
 ``register(subparsers)`` adds the ``grasp`` command group to the top-level ``pnp`` parser:
 
-* ``pnp grasp gen --out DIR --trials N --workers W --seed S [--ray [ADDRESS]] [--json]``:
-  generate (or resume) a dataset of simulated Reflex grasp trials and merge it into
-  ``DIR/grasps.npz``; with ``--ray`` the chunks are Ray tasks (:mod:`app.distributed`).
+* ``pnp grasp gen --out DIR --trials N --workers W --seed S [--ray [ADDRESS]] [--guide W]
+  [--json]``: generate (or resume) a dataset of simulated Reflex grasp trials and merge it into
+  ``DIR/grasps.npz``; with ``--ray`` the chunks are Ray tasks (:mod:`app.distributed`); with
+  ``--guide`` each view's trials are the grasps that model rates best.
 * ``pnp grasp mine --out DIR [--weights W] [--scenes N] [--seed S] [--per-scene K]
   [--workers W] [--json]``: plan generated scenes and try the planner's own grasps as trials
   (:mod:`app.grasp_mining`), merged into ``DIR/grasps.npz`` (resumable).
@@ -63,6 +64,21 @@ def _cmd_gen(args: argparse.Namespace) -> int:
         kw["clutter"] = ClutterConfig(share=args.clutter)
     if args.heldout is not None:
         kw["heldout_objects"] = _names(args.heldout)
+    if args.guide is not None:
+        from app.errors import InputError
+        from app.planning.grasp_model import GraspModel
+        from app.sim.grasp_dataset import GuideConfig
+
+        try:
+            GraspModel.load(args.guide)  # a readable model, before any worker starts
+        except InputError as e:
+            raise PnpError(f"--guide: {e.message}") from e
+        pool = GuideConfig().pool if args.guide_pool is None else args.guide_pool
+        if pool < 1:
+            raise PnpError(f"--guide-pool: must be >= 1, got {pool}")
+        kw["guide"] = GuideConfig(args.guide, pool=pool)
+    elif args.guide_pool is not None:
+        raise PnpError("--guide-pool: needs --guide")
     config = DatasetConfig(**kw)
     summary = generate_dataset(
         Path(args.out),
@@ -255,6 +271,19 @@ def register(subparsers, parser_class: type[argparse.ArgumentParser] | None = No
         default=None,
         help="share of views with 1-3 neighbour objects that hide part of the cloud and can "
         "block the hand (default 0: every object alone on the table)",
+    )
+    p.add_argument(
+        "--guide",
+        default=None,
+        metavar="WEIGHTS",
+        help="model-guided trials: each view's trials are the grasps this model rates best "
+        "among --guide-pool candidates and 100 samples of its prior (default: the sampler's)",
+    )
+    p.add_argument(
+        "--guide-pool",
+        type=int,
+        default=None,
+        help="with --guide: sampler candidates scored per view (default 200)",
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     p.add_argument("--json", action="store_true")

@@ -139,6 +139,34 @@ _FORMAT = "pnp-grasp-dataset/2"
 
 
 @dataclass(frozen=True)
+class GuideConfig:
+    """Model-guided trials: each view's trials are the grasps a grasp model rates best among a
+    pool (the sampler's candidates and the model's prior samples), rather than the sampler's
+    first ones. They are the model's own choices on views it has not seen, so their labels say
+    where its top grasps fail (the top-1 benchmark's question, `scripts/bench_grasp_top1.py`).
+
+    Attributes:
+        weights: the guide model's weights file; "" = no guide (the sampler's candidates).
+        pool: sampler candidates scored per view.
+        prior_samples: the model's prior samples scored beside them.
+    """
+
+    weights: str = ""
+    pool: int = 200
+    prior_samples: int = 100
+
+    def __post_init__(self) -> None:
+        if self.pool < 1:
+            raise InputError("guide.pool", f"must be >= 1, got {self.pool}")
+        if self.prior_samples < 0:
+            raise InputError("guide.prior_samples", f"must be >= 0, got {self.prior_samples}")
+
+    @property
+    def active(self) -> bool:
+        return bool(self.weights)
+
+
+@dataclass(frozen=True)
 class DatasetConfig:
     """Settings of a generation run.
 
@@ -168,6 +196,7 @@ class DatasetConfig:
         clutter: the share of views with neighbour objects and how they are placed
             (:mod:`app.sim.grasp_clutter`; share 0, the default: every view alone, as the
             datasets made before clutter).
+        guide: model-guided trials (:class:`GuideConfig`; none by default).
         view, candidates, trial: the components' configs.
     """
 
@@ -186,6 +215,7 @@ class DatasetConfig:
     size_jitter: float = 0.0
     open_hand: str = "per_grasp"
     clutter: ClutterConfig = field(default_factory=ClutterConfig)
+    guide: GuideConfig = field(default_factory=GuideConfig)
     view: ViewConfig = field(default_factory=ViewConfig)
     candidates: CandidateConfig = field(default_factory=CandidateConfig)
     trial: TrialConfig = field(default_factory=TrialConfig)
@@ -235,8 +265,20 @@ class DatasetConfig:
         ``"straight"`` and share 0 (so those runs still resume, as what they were made with).
         The per-grasp open hand adds how far it takes the object's unseen side to reach
         (:data:`app.planning.arm.OPEN_UNSEEN_DEPTH_M`): data chosen on another reach, or on
-        the observed points alone, does not resume as this."""
+        the observed points alone, does not resume as this. A guide adds its weights' content
+        hash (``guide.sha256``): another model's choices do not resume as these."""
         d = asdict(self)
+        if not self.guide.active:
+            del d["guide"]
+        else:
+            import hashlib
+
+            digest = hashlib.sha256(Path(self.guide.weights).read_bytes()).hexdigest()
+            d["guide"] = {
+                "sha256": digest,
+                "pool": self.guide.pool,
+                "prior_samples": self.guide.prior_samples,
+            }
         if d["size_jitter"] == 0.0:
             del d["size_jitter"]
         if d["open_hand"] == "straight":
@@ -476,6 +518,78 @@ def _open_flex(
     return [float(f) for f in flex]
 
 
+_GUIDES: dict[str, object] = {}  # this process's guide models, by weights path
+
+
+def _guide_model(path: str):
+    from app.planning.grasp_model import GraspModel
+
+    if path not in _GUIDES:
+        _GUIDES[path] = GraspModel.load(path)
+    return _GUIDES[path]
+
+
+def _view_grasps(view: dict, k: int, rng: np.random.Generator, config: DatasetConfig):
+    """The grasps tried on a view: ``(T_world_palm (n, 4, 4), preshape (n,), kind (n,),
+    open_flex (n,), p_grasp (n,) or None)``, ``n <= k``; None when a cluttered view has no
+    candidate whose open hand clears the neighbours.
+
+    Unguided, the sampler's first ``k`` candidates (of a cluttered view: the first ``k`` of
+    ``k * clutter.candidate_factor`` that clear the neighbours' points); guided
+    (:class:`GuideConfig`), the ``k`` best by the guide's F among ``guide.pool`` candidates and
+    ``guide.prior_samples`` samples of its prior (those that clear the neighbours), with their F.
+    """
+    guide = config.guide
+    neighbours = view["neighbours"]
+    if guide.active:
+        n_c = guide.pool
+    elif neighbours:
+        n_c = k * config.clutter.candidate_factor
+    else:
+        n_c = k
+    cands = sample_candidates(view["cloud"], n_c, rng, config.candidates, config.trial.table_height)
+    T, pre, kind = cands.T_world_palm, cands.preshape, cands.kind
+    p = None
+    if guide.active:
+        import torch
+
+        scorer = _guide_model(guide.weights).for_object(view["cloud"])
+        with torch.no_grad():
+            theta = scorer.theta_from_world(torch.as_tensor(T), torch.as_tensor(pre))
+            if guide.prior_samples:
+                seed = int(rng.integers(1 << 31))
+                theta_p = scorer.sample(guide.prior_samples, seed=seed).double()
+                T_p, pre_p = scorer.world_from_theta(theta_p)
+                T = np.concatenate([T, T_p.numpy()])
+                pre = np.concatenate([pre, np.clip(pre_p.numpy(), 0.0, 0.5 * math.pi)])
+                # a prior sample's kind by its approach, as the mined grasps'
+                top = T_p.numpy()[:, 2, 2] < -math.cos(math.radians(45.0))
+                kind = np.concatenate([kind, np.where(top, 0, 1).astype(kind.dtype)])
+                theta = torch.cat([theta, theta_p])
+            p = scorer.success(theta).double().numpy()
+    if not neighbours and not guide.active:
+        flex = _open_flex(T, pre, view["cloud"], view["T_world_camera"], config)
+        return T, pre, kind, flex, None
+    flex = np.asarray(_open_flex(T, pre, view["cloud"], view["T_world_camera"], config))
+    if neighbours:  # only candidates whose open hand clears the neighbours' points
+        clear = clear_of_points(
+            T, pre, flex, view["neighbour_cloud"], config.trial.approach_m, config.clutter
+        )
+    else:
+        clear = np.ones(len(pre), dtype=bool)
+    ok = np.flatnonzero(clear)
+    if len(ok) == 0:
+        return None
+    keep = ok[np.argsort(-p[ok], kind="stable")][:k] if p is not None else ok[:k]
+    return (
+        T[keep],
+        pre[keep],
+        kind[keep],
+        [float(f) for f in flex[keep]],
+        None if p is None else p[keep],
+    )
+
+
 def generate_chunk(
     index: int,
     n_trials: int,
@@ -513,6 +627,7 @@ def generate_chunk(
             *TRIAL_OUTCOME_DTYPES,
         )
     }
+    guided: list[float] = []  # the guide's F of each trial (guided runs only)
     done = 0
     while done < n_trials:
         name = config.objects[rng.choice(len(config.objects), p=config.weights())]
@@ -521,38 +636,10 @@ def generate_chunk(
             continue
         k = min(config.grasps_per_view, n_trials - done)
         neighbours = view["neighbours"]
-        if not neighbours:
-            cands = sample_candidates(
-                view["cloud"], k, rng, config.candidates, config.trial.table_height
-            )
-            flex = _open_flex(
-                cands.T_world_palm[:k],
-                cands.preshape[:k],
-                view["cloud"],
-                view["T_world_camera"],
-                config,
-            )
-            keep = np.arange(k)
-        else:
-            # a cluttered view: only candidates whose open hand clears the neighbours' points
-            n_c = k * config.clutter.candidate_factor
-            cands = sample_candidates(
-                view["cloud"], n_c, rng, config.candidates, config.trial.table_height
-            )
-            flex = _open_flex(
-                cands.T_world_palm, cands.preshape, view["cloud"], view["T_world_camera"], config
-            )
-            clear = clear_of_points(
-                cands.T_world_palm,
-                cands.preshape,
-                flex,
-                view["neighbour_cloud"],
-                config.trial.approach_m,
-                config.clutter,
-            )
-            keep = np.flatnonzero(clear)[:k]
-            if len(keep) == 0:
-                continue
+        chosen = _view_grasps(view, k, rng, config)
+        if chosen is None:
+            continue
+        T_palm, preshape, kind, flex, p_guide = chosen
         v = len(clouds)
         views["view_object"].append(name)
         views["T_world_obj"].append(view["T_world_obj"])
@@ -560,15 +647,15 @@ def generate_chunk(
         views["view_neighbours"].append(len(neighbours))
         clouds.append(view["cloud"].astype(np.float32))
         others = [(n.model.collision, n.T_world_obj) for n in neighbours]
-        for j in keep:
+        for j in range(len(preshape)):
             # the carry goes in any horizontal direction, turning either way
             heading = float(rng.uniform(0.0, 2.0 * math.pi))
             turn_sign = float(rng.choice((-1.0, 1.0)))
             r = run_trial(
                 view["model"].collision,
                 view["T_world_obj"],
-                cands.T_world_palm[j],
-                float(cands.preshape[j]),
+                T_palm[j],
+                float(preshape[j]),
                 replace(config.trial, drives=replace(config.trial.drives, proximal_open=flex[j])),
                 object_friction=view["friction"],
                 object_density=view["model"].density,
@@ -577,17 +664,19 @@ def generate_chunk(
                 neighbours=others,
             )
             trials["view_index"].append(v)
-            trials["T_world_palm"].append(cands.T_world_palm[j])
-            trials["preshape"].append(cands.preshape[j])
+            trials["T_world_palm"].append(T_palm[j])
+            trials["preshape"].append(preshape[j])
             trials["open_flex"].append(flex[j])
-            trials["kind"].append(cands.kind[j])
+            trials["kind"].append(kind[j])
+            if p_guide is not None:
+                guided.append(p_guide[j])
             trials["carry_heading"].append(heading)
             trials["carry_turn_sign"].append(turn_sign)
             for key, value in trial_outcome(r).items():
                 trials[key].append(value)
             if on_trial is not None:
                 on_trial()
-        done += len(keep)
+        done += len(preshape)
     cloud_arr = np.full((len(clouds), P, 3), np.nan, dtype=np.float32)
     for i, cl in enumerate(clouds):
         cloud_arr[i, : len(cl)] = cl
@@ -607,6 +696,8 @@ def generate_chunk(
         "carry_turn_sign": np.array(trials["carry_turn_sign"], dtype=np.int8),
         **{k: np.array(trials[k], dtype=dt) for k, dt in TRIAL_OUTCOME_DTYPES.items()},
     }
+    if config.guide.active:
+        out["p_grasp"] = np.array(guided, dtype=np.float32)
     if out_dir is not None:
         write_chunk(out_dir, index, out)
     return out

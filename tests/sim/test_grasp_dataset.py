@@ -200,3 +200,50 @@ def test_the_open_hand_setting_keeps_straight_runs_resumable():
 def test_load_dataset_reports_missing_file(tmp_path):
     with pytest.raises(InputError, match="pnp grasp gen"):
         load_dataset(tmp_path)
+
+
+def test_guided_trials_are_the_guides_best_grasps_of_the_view(tmp_path):
+    import shutil
+
+    from app.pipeline import default_grasp_model_path
+    from app.sim.grasp_dataset import GuideConfig, _guide_model, _view_grasps, generate_chunk
+
+    weights = str(default_grasp_model_path())
+    guide = GuideConfig(weights, pool=30, prior_samples=20)
+    config = DatasetConfig(**{**TINY.__dict__, "guide": guide})
+    view = _sample_view("cracker_box", config, np.random.default_rng(2))
+    rng = np.random.default_rng(9)
+    T, pre, kind, flex, p = _view_grasps(view, 4, rng, config)
+    assert T.shape == (4, 4, 4) and len(pre) == len(kind) == len(flex) == len(p) == 4
+    # the pool again, from the same draws: the chosen grasps are its 4 best by the guide's F
+    rng = np.random.default_rng(9)
+    cands = sample_candidates(view["cloud"], 30, rng, config.candidates)
+    scorer = _guide_model(weights).for_object(view["cloud"])
+    with torch.no_grad():
+        th = scorer.theta_from_world(
+            torch.as_tensor(cands.T_world_palm), torch.as_tensor(cands.preshape)
+        )
+        th_p = scorer.sample(20, seed=int(rng.integers(1 << 31))).double()
+        pool = scorer.success(torch.cat([th, th_p])).double().numpy()
+        again = scorer.success(scorer.theta_from_world(torch.as_tensor(T), torch.as_tensor(pre)))
+    assert np.allclose(np.sort(p)[::-1], np.sort(pool)[::-1][:4])
+    assert np.allclose(again.double().numpy(), p, atol=1e-5)  # p is the F of what is tried
+    assert np.all(np.diff(p) <= 0)
+
+    # the guide is part of what the data is: another model's choices do not resume as these
+    assert "guide" not in TINY.fingerprint()
+    fp = config.fingerprint()["guide"]
+    assert len(fp["sha256"]) == 64 and fp["pool"] == 30
+    other = tmp_path / "other.pt"
+    shutil.copy(weights, other)
+    with open(other, "ab") as f:
+        f.write(b"\0")
+    other_config = DatasetConfig(**{**TINY.__dict__, "guide": GuideConfig(str(other), 30, 20)})
+    assert other_config.fingerprint()["guide"]["sha256"] != fp["sha256"]
+    with pytest.raises(InputError, match=r"guide\.pool"):
+        GuideConfig(weights, pool=0)
+
+    # a guided chunk stores the guide's F of every trial
+    chunk = generate_chunk(0, 4, 3, config)
+    assert len(chunk["p_grasp"]) == len(chunk["label"]) == 4
+    assert np.all((chunk["p_grasp"] > 0.0) & (chunk["p_grasp"] < 1.0))
