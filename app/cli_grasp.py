@@ -76,9 +76,10 @@ def _cmd_gen(args: argparse.Namespace) -> int:
         pool = GuideConfig().pool if args.guide_pool is None else args.guide_pool
         if pool < 1:
             raise PnpError(f"--guide-pool: must be >= 1, got {pool}")
-        kw["guide"] = GuideConfig(args.guide, pool=pool)
-    elif args.guide_pool is not None:
-        raise PnpError("--guide-pool: needs --guide")
+        kw["guide"] = GuideConfig(args.guide, pool=pool, clear_table=args.guide_clear_table)
+    elif args.guide_pool is not None or args.guide_clear_table:
+        flag = "--guide-pool" if args.guide_pool is not None else "--guide-clear-table"
+        raise PnpError(f"{flag}: needs --guide")
     config = DatasetConfig(**kw)
     summary = generate_dataset(
         Path(args.out),
@@ -284,6 +285,12 @@ def register(subparsers, parser_class: type[argparse.ArgumentParser] | None = No
         type=int,
         default=None,
         help="with --guide: sampler candidates scored per view (default 200)",
+    )
+    p.add_argument(
+        "--guide-clear-table",
+        action="store_true",
+        help="with --guide: rank only the grasps whose hand clears the table as the planner "
+        "requires (the others it never chooses)",
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     p.add_argument("--json", action="store_true")

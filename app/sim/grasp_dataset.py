@@ -149,11 +149,16 @@ class GuideConfig:
         weights: the guide model's weights file; "" = no guide (the sampler's candidates).
         pool: sampler candidates scored per view.
         prior_samples: the model's prior samples scored beside them.
+        clear_table: only grasps the planner's table constraints allow are ranked: the closed
+            hand at the grasp ``PlannerConfig.grasp_clearance`` above the table, the open one
+            ``StraightLines.sweep_clearance`` (:func:`clear_of_table`); the planner never
+            chooses the others, so their trials teach it nothing.
     """
 
     weights: str = ""
     pool: int = 200
     prior_samples: int = 100
+    clear_table: bool = False
 
     def __post_init__(self) -> None:
         if self.pool < 1:
@@ -279,6 +284,8 @@ class DatasetConfig:
                 "pool": self.guide.pool,
                 "prior_samples": self.guide.prior_samples,
             }
+            if self.guide.clear_table:  # left out when off: the sets made before it resume
+                d["guide"]["clear_table"] = True
         if d["size_jitter"] == 0.0:
             del d["size_jitter"]
         if d["open_hand"] == "straight":
@@ -521,6 +528,37 @@ def _open_flex(
 _GUIDES: dict[str, object] = {}  # this process's guide models, by weights path
 
 
+def clear_of_table(
+    T_world_palm: np.ndarray, preshape: np.ndarray, open_flex: np.ndarray, table_height: float
+) -> np.ndarray:
+    """``(n,)`` whether each grasp's hand clears the table as the planner requires at the grasp
+    pose: the closed hand's points (the planner's, ``PlannerConfig.hand_points_per_link``)
+    ``PlannerConfig.grasp_clearance`` above it, the open hand's (``open_flex``, distal
+    straight) ``StraightLines.sweep_clearance``."""
+    import torch
+
+    from app.planning.arm import hand_points_palm
+    from app.planning.planner import PlannerConfig, StraightLines
+
+    c = PlannerConfig()
+    T = torch.as_tensor(np.asarray(T_world_palm, dtype=np.float64))
+    s = torch.as_tensor(np.asarray(preshape, dtype=np.float64))
+    ok = np.ones(len(s), dtype=bool)
+    closed = hand_points_palm(s, points_per_link=c.hand_points_per_link)
+    for flex in np.unique(np.asarray(open_flex, dtype=np.float64)):
+        rows = np.flatnonzero(np.asarray(open_flex) == flex)
+        opened = hand_points_palm(
+            s[rows], proximal=float(flex), distal=0.0, points_per_link=c.hand_points_per_link
+        )
+        for pts, margin, idx in (
+            (closed[rows], c.grasp_clearance, rows),
+            (opened, StraightLines().sweep_clearance, rows),
+        ):
+            z = (pts @ T[idx, :3, :3].transpose(1, 2) + T[idx, None, :3, 3])[..., 2]
+            ok[idx] &= (z.amin(1) - table_height >= margin).numpy()
+    return ok
+
+
 def _guide_model(path: str):
     from app.planning.grasp_model import GraspModel
 
@@ -577,6 +615,8 @@ def _view_grasps(view: dict, k: int, rng: np.random.Generator, config: DatasetCo
         )
     else:
         clear = np.ones(len(pre), dtype=bool)
+    if guide.active and guide.clear_table:
+        clear &= clear_of_table(T, pre, flex, config.trial.table_height)
     ok = np.flatnonzero(clear)
     if len(ok) == 0:
         return None

@@ -247,3 +247,26 @@ def test_guided_trials_are_the_guides_best_grasps_of_the_view(tmp_path):
     chunk = generate_chunk(0, 4, 3, config)
     assert len(chunk["p_grasp"]) == len(chunk["label"]) == 4
     assert np.all((chunk["p_grasp"] > 0.0) & (chunk["p_grasp"] < 1.0))
+
+
+def test_a_guide_that_clears_the_table_ranks_only_what_the_planner_allows():
+    from app.pipeline import default_grasp_model_path
+    from app.robot.model import HAND_DRIVES
+    from app.sim.grasp_dataset import GuideConfig, _view_grasps, clear_of_table
+
+    down = np.eye(4)
+    down[:3, :3] = [[1, 0, 0], [0, -1, 0], [0, 0, -1]]  # palm approach pointing down
+    T = np.stack([down.copy() for _ in range(3)])
+    T[:, :3, 3] = [[0.6, 0.0, 0.30], [0.6, 0.0, 0.02], [0.6, 0.0, 0.30]]
+    flex = [HAND_DRIVES.proximal_open] * 3
+    # high above the table: clear; its fingertips in the table: not; on a table 0.3 m up: not
+    assert clear_of_table(T, np.zeros(3), flex, 0.0).tolist() == [True, False, True]
+    assert not clear_of_table(T[:1], np.zeros(1), flex[:1], 0.3)[0]
+
+    guide = GuideConfig(str(default_grasp_model_path()), pool=40, clear_table=True)
+    config = DatasetConfig(objects=("duplo_2x4",), heldout_objects=(), guide=guide)
+    assert config.fingerprint()["guide"]["clear_table"] is True
+    view = _sample_view("duplo_2x4", config, np.random.default_rng(4))
+    chosen = _view_grasps(view, 4, np.random.default_rng(1), config)
+    T_c, pre, _, flex_c, _ = chosen
+    assert clear_of_table(T_c, pre, flex_c, config.trial.table_height).all()
