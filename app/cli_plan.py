@@ -109,7 +109,7 @@ def _cmd_plan(args: argparse.Namespace) -> int:
     model = load_grasp_model(args.weights)
 
     from app.plan_file import write_plan
-    from app.planning.motion import build_motion
+    from app.planning.motion import build_motion_or_next
     from app.planning.planner import JointPlanner, PlannerConfig, PlanResult
 
     inputs = load_planning_inputs(args.scene, seed=args.seed)
@@ -132,9 +132,12 @@ def _cmd_plan(args: argparse.Namespace) -> int:
     assert result is not None
 
     motion_result = None
+    choice = None
     if result.feasible:
-        motion_result = build_motion(result, inputs.planning_scene)
-        motion_ok, motion_reason = motion_result.success, motion_result.reason
+        choice = build_motion_or_next(result, inputs.planning_scene)
+        result, motion_result = choice.plan, choice.motion  # an alternative where it had none
+        motion_ok = choice.success
+        motion_reason = "" if choice.success else choice.reason
     else:
         motion_ok, motion_reason = False, "no motion for an infeasible plan"
     out = None
@@ -170,6 +173,10 @@ def _cmd_plan(args: argparse.Namespace) -> int:
             ),
             "motion_methods": dict(motion_result.path_methods) if motion_result else {},
             "motion_careful": bool(motion_result.careful) if motion_result else False,
+            # which plan the motion is of: 0 the best, k its k-th alternative (the plans before
+            # it had none: motion_tried says why); None without a motion
+            "motion_alternative": choice.alternative if choice is not None else None,
+            "motion_tried": list(choice.tried) if choice is not None else [],
             "out": out,
         }
     )
@@ -206,6 +213,17 @@ def _print_table(s: dict, motion_result) -> None:
         ("time", f"{s['time_s']:.2f} s"),
         ("starts", f"{s['n_feasible_starts']}/{s['n_starts']} feasible"),
         ("motion", "ok" if s["motion_ok"] else f"none: {s['motion_reason']}"),
+        *(
+            [
+                (
+                    "alternative",
+                    f"the best plan had none ({s['motion_tried'][0]}): this is the "
+                    f"next feasible plan, alternative {s['motion_alternative']}",
+                )
+            ]
+            if s.get("motion_alternative")
+            else []
+        ),
         (
             "motion time",
             "-" if s["motion_time_s"] is None else f"{s['motion_time_s']:.2f} s to build",

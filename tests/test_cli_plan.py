@@ -52,6 +52,8 @@ def test_json_run_plans_builds_the_motion_and_writes_the_plan_file(tmp_path, wei
         "motion_timings",
         "motion_methods",
         "motion_careful",
+        "motion_alternative",
+        "motion_tried",
         "out",
     ):
         assert key in doc, key
@@ -62,6 +64,11 @@ def test_json_run_plans_builds_the_motion_and_writes_the_plan_file(tmp_path, wei
         assert {"setup", "approach", "other"} <= set(doc["motion_timings"])
     else:
         assert doc["motion_time_s"] is None and doc["motion_timings"] == {}
+    # which plan the motion is of: the best (0) or an alternative after len(tried) without one
+    if doc["motion_ok"]:
+        assert doc["motion_alternative"] == len(doc["motion_tried"])
+    else:
+        assert doc["motion_alternative"] is None
     if doc["motion_ok"]:
         assert set(doc["motion_methods"]) == {"pre_grasp", "transfer"}
         assert "time_parameterize" in doc["motion_timings"]

@@ -4,7 +4,8 @@ For each scene and method (one *run*): render the scene's capture (:func:`app.si
 render_scene`, seed = the benchmark seed), perceive it and build the planning scene (both through
 :func:`app.pipeline.load_planning_inputs`, as ``pnp plan`` does), plan with
 :class:`~app.planning.planner.JointPlanner` (the shipped grasp model), build the motion
-(:func:`app.planning.motion.build_motion`) and execute it in SAPIEN
+(:func:`app.planning.motion.build_motion_or_next`: the plan's, or its next feasible
+alternative's where it has none) and execute it in SAPIEN
 (:func:`app.sim.executor.execute_motion`, objects at the capture's settled poses). Every run is
 written as ``OUT/runs/<scene>__<method>__s<seed>.json`` (atomically) as soon as it ends, so an
 interrupted benchmark resumes where it stopped: runs whose file exists are not run again.
@@ -469,7 +470,7 @@ def run_one(scene_path: Path, method: str, config: BenchConfig) -> dict[str, Any
 
     from app.bench.records import outcome_summary
     from app.pipeline import load_planning_inputs
-    from app.planning.motion import build_motion
+    from app.planning.motion import build_motion_or_next
     from app.planning.planner import PlanRequest
     from app.sim.executor import execute_motion
 
@@ -539,8 +540,14 @@ def run_one(scene_path: Path, method: str, config: BenchConfig) -> dict[str, Any
             return rec
         stage = "motion"
         t = time.perf_counter()
-        motion = build_motion(result, planning_scene, config.motion)
+        choice = build_motion_or_next(result, planning_scene, config.motion)
         timings["motion"] = time.perf_counter() - t
+        motion = choice.motion
+        if choice.alternative:  # the plan had no motion, an alternative of it has
+            result = choice.plan
+            rec["plan"] = result.summary()
+            rec["p_place"] = float(result.p_place)
+            rec["p_grasp"] = float(result.p_grasp)
         rec["motion"] = {
             "ok": bool(motion.success),
             "reason": motion.reason,
@@ -550,10 +557,12 @@ def run_one(scene_path: Path, method: str, config: BenchConfig) -> dict[str, Any
             "time_s": float(motion.timings.get("total", timings["motion"])),
             "methods": dict(motion.path_methods),
             "careful": bool(motion.careful),
+            "alternative": choice.alternative,
+            "tried": list(choice.tried),
         }
-        if not motion.success or motion.motion is None:
+        if not choice.success or motion.motion is None:
             rec["status"] = "no_motion"
-            rec["reason"] = f"motion: {motion.reason}"
+            rec["reason"] = f"motion: {choice.reason}"
             return rec
         stage = "simulate"
         t = time.perf_counter()

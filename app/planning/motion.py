@@ -112,11 +112,13 @@ from app.robot.model import (
 from app.types import JointTrajectory, MotionSegment, PickPlaceMotion
 
 __all__ = [
+    "MotionChoice",
     "MotionConfig",
     "MotionResult",
     "OccupiedClearance",
     "PhaseChecker",
     "build_motion",
+    "build_motion_or_next",
     "phase_checkers",
 ]
 
@@ -248,6 +250,77 @@ class MotionResult:
     path_methods: dict[str, PathMethod] = field(default_factory=dict)
     path_timings: dict[str, dict[str, float]] = field(default_factory=dict)
     careful: bool = False
+
+
+@dataclass
+class MotionChoice:
+    """What :func:`build_motion_or_next` built.
+
+    Attributes:
+        plan: the plan the motion is of: the one asked for, or the first of its
+            :attr:`~app.planning.planner.PlanResult.alternatives` with a motion (the plan asked
+            for when none has one).
+        motion: that plan's :class:`MotionResult`; when a plan before it had none, its
+            ``timings`` hold ``earlier_plans`` (the seconds of those builds), within ``total``.
+        alternative: 0 for the plan asked for, ``k`` for its ``k``-th alternative, None when
+            none has a motion.
+        tried: why each plan before had no motion (best first; every plan's when none has one).
+    """
+
+    plan: PlanResult
+    motion: MotionResult
+    alternative: int | None
+    tried: tuple[str, ...] = ()
+
+    @property
+    def success(self) -> bool:
+        return self.alternative is not None
+
+    @property
+    def reason(self) -> str:
+        """For people: "" with a motion of the plan asked for; else what happened."""
+        if self.alternative == 0:
+            return ""
+        if self.alternative is not None:
+            return (
+                f"the plan had no motion ({self.tried[0]}): the motion is of the next feasible "
+                f"plan (alternative {self.alternative}, F {self.plan.p_grasp:.2f}, "
+                f"H {self.plan.p_place:.2f})"
+            )
+        more = len(self.tried) - 1
+        if more <= 0:
+            return self.motion.reason
+        return f"{self.motion.reason} (and none for its {more} alternative plans either)"
+
+
+def build_motion_or_next(
+    result: PlanResult, scene: PlanningScene, config: MotionConfig | None = None
+) -> MotionChoice:
+    """The motion of ``result`` or, where it has none, of the first of its alternatives (the
+    next best feasible starts of the same solve,
+    :attr:`~app.planning.planner.PlannerConfig.alternatives`) that has
+    one. An infeasible plan gets no motion (and has no alternatives).
+
+    Returns:
+        A :class:`MotionChoice`: which plan, its motion, and why the plans before had none.
+    """
+    plans = (result, *result.alternatives) if result.feasible else (result,)
+    tried: list[str] = []
+    spent = 0.0
+    first = None
+    for k, plan in enumerate(plans):
+        motion = build_motion(plan, scene, config)
+        if motion.success:
+            if k:
+                motion.timings["earlier_plans"] = spent
+                motion.timings["total"] += spent
+            return MotionChoice(plan, motion, k, tuple(tried))
+        if first is None:
+            first = motion
+        tried.append(motion.reason)
+        spent += float(motion.timings.get("total", 0.0))
+    assert first is not None
+    return MotionChoice(result, first, None, tuple(tried))
 
 
 def is_careful(result: PlanResult) -> bool:

@@ -418,6 +418,11 @@ class PlannerConfig:
         caution_p_grasp: a feasible plan whose F is below this carries a
             ``low_grasp_confidence`` :class:`Caution` (README, "Grasp confidence": executed
             plans rated this low are placed far less often than the others).
+        alternatives: feasible starts kept beside the plan, next best first
+            (:attr:`PlanResult.alternatives`: what the motion falls back to when the plan has
+            none, :func:`app.planning.motion.build_motion_or_next`); starts whose grasp and
+            placement palm positions are both within ``alternative_distinct_m`` of a kept one
+            are the same plan and left out.
         seed: seeds the MDN samples, IK restarts and k-means.
     """
 
@@ -458,6 +463,8 @@ class PlannerConfig:
     continuation_al: ALConfig = field(default_factory=_continuation_budget)
     max_continuation_steps: int = 3
     caution_p_grasp: float = 0.1
+    alternatives: int = 3
+    alternative_distinct_m: float = 0.005
     seed: int = 0
 
     @property
@@ -667,6 +674,8 @@ class PlanResult:
             start, its value and what the operator can change); None for a feasible plan.
         cautions: what the operator should know about a feasible plan (:func:`plan_cautions`).
         starts: every start's solution (:class:`StartSolutions`).
+        alternatives: the next best feasible starts as plans of their own, best first
+            (:attr:`PlannerConfig.alternatives`; each without alternatives or starts).
     """
 
     method: str
@@ -691,6 +700,7 @@ class PlanResult:
     infeasibility: Infeasibility | None = None
     cautions: tuple[Caution, ...] = ()
     starts: StartSolutions | None = field(default=None, repr=False)
+    alternatives: tuple[PlanResult, ...] = field(default=(), repr=False)
 
     def summary(self) -> dict:
         """JSON-ready summary (the CLI's ``--json`` fields)."""
@@ -1878,34 +1888,20 @@ class JointPlanner:
             violations={k: v for k, v in per.items() if v > c.feasibility_tol},
         )
 
-    def _result(
+    def _one_result(
         self,
         prob: _Problem,
         request: PlanRequest,
+        x: torch.Tensor,
+        t: dict[str, torch.Tensor],
+        viol: dict[str, torch.Tensor],
+        feasible: torch.Tensor,
         solved: _Solved,
-        iterations: int,
-        timings: dict[str, float],
+        b: int,
     ) -> PlanResult:
+        """The plan of start ``b`` of the solved batch ``x (B, 15)`` (its terms ``t`` and
+        violations ``viol``), without iterations, timings, starts or alternatives."""
         c = self.config
-        x = solved.x
-        viol = prob.violations(x)
-        worst = torch.stack(list(viol.values()), 1).amax(1)
-        feasible = worst <= c.feasibility_tol
-        with torch.no_grad():
-            t = prob.terms(x)
-        log_joint = t["log_F"] + t["log_H"]
-        if request.method == "sequential":
-            # The grasp was fixed by stage 1; pick the best placement for it.
-            score = t["log_H"]
-        else:
-            score = log_joint
-        # Only an eligible start can be the plan (the alpha continuation's guard); the previous
-        # alpha's plan always is, so a feasible batch keeps a plan.
-        pick = feasible if solved.eligible is None else feasible & solved.eligible
-        if not bool(pick.any()):
-            pick = feasible
-        score = torch.where(pick, score, torch.full_like(score, -torch.inf))
-        b = int(torch.argmax(score)) if bool(feasible.any()) else int(torch.argmin(worst))
         per = {k: float(v[b]) for k, v in viol.items()}
         ok = {k: v <= c.feasibility_tol for k, v in per.items()}
         is_feasible = bool(feasible[b])
@@ -1940,8 +1936,8 @@ class JointPlanner:
             p_joint=F * H,
             violations=per,
             constraint_ok=ok,
-            iterations=iterations,
-            timings=dict(timings),
+            iterations=0,
+            timings={},
             T_move=t["T_move"][b].numpy().copy(),
             start_feasible=feasible.numpy().copy(),
             n_starts=int(x.shape[0]),
@@ -1951,6 +1947,55 @@ class JointPlanner:
             cautions=plan_cautions(is_feasible, F, c),
             target=request.target,
             alpha=float(request.alpha),
+        )
+
+    def _result(
+        self,
+        prob: _Problem,
+        request: PlanRequest,
+        solved: _Solved,
+        iterations: int,
+        timings: dict[str, float],
+    ) -> PlanResult:
+        c = self.config
+        x = solved.x
+        viol = prob.violations(x)
+        worst = torch.stack(list(viol.values()), 1).amax(1)
+        feasible = worst <= c.feasibility_tol
+        with torch.no_grad():
+            t = prob.terms(x)
+        log_joint = t["log_F"] + t["log_H"]
+        if request.method == "sequential":
+            # The grasp was fixed by stage 1; pick the best placement for it.
+            score = t["log_H"]
+        else:
+            score = log_joint
+        # Only an eligible start can be the plan (the alpha continuation's guard); the previous
+        # alpha's plan always is, so a feasible batch keeps a plan.
+        pick = feasible if solved.eligible is None else feasible & solved.eligible
+        if not bool(pick.any()):
+            pick = feasible
+        score = torch.where(pick, score, torch.full_like(score, -torch.inf))
+        b = int(torch.argmax(score)) if bool(feasible.any()) else int(torch.argmin(worst))
+        best = self._one_result(prob, request, x, t, viol, feasible, solved, b)
+        alternatives = []
+        if bool(feasible[b]):
+            palms = torch.stack([t["T_g"][:, :3, 3], t["T_p"][:, :3, 3]], 1)  # (B, 2, 3)
+            kept = [b]
+            for i in torch.argsort(score, descending=True).tolist():
+                if len(alternatives) >= c.alternatives or not bool(pick[i]) or i in kept:
+                    continue
+                apart = (palms[i] - palms[kept]).norm(dim=-1)  # (kept, 2)
+                if bool((apart < c.alternative_distinct_m).all(1).any()):
+                    continue  # the same plan as one kept
+                kept.append(i)
+                alt = self._one_result(prob, request, x, t, viol, feasible, solved, i)
+                alternatives.append(replace(alt, iterations=iterations, timings=dict(timings)))
+        return replace(
+            best,
+            iterations=iterations,
+            timings=dict(timings),
+            alternatives=tuple(alternatives),
             starts=StartSolutions(
                 T_world_palm_grasp=t["T_g"].detach().numpy().copy(),
                 preshape=x[:, 7].detach().numpy().copy(),

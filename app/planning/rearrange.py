@@ -826,10 +826,12 @@ def plan_sequence(
         tasks: from :func:`resolve_tasks`.
         order: ``"auto"`` (a topological order, :func:`task_order`) or ``"given"``.
         method: the planner's method for every task.
-        motions: build each feasible plan's motion (:func:`app.planning.motion.build_motion`):
-            the first starts at ``motion_config.q_home``, each next one where the previous one
-            ends (its retreat, as long as the approach's standoff: the open hand clear of the
-            object it placed), so the motions chain.
+        motions: build each feasible plan's motion
+            (:func:`app.planning.motion.build_motion_or_next`: the plan's, or its next feasible
+            alternative's where it has none, which then is the task's plan): the first starts
+            at ``motion_config.q_home``, each next one where the previous one ends (its
+            retreat, as long as the approach's standoff: the open hand clear of the object it
+            placed), so the motions chain.
         motion_config: :class:`~app.planning.motion.MotionConfig` (defaults).
 
     Yields:
@@ -841,7 +843,7 @@ def plan_sequence(
     """
     from dataclasses import replace
 
-    from app.planning.motion import MotionConfig, build_motion
+    from app.planning.motion import MotionConfig, build_motion_or_next
     from app.planning.planner import NoFeasiblePlan, PlanRequest, PlanResult
 
     t0 = time.perf_counter()
@@ -907,7 +909,8 @@ def plan_sequence(
         assert result is not None
         motion = None
         if motions and result.feasible:
-            motion = build_motion(result, ps, mc)
+            choice = build_motion_or_next(result, ps, mc)
+            result, motion = choice.plan, choice.motion  # an alternative where it had none
             if motion.success:
                 mc = replace(
                     mc, q_home=tuple(float(v) for v in motion.motion.segments[-1].trajectory.q[-1])

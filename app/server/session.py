@@ -1115,19 +1115,25 @@ class Session:
         if not job.result.feasible:
             job.motion_reason = f"no motion for an infeasible plan: {job.result.reason}"
             return
-        from app.planning.motion import MotionConfig, build_motion
+        from app.planning.motion import MotionConfig, build_motion_or_next
 
         config = MotionConfig(seed=self.settings.seed)
         if self._driver is not None:  # start where the robot is now
             st = self._driver.state()
             if st.connected and not st.busy:
                 config = replace(config, q_home=tuple(float(v) for v in st.q))
-        mr = build_motion(job.result, scene.inputs.planning_scene, config)
-        job.motion_info = motion_info(mr)
-        if mr.success:
+        choice = build_motion_or_next(job.result, scene.inputs.planning_scene, config)
+        job.result = choice.plan  # an alternative of the plan where it had no motion
+        mr = choice.motion
+        job.motion_info = motion_info(mr) | {
+            "alternative": choice.alternative,
+            "tried": list(choice.tried),
+            "note": choice.reason if choice.success else "",
+        }
+        if choice.success:
             job.motion = mr.motion
         else:
-            job.motion_reason = f"no collision-free motion: {mr.reason}"
+            job.motion_reason = f"no collision-free motion: {choice.reason}"
 
     # ------------------------------------------------------------------ simulation
 

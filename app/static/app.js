@@ -297,7 +297,8 @@ function motionText(m) {
   const how = Object.entries(m.methods || {}).map(([k, v]) => k + " " + v).join(", ");
   return "motion built in " + fmt(m.time_s, 2) + " s" + (how ? " (" + how + ")" : "") +
     (m.duration_s ? ", " + fmt(m.duration_s, 1) + " s long" : "") +
-    (m.careful ? ", carried carefully (half speed)" : "");
+    (m.careful ? ", carried carefully (half speed)" : "") +
+    (m.alternative ? "; " + m.note : "");
 }
 
 function showMotion(ev) {

@@ -148,6 +148,9 @@ def test_every_run_is_stored_with_every_field(bench) -> None:
         if rec["motion"] is not None:  # the seconds it took to build, step by step
             steps = {k: v for k, v in rec["motion"]["timings"].items() if k != "total"}
             assert sum(steps.values()) == pytest.approx(rec["motion"]["time_s"])
+            # the plan's motion, or an alternative's after the plans before had none
+            alt = rec["motion"]["alternative"]
+            assert alt == (len(rec["motion"]["tried"]) if rec["motion"]["ok"] else None)
         if rec["status"] == "executed":
             o = rec["outcome"]
             for k in (

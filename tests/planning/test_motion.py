@@ -469,3 +469,37 @@ def test_sphere_clearance_has_the_sign_of_the_exact_distance():
     tol = 1e-12
     assert bool((fast[free] <= exact[free] + tol).all())
     assert bool((fast[~free] >= exact[~free] - tol).all())
+
+
+def test_a_plan_without_a_motion_falls_back_to_its_next_alternative():
+    from app.planning.motion import build_motion_or_next
+
+    # The best plan places the can under a slab (its descent from above runs into it); its
+    # alternative places it where the `planned` fixture does, in the open.
+    blocked = np.array([0.15, 0.12, 0.005])
+    slab = _box([0.64, -0.14, 0.17], [0.76, -0.02, 0.19], n=3000, seed=3)
+    Z_E = np.vstack([_box([0.70, -0.45, 0.0], [0.76, -0.39, 0.15]), slab])
+    best, scene = _plan(Z_E, blocked, seed=IK_SEED)
+    alt, _ = _plan(Z_E, seed=IK_SEED)
+    alone = build_motion(best, scene, MotionConfig())
+    assert not alone.success and alone.failed_phase in ("transfer", "descend")
+
+    choice = build_motion_or_next(replace(best, alternatives=(alt,)), scene, MotionConfig())
+    assert choice.success and choice.alternative == 1 and choice.plan is alt
+    assert choice.motion.success and choice.tried == (alone.reason,)
+    assert np.array_equal(choice.motion.motion.phase("descend").trajectory.q[-1], alt.place.q)
+    assert "next feasible plan" in choice.reason and alone.reason in choice.reason
+    # the failed build's time is part of the motion's, and the steps still add up to it
+    steps = {k: v for k, v in choice.motion.timings.items() if k != "total"}
+    assert steps["earlier_plans"] > 0.0
+    assert sum(steps.values()) == pytest.approx(choice.motion.timings["total"], rel=1e-9)
+
+    # a plan with a motion is its own; one without and no alternative keeps its reason
+    ok = build_motion_or_next(alt, scene, MotionConfig())
+    assert ok.alternative == 0 and ok.reason == "" and "earlier_plans" not in ok.motion.timings
+    none = build_motion_or_next(best, scene, MotionConfig())
+    assert not none.success and none.alternative is None and none.plan is best
+    assert none.reason == alone.reason and none.tried == (alone.reason,)
+    both = build_motion_or_next(replace(best, alternatives=(best,)), scene, MotionConfig())
+    assert both.alternative is None and len(both.tried) == 2
+    assert "none for its 1 alternative plans either" in both.reason

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import replace
 
@@ -162,6 +163,22 @@ def test_joint_plan_streams_iterates_then_a_result_that_honours_the_constraints(
     want = float(open_flex_for(T_g, pre, torch.as_tensor(np.asarray(scene.Z_O)))[0])
     assert result.grasp.open_flex == want
     assert result.summary()["grasp"]["open_flex"] == want
+    # The alternatives (what the motion falls back to): other feasible starts as plans of their
+    # own, best first, none the same plan as the best or as each other.
+    alts = result.alternatives
+    assert 1 <= len(alts) <= SMALL.alternatives
+    assert all(a.feasible and max(a.violations.values()) <= SMALL.feasibility_tol for a in alts)
+    joints = [result.p_joint] + [a.p_joint for a in alts]
+    assert joints == sorted(joints, reverse=True)
+    palms = [(r.grasp.T_world_palm[:3, 3], r.place.T_world_palm[:3, 3]) for r in (result, *alts)]
+    for (g1, p1), (g2, p2) in itertools.combinations(palms, 2):
+        far = max(np.linalg.norm(g1 - g2), np.linalg.norm(p1 - p2))
+        assert far >= SMALL.alternative_distinct_m
+    for a in alts:  # each is one of the starts, whole: its T_move moves its grasp to its place
+        i = int(np.argmin(np.abs(st.p_grasp - a.p_grasp) + np.abs(st.p_place - a.p_place)))
+        np.testing.assert_allclose(st.T_world_palm_grasp[i], a.grasp.T_world_palm)
+        np.testing.assert_allclose(a.T_move @ a.grasp.T_world_palm, a.place.T_world_palm, atol=1e-6)
+        assert a.alternatives == () and a.starts is None
 
 
 def test_the_open_hand_of_each_start_is_the_one_its_object_needs(scene_and_task, model):

@@ -180,6 +180,7 @@ def _plan_stream_simulate_commit(client):
     assert built["status"] == "done" and built["ok"] and built["time_s"] > 0
     assert sum(built["timings"].values()) == pytest.approx(built["time_s"])
     assert set(built["methods"]) == {"pre_grasp", "transfer"}
+    assert built["alternative"] == len(built["tried"])  # 0: the plan's own motion
     its = [d["iteration"] for e, d in events if e == "iterate"]
     assert its == sorted(its)
     first, last = events[0][1], [d for e, d in events if e == "iterate"][-1]
