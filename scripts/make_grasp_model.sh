@@ -1,23 +1,20 @@
 #!/usr/bin/env bash
 # Regenerate the grasp weights from nothing: the sampled trials, three rounds of the planner's
-# own grasps (each mined with the model of the round before) and the two models trained on all
-# of it (docs/GRASP_DATA_CARD.md, "The shipped run").
+# own grasps (each mined with the model of the round before), random shapes, two rounds of
+# guided trials (each guided by the companion trained on everything before it) and the two
+# models trained on all of it (docs/GRASP_DATA_CARD.md, "The shipped run").
 #
-#   bash scripts/make_grasp_model.sh                     # about 80 minutes on a fast machine
+#   bash scripts/make_grasp_model.sh                     # about 2 hours on a fast machine
 #   OPEN_HAND=straight bash scripts/make_grasp_model.sh  # every trial opening the hand straight
 #
 # OPEN_HAND=per_grasp (the default): every trial opens the hand as the robot does (straight or
 # spread per grasp, chosen on the view's points and their unseen side: README, "The open
 # hand"), releases spread as it does and fails a release that throws or shoves the object
-# (`knocked`), into data/grasps/run7-pg3, mineB-pg3, mineD-pg3, mineE-pg3; round 1 is mined with
-# the shipped weights (commit bedc07f, read from git); the models are written to runs/w-pg3/
-# (WEIGHTS_DIR=DIR: to DIR), to be benchmarked against the shipped ones before they replace
-# them. Made 2026-12-25 and not shipped: they placed no more objects than the shipped weights
-# (docs/GRASP_DATA_CARD.md, "The -pg3 sets").
-# The shipped weights are this script's per_grasp steps as they were at commit bedc07f (the
-# open hand chosen on the observed points alone, data run6-pg2, mineB-pg2, mineD-pg2,
-# mineE-pg2, round 1 mined with the weights of commit db34d52): run that commit's script in a
-# checkout of it to remake them.
+# (`knocked`), into data/grasps/run7-pg3, mineB-pg3, mineD-pg3, mineE-pg3, prim7-pg3,
+# guide8-pg3, guide9-pg3; round 1 of the mining is mined with the weights of commit bedc07f
+# (read from git); the models are written to runs/w-pg3/ (WEIGHTS_DIR=DIR: to DIR), to be
+# benchmarked against the shipped ones before they replace them. The weights shipped since
+# 2026-12-25 are these steps (docs/GRASP_DATA_CARD.md, "Guided sets").
 # OPEN_HAND=straight makes the same steps with every trial opening the hand straight (the data
 # of the weights shipped 2026-12-19 .. 2026-12-21: run5, mineB, mineD, mineE, round 1 mined with
 # the weights of commit 1273f83), into runs/w-straight-all.pt and runs/w-straight-heldout.pt.
@@ -76,6 +73,28 @@ gen=(--open-hand "$OPEN_HAND")
   "$PNP" grasp mine --out data/grasps/mineE$S --weights runs/w5BD$S-all.pt --scenes 300 --seed 3 --workers 2 "${gen[@]}"
 
 data=($run data/grasps/mineB$S data/grasps/mineD$S data/grasps/mineE$S)
+if [ "$OPEN_HAND" = per_grasp ]; then
+  # Random boxes and cylinders, then two rounds of guided trials: on new views of every type
+  # but the held-out ones, the grasps the companion trained on everything before rates best
+  # (docs/GRASP_DATA_CARD.md, "Guided sets"); the second round ranks only the grasps whose
+  # hand clears the table as the planner requires.
+  trained=(cracker_box mustard_bottle pitcher gelatin_box potted_meat_can bleach_bottle mug
+    duplo_2x2 duplo_2x4 duplo_1x2 random_box random_cylinder)
+  objects=$(IFS=,; echo "${trained[*]}")
+  [ -f data/grasps/prim7$S/grasps.npz ] ||
+    "$PNP" grasp gen --out data/grasps/prim7$S --trials 8000 --workers 2 --seed 7 --objects random_box,random_cylinder "${gen[@]}"
+  data+=(data/grasps/prim7$S)
+  [ -f runs/w-heldout-prim$S.pt ] ||
+    "$PNP" grasp train --data "${data[@]}" --out runs/w-heldout-prim$S.pt --epochs 12 --threads 2
+  [ -f data/grasps/guide8$S/grasps.npz ] ||
+    "$PNP" grasp gen --out data/grasps/guide8$S --trials 6000 --workers 2 --seed 8 --objects "$objects" --guide runs/w-heldout-prim$S.pt "${gen[@]}"
+  data+=(data/grasps/guide8$S)
+  [ -f runs/w-heldout-guide$S.pt ] ||
+    "$PNP" grasp train --data "${data[@]}" --out runs/w-heldout-guide$S.pt --epochs 12 --threads 2
+  [ -f data/grasps/guide9$S/grasps.npz ] ||
+    "$PNP" grasp gen --out data/grasps/guide9$S --trials 6000 --workers 2 --seed 9 --objects "$objects" --guide runs/w-heldout-guide$S.pt --guide-clear-table "${gen[@]}"
+  data+=(data/grasps/guide9$S)
+fi
 # The main model trains on every object type; its companion keeps the default held-out
 # types (sugar_box, tomato_soup_can) out, for the held-out measures and tests.
 "$PNP" grasp train --data "${data[@]}" --out "$final" --epochs 12 --threads 2 --heldout "" --json

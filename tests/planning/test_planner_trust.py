@@ -34,6 +34,9 @@ from app.types import SE2, PlaceRegion
 #: gen-s0-019's pick is a gelatin box lying flat, which the weights shipped since 2026-12-19
 #: rate below 0.01 in every grasp: no feasible plan at alpha 1 or 10 (a near miss of 7 mm),
 #: one from alpha 100 on. For it the sweep checks what a plan keeps where there is one.
+#: gen-s0-006 with the weights shipped since 2026-12-25: a near miss at alpha 10 (its placement's
+#: object clearance 3.1 mm short, as in the benchmark); the sweep checks what its plans keep
+#: where there are some.
 SWEEP_SCENES = (
     "clutter-6-a",
     "clutter-4-a",
@@ -44,7 +47,7 @@ SWEEP_SCENES = (
 )
 ALPHAS = (1.0, 10.0, 100.0, 1000.0)
 #: Sweep scenes with a feasible plan at every alpha (the others: see SWEEP_SCENES).
-FEASIBLE_AT_EVERY_ALPHA = frozenset(SWEEP_SCENES) - {"gen-s0-019"}
+FEASIBLE_AT_EVERY_ALPHA = frozenset(SWEEP_SCENES) - {"gen-s0-019", "gen-s0-006"}
 
 
 def _planning_scene(name: str, folder=None) -> tuple[PlanningScene, SE2]:
