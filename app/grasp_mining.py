@@ -191,6 +191,7 @@ def mine_scene(scene_path: Path, config: MiningConfig, planner) -> dict[str, np.
     from app.objects.library import build_object
     from app.pipeline import load_planning_inputs
     from app.planning.planner import PlanRequest
+    from app.sim.grasp_candidates import approach_kind
     from app.sim.grasp_dataset import trial_outcome
     from app.sim.grasp_trials import TrialConfig, run_trial
 
@@ -260,7 +261,7 @@ def mine_scene(scene_path: Path, config: MiningConfig, planner) -> dict[str, np.
             "T_world_palm": T_palm,
             "preshape": preshape,
             "open_flex": flex,
-            "kind": 0 if T_palm[2, 2] < -math.cos(math.radians(45.0)) else 1,
+            "kind": int(approach_kind(T_palm)),
             "carry_heading": heading,
             "carry_turn_sign": turn_sign,
             **trial_outcome(r),

@@ -11,6 +11,7 @@ cloud from the simulated D455, and Reflex palm poses sampled from that cloud (ne
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -24,6 +25,7 @@ __all__ = [
     "CandidateConfig",
     "GraspCandidates",
     "ViewConfig",
+    "approach_kind",
     "random_camera",
     "render_object_cloud",
     "render_view_clouds",
@@ -32,6 +34,14 @@ __all__ = [
 ]
 
 KIND_TOP, KIND_SIDE = 0, 1
+
+
+def approach_kind(T_world_palm: np.ndarray) -> np.ndarray:
+    """``(n,)`` int8 kind of grasps ``(n, 4, 4)`` not sampled here (the planner's, a model's prior
+    samples) read off their approach: ``KIND_TOP`` where the palm's approach axis points more
+    than 45 deg down, else ``KIND_SIDE``."""
+    down = np.asarray(T_world_palm)[..., 2, 2] < -math.cos(math.radians(45.0))
+    return np.where(down, KIND_TOP, KIND_SIDE).astype(np.int8)
 
 
 @dataclass(frozen=True)

@@ -46,6 +46,7 @@ from app.errors import InputError, PerceptionError
 from app.sim.grasp_candidates import (
     CandidateConfig,
     ViewConfig,
+    approach_kind,
     random_camera,
     render_view_clouds,
     rest_poses,
@@ -543,19 +544,21 @@ def clear_of_table(
     c = PlannerConfig()
     T = torch.as_tensor(np.asarray(T_world_palm, dtype=np.float64))
     s = torch.as_tensor(np.asarray(preshape, dtype=np.float64))
-    ok = np.ones(len(s), dtype=bool)
+    flex = np.asarray(open_flex, dtype=np.float64)
+
+    def lowest(points: torch.Tensor, rows: np.ndarray) -> np.ndarray:  # palm frame -> world z
+        z = points @ T[rows, 2, :3, None] + T[rows, 2, 3, None, None]
+        return z[..., 0].amin(1).numpy() - table_height
+
+    rows = np.arange(len(s))
     closed = hand_points_palm(s, points_per_link=c.hand_points_per_link)
-    for flex in np.unique(np.asarray(open_flex, dtype=np.float64)):
-        rows = np.flatnonzero(np.asarray(open_flex) == flex)
+    ok = lowest(closed, rows) >= c.grasp_clearance
+    for f in np.unique(flex):  # the open hands, straight and spread
+        rows = np.flatnonzero(flex == f)
         opened = hand_points_palm(
-            s[rows], proximal=float(flex), distal=0.0, points_per_link=c.hand_points_per_link
+            s[rows], proximal=float(f), distal=0.0, points_per_link=c.hand_points_per_link
         )
-        for pts, margin, idx in (
-            (closed[rows], c.grasp_clearance, rows),
-            (opened, StraightLines().sweep_clearance, rows),
-        ):
-            z = (pts @ T[idx, :3, :3].transpose(1, 2) + T[idx, None, :3, 3])[..., 2]
-            ok[idx] &= (z.amin(1) - table_height >= margin).numpy()
+        ok[rows] &= lowest(opened, rows) >= StraightLines().sweep_clearance
     return ok
 
 
@@ -601,20 +604,15 @@ def _view_grasps(view: dict, k: int, rng: np.random.Generator, config: DatasetCo
                 T = np.concatenate([T, T_p.numpy()])
                 pre = np.concatenate([pre, np.clip(pre_p.numpy(), 0.0, 0.5 * math.pi)])
                 # a prior sample's kind by its approach, as the mined grasps'
-                top = T_p.numpy()[:, 2, 2] < -math.cos(math.radians(45.0))
-                kind = np.concatenate([kind, np.where(top, 0, 1).astype(kind.dtype)])
+                kind = np.concatenate([kind, approach_kind(T_p.numpy()).astype(kind.dtype)])
                 theta = torch.cat([theta, theta_p])
             p = scorer.success(theta).double().numpy()
-    if not neighbours and not guide.active:
-        flex = _open_flex(T, pre, view["cloud"], view["T_world_camera"], config)
-        return T, pre, kind, flex, None
     flex = np.asarray(_open_flex(T, pre, view["cloud"], view["T_world_camera"], config))
+    clear = np.ones(len(pre), dtype=bool)
     if neighbours:  # only candidates whose open hand clears the neighbours' points
-        clear = clear_of_points(
+        clear &= clear_of_points(
             T, pre, flex, view["neighbour_cloud"], config.trial.approach_m, config.clutter
         )
-    else:
-        clear = np.ones(len(pre), dtype=bool)
     if guide.active and guide.clear_table:
         clear &= clear_of_table(T, pre, flex, config.trial.table_height)
     ok = np.flatnonzero(clear)
