@@ -151,11 +151,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         data = with_heldout(data, _names(args.heldout))
     split = split_dataset(data, seed=args.seed)
     config = TrainConfig(
-        epochs=args.epochs,
-        seed=args.seed,
-        num_threads=args.threads,
-        mirror=args.mirror,
-        rank_weight=args.rank_weight,
+        epochs=args.epochs, seed=args.seed, num_threads=args.threads, mirror=args.mirror
     )
 
     def progress(p) -> None:
@@ -347,7 +343,6 @@ def register(subparsers, parser_class: type[argparse.ArgumentParser] | None = No
         help="also train on each view's mirror images (better held-out ranking of candidates, "
         "worse optimised plans: see README)",
     )
-    p.add_argument("--rank-weight", type=float, default=0.0, help="within-view ranking loss")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_cmd_train)
 

@@ -64,9 +64,6 @@ class TrainConfig:
             the hand is symmetric about its own x-z plane (fingers 1 and 2 swap), and gravity
             is along z. Off by default: it ranks held-out candidates better but the planner's
             optimised grasps execute worse (README, "Grasp model").
-        rank_weight: weight of the within-view ranking loss (:func:`within_view_rank_loss`):
-            for every successful and failed trial of the same view, the softplus of the failed
-            one's logit minus the successful one's. 0 (the default) trains with BCE alone.
         model: the architecture to train.
     """
 
@@ -83,7 +80,6 @@ class TrainConfig:
     keep_best: bool = True
     calibrate: bool = True
     mirror: bool = False
-    rank_weight: float = 0.0
     model: GraspModelConfig = field(default_factory=GraspModelConfig)
 
     def __post_init__(self) -> None:
@@ -235,19 +231,6 @@ def _batches(groups: dict[int, torch.Tensor], order: list[int], cfg: TrainConfig
 def _pack(views: list[int], trials: list[torch.Tensor]):
     local = torch.cat([torch.full((t.numel(),), i, dtype=torch.long) for i, t in enumerate(trials)])
     return torch.tensor(views, dtype=torch.long), torch.cat(trials), local
-
-
-def within_view_rank_loss(
-    logits: torch.Tensor, labels: torch.Tensor, local: torch.Tensor
-) -> torch.Tensor | None:
-    """Mean ``softplus(z_failed - z_successful)`` over the (successful, failed) trial pairs of
-    each view (``local`` ``(T,)``: the trial's view in the batch); None without such a pair."""
-    succ = labels > 0.5
-    pair = (local[:, None] == local[None, :]) & succ[:, None] & ~succ[None, :]
-    if not bool(pair.any()):
-        return None
-    i, j = torch.nonzero(pair, as_tuple=True)
-    return F.softplus(logits[j] - logits[i]).mean()
 
 
 def mirror_views(
@@ -468,10 +451,6 @@ def _train(voxels, dims, view_index, theta, labels, cfg, progress, t0):
             yb = y[trials]
             bce = F.binary_cross_entropy_with_logits(logits, yb, pos_weight=pos_weight)
             loss = bce
-            if cfg.rank_weight > 0.0:
-                rank = within_view_rank_loss(logits, yb, local)
-                if rank is not None:
-                    loss = loss + cfg.rank_weight * rank
             succ = yb > 0.5
             if bool(succ.any()):
                 nll = -prior.log_prob(f_trial[succ].detach(), thb[succ]).mean()
