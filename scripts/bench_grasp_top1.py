@@ -18,8 +18,13 @@ mean hold rate of the top-1 grasps over the ``R`` carries and the share that hel
 how often the best of them (by its hold rate over the ``R`` carries) holds: what a perfect
 re-ranking of the model's ``K`` best would reach.
 
+Other models on the same views: ``--compare W2 [W3 ...]`` scores the same candidates (the
+first model's prior samples among them) with each further model and with the mean F of all of
+them, and re-simulates each one's top-1 too (a grasp two of them pick is carried once), so their
+top-1 rates are paired with the first model's (``compare`` in the output).
+
     .venv/bin/python scripts/bench_grasp_top1.py [--poses 25] [--candidates 200] [--seed 1]
-        [--open-hand per_grasp|straight] [--repeats 1] [--top 1]
+        [--open-hand per_grasp|straight] [--repeats 1] [--top 1] [--compare W2 ...]
 """
 
 from __future__ import annotations
@@ -50,6 +55,7 @@ def main() -> int:
     parser.add_argument("--open-hand", choices=OPEN_HANDS, default="per_grasp")
     parser.add_argument("--repeats", type=int, default=1, help="carries per re-simulated grasp")
     parser.add_argument("--top", type=int, default=1, help="best-scored grasps re-simulated")
+    parser.add_argument("--compare", nargs="+", default=[], help="further weights, paired")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
     if args.repeats < 1 or args.top < 1:
@@ -69,6 +75,9 @@ def main() -> int:
     hold_rate: dict[str, list[float]] = {}  # top-1, over the carries
     best_of_top: dict[str, list[float]] = {}  # the best of the top K, over the carries
     reasons: dict[str, int] = {}  # of the top-1 grasps' failed carries
+    others = [load_grasp_model(Path(w)) for w in args.compare]
+    scorer_names = [str(w) for w in args.compare] + (["mean F"] if others else [])
+    compared: dict[str, list[bool]] = {n: [] for n in scorer_names}
     t0 = time.perf_counter()
     for name in heldout:
         results[name], predicted[name] = [], []
@@ -88,6 +97,8 @@ def main() -> int:
                 theta = torch.cat([theta_c.to(theta_p.dtype), theta_p], 0)
                 p = scorer.success(theta).double().numpy()
                 ranked = np.argsort(-p, kind="stable")[: args.top]
+                P_others = [m.for_object(cloud).success(theta).double().numpy() for m in others]
+            carried: dict[int, bool] = {}  # grasp index -> held (its first carry)
             rates = []
             for rank, best in enumerate(ranked):
                 with torch.no_grad():
@@ -118,12 +129,19 @@ def main() -> int:
                     held.append(bool(trial.success))
                     if rank == 0 and not trial.success:
                         reasons[trial.reason] = reasons.get(trial.reason, 0) + 1
+                carried[int(best)] = held[0]
                 if rank == 0:
                     results[name].append(held[0])
                     predicted[name].append(float(p[best]))
                     hold_rate[name].append(float(np.mean(held)))
                 rates.append(float(np.mean(held)))
             best_of_top[name].append(max(rates))
+            if others:
+                picks = [int(np.argmax(q)) for q in [*P_others, np.mean([p, *P_others], axis=0)]]
+                for n, i in zip(scorer_names, picks, strict=True):
+                    if i not in carried:
+                        carried[i] = _carry(scorer, theta[i], view, config, rng_more)
+                    compared[n].append(carried[i])
             print(
                 f"{name}: {len(results[name])}/{args.poses} success={results[name][-1]}"
                 f" hold={hold_rate[name][-1]:.2f} best-of-top={best_of_top[name][-1]:.2f}",
@@ -160,6 +178,7 @@ def main() -> int:
         "held_every_carry": float(np.mean(np.asarray(rates_all) == 1.0)),
         "best_of_top_hold_rate": float(np.mean(best_all)),
         "top1_failure_reasons": dict(sorted(reasons.items())),
+        "compare": {n: _paired(allv, v) for n, v in compared.items()},
         "seconds": time.perf_counter() - t0,
     }
     if args.json:
@@ -180,6 +199,11 @@ def main() -> int:
         f"| all | {out['trials']} | {out['overall_success_rate']:.0%} "
         f"{ci(out['overall_success_ci95'])} | |"
     )
+    for n, d in out["compare"].items():
+        print(
+            f"{n}: top-1 {d['success_rate']:.0%} {ci(d['success_ci95'])} on the same views "
+            f"(wins / losses against the first: {d['wins']} / {d['losses']})"
+        )
     if args.repeats > 1 or args.top > 1:
         print(
             f"\nover {args.repeats} carries per grasp: top-1 holds {out['mean_hold_rate']:.0%} of "
@@ -188,6 +212,41 @@ def main() -> int:
             f"failed carries: {out['top1_failure_reasons']}"
         )
     return 0
+
+
+def _carry(scorer, theta, view, config, rng) -> bool:
+    """Whether grasp ``theta`` ``(10,)`` of the view holds through one carry (the script's trial:
+    the robot's open hand for it, a heading and turn drawn from ``rng``)."""
+    with torch.no_grad():
+        T_palm, s = scorer.world_from_theta(theta[None].double())
+    preshape = float(np.clip(s[0].item(), 0.0, np.pi / 2))
+    flex = _open_flex(
+        T_palm.numpy(), np.array([preshape]), view["cloud"], view["T_world_camera"], config
+    )[0]
+    trial = run_trial(
+        view["model"].collision,
+        view["T_world_obj"],
+        T_palm[0].numpy(),
+        preshape,
+        replace(config.trial, drives=replace(config.trial.drives, proximal_open=flex)),
+        object_friction=view["friction"],
+        object_density=view["model"].density,
+        carry_heading=float(rng.uniform(0.0, 2.0 * np.pi)),
+        carry_turn_sign=float(rng.choice((-1.0, 1.0))),
+    )
+    return bool(trial.success)
+
+
+def _paired(first: list[bool], other: list[bool]) -> dict:
+    from app.bench.stats import wilson_interval
+
+    a, b = np.asarray(first), np.asarray(other)
+    return {
+        "success_rate": float(b.mean()),
+        "success_ci95": list(wilson_interval(int(b.sum()), len(b))),
+        "wins": int(np.sum(b & ~a)),
+        "losses": int(np.sum(a & ~b)),
+    }
 
 
 if __name__ == "__main__":
