@@ -5,6 +5,12 @@ failure kinds, and the placements per pick object.
     .venv/bin/python scripts/bench_pairs.py runs/bench-A runs/bench-B
 
 Reads ``DIR/runs/*.json``; only the (scene, method) pairs both folders ran are compared.
+
+With one folder: joint against each baseline in it, the scenes where the joint plan is the
+baseline's own plan (the same grasp and place joints to 1e-6 rad) apart from the rest, with
+joint's wins and losses on each part.
+
+    .venv/bin/python scripts/bench_pairs.py runs/bench-A
 """
 
 from __future__ import annotations
@@ -16,6 +22,8 @@ from collections import Counter, defaultdict
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import numpy as np
 
 from app.bench.stats import paired_comparison, wilson_interval
 
@@ -36,8 +44,10 @@ def _rate(k: int, n: int) -> str:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("a", help="the first benchmark folder")
-    parser.add_argument("b", help="the second benchmark folder")
+    parser.add_argument("b", nargs="?", help="the second benchmark folder")
     args = parser.parse_args()
+    if args.b is None:
+        return _same_plans(_runs(args.a), args.a)
     A, B = _runs(args.a), _runs(args.b)
     keys = sorted(set(A) & set(B))
     order = ("joint", "sequential", "sampling")
@@ -81,6 +91,43 @@ def main() -> int:
         n = per[obj][methods[0]][0]
         cells = " | ".join(f"{per[obj][m][1]} / {per[obj][m][2]}" for m in methods)
         print(f"| {obj} | {n} | {cells} |")
+    return 0
+
+
+def _same_plan(a: dict, b: dict) -> bool:
+    pa, pb = a.get("plan") or {}, b.get("plan") or {}
+    if not (pa.get("feasible") and pb.get("feasible")):
+        return False
+    return all(
+        np.allclose(pa[side]["q"], pb[side]["q"], rtol=0.0, atol=1e-6)
+        for side in ("grasp", "place")
+    )
+
+
+def _same_plans(A: dict, folder: str) -> int:
+    scenes = sorted({s for s, m in A if m == "joint"})
+    print(f"joint against each baseline in {folder} ({len(scenes)} joint runs)\n")
+    print(
+        "| baseline | scenes | same plan | joint wins / losses there | other plan "
+        "| joint wins / losses there |"
+    )
+    print("|---|---:|---:|---:|---:|---:|")
+    for base in ("sequential", "sampling"):
+        both = [s for s in scenes if (s, base) in A]
+        if not both:
+            continue
+        same = {s: _same_plan(A[s, "joint"], A[s, base]) for s in both}
+        cells = []
+        for part in (True, False):
+            ks = [s for s in both if same[s] == part]
+            w = sum(
+                bool(A[s, "joint"]["place_success"]) and not A[s, base]["place_success"] for s in ks
+            )
+            lo = sum(
+                bool(A[s, base]["place_success"]) and not A[s, "joint"]["place_success"] for s in ks
+            )
+            cells += [str(len(ks)), f"{w} / {lo}"]
+        print(f"| {base} | {len(both)} | " + " | ".join(cells) + " |")
     return 0
 
 
