@@ -11,6 +11,8 @@
   (:mod:`app.grasp_mining`), merged into ``DIR/grasps.npz`` (resumable).
 * ``pnp grasp train --data DIR [DIR ...] --out WEIGHTS [--epochs E] [--mirror] [--json]``:
   train the classifier and prior on the datasets' training split.
+* ``pnp grasp ensemble --members W1 W2 [...] --out WEIGHTS [--json]``: join trained models into
+  one weights file whose F is the mean of theirs.
 * ``pnp grasp eval --data DIR [--weights W] [--json] [--plots DIR]``: metrics on the held-out
   objects and the held-out trials (views) of the training objects.
 * ``pnp grasp show NAME --out FILE.png [--weights W]``: render a view of library object NAME,
@@ -212,6 +214,21 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_ensemble(args: argparse.Namespace) -> int:
+    from app.planning.grasp_model import GraspModel
+
+    if len(args.members) < 2:
+        raise PnpError(
+            f"--members: an ensemble needs at least 2 weights files, got {len(args.members)}"
+        )
+    model = GraspModel.ensemble_of([GraspModel.load(Path(w)) for w in args.members])
+    model.meta["ensemble_members"] = [str(w) for w in args.members]
+    model.save(Path(args.out))
+    info = {"out": str(args.out), "members": [str(w) for w in args.members]}
+    print(json.dumps(info) if args.json else f"{len(args.members)} members -> {args.out}")
+    return 0
+
+
 def _cmd_show(args: argparse.Namespace) -> int:
     from app.sim.grasp_show import show_object_grasps
 
@@ -345,6 +362,12 @@ def register(subparsers, parser_class: type[argparse.ArgumentParser] | None = No
     )
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_cmd_train)
+
+    p = gsub.add_parser("ensemble", help="join trained grasp models into one (mean F)")
+    p.add_argument("--members", nargs="+", required=True, help="weights files (.pt), >= 2")
+    p.add_argument("--out", required=True, help="weights file to write (.pt)")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_cmd_ensemble)
 
     p = gsub.add_parser("eval", help="evaluate grasp weights on a dataset's held-out splits")
     p.add_argument("--data", required=True, help="dataset folder (or its grasps.npz)")

@@ -1,4 +1,4 @@
-"""``pnp grasp gen|train|eval|show`` end to end on a tiny generated dataset."""
+"""``pnp grasp gen|train|ensemble|eval|show`` end to end on a tiny generated dataset."""
 
 from __future__ import annotations
 
@@ -25,6 +25,7 @@ def test_register_adds_the_grasp_commands():
         ["grasp", "train", "--data", "d", "mined", "--out", "w.pt"],
         ["grasp", "mine", "--out", "m", "--scenes", "3"],
         ["grasp", "eval", "--data", "d", "--json"],
+        ["grasp", "ensemble", "--members", "a.pt", "b.pt", "--out", "e.pt"],
         ["grasp", "show", "mug", "--out", "m.png"],
     ):
         args = parser.parse_args(cmd)
@@ -94,6 +95,41 @@ def test_gen_train_eval_show(tmp_path, capsys):
     )
     assert (tmp_path / "plots" / "grasp_eval.png").is_file()
 
+    # Two models joined into one file whose F is the mean of theirs, evaluated as one.
+    weights2 = tmp_path / "w2.pt"
+    _run(
+        capsys,
+        "grasp",
+        "train",
+        "--data",
+        str(data),
+        "--out",
+        str(weights2),
+        "--epochs",
+        "1",
+        "--seed",
+        "1",
+        "--json",
+    )
+    ens = tmp_path / "ens.pt"
+    out = _run(
+        capsys,
+        "grasp",
+        "ensemble",
+        "--members",
+        str(weights),
+        str(weights2),
+        "--out",
+        str(ens),
+        "--json",
+    )
+    assert out["members"] == [str(weights), str(weights2)] and ens.is_file()
+    from app.planning.grasp_model import GraspModel
+
+    assert len(GraspModel.load(ens).members) == 2
+    ev2 = _run(capsys, "grasp", "eval", "--data", str(data), "--weights", str(ens), "--json")
+    assert ev2["heldout_objects"]["n"] == ev["heldout_objects"]["n"]
+
     png = tmp_path / "mug.png"
     show = _run(
         capsys,
@@ -121,6 +157,8 @@ def test_gen_train_eval_show(tmp_path, capsys):
         ["grasp", "gen", "--out", "x", "--trials", "5", "--clutter", "1.5"],
         ["grasp", "eval", "--data", "/nonexistent/grasps"],
         ["grasp", "show", "teapot", "--out", "x.png"],
+        ["grasp", "ensemble", "--members", "a.pt", "--out", "e.pt"],
+        ["grasp", "ensemble", "--members", "a.pt", "b.pt", "--out", "e.pt"],
     ],
 )
 def test_user_errors_exit_2(tmp_path, capsys, argv, monkeypatch):
@@ -130,5 +168,8 @@ def test_user_errors_exit_2(tmp_path, capsys, argv, monkeypatch):
     assert "error:" in err
     if "--size-jitter" in argv:
         assert "size_jitter" in err and "0.3" in err
+    if "ensemble" in argv:
+        assert "at least 2" in err if len(argv) == 6 else "a.pt" in err
+        assert not (tmp_path / "e.pt").exists()
     if "--clutter" in argv:
         assert "--clutter" in err and "[0, 1]" in err and not (tmp_path / "x").exists()

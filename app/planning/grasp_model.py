@@ -430,22 +430,83 @@ def _fill_tril(
 # --------------------------------------------------------------------------------------------
 
 
+def ensemble_logit(logits: torch.Tensor) -> torch.Tensor:
+    """The logit of the members' mean success probability: ``(K, B)`` -> ``(B,)``.
+
+    ``log(mean_k p_k) - log(mean_k (1 - p_k))``, from log-sigmoids (no rounding to 0 or 1 where
+    every member is sure); one member's logit is returned as it is.
+    """
+    if logits.shape[0] == 1:
+        return logits[0]
+    log_k = math.log(logits.shape[0])
+    log_p = torch.logsumexp(F.logsigmoid(logits), dim=0) - log_k
+    log_q = torch.logsumexp(F.logsigmoid(-logits), dim=0) - log_k
+    return log_p - log_q
+
+
 class GraspModel(nn.Module):
-    """Classifier + prior, saved and loaded as one torch state file.
+    """Classifier (or an ensemble of classifiers) + prior, saved and loaded as one torch file.
+
+    An ensemble's success probability is the mean of its members' calibrated probabilities
+    (:func:`ensemble_logit`); the prior is the first member's, on its trunk features. Training
+    trains :attr:`classifier` (one member); :meth:`ensemble_of` joins trained models.
 
     Attributes:
-        config: the architecture.
-        classifier: :class:`GraspClassifier`.
-        prior: :class:`GraspPrior` on the classifier's trunk features.
+        config: the architecture (every member's).
+        classifier: :class:`GraspClassifier`, the first member.
+        ensemble: the further members (``nn.ModuleList``, empty for a single model).
+        prior: :class:`GraspPrior` on the first member's trunk features.
         meta: free JSON-like metadata saved with the weights (e.g. the training report).
     """
 
-    def __init__(self, config: GraspModelConfig | None = None) -> None:
+    def __init__(self, config: GraspModelConfig | None = None, members: int = 1) -> None:
         super().__init__()
+        if members < 1:
+            raise InputError("members", f"an ensemble needs >= 1 member, got {members}")
         self.config = config or GraspModelConfig()
         self.classifier = GraspClassifier(self.config)
+        self.ensemble = nn.ModuleList(GraspClassifier(self.config) for _ in range(members - 1))
         self.prior = GraspPrior(self.classifier.feature_dim, self.config)
         self.meta: dict = {}
+
+    @property
+    def members(self) -> list[GraspClassifier]:
+        """Every classifier, the first one first."""
+        return [self.classifier, *self.ensemble]
+
+    def encode(self, voxels: torch.Tensor, dims: torch.Tensor) -> torch.Tensor:
+        """Every member's trunk features ``(K, O, D)`` of views ``(O, 1, g, g, g)``, ``(O, 3)``."""
+        return torch.stack([m.encode(voxels, dims) for m in self.members])
+
+    def head(self, features: torch.Tensor, theta: torch.Tensor) -> torch.Tensor:
+        """Calibrated ensemble logits ``(B,)`` of grasps ``(B, 10)``; ``features`` ``(K, D)``
+        (one object) or ``(K, B, D)`` (one per grasp), as :meth:`encode` gives them."""
+        return ensemble_logit(
+            torch.stack([m.head(f, theta) for m, f in zip(self.members, features, strict=True)])
+        )
+
+    @classmethod
+    def ensemble_of(cls, models: list[GraspModel]) -> GraspModel:
+        """One model whose members are the classifiers of ``models`` (single models of one
+        architecture), with the first one's prior; ``meta["ensemble"]`` holds each one's meta.
+
+        Raises:
+            InputError: no models, an ensemble among them, or architectures that differ.
+        """
+        if not models:
+            raise InputError("models", "an ensemble needs at least one model")
+        for i, m in enumerate(models):
+            if m.ensemble:
+                raise InputError("models", f"model {i} is already an ensemble")
+            if m.config != models[0].config:
+                raise InputError("models", f"model {i} has another architecture than model 0")
+        out = cls(models[0].config, members=len(models)).to(models[0].dtype)
+        for mine, theirs in zip(out.members, models, strict=True):
+            mine.load_state_dict(theirs.classifier.state_dict())
+        out.prior.load_state_dict(models[0].prior.state_dict())
+        out.meta = dict(models[0].meta)
+        out.meta["ensemble"] = [dict(m.meta) for m in models]
+        return out.eval()
 
     @property
     def dtype(self) -> torch.dtype:
@@ -457,6 +518,9 @@ class GraspModel(nn.Module):
             "format": _FORMAT,
             "config": self.config.to_dict(),
             "classifier": {k: v.detach().cpu() for k, v in self.classifier.state_dict().items()},
+            "ensemble": [
+                {k: v.detach().cpu() for k, v in m.state_dict().items()} for m in self.ensemble
+            ],
             "prior": {k: v.detach().cpu() for k, v in self.prior.state_dict().items()},
             "meta": self.meta,
         }
@@ -476,9 +540,12 @@ class GraspModel(nn.Module):
             raise InputError("path", f"{path} is not a readable grasp model file: {exc}") from exc
         if not isinstance(state, dict) or state.get("format") != _FORMAT:
             raise InputError("path", f"{path} is not a grasp model file (format {_FORMAT})")
-        model = cls(GraspModelConfig.from_dict(state["config"]))
+        further = state.get("ensemble") or []
+        model = cls(GraspModelConfig.from_dict(state["config"]), members=1 + len(further))
         try:
             model.classifier.load_state_dict(state["classifier"])
+            for member, member_state in zip(model.ensemble, further, strict=True):
+                member.load_state_dict(member_state)
             model.prior.load_state_dict(state["prior"])
         except RuntimeError as exc:
             raise InputError(
@@ -507,7 +574,7 @@ class ObjectGraspScorer:
         T_world_obj: ``(4, 4)`` float64 object frame in the world.
         dims: ``(3,)`` object dims, metres.
         view: the :class:`ObjectView`.
-        features: ``(D,)`` trunk features.
+        features: ``(K, D)`` trunk features of the model's ``K`` members.
     """
 
     def __init__(self, model: GraspModel, view: ObjectView) -> None:
@@ -519,7 +586,7 @@ class ObjectGraspScorer:
         vox = torch.as_tensor(view.voxels, dtype=dtype).unsqueeze(0)
         dims = torch.as_tensor(view.dims, dtype=dtype).unsqueeze(0)
         with torch.no_grad():
-            self.features = self.model.classifier.encode(vox, dims)[0]
+            self.features = self.model.encode(vox, dims)[:, 0]
         self._T_world_obj = torch.as_tensor(view.T_world_obj, dtype=torch.float64)
         self._T_obj_world = torch.linalg.inv(self._T_world_obj)
 
@@ -533,29 +600,29 @@ class ObjectGraspScorer:
     def logit(self, theta: torch.Tensor) -> torch.Tensor:
         """Calibrated success logits ``(B,)``."""
         th, dt = self._cast(theta)
-        return self.model.classifier.head(self.features, th).to(dt)
+        return self.model.head(self.features, th).to(dt)
 
     def log_success(self, theta: torch.Tensor) -> torch.Tensor:
         """``log F(theta; Z_O)`` ``(B,)``: log of the predicted success probability."""
         th, dt = self._cast(theta)
-        return F.logsigmoid(self.model.classifier.head(self.features, th)).to(dt)
+        return F.logsigmoid(self.model.head(self.features, th)).to(dt)
 
     def success(self, theta: torch.Tensor) -> torch.Tensor:
         """Predicted success probability ``F`` ``(B,)`` in (0, 1)."""
         th, dt = self._cast(theta)
-        return torch.sigmoid(self.model.classifier.head(self.features, th)).to(dt)
+        return torch.sigmoid(self.model.head(self.features, th)).to(dt)
 
     def log_prior(self, theta: torch.Tensor) -> torch.Tensor:
         """Log density of the MDN prior ``(B,)``."""
         th, dt = self._cast(theta)
-        return self.model.prior.log_prob(self.features, th).to(dt)
+        return self.model.prior.log_prob(self.features[0], th).to(dt)
 
     def sample(self, n: int, seed: int = 0) -> torch.Tensor:
         """``n`` grasps ``(n, 10)`` (model dtype) from the prior, reproducible for a seed."""
         if n < 1:
             raise InputError("n", f"number of samples must be >= 1, got {n}")
         gen = torch.Generator().manual_seed(int(seed))
-        return self.model.prior.sample(self.features, int(n), gen)
+        return self.model.prior.sample(self.features[0], int(n), gen)
 
     def theta_from_world(self, T_world_palm: torch.Tensor, preshape: torch.Tensor) -> torch.Tensor:
         """``theta`` ``(B, 10)`` from world palm poses ``(B, 4, 4)`` and preshapes ``(B,)``.

@@ -305,12 +305,14 @@ def _predict(model, vox, dims_t, vi, th, trials, chunk_views: int = 64, prior: b
     out = torch.empty(th.shape[0])
     groups = _group_by_view(vi, trials)
     views = sorted(groups)
-    fn = model.prior.log_prob if prior else model.classifier.head
     for i in range(0, len(views), chunk_views):
         chunk = views[i : i + chunk_views]
-        feats = model.classifier.encode(vox[chunk].float(), dims_t[chunk])
+        feats = model.encode(vox[chunk].float(), dims_t[chunk])  # (K, V, D)
         for j, v in enumerate(chunk):
-            out[groups[v]] = fn(feats[j], th[groups[v]])
+            if prior:
+                out[groups[v]] = model.prior.log_prob(feats[0, j], th[groups[v]])
+            else:
+                out[groups[v]] = model.head(feats[:, j], th[groups[v]])
     model.train(was_training)
     return out[trials]
 

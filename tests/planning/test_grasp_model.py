@@ -13,6 +13,7 @@ from app.planning.grasp_model import (
     PRESHAPE_MAX,
     GraspModel,
     GraspModelConfig,
+    ensemble_logit,
     grasp_to_matrix,
     matrix_to_grasp,
     normalize_grasp,
@@ -261,10 +262,82 @@ def test_save_load_round_trip(tmp_path) -> None:
         GraspModel.load(tmp_path / "missing.pt")
 
 
+def test_ensemble_logit_is_the_mean_probability() -> None:
+    z = torch.tensor(
+        [[2.0, -30.0, 0.3, 40.0], [-1.0, -35.0, 0.3, 45.0], [0.5, -32.0, -2.0, 38.0]],
+        dtype=torch.float64,
+    )
+    want = torch.sigmoid(z).mean(0)
+    got = torch.sigmoid(ensemble_logit(z))
+    torch.testing.assert_close(got[[0, 2]], want[[0, 2]])
+    # Sure members stay finite and keep their order of magnitude (no rounding to 0 or 1).
+    assert torch.all(torch.isfinite(ensemble_logit(z)))
+    assert -36.0 < float(ensemble_logit(z)[1]) < -30.0 and 38.0 < float(ensemble_logit(z)[3]) < 45.0
+    torch.testing.assert_close(torch.nn.functional.logsigmoid(ensemble_logit(z)), want.log())
+    torch.testing.assert_close(ensemble_logit(z[:1]), z[0])
+    zz = z.clone().requires_grad_(True)
+    assert torch.autograd.gradcheck(ensemble_logit, (zz,), eps=1e-6, atol=1e-6, rtol=1e-4)
+
+
+def _member(seed: int, dtype=torch.float64) -> GraspModel:
+    torch.manual_seed(seed)
+    m = GraspModel(SMALL).to(dtype)
+    m.classifier.temperature.fill_(1.0 + 0.2 * seed)
+    m.meta = {"seed": seed}
+    return m.eval()
+
+
+def test_ensemble_scores_the_mean_of_its_members(tmp_path) -> None:
+    members = [_member(s) for s in (0, 1, 2)]
+    ens = GraspModel.ensemble_of(members)
+    assert len(ens.members) == 3 and ens.meta["ensemble"] == [{"seed": 0}, {"seed": 1}, {"seed": 2}]
+    cloud = box_cloud((0.09, 0.04, 0.175), 0.4)
+    theta = random_theta(12, seed=4)
+    scorers = [m.for_object(cloud) for m in members]
+    sc = ens.for_object(cloud)
+    assert sc.features.shape == (3, members[0].classifier.feature_dim)
+    want = torch.stack([s.success(theta) for s in scorers]).mean(0)
+    torch.testing.assert_close(sc.success(theta), want)
+    torch.testing.assert_close(sc.log_success(theta), want.log())
+    assert not torch.allclose(scorers[0].success(theta), want)  # the members differ
+    # The prior is the first member's; the gradient is the mean probability's.
+    torch.testing.assert_close(sc.log_prior(theta), scorers[0].log_prior(theta))
+    th = theta.clone().requires_grad_(True)
+    assert torch.autograd.gradcheck(sc.log_success, (th,), eps=1e-6, atol=1e-6, rtol=1e-4)
+    # Saved and loaded as one file; a single model's file loads as one member.
+    path = tmp_path / "ens.pt"
+    ens.save(path)
+    loaded = GraspModel.load(path)
+    assert len(loaded.members) == 3
+    torch.testing.assert_close(loaded.for_object(cloud).success(theta), want, rtol=0, atol=1e-6)
+    members[1].save(tmp_path / "one.pt")
+    assert len(GraspModel.load(tmp_path / "one.pt").members) == 1
+    # Evaluation on trial data (what `pnp grasp eval` reports) scores the ensemble too.
+    from app.planning.grasp_training import predict_logits
+
+    vox = sc.view.voxels[None].astype(np.float32)
+    z = predict_logits(
+        ens.float(), vox, sc.view.dims[None], np.zeros(12, dtype=np.int64), theta.float()
+    )
+    np.testing.assert_allclose(1 / (1 + np.exp(-z)), want.numpy(), atol=1e-4)
+
+
+def test_ensemble_of_refuses_what_it_cannot_join() -> None:
+    with pytest.raises(InputError, match="models"):
+        GraspModel.ensemble_of([])
+    other = GraspModel(GraspModelConfig(conv_channels=(4, 8, 8), trunk_hidden=16)).double()
+    with pytest.raises(InputError, match="architecture"):
+        GraspModel.ensemble_of([_member(0), other])
+    with pytest.raises(InputError, match="already an ensemble"):
+        GraspModel.ensemble_of([GraspModel.ensemble_of([_member(0), _member(1)]), _member(2)])
+    with pytest.raises(InputError, match="members"):
+        GraspModel(SMALL, members=0)
+
+
 def test_mdn_density_matches_torch_distributions() -> None:
     model, sc = _scorer(torch.float64)
     prior = sc.model.prior
-    log_w, mu, L = prior.mixture(sc.features)
+    log_w, mu, L = prior.mixture(sc.features[0])
     K = model.config.mdn_components
     assert log_w.shape == (K,) and mu.shape == (K, 10) and L.shape == (K, 10, 10)
     assert torch.all(torch.diagonal(L, dim1=-2, dim2=-1) > 0)
@@ -277,7 +350,7 @@ def test_mdn_density_matches_torch_distributions() -> None:
     theta = random_theta(40, seed=7)
     torch.testing.assert_close(sc.log_prior(theta), ref.log_prob(theta))
     # Per-grasp features (B, D) take the batched path and agree.
-    feats = sc.features.expand(40, -1)
+    feats = sc.features[0].expand(40, -1)
     torch.testing.assert_close(prior.log_prob(feats, theta), ref.log_prob(theta))
 
 
