@@ -563,6 +563,48 @@ class GraspModel(nn.Module):
         return self.for_view(prepare_object_view(points_world, self.config.grid))
 
 
+class _StackedHeads:
+    """An ensemble's heads bound to one object as batched products: one ``baddbmm`` per layer
+    for all ``K`` members (the object's part of the first head layer computed once), so an
+    evaluation costs about the ops of one member. Equal to each member's
+    :meth:`GraspClassifier.head` up to float rounding (eval mode: no dropout)."""
+
+    def __init__(self, members: list[GraspClassifier], features: torch.Tensor) -> None:
+        def stack(layers: list[nn.Linear]) -> tuple[torch.Tensor, torch.Tensor | None]:
+            W = torch.stack([layer.weight.T for layer in layers])  # (K, in, out)
+            if layers[0].bias is None:
+                return W, None
+            return W, torch.stack([layer.bias for layer in layers])[:, None, :]
+
+        def linears(seq: nn.Sequential) -> list[nn.Linear]:
+            return [m for m in seq if isinstance(m, nn.Linear)]
+
+        with torch.no_grad():
+            self.mean = torch.stack([m.theta_mean for m in members])[:, None, :]
+            self.std = torch.stack([m.theta_std for m in members])[:, None, :]
+            grasp = [linears(m.grasp_mlp) for m in members]
+            self.grasp = [stack([g[i] for g in grasp]) for i in range(len(grasp[0]))]
+            self.to_hidden = stack([m.head_grasp for m in members])[0]
+            self.obj = torch.stack([m.head_obj(f) for m, f in zip(members, features, strict=True)])[
+                :, None, :
+            ]
+            rest = [linears(m.head_rest) for m in members]
+            self.rest = [stack([r[i] for r in rest]) for i in range(len(rest[0]))]
+            self.temperature = torch.stack([m.temperature for m in members])[:, None]
+
+    def __call__(self, theta: torch.Tensor) -> torch.Tensor:
+        """Every member's calibrated logits ``(K, B)`` of grasps ``(B, 10)``."""
+        h = (theta[None] - self.mean) / self.std
+        for W, b in self.grasp:
+            h = F.relu(torch.baddbmm(b, h.expand(W.shape[0], -1, -1), W))
+        h = F.relu(self.obj + torch.bmm(h.expand(self.to_hidden.shape[0], -1, -1), self.to_hidden))
+        for i, (W, b) in enumerate(self.rest):
+            h = torch.baddbmm(b, h, W)
+            if i < len(self.rest) - 1:
+                h = F.relu(h)
+        return h.squeeze(-1) / self.temperature
+
+
 class ObjectGraspScorer:
     """The grasp model bound to one observed object; what a planner calls.
 
@@ -587,6 +629,8 @@ class ObjectGraspScorer:
         dims = torch.as_tensor(view.dims, dtype=dtype).unsqueeze(0)
         with torch.no_grad():
             self.features = self.model.encode(vox, dims)[:, 0]
+        members = self.model.members
+        self._heads = _StackedHeads(members, self.features) if len(members) > 1 else None
         self._T_world_obj = torch.as_tensor(view.T_world_obj, dtype=torch.float64)
         self._T_obj_world = torch.linalg.inv(self._T_world_obj)
 
@@ -597,20 +641,25 @@ class ObjectGraspScorer:
         out_dtype = theta.dtype if theta.is_floating_point() else torch.float64
         return theta.to(self.model.dtype), out_dtype
 
+    def _logit(self, th: torch.Tensor) -> torch.Tensor:
+        if self._heads is None:
+            return self.model.classifier.head(self.features[0], th)
+        return ensemble_logit(self._heads(th))
+
     def logit(self, theta: torch.Tensor) -> torch.Tensor:
         """Calibrated success logits ``(B,)``."""
         th, dt = self._cast(theta)
-        return self.model.head(self.features, th).to(dt)
+        return self._logit(th).to(dt)
 
     def log_success(self, theta: torch.Tensor) -> torch.Tensor:
         """``log F(theta; Z_O)`` ``(B,)``: log of the predicted success probability."""
         th, dt = self._cast(theta)
-        return F.logsigmoid(self.model.head(self.features, th)).to(dt)
+        return F.logsigmoid(self._logit(th)).to(dt)
 
     def success(self, theta: torch.Tensor) -> torch.Tensor:
         """Predicted success probability ``F`` ``(B,)`` in (0, 1)."""
         th, dt = self._cast(theta)
-        return torch.sigmoid(self.model.head(self.features, th)).to(dt)
+        return torch.sigmoid(self._logit(th)).to(dt)
 
     def log_prior(self, theta: torch.Tensor) -> torch.Tensor:
         """Log density of the MDN prior ``(B,)``."""
