@@ -8,6 +8,7 @@ import json
 import pytest
 
 from app.cli_grasp import main, register
+from app.planning.grasp_model import GraspModel
 
 
 def _run(capsys, *argv: str) -> dict:
@@ -60,20 +61,13 @@ def test_gen_train_eval_show(tmp_path, capsys):
     assert 0 <= gen["n_positive"] <= 20
     assert set(gen["per_object"]) <= set(objs.split(","))
 
+    def train(out, *extra: str) -> dict:
+        argv = ["grasp", "train", "--data", str(data), "--out", str(out), "--epochs", "1"]
+        return _run(capsys, *argv, *extra, "--json")
+
     weights = tmp_path / "w.pt"
-    train = _run(
-        capsys,
-        "grasp",
-        "train",
-        "--data",
-        str(data),
-        "--out",
-        str(weights),
-        "--epochs",
-        "1",
-        "--json",
-    )
-    assert weights.is_file() and train["train_trials"] > 0
+    train_out = train(weights)
+    assert weights.is_file() and train_out["train_trials"] > 0
 
     ev = _run(
         capsys,
@@ -97,35 +91,11 @@ def test_gen_train_eval_show(tmp_path, capsys):
 
     # Two models joined into one file whose F is the mean of theirs, evaluated as one.
     weights2 = tmp_path / "w2.pt"
-    _run(
-        capsys,
-        "grasp",
-        "train",
-        "--data",
-        str(data),
-        "--out",
-        str(weights2),
-        "--epochs",
-        "1",
-        "--seed",
-        "1",
-        "--json",
-    )
+    train(weights2, "--seed", "1")
     ens = tmp_path / "ens.pt"
-    out = _run(
-        capsys,
-        "grasp",
-        "ensemble",
-        "--members",
-        str(weights),
-        str(weights2),
-        "--out",
-        str(ens),
-        "--json",
-    )
+    argv = ["grasp", "ensemble", "--members", str(weights), str(weights2), "--out", str(ens)]
+    out = _run(capsys, *argv, "--json")
     assert out["members"] == [str(weights), str(weights2)] and ens.is_file()
-    from app.planning.grasp_model import GraspModel
-
     assert len(GraspModel.load(ens).members) == 2
     ev2 = _run(capsys, "grasp", "eval", "--data", str(data), "--weights", str(ens), "--json")
     assert ev2["heldout_objects"]["n"] == ev["heldout_objects"]["n"]
