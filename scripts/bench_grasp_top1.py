@@ -101,31 +101,10 @@ def main() -> int:
             carried: dict[int, bool] = {}  # grasp index -> held (its first carry)
             rates = []
             for rank, best in enumerate(ranked):
-                with torch.no_grad():
-                    T_palm, s = scorer.world_from_theta(theta[best : best + 1].double())
-                preshape = float(np.clip(s[0].item(), 0.0, np.pi / 2))
-                flex = _open_flex(
-                    T_palm.numpy(),
-                    np.array([preshape]),
-                    view["cloud"],
-                    view["T_world_camera"],
-                    config,
-                )[0]
-                drives = replace(config.trial.drives, proximal_open=flex)
                 held = []
                 for r in range(args.repeats):
                     g = rng if (rank == 0 and r == 0) else rng_more
-                    trial = run_trial(
-                        view["model"].collision,
-                        view["T_world_obj"],
-                        T_palm[0].numpy(),
-                        preshape,
-                        replace(config.trial, drives=drives),
-                        object_friction=view["friction"],
-                        object_density=view["model"].density,
-                        carry_heading=float(g.uniform(0.0, 2.0 * np.pi)),
-                        carry_turn_sign=float(g.choice((-1.0, 1.0))),
-                    )
+                    trial = _carry(scorer, theta[best], view, config, g)
                     held.append(bool(trial.success))
                     if rank == 0 and not trial.success:
                         reasons[trial.reason] = reasons.get(trial.reason, 0) + 1
@@ -140,7 +119,7 @@ def main() -> int:
                 picks = [int(np.argmax(q)) for q in [*P_others, np.mean([p, *P_others], axis=0)]]
                 for n, i in zip(scorer_names, picks, strict=True):
                     if i not in carried:
-                        carried[i] = _carry(scorer, theta[i], view, config, rng_more)
+                        carried[i] = bool(_carry(scorer, theta[i], view, config, rng_more).success)
                     compared[n].append(carried[i])
             print(
                 f"{name}: {len(results[name])}/{args.poses} success={results[name][-1]}"
@@ -214,16 +193,16 @@ def main() -> int:
     return 0
 
 
-def _carry(scorer, theta, view, config, rng) -> bool:
-    """Whether grasp ``theta`` ``(10,)`` of the view holds through one carry (the script's trial:
-    the robot's open hand for it, a heading and turn drawn from ``rng``)."""
+def _carry(scorer, theta, view, config, rng):
+    """One carry of grasp ``theta`` ``(10,)`` of the view (the script's trial: the robot's open
+    hand for it, a heading and turn drawn from ``rng``); the :class:`GraspTrial`."""
     with torch.no_grad():
         T_palm, s = scorer.world_from_theta(theta[None].double())
     preshape = float(np.clip(s[0].item(), 0.0, np.pi / 2))
     flex = _open_flex(
         T_palm.numpy(), np.array([preshape]), view["cloud"], view["T_world_camera"], config
     )[0]
-    trial = run_trial(
+    return run_trial(
         view["model"].collision,
         view["T_world_obj"],
         T_palm[0].numpy(),
@@ -234,7 +213,6 @@ def _carry(scorer, theta, view, config, rng) -> bool:
         carry_heading=float(rng.uniform(0.0, 2.0 * np.pi)),
         carry_turn_sign=float(rng.choice((-1.0, 1.0))),
     )
-    return bool(trial.success)
 
 
 def _paired(first: list[bool], other: list[bool]) -> dict:

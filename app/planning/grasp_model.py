@@ -596,8 +596,8 @@ class _StackedHeads:
         """Every member's calibrated logits ``(K, B)`` of grasps ``(B, 10)``."""
         h = (theta[None] - self.mean) / self.std
         for W, b in self.grasp:
-            h = F.relu(torch.baddbmm(b, h.expand(W.shape[0], -1, -1), W))
-        h = F.relu(self.obj + torch.bmm(h.expand(self.to_hidden.shape[0], -1, -1), self.to_hidden))
+            h = F.relu(torch.baddbmm(b, h, W))
+        h = F.relu(self.obj + torch.bmm(h, self.to_hidden))
         for i, (W, b) in enumerate(self.rest):
             h = torch.baddbmm(b, h, W)
             if i < len(self.rest) - 1:
