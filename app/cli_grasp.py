@@ -142,18 +142,25 @@ def _cmd_mine(args: argparse.Namespace) -> int:
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
+    from app.planning.grasp_model import GraspModelConfig
     from app.planning.grasp_training import TrainConfig
     from app.sim.grasp_dataset import concat_datasets, load_dataset
     from app.sim.grasp_learning import split_dataset, train_on_dataset, with_heldout
 
     if args.epochs < 1:
         raise PnpError(f"--epochs: must be >= 1, got {args.epochs}")
+    if args.local_points < 0:
+        raise PnpError(f"--local-points: must be >= 0, got {args.local_points}")
     data = concat_datasets([load_dataset(Path(d)) for d in args.data])
     if args.heldout is not None:
         data = with_heldout(data, _names(args.heldout))
     split = split_dataset(data, seed=args.seed)
     config = TrainConfig(
-        epochs=args.epochs, seed=args.seed, num_threads=args.threads, mirror=args.mirror
+        epochs=args.epochs,
+        seed=args.seed,
+        num_threads=args.threads,
+        mirror=args.mirror,
+        model=GraspModelConfig(local_points=args.local_points),
     )
 
     def progress(p) -> None:
@@ -359,6 +366,13 @@ def register(subparsers, parser_class: type[argparse.ArgumentParser] | None = No
         action="store_true",
         help="also train on each view's mirror images (better held-out ranking of candidates, "
         "worse optimised plans: see README)",
+    )
+    p.add_argument(
+        "--local-points",
+        type=int,
+        default=0,
+        help="occupied cells the classifier also reads in each grasp's palm frame "
+        "(default 0: the voxel trunk only)",
     )
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_cmd_train)

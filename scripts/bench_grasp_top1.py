@@ -18,13 +18,19 @@ mean hold rate of the top-1 grasps over the ``R`` carries and the share that hel
 how often the best of them (by its hold rate over the ``R`` carries) holds: what a perfect
 re-ranking of the model's ``K`` best would reach.
 
+The grasps the planner may choose: ``--clear-table`` ranks only the candidates whose hand
+clears the table as the planner's constraints require (closed and open, the guided trials' rule:
+:func:`app.sim.grasp_dataset.clear_of_table`); the views and their candidates are the same as
+without it, so the two top-1 rates pair.
+
 Other models on the same views: ``--compare W2 [W3 ...]`` scores the same candidates (the
 first model's prior samples among them) with each further model and with the mean F of all of
 them, and re-simulates each one's top-1 too (a grasp two of them pick is carried once), so their
 top-1 rates are paired with the first model's (``compare`` in the output).
 
     .venv/bin/python scripts/bench_grasp_top1.py [--poses 25] [--candidates 200] [--seed 1]
-        [--open-hand per_grasp|straight] [--repeats 1] [--top 1] [--compare W2 ...]
+        [--open-hand per_grasp|straight] [--repeats 1] [--top 1] [--clear-table]
+        [--compare W2 ...]
 """
 
 from __future__ import annotations
@@ -41,7 +47,13 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from app.sim.grasp_dataset import OPEN_HANDS, DatasetConfig, _open_flex, _sample_view
+from app.sim.grasp_dataset import (
+    OPEN_HANDS,
+    DatasetConfig,
+    _open_flex,
+    _sample_view,
+    clear_of_table,
+)
 from app.sim.grasp_trials import run_trial
 
 
@@ -56,6 +68,9 @@ def main() -> int:
     parser.add_argument("--repeats", type=int, default=1, help="carries per re-simulated grasp")
     parser.add_argument("--top", type=int, default=1, help="best-scored grasps re-simulated")
     parser.add_argument("--compare", nargs="+", default=[], help="further weights, paired")
+    parser.add_argument(
+        "--clear-table", action="store_true", help="rank only grasps the planner may choose"
+    )
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
     if args.repeats < 1 or args.top < 1:
@@ -78,6 +93,7 @@ def main() -> int:
     others = [load_grasp_model(Path(w)) for w in args.compare]
     scorer_names = [str(w) for w in args.compare] + (["mean F"] if others else [])
     compared: dict[str, list[bool]] = {n: [] for n in scorer_names}
+    n_clear: list[int] = []  # --clear-table: candidates left per view
     t0 = time.perf_counter()
     for name in heldout:
         results[name], predicted[name] = [], []
@@ -96,8 +112,15 @@ def main() -> int:
                 theta_p = scorer.sample(args.prior_samples, seed=int(rng.integers(1 << 31)))
                 theta = torch.cat([theta_c.to(theta_p.dtype), theta_p], 0)
                 p = scorer.success(theta).double().numpy()
-                ranked = np.argsort(-p, kind="stable")[: args.top]
                 P_others = [m.for_object(cloud).success(theta).double().numpy() for m in others]
+            if args.clear_table:
+                clear = _clear(scorer, theta, view, config)
+                n_clear.append(int(clear.sum()))
+                if not clear.any():
+                    continue
+                p = np.where(clear, p, -np.inf)
+                P_others = [np.where(clear, q, -np.inf) for q in P_others]
+            ranked = np.argsort(-p, kind="stable")[: args.top]
             carried: dict[int, bool] = {}  # grasp index -> held (its first carry)
             rates = []
             for rank, best in enumerate(ranked):
@@ -157,6 +180,9 @@ def main() -> int:
         "held_every_carry": float(np.mean(np.asarray(rates_all) == 1.0)),
         "best_of_top_hold_rate": float(np.mean(best_all)),
         "top1_failure_reasons": dict(sorted(reasons.items())),
+        "clear_table": args.clear_table,
+        "clear_candidates_median": float(np.median(n_clear)) if n_clear else None,
+        "views_without_clear_candidates": int(sum(n == 0 for n in n_clear)),
         "compare": {n: _paired(allv, v) for n, v in compared.items()},
         "seconds": time.perf_counter() - t0,
     }
@@ -191,6 +217,16 @@ def main() -> int:
             f"failed carries: {out['top1_failure_reasons']}"
         )
     return 0
+
+
+def _clear(scorer, theta, view, config) -> np.ndarray:
+    """``(n,)`` whether each grasp ``theta`` ``(n, 10)`` clears the table as the planner
+    requires, its hand opened as :func:`_carry` opens it."""
+    with torch.no_grad():
+        T_palm, s = scorer.world_from_theta(theta.double())
+    T, pre = T_palm.numpy(), np.clip(s.numpy(), 0.0, np.pi / 2)
+    flex = np.asarray(_open_flex(T, pre, view["cloud"], view["T_world_camera"], config))
+    return clear_of_table(T, pre, flex, config.trial.table_height)
 
 
 def _carry(scorer, theta, view, config, rng):

@@ -100,6 +100,12 @@ def test_gen_train_eval_show(tmp_path, capsys):
     ev2 = _run(capsys, "grasp", "eval", "--data", str(data), "--weights", str(ens), "--json")
     assert ev2["heldout_objects"]["n"] == ev["heldout_objects"]["n"]
 
+    # The palm-frame cells: an architecture of their own, saved with the weights.
+    local = tmp_path / "local.pt"
+    train(local, "--local-points", "32")
+    assert GraspModel.load(local).config.local_points == 32
+    assert GraspModel.load(weights).config.local_points == 0
+
     png = tmp_path / "mug.png"
     show = _run(
         capsys,
@@ -129,6 +135,7 @@ def test_gen_train_eval_show(tmp_path, capsys):
         ["grasp", "show", "teapot", "--out", "x.png"],
         ["grasp", "ensemble", "--members", "a.pt", "--out", "e.pt"],
         ["grasp", "ensemble", "--members", "a.pt", "b.pt", "--out", "e.pt"],
+        ["grasp", "train", "--data", "d", "--out", "w.pt", "--local-points", "-1"],
     ],
 )
 def test_user_errors_exit_2(tmp_path, capsys, argv, monkeypatch):
@@ -141,5 +148,7 @@ def test_user_errors_exit_2(tmp_path, capsys, argv, monkeypatch):
     if "ensemble" in argv:
         assert "at least 2" in err if len(argv) == 6 else "a.pt" in err
         assert not (tmp_path / "e.pt").exists()
+    if "--local-points" in argv:
+        assert "--local-points" in err and ">= 0" in err and not (tmp_path / "w.pt").exists()
     if "--clutter" in argv:
         assert "--clutter" in err and "[0, 1]" in err and not (tmp_path / "x").exists()

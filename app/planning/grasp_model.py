@@ -237,6 +237,15 @@ class GraspModelConfig:
         mdn_components: mixture components K of the prior (>= 2).
         mdn_hidden: width of the prior's MLP on the trunk features.
         mdn_min_std: floor of each Cholesky diagonal entry (normalised units).
+        local_points: occupied cells the classifier sees in each grasp's palm frame (0: none,
+            the object is seen only through the trunk). When > 0, :meth:`GraspClassifier.encode`
+            appends that many of the view's occupied cell centres (chosen by a fixed
+            pseudo-random priority, so the same voxels give the same cells) to the features,
+            and the head reads, for each grasp, how many of them lie near each of
+            ``local_probes`` learned points of the palm frame (compact kernels with learned
+            radii): the geometry between the fingers, in metres, smooth in the grasp.
+        local_probes: the palm-frame probe points (initialised in the hand's reach).
+        local_radius: the probes' initial kernel radius, metres.
     """
 
     grid: int = 32
@@ -248,8 +257,19 @@ class GraspModelConfig:
     mdn_components: int = 4
     mdn_hidden: int = 128
     mdn_min_std: float = 1e-3
+    local_points: int = 0
+    local_probes: int = 48
+    local_radius: float = 0.03
 
     def __post_init__(self) -> None:
+        if self.local_points < 0 or self.local_points > self.grid**3:
+            raise InputError(
+                "local_points", f"must be in [0, {self.grid**3}], got {self.local_points}"
+            )
+        if self.local_points and self.local_probes < 1:
+            raise InputError("local_probes", f"must be >= 1, got {self.local_probes}")
+        if not (self.local_radius > 0.0):
+            raise InputError("local_radius", f"must be > 0, got {self.local_radius}")
         if self.grid % (2 ** len(self.conv_channels)) != 0:
             raise InputError("grid", "grid must be divisible by 2^(number of conv layers)")
         if self.mdn_components < 2:
@@ -295,7 +315,10 @@ class GraspClassifier(nn.Module):
         self.conv = nn.Sequential(*convs)
         side = cfg.grid // (2 ** len(cfg.conv_channels))
         self.trunk_fc = nn.Linear(c_in * side**3, cfg.trunk_hidden)
+        # ``feature_dim``: the trunk's features (what the prior reads); ``encode`` appends the
+        # local cells (3 coordinates and a mask each) after them when ``local_points`` > 0.
         self.feature_dim = cfg.trunk_hidden + 3
+        self.encoded_dim = self.feature_dim + 4 * cfg.local_points
         self.grasp_mlp = _mlp([THETA_DIM, *cfg.grasp_hidden])
         g_out = cfg.grasp_hidden[-1] if cfg.grasp_hidden else THETA_DIM
         h1 = cfg.head_hidden[0]
@@ -303,6 +326,18 @@ class GraspClassifier(nn.Module):
         # computed once per object, not once per grasp.
         self.head_obj = nn.Linear(self.feature_dim, h1)
         self.head_grasp = nn.Linear(g_out, h1, bias=False)
+        if cfg.local_points:
+            gen = torch.Generator().manual_seed(0)
+            self.register_buffer(
+                "cell_priority", torch.rand(cfg.grid**3, generator=gen), persistent=False
+            )
+            lo = torch.tensor([-0.07, -0.07, -0.02])
+            hi = torch.tensor([0.07, 0.07, 0.14])
+            self.probes = nn.Parameter(lo + (hi - lo) * torch.rand(cfg.local_probes, 3))
+            self.log_radius = nn.Parameter(
+                torch.full((cfg.local_probes,), math.log(cfg.local_radius))
+            )
+            self.head_local = nn.Linear(cfg.local_probes, h1, bias=False)
         rest: list[nn.Module] = []
         sizes = list(cfg.head_hidden)
         for i in range(len(sizes) - 1):
@@ -316,20 +351,64 @@ class GraspClassifier(nn.Module):
         self.register_buffer("temperature", torch.ones(()))
 
     def encode(self, voxels: torch.Tensor, dims: torch.Tensor) -> torch.Tensor:
-        """Trunk features ``(O, D)`` of views: voxels ``(O, 1, g, g, g)``, dims ``(O, 3)``."""
+        """Features ``(O, encoded_dim)`` of views: voxels ``(O, 1, g, g, g)``, dims ``(O, 3)``.
+
+        The first ``feature_dim`` are the trunk's (conv features and normalised dims); with
+        ``local_points`` = P > 0 the view's cells follow: ``(P, 3)`` centres in the object
+        frame (metres, flattened), then ``(P,)`` 1 for an occupied cell, 0 for padding.
+        """
         h = self.conv(voxels).flatten(1)
         h = F.relu(self.trunk_fc(h))
         d = (dims - self.dims_mean) / self.dims_std
-        return torch.cat([h, d], dim=-1)
+        parts = [h, d]
+        if self.config.local_points:
+            cells, mask = self.local_cells(voxels, dims)
+            parts += [cells.flatten(1), mask]
+        return torch.cat(parts, dim=-1)
+
+    def local_cells(
+        self, voxels: torch.Tensor, dims: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``local_points`` = P occupied cells of each view: centres ``(O, P, 3)`` in the object
+        frame (metres; the voxel is the largest dim / 26, as :func:`voxelize` made it) and a
+        mask ``(O, P)`` (0 where a view has fewer occupied cells than P)."""
+        g, P = self.config.grid, self.config.local_points
+        occ = voxels.flatten(1) > 0.5  # (O, g^3)
+        prio = self.cell_priority.to(voxels.dtype)
+        top = torch.where(occ, prio + 1.0, prio - 1.0).topk(P, dim=1).indices  # (O, P)
+        mask = occ.gather(1, top).to(dims.dtype)
+        idx = torch.stack([top // (g * g), (top // g) % g, top % g], dim=-1).to(dims.dtype)
+        voxel = dims.amax(dim=-1) / VOXELS_PER_EXTENT
+        return (idx + 0.5 - g / 2.0) * voxel[:, None, None], mask
+
+    def _local(self, features: torch.Tensor, theta: torch.Tensor) -> torch.Tensor:
+        """``log(1 + n_k)`` ``(B, K)``: the kernel-weighted count of the view's cells near each
+        probe ``k`` in each grasp's palm frame."""
+        D0, P = self.feature_dim, self.config.local_points
+        cells = features[..., D0 : D0 + 3 * P].unflatten(-1, (P, 3))  # (P, 3) or (B, P, 3)
+        mask = features[..., D0 + 3 * P :]
+        z, x = _orthonormal_axes(theta[..., 3:6], theta[..., 6:9])
+        R_obj_palm = torch.stack([x, torch.linalg.cross(z, x, dim=-1), z], dim=-1)  # (B, 3, 3)
+        p_palm = (cells - theta[..., None, 0:3]) @ R_obj_palm  # (B, P, 3): R^T (p - t)
+        c = self.probes  # (K, 3)
+        d2 = (p_palm * p_palm).sum(-1, keepdim=True) - 2.0 * p_palm @ c.T + (c * c).sum(-1)
+        # Compact kernel (1 - d^2 / r^2)^2 within r, 0 beyond: smooth at r, no exp of far cells.
+        w = (1.0 - d2 * torch.exp(-2.0 * self.log_radius)).clamp_min(0.0)  # (B, P, K)
+        n = (w * w * mask[..., None]).sum(dim=-2)
+        return torch.log1p(n)
 
     def head(self, features: torch.Tensor, theta: torch.Tensor) -> torch.Tensor:
         """Calibrated logits ``(B,)`` of grasps ``theta`` ``(B, 10)``.
 
-        ``features`` is ``(D,)`` (one object, shared by all grasps) or ``(B, D)`` (one per grasp).
+        ``features`` is ``(D,)`` (one object, shared by all grasps) or ``(B, D)`` (one per
+        grasp), as :meth:`encode` gives them.
         """
         u = (theta - self.theta_mean) / self.theta_std
         g = self.head_grasp(self.grasp_mlp(u))
-        h = F.relu(self.head_obj(features) + g)
+        h = self.head_obj(features[..., : self.feature_dim]) + g
+        if self.config.local_points:
+            h = h + self.head_local(self._local(features, theta))
+        h = F.relu(h)
         return self.head_rest(h).squeeze(-1) / self.temperature
 
     def forward(
@@ -353,6 +432,7 @@ class GraspPrior(nn.Module):
         self.config = cfg
         K, d = cfg.mdn_components, THETA_DIM
         self.n_components = K
+        self.feature_dim = feature_dim
         self.n_tril = d * (d - 1) // 2
         self.body = _mlp([feature_dim, cfg.mdn_hidden, cfg.mdn_hidden])
         self.out = nn.Linear(cfg.mdn_hidden, K * (1 + d + d + self.n_tril))
@@ -363,14 +443,14 @@ class GraspPrior(nn.Module):
         self.register_buffer("theta_std", torch.ones(d))
 
     def mixture(self, features: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Mixture parameters for features ``(..., D)``.
+        """Mixture parameters for features ``(..., D)`` (the first ``feature_dim`` are read).
 
         Returns:
             ``(log_weights (..., K), means (..., K, 10), scale_tril (..., K, 10, 10))`` in
             normalised theta units.
         """
         K, d = self.n_components, THETA_DIM
-        o = self.out(self.body(features))
+        o = self.out(self.body(features[..., : self.feature_dim]))
         lead = o.shape[:-1]
         logits, mu, diag, off = torch.split(o, [K, K * d, K * d, K * self.n_tril], dim=-1)
         log_w = torch.log_softmax(logits, dim=-1)
@@ -616,7 +696,8 @@ class ObjectGraspScorer:
         T_world_obj: ``(4, 4)`` float64 object frame in the world.
         dims: ``(3,)`` object dims, metres.
         view: the :class:`ObjectView`.
-        features: ``(K, D)`` trunk features of the model's ``K`` members.
+        features: ``(K, D)`` the view's features for the model's ``K`` members
+            (:meth:`GraspClassifier.encode`).
     """
 
     def __init__(self, model: GraspModel, view: ObjectView) -> None:
@@ -630,7 +711,8 @@ class ObjectGraspScorer:
         with torch.no_grad():
             self.features = self.model.encode(vox, dims)[:, 0]
         members = self.model.members
-        self._heads = _StackedHeads(members, self.features) if len(members) > 1 else None
+        stacked = len(members) > 1 and not self.model.config.local_points
+        self._heads = _StackedHeads(members, self.features) if stacked else None
         self._T_world_obj = torch.as_tensor(view.T_world_obj, dtype=torch.float64)
         self._T_obj_world = torch.linalg.inv(self._T_world_obj)
 
@@ -642,9 +724,11 @@ class ObjectGraspScorer:
         return theta.to(self.model.dtype), out_dtype
 
     def _logit(self, th: torch.Tensor) -> torch.Tensor:
-        if self._heads is None:
+        if self._heads is not None:
+            return ensemble_logit(self._heads(th))
+        if len(self.features) == 1:
             return self.model.classifier.head(self.features[0], th)
-        return ensemble_logit(self._heads(th))
+        return self.model.head(self.features, th)
 
     def logit(self, theta: torch.Tensor) -> torch.Tensor:
         """Calibrated success logits ``(B,)``."""

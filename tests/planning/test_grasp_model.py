@@ -262,6 +262,107 @@ def test_save_load_round_trip(tmp_path) -> None:
         GraspModel.load(tmp_path / "missing.pt")
 
 
+# ---------------------------------------------------------------------------------------------
+# Palm-frame cells (local_points > 0)
+# ---------------------------------------------------------------------------------------------
+
+LOCAL = GraspModelConfig(**{**SMALL.to_dict(), "local_points": 64, "local_probes": 6})
+
+
+def _local_scorer(dtype=torch.float64):
+    torch.manual_seed(1)
+    model = GraspModel(LOCAL).to(dtype).eval()
+    with torch.no_grad():  # probes where the cells are, so that the kernels see some
+        model.classifier.probes.copy_(0.04 * torch.randn(6, 3, dtype=dtype))
+    return model, model.for_object(box_cloud((0.09, 0.04, 0.175), 0.4))
+
+
+def test_local_cells_are_the_views_occupied_cells() -> None:
+    model, sc = _local_scorer()
+    vox = torch.as_tensor(sc.view.voxels, dtype=torch.float64)[None]
+    dims = torch.as_tensor(sc.view.dims)[None]
+    cells, mask = model.classifier.local_cells(vox, dims)
+    assert cells.shape == (1, 64, 3) and mask.shape == (1, 64)
+    n_occ = int(sc.view.voxels.sum())
+    assert n_occ > 64 and int(mask.sum()) == 64
+    # Each cell centre falls back into an occupied voxel, no cell twice.
+    g, voxel = 32, float(sc.view.dims.max()) / 26.0
+    idx = np.floor(cells[0].numpy() / voxel + g / 2).astype(int)
+    assert np.all(sc.view.voxels[0, idx[:, 0], idx[:, 1], idx[:, 2]] == 1.0)
+    assert len({tuple(i) for i in idx}) == 64
+    # The same voxels give the same cells in another model (fixed priority, not the weights).
+    other = GraspModel(LOCAL).double()
+    torch.testing.assert_close(other.classifier.local_cells(vox, dims)[0], cells)
+    # Fewer occupied cells than asked: all of them, the rest masked out.
+    sparse = torch.zeros_like(vox)
+    sparse[0, 0, 16, 16, 16] = sparse[0, 0, 3, 20, 9] = 1.0
+    c2, m2 = model.classifier.local_cells(sparse, dims)
+    assert int(m2.sum()) == 2
+    np.testing.assert_allclose(
+        np.sort(c2[0][m2[0] > 0].numpy(), axis=0),
+        np.sort((np.array([[16, 16, 16], [3, 20, 9]]) + 0.5 - 16) * voxel, axis=0),
+    )
+
+
+def test_local_features_count_cells_near_each_probe() -> None:
+    """The head reads log(1 + sum_cells (1 - d^2/r^2)_+^2) per probe, d in the palm frame."""
+    model, sc = _local_scorer()
+    clf = model.classifier
+    theta = random_theta(5, seed=7)
+    theta[:, 0:3] *= 0.2  # palms among the object's cells
+    feats = sc.features[0]
+    got = clf._local(feats, theta).detach().numpy()
+    D0, P = clf.feature_dim, LOCAL.local_points
+    cells = feats[D0 : D0 + 3 * P].reshape(P, 3).numpy()
+    T = grasp_to_matrix(theta).numpy()
+    probes = clf.probes.detach().numpy()
+    r = np.exp(clf.log_radius.detach().numpy())
+    for b in range(5):
+        p_palm = (cells - T[b, :3, 3]) @ T[b, :3, :3]
+        d2 = ((p_palm[:, None, :] - probes[None]) ** 2).sum(-1)
+        want = np.log1p((np.clip(1 - d2 / r**2, 0, None) ** 2).sum(0))
+        np.testing.assert_allclose(got[b], want, rtol=1e-9, atol=1e-12)
+    assert np.any(got > 0.1)  # some probes see cells: the check above is not all zeros
+    # A grasp moved away from the object sees nothing.
+    far = theta.clone()
+    far[:, 0:3] += 1.0
+    assert float(clf._local(feats, far).detach().abs().max()) == 0.0
+
+
+def test_local_scorer_gradients_save_load_and_ensemble(tmp_path) -> None:
+    model, sc = _local_scorer()
+    theta = random_theta(6, seed=3)
+    theta[:, 0:3] *= 0.2  # palms among the object's cells: the kernels' gradients count
+    with torch.no_grad():
+        assert float(model.classifier._local(sc.features[0], theta).amax()) > 0.1
+    theta.requires_grad_(True)
+    assert torch.autograd.gradcheck(sc.log_success, (theta,), eps=1e-6, atol=1e-6, rtol=1e-4)
+    th = theta.detach()
+    # The palm-frame cells change the score: the same model without their term scores otherwise.
+    with torch.no_grad():
+        full = sc.logit(th)
+        u = (th - model.classifier.theta_mean) / model.classifier.theta_std
+        h = model.classifier.head_obj(sc.features[0, : model.classifier.feature_dim])
+        h = h + model.classifier.head_grasp(model.classifier.grasp_mlp(u))
+        without = model.classifier.head_rest(torch.relu(h)).squeeze(-1)
+    assert not torch.allclose(full, without)
+    # The prior reads the trunk features only.
+    torch.testing.assert_close(
+        sc.log_prior(th), model.prior.log_prob(sc.features[0, : model.prior.feature_dim], th)
+    )
+    path = tmp_path / "local.pt"
+    model.save(path)
+    loaded = GraspModel.load(path)
+    assert loaded.config == LOCAL
+    cloud = box_cloud((0.09, 0.04, 0.175), 0.4)
+    torch.testing.assert_close(loaded.for_object(cloud).logit(th.float()), full.float())
+    # An ensemble of such models scores the mean of its members' probabilities.
+    other = GraspModel(LOCAL).double().eval()
+    ens = GraspModel.ensemble_of([model, other])
+    want = (sc.success(th) + other.for_object(cloud).success(th)) / 2
+    torch.testing.assert_close(ens.for_object(cloud).success(th), want)
+
+
 def test_ensemble_logit_is_the_mean_probability() -> None:
     z = torch.tensor(
         [[2.0, -30.0, 0.3, 40.0], [-1.0, -35.0, 0.3, 45.0], [0.5, -32.0, -2.0, 38.0]],
@@ -378,5 +479,10 @@ def test_config_validation() -> None:
         GraspModelConfig(mdn_components=1)
     with pytest.raises(InputError, match="grid"):
         GraspModelConfig(grid=30)
+    for bad in ({"local_points": -1}, {"local_points": 8, "local_probes": 0}):
+        with pytest.raises(InputError, match=next(iter(bad)) if len(bad) == 1 else "local_probes"):
+            GraspModelConfig(**bad)
+    with pytest.raises(InputError, match="local_radius"):
+        GraspModelConfig(local_radius=0.0)
     cfg = GraspModelConfig(conv_channels=(4, 8))
     assert GraspModelConfig.from_dict(cfg.to_dict()) == cfg
