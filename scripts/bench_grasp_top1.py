@@ -23,14 +23,24 @@ clears the table as the planner's constraints require (closed and open, the guid
 :func:`app.sim.grasp_dataset.clear_of_table`); the views and their candidates are the same as
 without it, so the two top-1 rates pair.
 
+How much a gentler carry holds: ``--careful`` carries every re-simulated grasp at the careful
+carry (:data:`app.robot.model.CAREFUL_CARRY_LIMITS`, half speed: what the executor does with a
+plan the model rates low) instead of the full carry the labels are made with; the same views
+and picks.
+
+How much of a failure is the solver's: ``--position-iterations N`` re-simulates the picks with
+N PhysX position iterations instead of the trials' (and the executor's) 20, whose contacts let a
+held object creep (a held cylinder about 4 mm at 20, under a millimetre at 50); the same views
+and picks. A diagnostic: the labels and the executor stay at 20.
+
 Other models on the same views: ``--compare W2 [W3 ...]`` scores the same candidates (the
 first model's prior samples among them) with each further model and with the mean F of all of
 them, and re-simulates each one's top-1 too (a grasp two of them pick is carried once), so their
 top-1 rates are paired with the first model's (``compare`` in the output).
 
     .venv/bin/python scripts/bench_grasp_top1.py [--poses 25] [--candidates 200] [--seed 1]
-        [--open-hand per_grasp|straight] [--repeats 1] [--top 1] [--clear-table]
-        [--compare W2 ...]
+        [--open-hand per_grasp|straight] [--repeats 1] [--top 1] [--clear-table] [--careful]
+        [--position-iterations 20] [--compare W2 ...]
 """
 
 from __future__ import annotations
@@ -71,10 +81,16 @@ def main() -> int:
     parser.add_argument(
         "--clear-table", action="store_true", help="rank only grasps the planner may choose"
     )
+    parser.add_argument("--careful", action="store_true", help="carry at the careful carry")
+    parser.add_argument(
+        "--position-iterations", type=int, default=None, help="PhysX position iterations"
+    )
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
     if args.repeats < 1 or args.top < 1:
         parser.error("--repeats and --top must be >= 1")
+    if args.position_iterations is not None and args.position_iterations < 1:
+        parser.error("--position-iterations must be >= 1")
     torch.set_num_threads(1)
 
     from app.pipeline import load_grasp_model
@@ -83,6 +99,13 @@ def main() -> int:
     model = load_grasp_model(Path(args.weights) if args.weights else None)
     heldout = list(model.meta.get("heldout_objects") or DatasetConfig().heldout_objects)
     config = DatasetConfig(open_hand=args.open_hand)
+    if args.position_iterations is not None:
+        trial = replace(config.trial, position_iterations=args.position_iterations)
+        config = replace(config, trial=trial)
+    if args.careful:
+        from app.robot.model import CAREFUL_CARRY_LIMITS
+
+        config = replace(config, trial=replace(config.trial, carry=CAREFUL_CARRY_LIMITS))
     rng = np.random.default_rng(args.seed)
     rng_more = np.random.default_rng(args.seed + 7919)  # the extra carries' own draws
     results: dict[str, list[bool]] = {}
@@ -181,6 +204,8 @@ def main() -> int:
         "best_of_top_hold_rate": float(np.mean(best_all)),
         "top1_failure_reasons": dict(sorted(reasons.items())),
         "clear_table": args.clear_table,
+        "careful": args.careful,
+        "position_iterations": config.trial.position_iterations,
         "clear_candidates_median": float(np.median(n_clear)) if n_clear else None,
         "views_without_clear_candidates": int(sum(n == 0 for n in n_clear)),
         "compare": {n: _paired(allv, v) for n, v in compared.items()},
