@@ -156,9 +156,10 @@ class TrialConfig:
         hand: the chain that carries the floating hand.
     """
 
-    timestep: float = 1.0 / 240.0
-    position_iterations: int = 20
-    velocity_iterations: int = 1
+    # The executor's solver (its world's PhysxConfig defaults): a label is made as a carry runs.
+    timestep: float = PhysxConfig.timestep
+    position_iterations: int = PhysxConfig.position_iterations
+    velocity_iterations: int = PhysxConfig.velocity_iterations
     settle_s: float = 0.25
     approach_m: float = 0.10
     lift_m: float = 0.15

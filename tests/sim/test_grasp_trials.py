@@ -276,6 +276,13 @@ def test_the_trial_puts_down_where_the_planner_places_and_judges_as_the_executor
     assert cfg.release_height_tol_m == ExecutorConfig().place_height_tol_m
     assert cfg.release_move_tol_m == ExecutorConfig().place_position_tol_m
     assert cfg.release_turn_tol_deg == ExecutorConfig().place_yaw_tol_deg
+    # The executor's solver: a label is made with the contacts an executed carry has.
+    px = ExecutorConfig().world.physx
+    assert (cfg.timestep, cfg.position_iterations, cfg.velocity_iterations) == (
+        px.timestep,
+        px.position_iterations,
+        px.velocity_iterations,
+    )
     # codes of older data unchanged: the newer reasons come last
     assert REASONS.index("not_released") == 11 and REASONS[-1] == "knocked"
 
