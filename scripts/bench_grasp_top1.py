@@ -18,6 +18,10 @@ mean hold rate of the top-1 grasps over the ``R`` carries and the share that hel
 how often the best of them (by its hold rate over the ``R`` carries) holds: what a perfect
 re-ranking of the model's ``K`` best would reach.
 
+Ranked as the planner ranks: ``--rank planner`` picks by the planner's grasp objective
+(``w_grasp log F + w_prior log prior``, :class:`app.planning.planner.PlannerConfig`, each model
+with its own prior) instead of ``F`` alone; ``mean F`` still ranks by the members' mean F.
+
 The grasps the planner may choose: ``--clear-table`` ranks only the candidates whose hand
 clears the table as the planner's constraints require (closed and open, the guided trials' rule:
 :func:`app.sim.grasp_dataset.clear_of_table`); the views and their candidates are the same as
@@ -40,7 +44,7 @@ top-1 rates are paired with the first model's (``compare`` in the output).
 
     .venv/bin/python scripts/bench_grasp_top1.py [--poses 25] [--candidates 200] [--seed 1]
         [--open-hand per_grasp|straight] [--repeats 1] [--top 1] [--clear-table] [--careful]
-        [--position-iterations 20] [--compare W2 ...]
+        [--position-iterations 20] [--rank F|planner] [--compare W2 ...]
 """
 
 from __future__ import annotations
@@ -80,6 +84,12 @@ def main() -> int:
     parser.add_argument("--compare", nargs="+", default=[], help="further weights, paired")
     parser.add_argument(
         "--clear-table", action="store_true", help="rank only grasps the planner may choose"
+    )
+    parser.add_argument(
+        "--rank",
+        choices=("F", "planner"),
+        default="F",
+        help="rank by F (default) or by the planner's grasp objective (log F and the prior)",
     )
     parser.add_argument("--careful", action="store_true", help="carry at the careful carry")
     parser.add_argument(
@@ -134,16 +144,19 @@ def main() -> int:
                 )
                 theta_p = scorer.sample(args.prior_samples, seed=int(rng.integers(1 << 31)))
                 theta = torch.cat([theta_c.to(theta_p.dtype), theta_p], 0)
-                p = scorer.success(theta).double().numpy()
-                P_others = [m.for_object(cloud).success(theta).double().numpy() for m in others]
+                scorers = [scorer, *(m.for_object(cloud) for m in others)]
+                F = [sc.success(theta).double().numpy() for sc in scorers]
+                S = [_rank_score(sc, theta, f, args.rank) for sc, f in zip(scorers, F, strict=True)]
+            p = F[0]
+            if len(F) > 1:  # the members' mean F ranks for "mean F"
+                S.append(_rank_score(None, theta, np.mean(F, axis=0), "F"))
             if args.clear_table:
                 clear = _clear(scorer, theta, view, config)
                 n_clear.append(int(clear.sum()))
                 if not clear.any():
                     continue
-                p = np.where(clear, p, -np.inf)
-                P_others = [np.where(clear, q, -np.inf) for q in P_others]
-            ranked = np.argsort(-p, kind="stable")[: args.top]
+                S = [np.where(clear, q, -np.inf) for q in S]
+            ranked = np.argsort(-S[0], kind="stable")[: args.top]
             carried: dict[int, bool] = {}  # grasp index -> held (its first carry)
             rates = []
             for rank, best in enumerate(ranked):
@@ -162,7 +175,7 @@ def main() -> int:
                 rates.append(float(np.mean(held)))
             best_of_top[name].append(max(rates))
             if others:
-                picks = [int(np.argmax(q)) for q in [*P_others, np.mean([p, *P_others], axis=0)]]
+                picks = [int(np.argmax(q)) for q in S[1:]]
                 for n, i in zip(scorer_names, picks, strict=True):
                     if i not in carried:
                         carried[i] = bool(_carry(scorer, theta[i], view, config, rng_more).success)
@@ -205,6 +218,7 @@ def main() -> int:
         "top1_failure_reasons": dict(sorted(reasons.items())),
         "clear_table": args.clear_table,
         "careful": args.careful,
+        "rank": args.rank,
         "position_iterations": config.trial.position_iterations,
         "clear_candidates_median": float(np.median(n_clear)) if n_clear else None,
         "views_without_clear_candidates": int(sum(n == 0 for n in n_clear)),
@@ -242,6 +256,20 @@ def main() -> int:
             f"failed carries: {out['top1_failure_reasons']}"
         )
     return 0
+
+
+def _rank_score(scorer, theta, F: np.ndarray, rank: str) -> np.ndarray:
+    """What picks the top-1 among grasps ``theta`` ``(n, 10)`` of predicted success ``F``
+    ``(n,)``: ``F`` itself, or the planner's grasp objective ``w_grasp log F + w_prior log
+    prior`` (:class:`app.planning.planner.PlannerConfig`, the scorer's prior)."""
+    if rank == "F":
+        return F
+    from app.planning.planner import PlannerConfig
+
+    c = PlannerConfig()
+    with torch.no_grad():
+        log_prior = scorer.log_prior(theta).double().numpy()
+    return c.w_grasp * np.log(F) + c.w_prior * log_prior
 
 
 def _clear(scorer, theta, view, config) -> np.ndarray:
