@@ -11,6 +11,8 @@ Pieces, all pure torch/numpy:
 * :func:`voxelize`: 32^3 occupancy in the object frame, voxel = max extent / 26, centred.
 * :class:`GraspClassifier`: 3-D conv trunk over the voxels (+ object dims) -> features; grasp MLP;
   head -> logit of success. The trunk runs once per object, the head is batched over grasps.
+  Optionally (``GraspModelConfig.local_points``) the head also counts the view's occupied cells
+  near learned points of each grasp's palm frame.
 * :class:`GraspPrior`: a mixture density network (K full-covariance Gaussians) over ``theta`` on
   the trunk features, trained on successful grasps only.
 * :class:`GraspModel`: both, with save/load, and :meth:`GraspModel.for_object` returning an
