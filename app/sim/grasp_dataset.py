@@ -1008,6 +1008,8 @@ def concat_datasets(datasets: Sequence[dict[str, np.ndarray]]) -> dict[str, np.n
 
     Arrays that not every dataset has are left out. ``reasons`` is the longest of theirs (the
     reason codes only ever grew at the end, so an older list is a prefix of a newer one).
+    ``view_source`` ``(V,)`` says which of them each view came from (0, 1, ...; a joined dataset's
+    own sources counted on).
 
     Raises:
         InputError: ``data`` when a type that one dataset holds out has trials in another
@@ -1031,7 +1033,7 @@ def concat_datasets(datasets: Sequence[dict[str, np.ndarray]]) -> dict[str, np.n
                 f"one of them has trials of {trained} that it does not hold out",
             )
     common = set(datasets[0]).intersection(*datasets[1:])
-    meta = {"format", "heldout_objects", "reasons"}
+    meta = {"format", "heldout_objects", "reasons", "view_source"}
     width = max(d["cloud_world"].shape[1] for d in datasets)
     out: dict[str, np.ndarray] = {"format": datasets[0]["format"]}
     out["heldout_objects"] = np.array(union)
@@ -1054,4 +1056,14 @@ def concat_datasets(datasets: Sequence[dict[str, np.ndarray]]) -> dict[str, np.n
                 offset += len(d["view_object"])
             parts.append(a)
         out[k] = np.concatenate(parts)
+    # Which dataset each view came from, so that a split can split each one as it would alone
+    # (app.sim.grasp_learning.split_dataset).
+    sources = [
+        np.asarray(d.get("view_source", np.zeros(len(d["view_object"]), np.int64)))
+        for d in datasets
+    ]
+    shift = np.cumsum([0] + [int(s.max()) + 1 if len(s) else 1 for s in sources[:-1]])
+    out["view_source"] = np.concatenate(
+        [s.astype(np.int64) + o for s, o in zip(sources, shift, strict=True)]
+    )
     return out

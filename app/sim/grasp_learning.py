@@ -62,17 +62,26 @@ def with_heldout(data: dict[str, np.ndarray], names: Sequence[str]) -> dict[str,
 def split_dataset(
     data: dict[str, np.ndarray], heldout_view_fraction: float = 0.1, seed: int = 0
 ) -> DatasetSplit:
-    """Split a loaded dataset (:func:`app.sim.grasp_dataset.load_dataset`) into trial sets."""
+    """Split a loaded dataset (:func:`app.sim.grasp_dataset.load_dataset`) into trial sets.
+
+    The held-out types' trials are ``heldout_objects``; of the other views, a share
+    ``heldout_view_fraction`` drawn by ``seed`` holds out its trials (``heldout_trials``). A
+    joined dataset (:func:`app.sim.grasp_dataset.concat_datasets`) draws them in each of its
+    datasets as it would alone, so a model trained on several is measured on the held-out
+    trials of one (``pnp grasp eval --data`` that one) without a view it was trained on.
+    """
     if not 0.0 <= heldout_view_fraction < 1.0:
         raise InputError("heldout_view_fraction", "must be in [0, 1)")
     names = data["view_object"]
     heldout_names = set(data["heldout_objects"].tolist())
     view_is_heldout_obj = np.array([n in heldout_names for n in names.tolist()], dtype=bool)
-    rng = np.random.default_rng(seed)
-    other_views = np.flatnonzero(~view_is_heldout_obj)
-    n_ht = round(heldout_view_fraction * len(other_views))
+    source = np.asarray(data.get("view_source", np.zeros(len(names), dtype=np.int64)))
     ht_views = np.zeros(len(names), dtype=bool)
-    ht_views[rng.permutation(other_views)[:n_ht]] = True
+    for src in np.unique(source):
+        rng = np.random.default_rng(seed)
+        other_views = np.flatnonzero(~view_is_heldout_obj & (source == src))
+        n_ht = round(heldout_view_fraction * len(other_views))
+        ht_views[rng.permutation(other_views)[:n_ht]] = True
     vi = data["view_index"]
     return DatasetSplit(
         train=np.flatnonzero(~view_is_heldout_obj[vi] & ~ht_views[vi]),

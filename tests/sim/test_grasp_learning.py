@@ -29,6 +29,45 @@ def test_split_keeps_heldout_objects_and_views_apart():
     assert len(set(vi[s.heldout_trials])) == 4  # 20 % of the 20 views of a and b
 
 
+def _views(n_views: int, trials_per_view: int = 3) -> dict[str, np.ndarray]:
+    names = np.array(["a", "b", "c"] * n_views)[:n_views]
+    return {
+        "format": np.array("test"),
+        "heldout_objects": np.array(["c"]),
+        "reasons": np.array(["ok"]),
+        "view_object": names,
+        "cloud_world": np.zeros((n_views, 2, 3)),
+        "view_index": np.repeat(np.arange(n_views), trials_per_view),
+        "label": np.zeros(n_views * trials_per_view, dtype=np.int8),
+    }
+
+
+def test_a_joined_dataset_holds_out_the_trials_each_of_its_datasets_would_alone():
+    """A model trained on several datasets is measured on one of them without a view it saw."""
+    from app.sim.grasp_dataset import concat_datasets
+
+    a, b, c = _views(40), _views(25, 2), _views(30)
+    joined = concat_datasets([a, concat_datasets([b, c])])
+    assert joined["view_source"].tolist() == [0] * 40 + [1] * 25 + [2] * 30
+    split = split_dataset(joined, heldout_view_fraction=0.2, seed=3)
+    t0 = 0
+    for d in (a, b, c):
+        alone = split_dataset(d, heldout_view_fraction=0.2, seed=3)
+        n = len(d["view_index"])
+        for part in ("train", "heldout_trials", "heldout_objects"):
+            got = getattr(split, part)
+            mine = got[(got >= t0) & (got < t0 + n)] - t0
+            np.testing.assert_array_equal(mine, getattr(alone, part))
+        assert len(alone.heldout_trials) > 0
+        t0 += n
+    # One dataset splits as before (the draw over all its other views).
+    vi = a["view_index"]
+    others = np.flatnonzero(a["view_object"] != "c")
+    want = np.random.default_rng(3).permutation(others)[: round(0.2 * len(others))]
+    got = split_dataset(a, heldout_view_fraction=0.2, seed=3).heldout_trials
+    np.testing.assert_array_equal(np.unique(vi[got]), np.sort(want))
+
+
 def test_other_held_out_types_or_none():
     names = np.array(["a", "b", "c"] * 4)
     data = {
