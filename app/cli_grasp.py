@@ -9,7 +9,8 @@
 * ``pnp grasp mine --out DIR [--weights W] [--scenes N] [--seed S] [--per-scene K]
   [--workers W] [--json]``: plan generated scenes and try the planner's own grasps as trials
   (:mod:`app.grasp_mining`), merged into ``DIR/grasps.npz`` (resumable).
-* ``pnp grasp train --data DIR [DIR ...] --out WEIGHTS [--epochs E] [--mirror] [--json]``:
+* ``pnp grasp train --data DIR [DIR ...] --out WEIGHTS [--epochs E] [--seed S] [--split-seed S]
+  [--mirror] [--local-points N] [--json]``:
   train the classifier and prior on the datasets' training split.
 * ``pnp grasp ensemble --members W1 W2 [...] --out WEIGHTS [--json]``: join trained models into
   one weights file whose F is the mean of theirs.
@@ -154,7 +155,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
     data = concat_datasets([load_dataset(Path(d)) for d in args.data])
     if args.heldout is not None:
         data = with_heldout(data, _names(args.heldout))
-    split = split_dataset(data, seed=args.seed)
+    split = split_dataset(data, seed=args.split_seed)
     config = TrainConfig(
         epochs=args.epochs,
         seed=args.seed,
@@ -174,6 +175,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
             )
 
     model, report = train_on_dataset(data, config, split, progress)
+    model.meta["split_seed"] = args.split_seed
     out = Path(args.out)
     model.save(out)
     summary = {
@@ -359,7 +361,15 @@ def register(subparsers, parser_class: type[argparse.ArgumentParser] | None = No
         'sugar_box,tomato_soup_can; "" trains on every type)',
     )
     p.add_argument("--epochs", type=int, default=30)
-    p.add_argument("--seed", type=int, default=0, help="seeds the split and the training")
+    p.add_argument(
+        "--seed", type=int, default=0, help="seeds the training (weights, batches, validation)"
+    )
+    p.add_argument(
+        "--split-seed",
+        type=int,
+        default=0,
+        help="seeds the held-out trials' views (default 0, as pnp grasp eval's --seed)",
+    )
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
     p.add_argument(
         "--mirror",

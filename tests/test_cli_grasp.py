@@ -91,7 +91,13 @@ def test_gen_train_eval_show(tmp_path, capsys):
 
     # Two models joined into one file whose F is the mean of theirs, evaluated as one.
     weights2 = tmp_path / "w2.pt"
-    train(weights2, "--seed", "1")
+    train2 = train(weights2, "--seed", "1")
+    # Another training seed, the same held-out trials (the split has its own seed, recorded).
+    assert train2["heldout_trials"] == train_out["heldout_trials"]
+    assert train2["train_trials"] == train_out["train_trials"]
+    assert GraspModel.load(weights2).meta["split_seed"] == 0
+    train(tmp_path / "w3.pt", "--split-seed", "5")
+    assert GraspModel.load(tmp_path / "w3.pt").meta["split_seed"] == 5
     ens = tmp_path / "ens.pt"
     argv = ["grasp", "ensemble", "--members", str(weights), str(weights2), "--out", str(ens)]
     out = _run(capsys, *argv, "--json")
