@@ -467,6 +467,60 @@ def _reaches_into_straight_finger(
     return (hit & column).any(dim=1)
 
 
+def _reaches_into_straight_finger_world(
+    T_world_palm: torch.Tensor, preshape: torch.Tensor, points_world: torch.Tensor, depth_m: float
+) -> torch.Tensor:
+    """:func:`_reaches_into_straight_finger` of world points ``(N, 3)`` shared by every grasp
+    ``T_world_palm (B, 4, 4)``: ``(B,)`` bool. The palm frame and each finger's section
+    coordinates are affine in the world point, so all seven (the height, then along and
+    across for fingers 1, 2 and the thumb, as in :func:`_straight_finger_sections`) come from
+    one ``(B * 7, 4) @ (4, N)`` product."""
+    h = m.HAND
+    dt = T_world_palm.dtype
+    B = T_world_palm.shape[0]
+    y0, fx = h.swivel_separation / 2, h.finger_x
+    c, s = torch.cos(preshape), torch.sin(preshape)
+    one, zero = torch.ones_like(c), torch.zeros_like(c)
+    # Rows: the palm-frame x, y, z and 1; columns: z, then (along, across) per finger.
+    F = torch.stack(
+        [
+            torch.stack([zero, c, -s, c, s, one, zero], 1),
+            torch.stack([zero, s, c, -s, c, zero, one], 1),
+            torch.stack([one, zero, zero, zero, zero, zero, zero], 1),
+            torch.stack(
+                [
+                    zero,
+                    -fx * c - y0 * s,
+                    fx * s - y0 * c,
+                    -fx * c - y0 * s,
+                    y0 * c - fx * s,
+                    fx * one,
+                    zero,
+                ],
+                1,
+            ),
+        ],
+        1,
+    )  # (B, 4, 7)
+    R = T_world_palm[:, :3, :3]
+    H = torch.zeros(B, 4, 4, dtype=dt)
+    H[:, :3, :3] = R
+    H[:, 3, :3] = -(T_world_palm[:, None, :3, 3] @ R)[:, 0]
+    H[:, 3, 3] = 1.0
+    # (B * 7, 4) @ (4, N): each grasp's seven coordinates of every point, point-contiguous.
+    M = (H @ F).transpose(1, 2).reshape(B * 7, 4)
+    w = torch.cat([points_world.to(dt), torch.ones(points_world.shape[0], 1, dtype=dt)], 1)
+    Y = (M @ w.T).view(B, 7, w.shape[0])
+    limit = torch.tensor(
+        [0.5 * h.finger_thickness - depth_m, 0.5 * h.finger_width - depth_m] * 3, dtype=dt
+    )
+    near = Y[:, 1:].abs() < limit[:, None]  # (B, 6, N)
+    inside = (near[:, 0] & near[:, 1]) | (near[:, 2] & near[:, 3]) | (near[:, 4] & near[:, 5])
+    z = Y[:, 0]
+    tip = h.flex_height + h.proximal_length + h.distal_length
+    return (inside & (z > 0.0) & (z < tip)).any(dim=1)
+
+
 def with_unseen_side(
     points_world: torch.Tensor,
     camera_origin: torch.Tensor | None,
@@ -510,11 +564,10 @@ def open_flex_for(
     Returns:
         ``(B,)`` proximal flex of the open hand (rad).
     """
-    R = T_world_palm[:, :3, :3]
-    p = (points_world[None] - T_world_palm[:, None, :3, 3]) @ R  # (B, N, 3) in the palm frame
-    # In comparisons rather than depths: the planner takes the choice at every evaluation, on
-    # every perceived point and its unseen side.
-    spread = _reaches_into_straight_finger(p, preshape, depth_m)
+    # In comparisons rather than depths, every point's coordinates against the three fingers
+    # in one product: the planner takes the choice at every evaluation, on every perceived
+    # point and its unseen side.
+    spread = _reaches_into_straight_finger_world(T_world_palm, preshape, points_world, depth_m)
     dt = T_world_palm.dtype
     return torch.where(
         spread,

@@ -966,9 +966,28 @@ class _Problem:
         q_fk = torch.cat([q_g[K:], q_p], 0) if place else q_g[K:]
         frames, sph = self.arm.frames_and_spheres(q_fk, self.spheres)
         n_free = B - K
-        grasp = self._grasp_terms(
-            frames[:n_free], sph[:n_free], s[K:], hand[K:], [h[K:] for h in open_hands]
-        )
+        pose = self._grasp_pose(frames[:n_free], s[K:], [h[K:] for h in open_hands])
+        local_g = torch.cat([hand[K:], pose["approach"]], 1)
+        if place:
+            frames_p = frames[n_free:]
+            T_p = frames_p[:, -1]
+            T_g = pose["T_g"]
+            if K:
+                T_g = torch.cat([self._pinned_grasp_terms(x[:K])["T_g"], T_g], 0)
+            T_move = T_p @ costs.inverse_rigid(T_g)
+            # Every hand releases the same way (HAND_DRIVES.proximal_release).
+            release_hand = _release_hand(s, open_hands, L.sweep_points_per_link)
+            back = _sweep(release_hand, L.retreat, L.sweep_fractions)
+            # Both sides' points and every arm sphere in one lookup.
+            d_g, d_hand_sweep, d_obj, d_sph = self.sdf.query_transformed(
+                (pose["T_g"], local_g),
+                (T_p, torch.cat([hand, back], 1)),
+                (T_move, self.obj_points),
+                (None, sph),
+            )
+        else:
+            d_g, d_sph = self.sdf.query_transformed((pose["T_g"], local_g), (None, sph))
+        grasp = self._grasp_terms(frames[:n_free], sph[:n_free], pose, local_g, d_g, d_sph[:n_free])
         if K:
             fixed = self._pinned_grasp_terms(x[:K])
             grasp = {k: torch.cat([fixed[k], v], 0) for k, v in grasp.items()}
@@ -983,19 +1002,11 @@ class _Problem:
                 "T_p": T_g,
                 "T_move": T_move,
             }
-        frames_p, sph_p = frames[n_free:], sph[n_free:]
-        T_p = frames_p[:, -1]
-        T_move = T_p @ costs.inverse_rigid(T_g)
+        sph_p = sph[n_free:]
         x_p = costs.place_pose(T_move, self.centroid, self.yaw_pick)
-        # Every hand releases the same way (HAND_DRIVES.proximal_release).
-        release_hand = _release_hand(s, open_hands, L.sweep_points_per_link)
-        back = _sweep(release_hand, L.retreat, L.sweep_fractions)
         P = hand.shape[1]
-        d_hand_sweep, d_obj, d_sph = self.sdf.query_transformed(
-            (T_p, torch.cat([hand, back], 1)), (T_move, self.obj_points), (None, sph_p)
-        )
         d_hand_p, d_sweep = d_hand_sweep.split([P, back.shape[1]], 1)
-        arm_clear = self._arm_clearance(d_sph)
+        arm_clear = self._arm_clearance(d_sph[n_free:])
         return grasp | {
             "log_H": self.likelihood.log_prob(x_p),
             "x_p": x_p,
@@ -1019,22 +1030,14 @@ class _Problem:
         capped below the SDF's truncation)."""
         return d - self.sphere_r_clear - self.config.arm_clearance
 
-    def _grasp_terms(
-        self,
-        frames: torch.Tensor,
-        sph: torch.Tensor,
-        s: torch.Tensor,
-        hand: torch.Tensor,
-        open_hands: list[torch.Tensor],
+    def _grasp_pose(
+        self, frames: torch.Tensor, s: torch.Tensor, open_hands: list[torch.Tensor]
     ) -> dict[str, torch.Tensor]:
-        """The grasp side of :meth:`terms` for ``G`` rows: their grasp configuration's
-        ``frames (G, 9, 4, 4)`` and arm sphere centres ``sph (G, S, 3)``, preshapes ``s (G,)``,
-        closed hand points ``hand (G, P, 3)`` and the open distal links' points (straight,
-        spread; palm frame)."""
-        c = self.config
-        L = c.lines
+        """The grasp side's pose and open hand for ``G`` rows (``frames (G, 9, 4, 4)``,
+        preshapes ``s (G,)``, the open distal links' points, straight and spread): ``T_g (G, 4,
+        4)``, ``open_flex (G,)`` and the open fingers' points along the approach ``approach (G,
+        Q, 3)`` (palm frame)."""
         T_g = frames[:, -1]
-        theta = self.scorer.theta_from_world(T_g, s)
         # Each grasp's open hand: straight, or spread where the object does not fit between
         # straight fingers (constant between switches: no gradient through the choice).
         open_flex = open_flex_for(T_g.detach(), s.detach(), self.obj_points_open)
@@ -1042,10 +1045,27 @@ class _Problem:
         open_hand = torch.where(spread, open_hands[1], open_hands[0])
         # The open fingers' distal links (they reach farthest) at the grasp and along the
         # approach: the palm keeps its orientation along a line, the points translate.
-        back = _sweep(open_hand, L.standoff, L.sweep_fractions)
-        P = hand.shape[1]
-        local = torch.cat([hand, back], 1)
-        d, d_sph = self.sdf.query_transformed((T_g, local), (None, sph))
+        approach = _sweep(open_hand, self.config.lines.standoff, self.config.lines.sweep_fractions)
+        return {"T_g": T_g, "s": s, "open_flex": open_flex, "approach": approach}
+
+    def _grasp_terms(
+        self,
+        frames: torch.Tensor,
+        sph: torch.Tensor,
+        pose: dict[str, torch.Tensor],
+        local: torch.Tensor,
+        d: torch.Tensor,
+        d_sph: torch.Tensor,
+    ) -> dict[str, torch.Tensor]:
+        """The grasp side of :meth:`terms` for ``G`` rows: their grasp configuration's
+        ``frames (G, 9, 4, 4)`` and arm sphere centres ``sph (G, S, 3)``, :meth:`_grasp_pose`,
+        the closed hand's then the approach's points ``local (G, P + Q, 3)`` (palm frame) and
+        the SDF at them, ``d (G, P + Q)``, and at the spheres, ``d_sph (G, S)``."""
+        c = self.config
+        L = c.lines
+        T_g = pose["T_g"]
+        theta = self.scorer.theta_from_world(T_g, pose["s"])
+        P = local.shape[1] - pose["approach"].shape[1]
         z = _heights(T_g, local) - self.h
         d_hand_g = torch.minimum(d[:, :P], z[:, :P])
         # The open fingertips reach lower than the closed hand: along the approach they clear
@@ -1055,7 +1075,7 @@ class _Problem:
         return {
             "log_F": self.scorer.log_success(theta),
             "log_prior": self.scorer.log_prior(theta),
-            "open_flex": open_flex,
+            "open_flex": pose["open_flex"],
             "grasp_clearance": d_hand_g - c.grasp_clearance,
             "approach_clearance": d_app - L.sweep_clearance,
             "arm_above_table_g": costs.above_table(sph, self.sphere_r, self.h),
@@ -1092,7 +1112,10 @@ class _Problem:
             q_g, s = key[:, :7], key[:, 7]
             hand, open_hands = self._hands(s)
             frames, sph = self.arm.frames_and_spheres(q_g, self.spheres)
-            terms = self._grasp_terms(frames, sph, s, hand, open_hands)
+            pose = self._grasp_pose(frames, s, open_hands)
+            local = torch.cat([hand, pose["approach"]], 1)
+            d, d_sph = self.sdf.query_transformed((pose["T_g"], local), (None, sph))
+            terms = self._grasp_terms(frames, sph, pose, local, d, d_sph)
         self._pinned = (key.clone(), terms)
         return terms
 

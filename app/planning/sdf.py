@@ -650,8 +650,8 @@ class _Geometry:
 class _MovedDistance(torch.autograd.Function):
     """:meth:`SceneSDF.query_transformed`: the forward without a graph, the backward only
     through the points with a non-zero incoming gradient (their distance's gradient ``g``
-    recomputed by :meth:`SceneSDF.query` on those points alone); from it ``dL/dt = sum g``,
-    ``dL/dR = sum g local^T`` per row and ``dL/dlocal = R^T g``."""
+    recomputed by :meth:`SceneSDF.query` on those points alone, every pair's in one lookup);
+    from it ``dL/dt = sum g``, ``dL/dR = sum g local^T`` per row and ``dL/dlocal = R^T g``."""
 
     @staticmethod
     def forward(ctx, sdf: SceneSDF, *flat: torch.Tensor) -> tuple[torch.Tensor, ...]:
@@ -673,37 +673,58 @@ class _MovedDistance(torch.autograd.Function):
         saved = ctx.saved_tensors
         n = len(grads)
         flat, world = saved[: 2 * n], saved[2 * n :]
-        out: list[torch.Tensor | None] = [None]
+        # The points with an incoming gradient, of every pair that needs one.
+        picked: list[tuple[int, torch.Tensor]] = []
         for i, grad in enumerate(grads):
+            T = flat[2 * i]
+            need_T = ctx.needs_input_grad[1 + 2 * i] and T is not None
+            if grad is not None and (need_T or ctx.needs_input_grad[2 + 2 * i]):
+                idx = torch.nonzero(grad.reshape(-1)).squeeze(1)
+                if idx.numel():
+                    picked.append((i, idx))
+        g_of: dict[int, torch.Tensor] = {}
+        if picked:
+            # One lookup for all of them: each point's gradient is its own.
+            pts = torch.cat([world[i].reshape(-1, 3)[idx] for i, idx in picked], 0)
+            weights = torch.cat([grads[i].reshape(-1)[idx] for i, idx in picked], 0)
+            with torch.enable_grad():
+                pts.requires_grad_(True)
+                val = ctx.sdf.query(pts, include_table=False)
+                (g_all,) = torch.autograd.grad(val, pts, weights)
+            g_of = dict(
+                zip(
+                    [i for i, _ in picked],
+                    g_all.split([idx.numel() for _, idx in picked]),
+                    strict=True,
+                )
+            )
+        idx_of = dict(picked)
+        out: list[torch.Tensor | None] = [None]
+        for i in range(n):
             T, local, w = flat[2 * i], flat[2 * i + 1], world[i]
             B, P = w.shape[:2]
             need_T, need_local = ctx.needs_input_grad[1 + 2 * i], ctx.needs_input_grad[2 + 2 * i]
             need_T = need_T and T is not None
             g_T = torch.zeros(T.shape, dtype=T.dtype) if need_T else None
             g_local = torch.zeros(local.shape, dtype=local.dtype) if need_local else None
-            if grad is not None and (need_T or need_local):
-                idx = torch.nonzero(grad.reshape(-1)).squeeze(1)
-                if idx.numel():
-                    with torch.enable_grad():
-                        pts = w.reshape(-1, 3)[idx].requires_grad_(True)
-                        val = ctx.sdf.query(pts, include_table=False)
-                        (g,) = torch.autograd.grad(val, pts, grad.reshape(-1)[idx])
-                    if T is None:  # world points: their own gradient
-                        g_local.view(-1, 3).index_add_(0, idx, g)
-                        out += [None, g_local]
-                        continue
-                    rows = torch.div(idx, P, rounding_mode="floor")
-                    cols = idx - rows * P
-                    loc = local[cols] if local.ndim == 2 else local[rows, cols]
-                    if need_T:
-                        g_T[:, :3, 3] = torch.zeros(B, 3, dtype=g.dtype).index_add_(0, rows, g)
-                        g_R = torch.zeros(B, 3, 3, dtype=g.dtype)
-                        g_T[:, :3, :3] = g_R.index_add_(0, rows, g[:, :, None] * loc[:, None, :])
-                    if need_local:
-                        g_l = torch.einsum("kij,ki->kj", T[rows, :3, :3], g)
-                        if local.ndim == 2:
-                            g_local.index_add_(0, cols, g_l)
-                        else:
-                            g_local.view(-1, 3).index_add_(0, idx, g_l)
+            if i in g_of:
+                g, idx = g_of[i], idx_of[i]
+                if T is None:  # world points: their own gradient
+                    g_local.view(-1, 3).index_add_(0, idx, g)
+                    out += [None, g_local]
+                    continue
+                rows = torch.div(idx, P, rounding_mode="floor")
+                cols = idx - rows * P
+                loc = local[cols] if local.ndim == 2 else local[rows, cols]
+                if need_T:
+                    g_T[:, :3, 3] = torch.zeros(B, 3, dtype=g.dtype).index_add_(0, rows, g)
+                    g_R = torch.zeros(B, 3, 3, dtype=g.dtype)
+                    g_T[:, :3, :3] = g_R.index_add_(0, rows, g[:, :, None] * loc[:, None, :])
+                if need_local:
+                    g_l = torch.einsum("kij,ki->kj", T[rows, :3, :3], g)
+                    if local.ndim == 2:
+                        g_local.index_add_(0, cols, g_l)
+                    else:
+                        g_local.view(-1, 3).index_add_(0, idx, g_l)
             out += [g_T, g_local]
         return tuple(out)

@@ -229,6 +229,44 @@ def test_the_open_hand_choice_equals_the_straight_finger_depth_against_its_thres
     assert 0 < int(few.sum()) < B
 
 
+def test_the_open_hand_choice_on_world_points_equals_it_in_each_palm_frame():
+    from app.planning.arm import (
+        OPEN_SPREAD_DEPTH_M,
+        _reaches_into_straight_finger_world,
+        straight_finger_depth,
+    )
+
+    # One cloud shared by grasps at random poses near a common one (as the planner's batch):
+    # the one-product choice on world points is the depth's in each grasp's palm frame.
+    g = torch.Generator().manual_seed(5)
+    h = m.HAND
+    B, N = 48, 60
+    y0 = h.swivel_separation / 2
+    axes = torch.tensor([[h.finger_x, y0], [h.finger_x, -y0], [-h.finger_x, 0.0]]).double()
+    xy = axes[torch.randint(0, 3, (N,), generator=g)] + 0.012 * (
+        torch.rand(N, 2, generator=g, dtype=torch.float64) - 0.5
+    )
+    z = 0.25 * torch.rand(N, 1, generator=g, dtype=torch.float64) - 0.05
+    palm = torch.cat([xy, z], -1)
+    world = palm + torch.tensor([0.6, -0.1, 0.3], dtype=torch.float64)
+    T = torch.eye(4, dtype=torch.float64).repeat(B, 1, 1)
+    yaw = 0.3 * torch.randn(B, generator=g, dtype=torch.float64)
+    T[:, 0, 0], T[:, 0, 1], T[:, 1, 0], T[:, 1, 1] = yaw.cos(), -yaw.sin(), yaw.sin(), yaw.cos()
+    T[:, :3, 3] = torch.tensor([0.6, -0.1, 0.3]) + 0.01 * torch.randn(
+        B, 3, generator=g, dtype=torch.float64
+    )
+    pre = 1.6 * torch.rand(B, generator=g, dtype=torch.float64)
+    p = (world[None] - T[:, None, :3, 3]) @ T[:, :3, :3]
+    depth = straight_finger_depth(p, pre)
+    for d in (OPEN_SPREAD_DEPTH_M, 0.0, 0.004):
+        got = _reaches_into_straight_finger_world(T, pre, world, d)
+        assert torch.equal(got, depth > d)
+    few = _reaches_into_straight_finger_world(T, pre, world[:2], OPEN_SPREAD_DEPTH_M)
+    assert torch.equal(few, straight_finger_depth(p[:, :2], pre) > OPEN_SPREAD_DEPTH_M)
+    assert 0 < int(few.sum()) < B
+    assert _reaches_into_straight_finger_world(T[:0], pre[:0], world, 0.0).shape == (0,)
+
+
 def test_the_unseen_side_lies_behind_each_point_along_its_camera_ray():
     from app.planning.arm import with_unseen_side
 
