@@ -399,19 +399,26 @@ class GraspClassifier(nn.Module):
         n = (w * w * mask[..., None]).sum(dim=-2)
         return torch.log1p(n)
 
-    def head(self, features: torch.Tensor, theta: torch.Tensor) -> torch.Tensor:
+    def head(
+        self, features: torch.Tensor, theta: torch.Tensor, obj: torch.Tensor | None = None
+    ) -> torch.Tensor:
         """Calibrated logits ``(B,)`` of grasps ``theta`` ``(B, 10)``.
 
         ``features`` is ``(D,)`` (one object, shared by all grasps) or ``(B, D)`` (one per
-        grasp), as :meth:`encode` gives them.
+        grasp), as :meth:`encode` gives them; ``obj``, if given, is :meth:`object_term` of
+        them (a caller scoring many grasps of one object computes it once).
         """
         u = (theta - self.theta_mean) / self.theta_std
         g = self.head_grasp(self.grasp_mlp(u))
-        h = self.head_obj(features[..., : self.feature_dim]) + g
+        h = (self.object_term(features) if obj is None else obj) + g
         if self.config.local_points:
             h = h + self.head_local(self._local(features, theta))
         h = F.relu(h)
         return self.head_rest(h).squeeze(-1) / self.temperature
+
+    def object_term(self, features: torch.Tensor) -> torch.Tensor:
+        """The head's first layer's part from the object's features (``(..., H)``)."""
+        return self.head_obj(features[..., : self.feature_dim])
 
     def forward(
         self, voxels: torch.Tensor, dims: torch.Tensor, theta: torch.Tensor
@@ -464,7 +471,14 @@ class GraspPrior(nn.Module):
 
     def log_prob(self, features: torch.Tensor, theta: torch.Tensor) -> torch.Tensor:
         """Log density ``(B,)`` of grasps ``theta`` ``(B, 10)``; features ``(D,)`` or ``(B, D)``."""
-        log_w, mu, L = self.mixture(features)
+        return self.log_prob_of(self.mixture(features), theta)
+
+    def log_prob_of(
+        self, mixture: tuple[torch.Tensor, torch.Tensor, torch.Tensor], theta: torch.Tensor
+    ) -> torch.Tensor:
+        """:meth:`log_prob` from the :meth:`mixture` of the features (a caller that scores
+        many grasps of one object computes it once)."""
+        log_w, mu, L = mixture
         u = (theta - self.theta_mean) / self.theta_std  # (B, d)
         diff = u.unsqueeze(-2) - mu  # (B, K, d)
         if L.dim() == 3 and diff.dim() == 3:
@@ -717,6 +731,10 @@ class ObjectGraspScorer:
         self._heads = _StackedHeads(members, self.features) if stacked else None
         self._T_world_obj = torch.as_tensor(view.T_world_obj, dtype=torch.float64)
         self._T_obj_world = torch.linalg.inv(self._T_world_obj)
+        #: The prior's mixture of this view (constant: computed once, not per evaluation).
+        with torch.no_grad():
+            self._mixture = self.model.prior.mixture(self.features[0])
+            self._object_term = self.model.classifier.object_term(self.features[0])
 
     def _cast(self, theta: torch.Tensor) -> tuple[torch.Tensor, torch.dtype]:
         theta = torch.as_tensor(theta)
@@ -729,7 +747,7 @@ class ObjectGraspScorer:
         if self._heads is not None:
             return ensemble_logit(self._heads(th))
         if len(self.features) == 1:
-            return self.model.classifier.head(self.features[0], th)
+            return self.model.classifier.head(self.features[0], th, obj=self._object_term)
         return self.model.head(self.features, th)
 
     def logit(self, theta: torch.Tensor) -> torch.Tensor:
@@ -750,7 +768,7 @@ class ObjectGraspScorer:
     def log_prior(self, theta: torch.Tensor) -> torch.Tensor:
         """Log density of the MDN prior ``(B,)``."""
         th, dt = self._cast(theta)
-        return self.model.prior.log_prob(self.features[0], th).to(dt)
+        return self.model.prior.log_prob_of(self._mixture, th).to(dt)
 
     def sample(self, n: int, seed: int = 0) -> torch.Tensor:
         """``n`` grasps ``(n, 10)`` (model dtype) from the prior, reproducible for a seed."""

@@ -231,10 +231,18 @@ def test_trunk_once_equals_full_forward() -> None:
     assert full.shape == (16,)
     torch.testing.assert_close(sc.logit(theta), full, atol=1e-5, rtol=1e-5)
     torch.testing.assert_close(per_grasp, full, atol=1e-5, rtol=1e-5)
+    # The scorer's per-object constants (the head's object term, the prior's mixture), computed
+    # once, give the values computed from the features at every call, to the bit.
+    with torch.no_grad():
+        f0 = sc.features[0]
+        assert torch.equal(sc.logit(theta), model.classifier.head(f0, theta))
+        assert torch.equal(sc.log_prior(theta), model.prior.log_prob(f0, theta))
     # The scorer is independent of later changes to the model (it holds a frozen copy).
     with torch.no_grad():
         model.classifier.head_rest[-1].bias.add_(1.0)
+        model.prior.out.bias.add_(1.0)
     torch.testing.assert_close(sc.logit(theta), full, atol=1e-5, rtol=1e-5)
+    assert not torch.equal(sc.log_prior(theta), model.prior.log_prob(f0, theta))
 
 
 def test_save_load_round_trip(tmp_path) -> None:
