@@ -966,10 +966,13 @@ class _Problem:
         q_fk = torch.cat([q_g[K:], q_p], 0) if place else q_g[K:]
         frames, sph = self.arm.frames_and_spheres(q_fk, self.spheres)
         n_free = B - K
-        pose = self._grasp_pose(frames[:n_free], s[K:], [h[K:] for h in open_hands])
+        # Each side's rows by one split (one backward node, not one per slice).
+        sides = [n_free, frames.shape[0] - n_free]
+        frames_g, frames_p = frames.split(sides)
+        sph_g, sph_p = sph.split(sides)
+        pose = self._grasp_pose(frames_g, s[K:], [h[K:] for h in open_hands])
         local_g = torch.cat([hand[K:], pose["approach"]], 1)
         if place:
-            frames_p = frames[n_free:]
             T_p = frames_p[:, -1]
             T_g = pose["T_g"]
             if K:
@@ -987,7 +990,8 @@ class _Problem:
             )
         else:
             d_g, d_sph = self.sdf.query_transformed((pose["T_g"], local_g), (None, sph))
-        grasp = self._grasp_terms(frames[:n_free], sph[:n_free], pose, local_g, d_g, d_sph[:n_free])
+        d_sph_g, d_sph_p = d_sph.split(sides)
+        grasp = self._grasp_terms(frames_g, sph_g, pose, local_g, d_g, d_sph_g)
         if K:
             fixed = self._pinned_grasp_terms(x[:K])
             grasp = {k: torch.cat([fixed[k], v], 0) for k, v in grasp.items()}
@@ -1002,11 +1006,10 @@ class _Problem:
                 "T_p": T_g,
                 "T_move": T_move,
             }
-        sph_p = sph[n_free:]
         x_p = costs.place_pose(T_move, self.centroid, self.yaw_pick)
         P = hand.shape[1]
         d_hand_p, d_sweep = d_hand_sweep.split([P, back.shape[1]], 1)
-        arm_clear = self._arm_clearance(d_sph[n_free:])
+        arm_clear = self._arm_clearance(d_sph_p)
         return grasp | {
             "log_H": self.likelihood.log_prob(x_p),
             "x_p": x_p,
