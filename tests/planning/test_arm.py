@@ -201,6 +201,18 @@ def test_open_flex_for_sees_the_object_in_each_grasp_palm_frame():
     assert deep.tolist() == [d.proximal_open, d.proximal_open]
 
 
+def _around_the_fingers(g: torch.Generator, shape: tuple[int, ...]) -> torch.Tensor:
+    """``(*shape, 3)`` palm-frame points within 6 mm (x, y) of a straight finger's axis, from
+    5 cm below the palm to above the tips."""
+    h = m.HAND
+    y0 = h.swivel_separation / 2
+    axes = torch.tensor([[h.finger_x, y0], [h.finger_x, -y0], [-h.finger_x, 0.0]]).double()
+    centre = axes[torch.randint(0, 3, shape, generator=g)]
+    xy = centre + 0.012 * (torch.rand(*shape, 2, generator=g, dtype=torch.float64) - 0.5)
+    z = 0.25 * torch.rand(*shape, 1, generator=g, dtype=torch.float64) - 0.05
+    return torch.cat([xy, z], -1)
+
+
 def test_the_open_hand_choice_equals_the_straight_finger_depth_against_its_threshold():
     from app.planning.arm import (
         OPEN_SPREAD_DEPTH_M,
@@ -211,14 +223,8 @@ def test_the_open_hand_choice_equals_the_straight_finger_depth_against_its_thres
     # Points around the fingers' sections, dense enough that many lie within a millimetre of
     # the threshold, random preshapes: the choice must be the depth's, grasp by grasp.
     g = torch.Generator().manual_seed(3)
-    h = m.HAND
     B, N = 64, 400
-    y0 = h.swivel_separation / 2
-    axes = torch.tensor([[h.finger_x, y0], [h.finger_x, -y0], [-h.finger_x, 0.0]]).double()
-    centre = axes[torch.randint(0, 3, (B, N), generator=g)]
-    xy = centre + 0.012 * (torch.rand(B, N, 2, generator=g, dtype=torch.float64) - 0.5)
-    z = 0.25 * torch.rand(B, N, 1, generator=g, dtype=torch.float64) - 0.05
-    pts = torch.cat([xy, z], -1)
+    pts = _around_the_fingers(g, (B, N))
     pre = 1.6 * torch.rand(B, generator=g, dtype=torch.float64)
     depth = straight_finger_depth(pts, pre)
     for d in (OPEN_SPREAD_DEPTH_M, 0.0, 0.004):
@@ -239,16 +245,8 @@ def test_the_open_hand_choice_on_world_points_equals_it_in_each_palm_frame():
     # One cloud shared by grasps at random poses near a common one (as the planner's batch):
     # the one-product choice on world points is the depth's in each grasp's palm frame.
     g = torch.Generator().manual_seed(5)
-    h = m.HAND
     B, N = 48, 60
-    y0 = h.swivel_separation / 2
-    axes = torch.tensor([[h.finger_x, y0], [h.finger_x, -y0], [-h.finger_x, 0.0]]).double()
-    xy = axes[torch.randint(0, 3, (N,), generator=g)] + 0.012 * (
-        torch.rand(N, 2, generator=g, dtype=torch.float64) - 0.5
-    )
-    z = 0.25 * torch.rand(N, 1, generator=g, dtype=torch.float64) - 0.05
-    palm = torch.cat([xy, z], -1)
-    world = palm + torch.tensor([0.6, -0.1, 0.3], dtype=torch.float64)
+    world = _around_the_fingers(g, (N,)) + torch.tensor([0.6, -0.1, 0.3], dtype=torch.float64)
     T = torch.eye(4, dtype=torch.float64).repeat(B, 1, 1)
     yaw = 0.3 * torch.randn(B, generator=g, dtype=torch.float64)
     T[:, 0, 0], T[:, 0, 1], T[:, 1, 0], T[:, 1, 1] = yaw.cos(), -yaw.sin(), yaw.sin(), yaw.cos()
