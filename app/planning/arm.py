@@ -452,29 +452,15 @@ def _straight_finger_sections(
     return sections, (z > 0.0) & (z < tip)
 
 
-def _reaches_into_straight_finger(
-    points_palm: torch.Tensor, preshape: torch.Tensor, depth_m: float
-) -> torch.Tensor:
-    """``straight_finger_depth(points_palm, preshape) > depth_m`` (``(B,)`` bool), in
-    comparisons rather than depths (the planner takes it at every evaluation)."""
-    h = m.HAND
-    sections, column = _straight_finger_sections(points_palm, preshape)
-    along_max = 0.5 * h.finger_thickness - depth_m
-    across_max = 0.5 * h.finger_width - depth_m
-    hit = torch.zeros_like(column)
-    for along, across in sections:
-        hit |= (along < along_max) & (across < across_max)
-    return (hit & column).any(dim=1)
-
-
 def _reaches_into_straight_finger_world(
     T_world_palm: torch.Tensor, preshape: torch.Tensor, points_world: torch.Tensor, depth_m: float
 ) -> torch.Tensor:
-    """:func:`_reaches_into_straight_finger` of world points ``(N, 3)`` shared by every grasp
-    ``T_world_palm (B, 4, 4)``: ``(B,)`` bool. The palm frame and each finger's section
-    coordinates are affine in the world point, so all seven (the height, then along and
-    across for fingers 1, 2 and the thumb, as in :func:`_straight_finger_sections`) come from
-    one ``(B * 7, 4) @ (4, N)`` product."""
+    """``straight_finger_depth(p, preshape) > depth_m`` (``(B,)`` bool) of world points ``(N,
+    3)`` shared by every grasp ``T_world_palm (B, 4, 4)`` (``p`` their palm-frame points), in
+    comparisons rather than depths (the planner takes it at every evaluation). The palm frame
+    and each finger's section coordinates are affine in the world point, so all seven (the
+    height, then along and across for fingers 1, 2 and the thumb, as in
+    :func:`_straight_finger_sections`) come from one ``(B * 7, 4) @ (4, N)`` product."""
     h = m.HAND
     dt = T_world_palm.dtype
     B = T_world_palm.shape[0]

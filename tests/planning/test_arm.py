@@ -216,21 +216,32 @@ def _around_the_fingers(g: torch.Generator, shape: tuple[int, ...]) -> torch.Ten
 def test_the_open_hand_choice_equals_the_straight_finger_depth_against_its_threshold():
     from app.planning.arm import (
         OPEN_SPREAD_DEPTH_M,
-        _reaches_into_straight_finger,
+        _reaches_into_straight_finger_world,
         straight_finger_depth,
     )
 
     # Points around the fingers' sections, dense enough that many lie within a millimetre of
-    # the threshold, random preshapes: the choice must be the depth's, grasp by grasp.
+    # the threshold, random preshapes: the choice must be the depth's, grasp by grasp (each
+    # grasp's points are its palm-frame points: the palm at the world origin).
     g = torch.Generator().manual_seed(3)
     B, N = 64, 400
     pts = _around_the_fingers(g, (B, N))
     pre = 1.6 * torch.rand(B, generator=g, dtype=torch.float64)
+    eye = torch.eye(4, dtype=torch.float64)[None]
+
+    def choice(points: torch.Tensor, d: float) -> torch.Tensor:
+        return torch.cat(
+            [
+                _reaches_into_straight_finger_world(eye, pre[b : b + 1], points[b], d)
+                for b in range(B)
+            ]
+        )
+
     depth = straight_finger_depth(pts, pre)
     for d in (OPEN_SPREAD_DEPTH_M, 0.0, 0.004):
-        assert torch.equal(_reaches_into_straight_finger(pts, pre, d), depth > d)
+        assert torch.equal(choice(pts, d), depth > d)
     # with three points a grasp both outcomes occur at the shipped threshold (not vacuous)
-    few = _reaches_into_straight_finger(pts[:, :3], pre, OPEN_SPREAD_DEPTH_M)
+    few = choice(pts[:, :3], OPEN_SPREAD_DEPTH_M)
     assert torch.equal(few, straight_finger_depth(pts[:, :3], pre) > OPEN_SPREAD_DEPTH_M)
     assert 0 < int(few.sum()) < B
 
