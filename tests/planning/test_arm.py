@@ -2,7 +2,16 @@ import numpy as np
 import pytest
 import torch
 
-from app.planning.arm import ArmKinematics, IKConfig, hand_points_palm, pose_error, solve_ik
+from app.planning.arm import (
+    OPEN_SPREAD_DEPTH_M,
+    ArmKinematics,
+    IKConfig,
+    _reaches_into_straight_finger_world,
+    hand_points_palm,
+    pose_error,
+    solve_ik,
+    straight_finger_depth,
+)
 from app.planning.kinematics import RobotKinematics
 from app.robot import model as m
 
@@ -149,8 +158,6 @@ def _ring(radius: float, z: tuple[float, float], n: int = 72) -> torch.Tensor:
 
 
 def test_a_straight_open_finger_reaches_into_an_object_wider_than_its_gap():
-    from app.planning.arm import straight_finger_depth
-
     # The straight fingers' inner faces are 37 mm from the palm axis (the thumb's closing
     # direction +x, fingers 1/2 at preshape 0 toward it): an 80 mm mug's wall lies 3 mm inside
     # them, a 50 mm can's 12 mm short of them; a wide wall beyond the fingertips is not met.
@@ -182,7 +189,7 @@ def test_a_straight_open_finger_reaches_into_an_object_wider_than_its_gap():
 
 
 def test_open_flex_for_sees_the_object_in_each_grasp_palm_frame():
-    from app.planning.arm import OPEN_SPREAD_DEPTH_M, open_flex_for
+    from app.planning.arm import open_flex_for
 
     # A mug standing at (0.6, 0.1) on the table; two top grasps: over it (the straight fingers
     # would land 3 mm into its rim: spread) and 20 cm beside it (nothing in the way: straight).
@@ -214,12 +221,6 @@ def _around_the_fingers(g: torch.Generator, shape: tuple[int, ...]) -> torch.Ten
 
 
 def test_the_open_hand_choice_equals_the_straight_finger_depth_against_its_threshold():
-    from app.planning.arm import (
-        OPEN_SPREAD_DEPTH_M,
-        _reaches_into_straight_finger_world,
-        straight_finger_depth,
-    )
-
     # Points around the fingers' sections, dense enough that many lie within a millimetre of
     # the threshold, random preshapes: the choice must be the depth's, grasp by grasp (each
     # grasp's points are its palm-frame points: the palm at the world origin).
@@ -247,12 +248,6 @@ def test_the_open_hand_choice_equals_the_straight_finger_depth_against_its_thres
 
 
 def test_the_open_hand_choice_on_world_points_equals_it_in_each_palm_frame():
-    from app.planning.arm import (
-        OPEN_SPREAD_DEPTH_M,
-        _reaches_into_straight_finger_world,
-        straight_finger_depth,
-    )
-
     # One cloud shared by grasps at random poses near a common one (as the planner's batch):
     # the one-product choice on world points is the depth's in each grasp's palm frame.
     g = torch.Generator().manual_seed(5)
