@@ -681,9 +681,8 @@ class _StackedHeads:
             grasp = [linears(m.grasp_mlp) for m in members]
             self.grasp = [stack([g[i] for g in grasp]) for i in range(len(grasp[0]))]
             self.to_hidden = stack([m.head_grasp for m in members])[0]
-            self.obj = torch.stack([m.head_obj(f) for m, f in zip(members, features, strict=True)])[
-                :, None, :
-            ]
+            obj = [m.object_term(f) for m, f in zip(members, features, strict=True)]
+            self.obj = torch.stack(obj)[:, None, :]
             rest = [linears(m.head_rest) for m in members]
             self.rest = [stack([r[i] for r in rest]) for i in range(len(rest[0]))]
             self.temperature = torch.stack([m.temperature for m in members])[:, None]
@@ -731,10 +730,15 @@ class ObjectGraspScorer:
         self._heads = _StackedHeads(members, self.features) if stacked else None
         self._T_world_obj = torch.as_tensor(view.T_world_obj, dtype=torch.float64)
         self._T_obj_world = torch.linalg.inv(self._T_world_obj)
-        #: The prior's mixture of this view (constant: computed once, not per evaluation).
+        # Constants of this view, computed once rather than per evaluation: the prior's
+        # mixture and (one member's head; the stacked heads hold their own) its object term.
         with torch.no_grad():
             self._mixture = self.model.prior.mixture(self.features[0])
-            self._object_term = self.model.classifier.object_term(self.features[0])
+            self._object_term = (
+                self.model.classifier.object_term(self.features[0])
+                if self._heads is None and len(self.features) == 1
+                else None
+            )
 
     def _cast(self, theta: torch.Tensor) -> tuple[torch.Tensor, torch.dtype]:
         theta = torch.as_tensor(theta)
